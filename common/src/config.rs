@@ -1,0 +1,239 @@
+//! The one configuration root of a run, parsed from TOML and validated once.
+//!
+//! Every section rejects unknown keys (`deny_unknown_fields`), every number is
+//! checked for range and finiteness, and every error names the dotted key
+//! that is wrong. Sections that have presets (`sim.airframe`, `sim.gyro`,
+//! `pid`) take either a preset name or a full table:
+//!
+//! ```toml
+//! [sim]
+//! gyro = "adis16448"        # a preset by name
+//!
+//! [sim.airframe]            # or a whole table of your own
+//! name = "my-quad"
+//! # ...
+//! ```
+//!
+//! The defaults are written out in `configs/default.toml`; a test keeps that
+//! file and [`Config::default`] identical.
+
+use std::marker::PhantomData;
+
+use serde::de::{self, Deserializer, MapAccess, Visitor};
+use serde::{Deserialize, Serialize};
+
+use crate::dynamics::SimConfig;
+use crate::error::{Error, Result};
+use crate::metrics::MetricsConfig;
+use crate::noise::ActuatorNoiseConfig;
+use crate::pid::PidGains;
+use crate::reward::RewardConfig;
+use crate::task::TaskConfig;
+
+/// The configuration root: everything that defines the simulated task and
+/// how it is scored. Each component is handed only its own section.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Physics: mode, time step, airframe, gyro.
+    pub sim: SimConfig,
+    /// Episodes, targets and termination.
+    pub task: TaskConfig,
+    /// Which reward the environment returns, and its weights.
+    pub reward: RewardConfig,
+    /// Ornstein–Uhlenbeck noise added to the agent's actions.
+    pub actuator_noise: ActuatorNoiseConfig,
+    /// Gains of the PID baseline.
+    #[serde(deserialize_with = "preset_or_table")]
+    pub pid: PidGains,
+    /// Constants of the energy measures.
+    pub metrics: MetricsConfig,
+}
+
+impl Config {
+    /// Parses and validates a TOML document. Keys left out take their
+    /// defaults.
+    pub fn from_toml_str(text: &str) -> Result<Config> {
+        let config: Config = toml::from_str(text).map_err(|e| Error::ConfigParse(e.to_string()))?;
+        config.validate("")?;
+        Ok(config)
+    }
+
+    /// The configuration as a complete TOML document (every key written out),
+    /// suitable for saving beside a run so it can be reproduced.
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string(self).expect("every configuration type serialises to TOML")
+    }
+}
+
+impl Validate for Config {
+    fn validate(&self, _key: &str) -> Result<()> {
+        self.sim.validate("sim")?;
+        self.task.validate("task")?;
+        self.reward.validate("reward")?;
+        self.actuator_noise.validate("actuator_noise")?;
+        self.pid.validate("pid")?;
+        self.metrics.validate("metrics")?;
+        Ok(())
+    }
+}
+
+/// A configuration section that checks its own values.
+pub trait Validate {
+    /// Returns the first invalid value, named by its dotted path below `key`.
+    fn validate(&self, key: &str) -> Result<()>;
+}
+
+/// A configuration type with named, shipped presets.
+pub trait Preset: Sized {
+    /// What the presets are of, for error messages.
+    const KIND: &'static str;
+    /// Names of the shipped presets.
+    fn names() -> Vec<&'static str>;
+    /// The preset called `name`.
+    fn preset(name: &str) -> Result<Self>;
+}
+
+/// Deserialises either a preset name (a string) or a full table.
+pub fn preset_or_table<'de, D, T>(deserializer: D) -> std::result::Result<T, D::Error>
+where
+    D: Deserializer<'de>,
+    T: Preset + Deserialize<'de>,
+{
+    struct NameOrTable<T>(PhantomData<T>);
+
+    impl<'de, T: Preset + Deserialize<'de>> Visitor<'de> for NameOrTable<T> {
+        type Value = T;
+
+        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+            write!(f, "a {} preset name ({}) or a table", T::KIND, T::names().join(", "))
+        }
+
+        fn visit_str<E: de::Error>(self, name: &str) -> std::result::Result<T, E> {
+            T::preset(name).map_err(E::custom)
+        }
+
+        fn visit_map<A: MapAccess<'de>>(self, map: A) -> std::result::Result<T, A::Error> {
+            T::deserialize(de::value::MapAccessDeserializer::new(map))
+        }
+    }
+
+    deserializer.deserialize_any(NameOrTable(PhantomData))
+}
+
+/// Joins a section path and a key into a dotted path.
+pub(crate) fn join(section: &str, key: &str) -> String {
+    if section.is_empty() { key.to_owned() } else { format!("{section}.{key}") }
+}
+
+/// Fails unless `value` is a finite number.
+pub fn check_finite(key: &str, value: f64) -> Result<()> {
+    if value.is_finite() {
+        Ok(())
+    } else {
+        Err(Error::ConfigInvalid { key: key.to_owned(), reason: format!("must be a finite number, got {value}") })
+    }
+}
+
+/// Fails unless `value` is finite and strictly positive.
+pub fn check_positive(key: &str, value: f64) -> Result<()> {
+    check_finite(key, value)?;
+    if value > 0.0 {
+        Ok(())
+    } else {
+        Err(Error::ConfigInvalid { key: key.to_owned(), reason: format!("must be > 0, got {value}") })
+    }
+}
+
+/// Fails unless `value` is finite and not negative.
+pub fn check_non_negative(key: &str, value: f64) -> Result<()> {
+    check_finite(key, value)?;
+    if value >= 0.0 {
+        Ok(())
+    } else {
+        Err(Error::ConfigInvalid { key: key.to_owned(), reason: format!("must be >= 0, got {value}") })
+    }
+}
+
+/// Fails unless `lo <= value <= hi`.
+pub fn check_range(key: &str, value: f64, lo: f64, hi: f64) -> Result<()> {
+    check_finite(key, value)?;
+    if (lo..=hi).contains(&value) {
+        Ok(())
+    } else {
+        Err(Error::ConfigInvalid { key: key.to_owned(), reason: format!("must lie in [{lo}, {hi}], got {value}") })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `configs/default.toml` documents the defaults: it must stay equal to
+    /// them.
+    #[test]
+    fn shipped_default_file_equals_code_defaults() {
+        let text = include_str!("../../configs/default.toml");
+        assert_eq!(Config::from_toml_str(text).expect("default.toml is valid"), Config::default());
+    }
+
+    #[test]
+    fn defaults_validate_and_round_trip_through_toml() {
+        let config = Config::default();
+        config.validate("").expect("defaults are valid");
+        let again = Config::from_toml_str(&config.to_toml_string()).expect("round trip parses");
+        assert_eq!(again, config);
+    }
+
+    #[test]
+    fn empty_document_gives_defaults() {
+        assert_eq!(Config::from_toml_str("").expect("empty is valid"), Config::default());
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let err = Config::from_toml_str("[sim]\ndt = 0.001\n").unwrap_err().to_string();
+        assert!(err.contains("unknown field `dt`"), "{err}");
+        assert!(err.contains("line 2"), "{err}");
+        let err = Config::from_toml_str("[simulation]\n").unwrap_err().to_string();
+        assert!(err.contains("unknown field `simulation`"), "{err}");
+    }
+
+    #[test]
+    fn negative_time_constant_is_named() {
+        let text = "[sim.airframe]\nname='x'\nmass_kg=1.0\ninertia_kg_m2=[0.03,0.03,0.05]\n\
+            rotor_positions_m=[[0.1,-0.1],[0.1,0.1],[-0.1,0.1],[-0.1,-0.1]]\n\
+            rotor_spin=['ccw','cw','ccw','cw']\nthrust_coefficient_n_s2_per_rad2=5e-6\n\
+            moment_constant_m=0.06\nmax_rotor_speed_rad_s=1000.0\nmotor_time_constant_up_s=-0.01\n\
+            motor_time_constant_down_s=0.02\npropeller_diameter_m=0.25\nrotor_drag_coefficient=0.0\n\
+            rotor_inertia_kg_m2=0.0\n";
+        let err = Config::from_toml_str(text).unwrap_err().to_string();
+        assert!(err.contains("sim.airframe.motor_time_constant_up_s"), "{err}");
+        assert!(err.contains("-0.01"), "{err}");
+    }
+
+    #[test]
+    fn nan_is_named() {
+        let err = Config::from_toml_str("[sim]\ndt_s = nan\n").unwrap_err().to_string();
+        assert!(err.contains("sim.dt_s") && err.contains("NaN"), "{err}");
+        let err = Config::from_toml_str("[reward]\nalpha = nan\n").unwrap_err().to_string();
+        assert!(err.contains("reward.alpha"), "{err}");
+    }
+
+    #[test]
+    fn wrong_type_is_named() {
+        let err = Config::from_toml_str("[task]\nsuite = 3\n").unwrap_err().to_string();
+        assert!(err.contains("suite"), "{err}");
+        let err = Config::from_toml_str("[task]\nsuite = \"loop\"\n").unwrap_err().to_string();
+        assert!(err.contains("loop") && err.contains("ep"), "{err}");
+    }
+
+    #[test]
+    fn presets_by_name_and_unknown_preset() {
+        let config = Config::from_toml_str("pid = \"gymfc\"\n[sim]\ngyro = \"adis16448\"\n").expect("valid");
+        assert_eq!(config.pid.name, "gymfc");
+        assert_eq!(config.sim.gyro.name, "adis16448");
+        let err = Config::from_toml_str("[sim]\nairframe = \"hexa\"\n").unwrap_err().to_string();
+        assert!(err.contains("hexa") && err.contains("iris"), "{err}");
+    }
+}

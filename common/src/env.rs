@@ -1,0 +1,620 @@
+//! The attitude-rate environment (spec/SIM.md §3), vectorised.
+//!
+//! [`VecEnv`] steps `n` independent environments per call over flat,
+//! structure-of-arrays state: no allocation per step, the physics in blocks
+//! of [`LANES`] quadcopters that the compiler vectorises, auto-reset of
+//! finished episodes. [`Env`] is the same machine with `n = 1` and a
+//! per-step return value, for evaluation and scripts.
+//!
+//! One step, for each environment:
+//! 1. the action `a ∈ R⁴` (the PWM duty the agent chose) is checked: a NaN
+//!    or infinite value rejects the whole batch and changes nothing;
+//! 2. Ornstein–Uhlenbeck noise is added and the sum clipped to [0, 1]
+//!    (the paper's algorithm 1, line 7); rotor references are `u·ω_max`;
+//! 3. the physics advances one `dt` (rig kernel, or the reference model in
+//!    free mode);
+//! 4. reward from the true rates and the rotor speeds before and after;
+//! 5. the gyro reads the rates; the observation is
+//!    `(Ω* − Ω_gyro, ω/ω_max)` as f32 (GymFC's `AttFC_GyroErr-MotorVel_M4`);
+//! 6. an episode at its length is *truncated*; one whose rates exceed the
+//!    optional limit (or went non-finite) is *terminated*. Either way the
+//!    last observation goes to `final_obs` (for the truncation bootstrap)
+//!    and the environment resets in place.
+//!
+//! Randomness: each environment owns one generator, seeded by the caller
+//! (see [`crate::seed`]), that draws its targets, noise and turn-on biases in
+//! a fixed order. Same seeds and actions, same numbers, bit for bit.
+
+use rand::RngExt;
+use rand::SeedableRng;
+use rand_distr::StandardNormal;
+
+use crate::config::Config;
+use crate::dynamics::{RigKernel, RigidBodyModel, RigidBodyState, SimMode, rotate_attitude};
+use crate::error::{Error, Result};
+use crate::noise::{ActuatorNoiseConfig, GyroDiscrete};
+use crate::reward::{self, RewardConfig, RewardKind};
+use crate::seed::Rng;
+use crate::task::Schedule;
+
+/// Observation length: rate error (3, rad/s) and rotor speeds / ω_max (4).
+pub const OBS_DIM: usize = 7;
+/// Action length: one PWM duty per motor.
+pub const ACT_DIM: usize = 4;
+/// Quadcopters per physics block of the vectorised step.
+pub const LANES: usize = 4;
+
+/// What one environment did during the last step, before any auto-reset.
+/// Recorded only while [`VecEnv::set_record_info`] is on (the default).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StepInfo {
+    /// Target rates the step was scored against, rad/s.
+    pub target_rad_s: [f64; 3],
+    /// True body rates after the step, rad/s.
+    pub omega_rad_s: [f64; 3],
+    /// Gyro reading after the step, rad/s.
+    pub gyro_rad_s: [f64; 3],
+    /// Rotor speeds before the step, rad/s.
+    pub rotor_before_rad_s: [f64; 4],
+    /// Rotor speeds after the step, rad/s.
+    pub rotor_after_rad_s: [f64; 4],
+    /// Duty actually applied: action + actuator noise, clipped to [0, 1].
+    pub applied_action: [f64; 4],
+    /// `eeac` reward of the step (whatever the configured kind).
+    pub reward_eeac: f64,
+    /// `gymfc` reward of the step.
+    pub reward_gymfc: f64,
+    /// Step index within the episode, starting at 1 for the first step.
+    pub step_in_episode: u32,
+}
+
+/// Immutable parameters derived once from the configuration.
+#[derive(Clone, Debug)]
+struct Params {
+    /// Rig-mode physics.
+    kernel: RigKernel,
+    /// Free-mode physics (the reference model); `None` in rig mode.
+    free: Option<RigidBodyModel>,
+    /// Step counts of the task.
+    schedule: Schedule,
+    /// Rotor speed at duty 1, rad/s.
+    omega_max: f64,
+    /// Normaliser of the `eeac` rate-error term, rad/s.
+    rate_scale: f64,
+    /// Reward kind and α.
+    reward: RewardConfig,
+    /// Actuator noise, if on.
+    ou: Option<ActuatorNoiseConfig>,
+    /// Gyro noise constants, if any noise is configured.
+    gyro: Option<GyroDiscrete>,
+    /// Rotor speed at reset, rad/s.
+    initial_rotor_rad_s: f64,
+    /// Termination threshold on any body rate, rad/s.
+    terminate_above_rad_s: Option<f64>,
+    /// Step, s.
+    dt: f64,
+}
+
+impl Params {
+    fn new(config: &Config) -> Params {
+        let sim = &config.sim;
+        let omega_max = sim.airframe.max_rotor_speed_rad_s;
+        let rate_scale = config.task.target_limit_rad_s.iter().copied().fold(0.0, f64::max);
+        Params {
+            kernel: RigKernel::new(sim),
+            free: (sim.mode == SimMode::Free).then(|| RigidBodyModel::new(sim)),
+            schedule: Schedule::new(&config.task, sim.dt_s),
+            omega_max,
+            // A task whose targets are all zero still needs a finite scale.
+            rate_scale: if rate_scale > 0.0 { rate_scale } else { std::f64::consts::TAU },
+            reward: config.reward.clone(),
+            ou: config.actuator_noise.enabled.then(|| config.actuator_noise.clone()),
+            gyro: (!sim.gyro.is_silent()).then(|| sim.gyro.discrete(sim.dt_s)),
+            initial_rotor_rad_s: config.task.initial_rotor_speed_fraction * omega_max,
+            terminate_above_rad_s: config.task.terminate_above_rate_rad_s,
+            dt: sim.dt_s,
+        }
+    }
+}
+
+/// `n` environments stepped together over structure-of-arrays state.
+#[derive(Clone, Debug)]
+pub struct VecEnv {
+    /// Derived configuration.
+    p: Params,
+    /// Number of environments.
+    n: usize,
+    /// One generator per environment.
+    rngs: Vec<Rng>,
+    /// True body rates `[axis][env]`, rad/s.
+    omega: [Vec<f64>; 3],
+    /// Rotor speeds `[motor][env]`, rad/s.
+    rotor: [Vec<f64>; 4],
+    /// Attitude quaternion `[w, x, y, z][env]`, body → world, for logging.
+    attitude: [Vec<f64>; 4],
+    /// Full state per environment in free mode; empty in rig mode.
+    free_state: Vec<RigidBodyState>,
+    /// Every target of the current episode, `[env * segments + segment]`.
+    targets: Vec<[f64; 3]>,
+    /// Index of the target in force, per environment.
+    segment: Vec<u32>,
+    /// Steps taken in the current episode, per environment.
+    step_count: Vec<u32>,
+    /// OU noise state `[motor][env]`.
+    ou: [Vec<f64>; 4],
+    /// Gyro bias `[axis][env]`, rad/s.
+    gyro_bias: [Vec<f64>; 3],
+    /// Gyro turn-on bias `[axis][env]`, rad/s, drawn at reset.
+    gyro_turn_on: [Vec<f64>; 3],
+    /// Scratch: rotor references of the current step `[motor][env]`, rad/s.
+    rotor_ref: [Vec<f64>; 4],
+    /// Scratch: rotor speeds before the current step `[motor][env]`, rad/s
+    /// (the `eeac` reward scores the change).
+    rotor_prev: [Vec<f64>; 4],
+    /// Whether `info` is filled.
+    record_info: bool,
+    /// Per-environment record of the last step.
+    info: Vec<StepInfo>,
+    /// Observations `[env * OBS_DIM + k]` (after any auto-reset).
+    obs: Vec<f32>,
+    /// Last observation of episodes that ended in the last step.
+    final_obs: Vec<f32>,
+    /// Rewards of the last step.
+    reward: Vec<f32>,
+    /// Whether each environment terminated in the last step.
+    terminated: Vec<bool>,
+    /// Whether each environment was truncated in the last step.
+    truncated: Vec<bool>,
+}
+
+impl VecEnv {
+    /// Builds `seeds.len()` environments and resets each with its own seed.
+    pub fn new(config: &Config, seeds: &[u64]) -> VecEnv {
+        let p = Params::new(config);
+        let n = seeds.len();
+        let segments = p.schedule.segments();
+        let zeros = || vec![0.0; n];
+        let mut env = VecEnv {
+            n,
+            rngs: seeds.iter().map(|s| Rng::seed_from_u64(*s)).collect(),
+            omega: std::array::from_fn(|_| zeros()),
+            rotor: std::array::from_fn(|_| zeros()),
+            attitude: std::array::from_fn(|_| zeros()),
+            free_state: if p.free.is_some() { vec![RigidBodyState::at_rest(0.0); n] } else { Vec::new() },
+            targets: vec![[0.0; 3]; n * segments],
+            segment: vec![0; n],
+            step_count: vec![0; n],
+            ou: std::array::from_fn(|_| zeros()),
+            gyro_bias: std::array::from_fn(|_| zeros()),
+            gyro_turn_on: std::array::from_fn(|_| zeros()),
+            rotor_ref: std::array::from_fn(|_| zeros()),
+            rotor_prev: std::array::from_fn(|_| zeros()),
+            record_info: true,
+            info: vec![StepInfo::default(); n],
+            obs: vec![0.0; n * OBS_DIM],
+            final_obs: vec![0.0; n * OBS_DIM],
+            reward: vec![0.0; n],
+            terminated: vec![false; n],
+            truncated: vec![false; n],
+            p,
+        };
+        for e in 0..n {
+            env.reset_one(e);
+        }
+        env
+    }
+
+    /// Number of environments.
+    pub fn len(&self) -> usize {
+        self.n
+    }
+
+    /// Whether the batch is empty.
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+
+    /// Steps per episode.
+    pub fn episode_steps(&self) -> u32 {
+        self.p.schedule.episode_steps
+    }
+
+    /// Physics step, s.
+    pub fn dt_s(&self) -> f64 {
+        self.p.dt
+    }
+
+    /// Turns the per-step [`StepInfo`] record on or off (actors that need
+    /// only observations and rewards save the stores).
+    pub fn set_record_info(&mut self, on: bool) {
+        self.record_info = on;
+    }
+
+    /// Current observations, `[env * OBS_DIM + k]`.
+    pub fn obs(&self) -> &[f32] {
+        &self.obs
+    }
+
+    /// Last observations of the episodes that ended in the last step
+    /// (meaningful where `terminated` or `truncated` is set).
+    pub fn final_obs(&self) -> &[f32] {
+        &self.final_obs
+    }
+
+    /// Rewards of the last step.
+    pub fn rewards(&self) -> &[f32] {
+        &self.reward
+    }
+
+    /// Termination flags of the last step.
+    pub fn terminated(&self) -> &[bool] {
+        &self.terminated
+    }
+
+    /// Truncation flags of the last step.
+    pub fn truncated(&self) -> &[bool] {
+        &self.truncated
+    }
+
+    /// What each environment did in the last step.
+    pub fn info(&self) -> &[StepInfo] {
+        &self.info
+    }
+
+    /// True body rates of environment `e`, rad/s.
+    pub fn omega_rad_s(&self, e: usize) -> [f64; 3] {
+        std::array::from_fn(|a| self.omega[a][e])
+    }
+
+    /// Rotor speeds of environment `e`, rad/s.
+    pub fn rotor_rad_s(&self, e: usize) -> [f64; 4] {
+        std::array::from_fn(|i| self.rotor[i][e])
+    }
+
+    /// Attitude quaternion `[w, x, y, z]` of environment `e` (body → world).
+    pub fn attitude(&self, e: usize) -> [f64; 4] {
+        std::array::from_fn(|k| self.attitude[k][e])
+    }
+
+    /// Target in force for environment `e`, rad/s.
+    pub fn target_rad_s(&self, e: usize) -> [f64; 3] {
+        let segments = self.p.schedule.segments();
+        self.targets[e * segments + self.segment[e] as usize]
+    }
+
+    /// Free-mode state of environment `e` (`None` in rig mode).
+    pub fn free_state(&self, e: usize) -> Option<&RigidBodyState> {
+        self.free_state.get(e)
+    }
+
+    /// Starts a new episode in environment `e`, drawing from its generator:
+    /// targets first (one per segment), then the gyro turn-on bias, then the
+    /// first gyro sample.
+    pub fn reset_one(&mut self, e: usize) {
+        let segments = self.p.schedule.segments();
+        for s in 0..segments {
+            self.targets[e * segments + s] = self.p.schedule.draw_target(&mut self.rngs[e]);
+        }
+        self.segment[e] = 0;
+        self.step_count[e] = 0;
+        for a in 0..3 {
+            self.omega[a][e] = 0.0;
+            self.gyro_bias[a][e] = 0.0;
+        }
+        for i in 0..4 {
+            self.rotor[i][e] = self.p.initial_rotor_rad_s;
+            self.ou[i][e] = self.p.ou.as_ref().map_or(0.0, |ou| ou.mu);
+        }
+        self.attitude[0][e] = 1.0;
+        for k in 1..4 {
+            self.attitude[k][e] = 0.0;
+        }
+        if let Some(s) = self.free_state.get_mut(e) {
+            *s = RigidBodyState::at_rest(self.p.initial_rotor_rad_s);
+        }
+        if let Some(g) = self.p.gyro {
+            for a in 0..3 {
+                let n: f64 = self.rngs[e].sample(StandardNormal);
+                self.gyro_turn_on[a][e] = g.turn_on_sigma_rad_s * n;
+            }
+        }
+        let gyro = self.read_gyro(e);
+        self.write_obs(e, gyro);
+    }
+
+    /// Resets every environment.
+    pub fn reset_all(&mut self) {
+        for e in 0..self.n {
+            self.reset_one(e);
+        }
+    }
+
+    /// Steps every environment with `actions` (`[env * ACT_DIM + motor]`,
+    /// PWM duty). Rejects the batch, changing nothing, if it has the wrong
+    /// length or holds a non-finite value.
+    pub fn step(&mut self, actions: &[f32]) -> Result<()> {
+        self.check_actions(actions)?;
+        self.apply_actions(actions);
+        self.advance_physics();
+        for e in 0..self.n {
+            self.finish_step(e);
+        }
+        Ok(())
+    }
+
+    fn check_actions(&self, actions: &[f32]) -> Result<()> {
+        if actions.len() != self.n * ACT_DIM {
+            return Err(Error::ActionShape { envs: self.n, expected: self.n * ACT_DIM, got: actions.len() });
+        }
+        if let Some(k) = actions.iter().position(|a| !a.is_finite()) {
+            return Err(Error::NonFiniteAction { env: k / ACT_DIM, motor: k % ACT_DIM, value: actions[k] });
+        }
+        Ok(())
+    }
+
+    /// Action + OU noise, clipped, to rotor references.
+    fn apply_actions(&mut self, actions: &[f32]) {
+        let omega_max = self.p.omega_max;
+        match &self.p.ou {
+            None => {
+                for e in 0..self.n {
+                    for i in 0..ACT_DIM {
+                        let u = f64::from(actions[e * ACT_DIM + i]).clamp(0.0, 1.0);
+                        self.rotor_ref[i][e] = u * omega_max;
+                    }
+                }
+            }
+            Some(ou) => {
+                for e in 0..self.n {
+                    for i in 0..ACT_DIM {
+                        let n: f64 = self.rngs[e].sample(StandardNormal);
+                        let x = ou.advance(self.ou[i][e], n);
+                        self.ou[i][e] = x;
+                        let u = (f64::from(actions[e * ACT_DIM + i]) + x).clamp(0.0, 1.0);
+                        self.rotor_ref[i][e] = u * omega_max;
+                    }
+                }
+            }
+        }
+        for i in 0..4 {
+            self.rotor_prev[i].copy_from_slice(&self.rotor[i]);
+        }
+        if self.record_info {
+            for e in 0..self.n {
+                let info = &mut self.info[e];
+                for i in 0..4 {
+                    info.rotor_before_rad_s[i] = self.rotor[i][e];
+                    info.applied_action[i] = self.rotor_ref[i][e] / omega_max;
+                }
+            }
+        }
+    }
+
+    /// One physics step of every environment.
+    fn advance_physics(&mut self) {
+        if let Some(model) = &self.p.free {
+            for e in 0..self.n {
+                let s = &mut self.free_state[e];
+                let w_ref = std::array::from_fn(|i| self.rotor_ref[i][e]);
+                model.step(s, &w_ref, self.p.dt);
+                for a in 0..3 {
+                    self.omega[a][e] = s.omega_rad_s[a];
+                }
+                for i in 0..4 {
+                    self.rotor[i][e] = s.rotor_rad_s[i];
+                }
+                let q = s.attitude.quaternion();
+                for (k, v) in [q.w, q.i, q.j, q.k].into_iter().enumerate() {
+                    self.attitude[k][e] = v;
+                }
+            }
+            return;
+        }
+        let blocks = self.n / LANES;
+        for b in 0..blocks {
+            self.physics_block::<LANES>(b * LANES);
+        }
+        for e in blocks * LANES..self.n {
+            self.physics_block::<1>(e);
+        }
+    }
+
+    /// Rig physics of environments `start .. start + L`.
+    #[inline(always)]
+    fn physics_block<const L: usize>(&mut self, start: usize) {
+        let range = start..start + L;
+        let load = |v: &Vec<f64>| -> [f64; L] { v[range.clone()].try_into().expect("block lies inside the batch") };
+        let mut omega: [[f64; L]; 3] = std::array::from_fn(|a| load(&self.omega[a]));
+        let mut rotor: [[f64; L]; 4] = std::array::from_fn(|i| load(&self.rotor[i]));
+        let rotor_ref: [[f64; L]; 4] = std::array::from_fn(|i| load(&self.rotor_ref[i]));
+        let omega_mid: [[f64; L]; 3] = omega;
+        self.p.kernel.step_lanes::<L>(&mut omega, &mut rotor, &rotor_ref);
+        for a in 0..3 {
+            self.omega[a][range.clone()].copy_from_slice(&omega[a]);
+        }
+        for i in 0..4 {
+            self.rotor[i][range.clone()].copy_from_slice(&rotor[i]);
+        }
+        // Attitude for logging: rotate by the mean rate over the step.
+        for l in 0..L {
+            let e = start + l;
+            let mean: [f64; 3] = std::array::from_fn(|a| 0.5 * (omega_mid[a][l] + omega[a][l]));
+            let mut q = std::array::from_fn(|k| self.attitude[k][e]);
+            rotate_attitude(&mut q, mean, self.p.dt);
+            for (k, v) in q.into_iter().enumerate() {
+                self.attitude[k][e] = v;
+            }
+        }
+    }
+
+    /// Gyro reading of environment `e` (advances its bias).
+    #[inline]
+    fn read_gyro(&mut self, e: usize) -> [f64; 3] {
+        let mut out = [self.omega[0][e], self.omega[1][e], self.omega[2][e]];
+        if let Some(g) = self.p.gyro {
+            for (a, o) in out.iter_mut().enumerate() {
+                *o += g.sample(&mut self.gyro_bias[a][e], self.gyro_turn_on[a][e], &mut self.rngs[e]);
+            }
+        }
+        out
+    }
+
+    #[inline]
+    fn write_obs(&mut self, e: usize, gyro: [f64; 3]) {
+        let target = self.target_rad_s(e);
+        let o = &mut self.obs[e * OBS_DIM..(e + 1) * OBS_DIM];
+        for a in 0..3 {
+            o[a] = (target[a] - gyro[a]) as f32;
+        }
+        for i in 0..4 {
+            o[3 + i] = (self.rotor[i][e] / self.p.omega_max) as f32;
+        }
+    }
+
+    /// Reward, gyro, observation, episode bookkeeping and auto-reset of
+    /// environment `e` after the physics step.
+    #[inline]
+    fn finish_step(&mut self, e: usize) {
+        let target = self.target_rad_s(e);
+        let omega = self.omega_rad_s(e);
+        let rotor_after = self.rotor_rad_s(e);
+        let error = [target[0] - omega[0], target[1] - omega[1], target[2] - omega[2]];
+        let rotor_before: [f64; 4] = std::array::from_fn(|i| self.rotor_prev[i][e]);
+        let terms = reward::eeac_terms(error, &rotor_before, &rotor_after, self.p.omega_max, self.p.rate_scale);
+        let r_eeac = reward::eeac(terms, self.p.reward.alpha);
+        let r_gymfc = reward::gymfc(error);
+        self.reward[e] = match self.p.reward.kind {
+            RewardKind::Eeac => r_eeac,
+            RewardKind::Gymfc => r_gymfc,
+        } as f32;
+
+        let gyro = self.read_gyro(e);
+        self.step_count[e] += 1;
+        let steps = self.step_count[e];
+        let diverged = !omega.iter().all(|o| o.is_finite())
+            || self.p.terminate_above_rad_s.is_some_and(|lim| omega.iter().any(|o| o.abs() > lim));
+        let terminated = diverged;
+        let truncated = !terminated && steps >= self.p.schedule.episode_steps;
+        self.terminated[e] = terminated;
+        self.truncated[e] = truncated;
+
+        if self.record_info {
+            let info = &mut self.info[e];
+            info.target_rad_s = target;
+            info.omega_rad_s = omega;
+            info.gyro_rad_s = gyro;
+            info.rotor_after_rad_s = rotor_after;
+            info.reward_eeac = r_eeac;
+            info.reward_gymfc = r_gymfc;
+            info.step_in_episode = steps;
+        }
+
+        // A new target takes effect for the next action, so the observation
+        // that follows the change already shows it.
+        let seg = self.segment[e] as usize;
+        if self.p.schedule.change_steps.get(seg) == Some(&steps) {
+            self.segment[e] += 1;
+        }
+        self.write_obs(e, gyro);
+        if terminated || truncated {
+            let (done, fresh) = (e * OBS_DIM, (e + 1) * OBS_DIM);
+            self.final_obs[done..fresh].copy_from_slice(&self.obs[done..fresh]);
+            self.reset_one(e);
+        }
+    }
+}
+
+/// One step of a single environment, as returned by [`Env::step`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Step {
+    /// Observation after the step (the episode's last one when it ended).
+    pub obs: [f32; OBS_DIM],
+    /// Reward of the configured kind.
+    pub reward: f32,
+    /// The episode ended by termination.
+    pub terminated: bool,
+    /// The episode ended at its time limit.
+    pub truncated: bool,
+    /// What happened during the step.
+    pub info: StepInfo,
+}
+
+/// A single environment: [`VecEnv`] with one member and a per-step return.
+/// After an episode ends, the next `step` continues in a fresh episode drawn
+/// from the same generator.
+#[derive(Clone, Debug)]
+pub struct Env {
+    /// The batch of one.
+    inner: VecEnv,
+}
+
+impl Env {
+    /// An environment seeded with `seed`, reset.
+    pub fn new(config: &Config, seed: u64) -> Env {
+        Env { inner: VecEnv::new(config, &[seed]) }
+    }
+
+    /// Starts a new episode (drawing from the environment's generator) and
+    /// returns its first observation.
+    pub fn reset(&mut self) -> [f32; OBS_DIM] {
+        self.inner.reset_one(0);
+        self.observation()
+    }
+
+    /// The current observation.
+    pub fn observation(&self) -> [f32; OBS_DIM] {
+        self.inner.obs.as_slice().try_into().expect("one environment has OBS_DIM observations")
+    }
+
+    /// Steps with `action` (PWM duty per motor).
+    pub fn step(&mut self, action: [f32; ACT_DIM]) -> Result<Step> {
+        self.inner.step(&action)?;
+        let done = self.inner.terminated[0] || self.inner.truncated[0];
+        let obs = if done { &self.inner.final_obs } else { &self.inner.obs };
+        Ok(Step {
+            obs: obs.as_slice().try_into().expect("one environment has OBS_DIM observations"),
+            reward: self.inner.reward[0],
+            terminated: self.inner.terminated[0],
+            truncated: self.inner.truncated[0],
+            info: self.inner.info[0],
+        })
+    }
+
+    /// Steps per episode.
+    pub fn episode_steps(&self) -> u32 {
+        self.inner.episode_steps()
+    }
+
+    /// Physics step, s.
+    pub fn dt_s(&self) -> f64 {
+        self.inner.dt_s()
+    }
+
+    /// Target in force, rad/s.
+    pub fn target_rad_s(&self) -> [f64; 3] {
+        self.inner.target_rad_s(0)
+    }
+
+    /// True body rates, rad/s.
+    pub fn omega_rad_s(&self) -> [f64; 3] {
+        self.inner.omega_rad_s(0)
+    }
+
+    /// Rotor speeds, rad/s.
+    pub fn rotor_rad_s(&self) -> [f64; 4] {
+        self.inner.rotor_rad_s(0)
+    }
+
+    /// Attitude quaternion `[w, x, y, z]` (body → world).
+    pub fn attitude(&self) -> [f64; 4] {
+        self.inner.attitude(0)
+    }
+
+    /// The underlying batch of one.
+    pub fn as_vec_env(&self) -> &VecEnv {
+        &self.inner
+    }
+}
+
+#[cfg(test)]
+mod tests;

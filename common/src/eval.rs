@@ -1,0 +1,210 @@
+//! Running controllers on the task: evaluation, traces and PID tuning.
+//!
+//! Episode `i` of an evaluation with seed `s` runs in an environment seeded
+//! with `seed::derive(s, &[EVAL_STREAM, i])`, so every controller evaluated
+//! with the same seed meets the same targets and the same noise.
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::Config;
+use crate::env::{ACT_DIM, Env, OBS_DIM};
+use crate::error::Result;
+use crate::metrics::{EpisodeMetrics, EpisodeRecorder, Summary};
+use crate::pid::{PidController, PidGains};
+use crate::reward::RewardKind;
+use crate::seed;
+use crate::task::Suite;
+
+/// Stream index that separates evaluation seeds from training seeds.
+pub const EVAL_STREAM: u64 = 0xE7A1;
+
+/// Anything that turns observations into PWM duties.
+pub trait Controller {
+    /// Forgets everything about the previous episode.
+    fn reset(&mut self);
+    /// Duties for observation `obs`. Classical controllers also get the
+    /// target in force (rad/s); a learned policy sees only `obs`.
+    fn act(&mut self, obs: &[f32; OBS_DIM], target_rad_s: [f64; 3]) -> [f32; ACT_DIM];
+}
+
+impl Controller for PidController {
+    fn reset(&mut self) {
+        PidController::reset(self);
+    }
+
+    fn act(&mut self, obs: &[f32; OBS_DIM], target_rad_s: [f64; 3]) -> [f32; ACT_DIM] {
+        let error = [f64::from(obs[0]), f64::from(obs[1]), f64::from(obs[2])];
+        let measured = std::array::from_fn(|a| target_rad_s[a] - error[a]);
+        self.update(error, measured).map(|d| d as f32)
+    }
+}
+
+/// A controller that holds one duty on every motor (the "do nothing"
+/// reference a learned policy must beat).
+#[derive(Clone, Copy, Debug)]
+pub struct ConstantController {
+    /// Duty held on all four motors.
+    pub duty: f32,
+}
+
+impl Controller for ConstantController {
+    fn reset(&mut self) {}
+
+    fn act(&mut self, _obs: &[f32; OBS_DIM], _target_rad_s: [f64; 3]) -> [f32; ACT_DIM] {
+        [self.duty; ACT_DIM]
+    }
+}
+
+/// One row of a per-step trace.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TraceRow {
+    /// Time at the end of the step, s.
+    pub t_s: f64,
+    /// Target rates, rad/s.
+    pub target_rad_s: [f64; 3],
+    /// True body rates, rad/s.
+    pub omega_rad_s: [f64; 3],
+    /// Rotor speeds, rad/s.
+    pub rotor_rad_s: [f64; 4],
+    /// Duty the controller asked for.
+    pub action: [f64; 4],
+    /// Duty applied after actuator noise and clipping.
+    pub applied_action: [f64; 4],
+    /// Reward of the configured kind.
+    pub reward: f64,
+}
+
+/// Column names of [`TraceRow`] as written to CSV.
+pub const TRACE_HEADER: &str = "t_s,target_roll_rad_s,target_pitch_rad_s,target_yaw_rad_s,\
+omega_roll_rad_s,omega_pitch_rad_s,omega_yaw_rad_s,rotor1_rad_s,rotor2_rad_s,rotor3_rad_s,rotor4_rad_s,\
+action1,action2,action3,action4,applied1,applied2,applied3,applied4,reward";
+
+impl TraceRow {
+    /// The row as CSV fields in [`TRACE_HEADER`] order.
+    pub fn to_csv(&self) -> String {
+        let mut fields = vec![self.t_s];
+        fields.extend(self.target_rad_s);
+        fields.extend(self.omega_rad_s);
+        fields.extend(self.rotor_rad_s);
+        fields.extend(self.action);
+        fields.extend(self.applied_action);
+        fields.push(self.reward);
+        fields.iter().map(|v| format!("{v}")).collect::<Vec<_>>().join(",")
+    }
+}
+
+/// Runs `controller` for `episodes` episodes and returns each episode's
+/// metrics. If `trace` is given, the first episode's steps are appended.
+pub fn evaluate(
+    config: &Config,
+    controller: &mut dyn Controller,
+    episodes: usize,
+    seed: u64,
+    mut trace: Option<&mut Vec<TraceRow>>,
+) -> Result<Vec<EpisodeMetrics>> {
+    let k_t = config.sim.airframe.thrust_coefficient_n_s2_per_rad2;
+    let is_eeac = config.reward.kind == RewardKind::Eeac;
+    let mut out = Vec::with_capacity(episodes);
+    for i in 0..episodes {
+        let mut env = Env::new(config, seed::derive(seed, &[EVAL_STREAM, i as u64]));
+        controller.reset();
+        let mut recorder = EpisodeRecorder::new(&config.metrics, k_t, env.dt_s(), is_eeac);
+        let mut obs = env.observation();
+        for _ in 0..env.episode_steps() {
+            let target = env.target_rad_s();
+            let action = controller.act(&obs, target);
+            let step = env.step(action)?;
+            recorder.record(&step.info);
+            if let Some(rows) = trace.as_deref_mut().filter(|_| i == 0) {
+                rows.push(TraceRow {
+                    t_s: f64::from(step.info.step_in_episode) * env.dt_s(),
+                    target_rad_s: step.info.target_rad_s,
+                    omega_rad_s: step.info.omega_rad_s,
+                    rotor_rad_s: step.info.rotor_after_rad_s,
+                    action: action.map(f64::from),
+                    applied_action: step.info.applied_action,
+                    reward: f64::from(step.reward),
+                });
+            }
+            obs = step.obs;
+            if step.terminated || step.truncated {
+                break;
+            }
+        }
+        out.push(recorder.finish());
+    }
+    Ok(out)
+}
+
+/// The result of [`tune_pid`].
+#[derive(Clone, Debug)]
+pub struct TuneReport {
+    /// Best gains found.
+    pub gains: PidGains,
+    /// Objective (mean MAE on the step suite, rad/s) of the starting gains.
+    pub start_mae_rad_s: f64,
+    /// Objective of the best gains.
+    pub best_mae_rad_s: f64,
+    /// Objective evaluations made.
+    pub evaluations: usize,
+}
+
+/// Retunes PID gains by coordinate search on the `step` suite with actuator
+/// noise off: for each axis and term in turn, multiply the gain by 1.5 or
+/// 1/1.5 while the mean MAE over `episodes` episodes falls, for `rounds`
+/// rounds. A zero gain is first tried at a small positive value. `progress`
+/// is called after each evaluation with the count and the best MAE so far.
+pub fn tune_pid(
+    config: &Config,
+    start: PidGains,
+    episodes: usize,
+    seed: u64,
+    rounds: usize,
+    progress: &mut dyn FnMut(usize, f64),
+) -> Result<TuneReport> {
+    let mut task_config = config.clone();
+    task_config.task.suite = Suite::Step;
+    task_config.actuator_noise.enabled = false;
+    let evaluations = std::cell::Cell::new(0usize);
+    let objective = |gains: &PidGains| -> Result<f64> {
+        let mut pid = PidController::new(gains.clone(), task_config.sim.dt_s);
+        let metrics = evaluate(&task_config, &mut pid, episodes, seed, None)?;
+        evaluations.set(evaluations.get() + 1);
+        Ok(Summary::of(&metrics).mae_rad_s)
+    };
+    let start_mae = objective(&start)?;
+    let (mut best, mut best_mae) = (start.clone(), start_mae);
+    for _ in 0..rounds {
+        for axis in 0..3 {
+            for term in 0..3 {
+                for _ in 0..8 {
+                    let current = best.axis(axis)[term];
+                    let candidates: Vec<f64> = if current == 0.0 {
+                        // Start a zero term at 1/1000 (D) or 1 (I) of P.
+                        let p = best.axis(axis)[0].max(1.0);
+                        vec![p * if term == 2 { 1e-3 } else { 1.0 }]
+                    } else {
+                        vec![current * 1.5, current / 1.5]
+                    };
+                    let mut improved = false;
+                    for value in candidates {
+                        let mut trial = best.clone();
+                        trial.axis_mut(axis)[term] = value;
+                        let mae = objective(&trial)?;
+                        if mae < best_mae * (1.0 - 1e-4) {
+                            best = trial;
+                            best_mae = mae;
+                            improved = true;
+                            break;
+                        }
+                    }
+                    progress(evaluations.get(), best_mae);
+                    if !improved {
+                        break;
+                    }
+                }
+            }
+        }
+    }
+    Ok(TuneReport { gains: best, start_mae_rad_s: start_mae, best_mae_rad_s: best_mae, evaluations: evaluations.get() })
+}

@@ -1,0 +1,1 @@
+//! Neural networks of the PPO agent (being written).

@@ -1,0 +1,328 @@
+//! The PID rate controller with a quad-X mixer: the baseline of the paper.
+//!
+//! Per axis, `u = P·e + I·∫e dt − D·dΩ/dt` on rates in deg/s (GymFC's gain
+//! units), with the derivative taken on the measured rate rather than on the
+//! error so that a step in the target gives no derivative kick (PX4 and
+//! Betaflight do the same). The three axis commands are scaled into duty
+//! (`output_scale`: GymFC's PWM convention of 1000 µs for the full duty range
+//! gives 1/1000) and mixed around a base `throttle`:
+//!
+//! | motor | roll + (right) | pitch + (nose up) | yaw + (nose right) |
+//! |---|---|---|---|
+//! | 1 front-left  | + | + | + |
+//! | 2 front-right | − | + | − |
+//! | 3 rear-right  | − | − | + |
+//! | 4 rear-left   | + | − | − |
+//!
+//! which is the paper's motor table read as a mixer. Saturation is handled in
+//! Betaflight "airmode" style: if the axis commands span more than the duty
+//! range they are scaled down together (keeping their ratio), and the result
+//! is shifted into [0, 1] (giving up throttle, never attitude authority).
+//! Anti-windup: the integrator is clamped to `integral_limit` (in duty) and
+//! frozen while the mixer saturates in the direction the error pushes.
+//!
+//! Presets: `gymfc`, GymFC's Iris gains, tuned for a different airframe and
+//! too sluggish here; `iris`, retuned for this project's `iris` airframe by
+//! `eeac tune-pid` (a coordinate search on the `step` suite, see
+//! [`crate::eval::tune_pid`]).
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::{Preset, Validate, check_non_negative, check_positive, check_range, join};
+use crate::error::{Error, Result};
+use crate::units::rad_s_to_deg_s;
+
+/// Mixer: duty change of each motor per unit command on each axis.
+pub const MIXER: [[f64; 3]; 4] = [[1.0, 1.0, 1.0], [-1.0, 1.0, -1.0], [-1.0, -1.0, 1.0], [1.0, -1.0, -1.0]];
+
+/// Gains and mixer settings of the PID baseline.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PidGains {
+    /// Name shown in reports.
+    pub name: String,
+    /// Roll (P, I, D) on rates in deg/s.
+    pub roll: [f64; 3],
+    /// Pitch (P, I, D) on rates in deg/s.
+    pub pitch: [f64; 3],
+    /// Yaw (P, I, D) on rates in deg/s.
+    pub yaw: [f64; 3],
+    /// Duty per unit of PID output (1/1000: GymFC's µs convention).
+    pub output_scale: f64,
+    /// Base duty the mixer works around. There is no gravity in rig mode,
+    /// so this only sets the operating point of the rotors: at 0.5 each
+    /// motor can move the same duty up as down.
+    pub throttle: f64,
+    /// Largest magnitude of an axis' integral term, in duty.
+    pub integral_limit: f64,
+}
+
+impl PidGains {
+    /// GymFC's Iris baseline gains (GymFC `examples/controllers`: roll
+    /// (2, 10, 0.005), pitch (10, 10, 0.005), yaw (4, 50, 0)).
+    pub fn gymfc() -> PidGains {
+        PidGains {
+            name: "gymfc".into(),
+            roll: [2.0, 10.0, 0.005],
+            pitch: [10.0, 10.0, 0.005],
+            yaw: [4.0, 50.0, 0.0],
+            output_scale: 1.0e-3,
+            throttle: 0.5,
+            integral_limit: 0.3,
+        }
+    }
+
+    /// Gains retuned for the `iris` airframe with `eeac tune-pid --episodes
+    /// 16 --seed 1` on the `step` suite (see the README for the run).
+    pub fn iris() -> PidGains {
+        PidGains {
+            name: "iris".into(),
+            roll: [2.0, 10.0, 0.005],
+            pitch: [10.0, 10.0, 0.005],
+            yaw: [4.0, 50.0, 0.0],
+            output_scale: 1.0e-3,
+            throttle: 0.5,
+            integral_limit: 0.3,
+        }
+    }
+
+    /// Gains of axis `a` (0 roll, 1 pitch, 2 yaw).
+    pub fn axis(&self, a: usize) -> [f64; 3] {
+        [self.roll, self.pitch, self.yaw][a]
+    }
+
+    /// Mutable gains of axis `a`.
+    pub fn axis_mut(&mut self, a: usize) -> &mut [f64; 3] {
+        match a {
+            0 => &mut self.roll,
+            1 => &mut self.pitch,
+            _ => &mut self.yaw,
+        }
+    }
+}
+
+impl Default for PidGains {
+    fn default() -> Self {
+        PidGains::iris()
+    }
+}
+
+impl Preset for PidGains {
+    const KIND: &'static str = "pid";
+
+    fn names() -> Vec<&'static str> {
+        vec!["iris", "gymfc"]
+    }
+
+    fn preset(name: &str) -> Result<Self> {
+        match name {
+            "iris" => Ok(PidGains::iris()),
+            "gymfc" => Ok(PidGains::gymfc()),
+            _ => Err(Error::UnknownPreset { kind: Self::KIND, name: name.into(), known: Self::names().join(", ") }),
+        }
+    }
+}
+
+impl Validate for PidGains {
+    fn validate(&self, key: &str) -> Result<()> {
+        for (axis, gains) in [("roll", self.roll), ("pitch", self.pitch), ("yaw", self.yaw)] {
+            for (term, g) in ["P", "I", "D"].iter().zip(gains) {
+                check_non_negative(&format!("{}[{term}]", join(key, axis)), g)?;
+            }
+        }
+        check_positive(&join(key, "output_scale"), self.output_scale)?;
+        check_range(&join(key, "throttle"), self.throttle, 0.0, 1.0)?;
+        check_non_negative(&join(key, "integral_limit"), self.integral_limit)
+    }
+}
+
+/// Mixes axis commands (duty) around `throttle` into four motor duties in
+/// [0, 1], airmode style. Returns the duties and whether the commands had to
+/// be scaled or shifted (saturation).
+pub fn mix(throttle: f64, axis: [f64; 3]) -> ([f64; 4], bool) {
+    let mut delta: [f64; 4] = std::array::from_fn(|i| (0..3).map(|a| MIXER[i][a] * axis[a]).sum());
+    let lo = delta.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = delta.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let spread = hi - lo;
+    let mut saturated = false;
+    let (mut lo, mut hi) = (lo, hi);
+    if spread > 1.0 {
+        for d in &mut delta {
+            *d /= spread;
+        }
+        lo /= spread;
+        hi /= spread;
+        saturated = true;
+    }
+    // Shift the whole set into [0, 1], moving the throttle as little as
+    // possible.
+    let shift = if throttle + lo < 0.0 {
+        -(throttle + lo)
+    } else if throttle + hi > 1.0 {
+        1.0 - (throttle + hi)
+    } else {
+        0.0
+    };
+    if shift != 0.0 {
+        saturated = true;
+    }
+    (delta.map(|d| (throttle + shift + d).clamp(0.0, 1.0)), saturated)
+}
+
+/// A running PID controller.
+#[derive(Clone, Debug)]
+pub struct PidController {
+    /// Gains and mixer settings.
+    gains: PidGains,
+    /// Control step, s.
+    dt_s: f64,
+    /// Integral of the error, deg, per axis.
+    integral_deg: [f64; 3],
+    /// Measured rate of the previous step, deg/s (`None` right after reset,
+    /// when no derivative exists yet).
+    prev_measured_deg_s: Option<[f64; 3]>,
+}
+
+impl PidController {
+    /// A controller with `gains` running every `dt_s` seconds.
+    pub fn new(gains: PidGains, dt_s: f64) -> PidController {
+        PidController { gains, dt_s, integral_deg: [0.0; 3], prev_measured_deg_s: None }
+    }
+
+    /// The gains in use.
+    pub fn gains(&self) -> &PidGains {
+        &self.gains
+    }
+
+    /// Clears the integrator and the derivative memory (a new episode).
+    pub fn reset(&mut self) {
+        self.integral_deg = [0.0; 3];
+        self.prev_measured_deg_s = None;
+    }
+
+    /// Motor duties for a rate error `target − measured` and the measured
+    /// rate, both rad/s.
+    pub fn update(&mut self, error_rad_s: [f64; 3], measured_rad_s: [f64; 3]) -> [f64; 4] {
+        let e = error_rad_s.map(rad_s_to_deg_s);
+        let m = measured_rad_s.map(rad_s_to_deg_s);
+        let rate_of_change = match self.prev_measured_deg_s {
+            Some(prev) => std::array::from_fn(|a| (m[a] - prev[a]) / self.dt_s),
+            None => [0.0; 3],
+        };
+        self.prev_measured_deg_s = Some(m);
+        let scale = self.gains.output_scale;
+        let limit = self.gains.integral_limit;
+        let mut candidate = self.integral_deg;
+        let mut axis = [0.0; 3];
+        for a in 0..3 {
+            let [p, i, d] = self.gains.axis(a);
+            candidate[a] += e[a] * self.dt_s;
+            if i > 0.0 {
+                let bound = limit / (i * scale);
+                candidate[a] = candidate[a].clamp(-bound, bound);
+            }
+            axis[a] = (p * e[a] + i * candidate[a] - d * rate_of_change[a]) * scale;
+        }
+        let (duty, saturated) = mix(self.gains.throttle, axis);
+        for a in 0..3 {
+            // Conditional integration: keep the new integral unless the mixer
+            // saturated and the integral grew in magnitude.
+            let grew = candidate[a].abs() > self.integral_deg[a].abs();
+            if !(saturated && grew) {
+                self.integral_deg[a] = candidate[a];
+            }
+        }
+        duty
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mixer_columns_are_the_paper_table() {
+        // Roll right: 1,4 up, 2,3 down; pitch up: 1,2 up, 3,4 down;
+        // yaw right: 1,3 up, 2,4 down.
+        let (roll, _) = mix(0.5, [0.1, 0.0, 0.0]);
+        assert_eq!(roll.map(|d| (d - 0.5).signum()), [1.0, -1.0, -1.0, 1.0]);
+        let (pitch, _) = mix(0.5, [0.0, 0.1, 0.0]);
+        assert_eq!(pitch.map(|d| (d - 0.5).signum()), [1.0, 1.0, -1.0, -1.0]);
+        let (yaw, _) = mix(0.5, [0.0, 0.0, 0.1]);
+        assert_eq!(yaw.map(|d| (d - 0.5).signum()), [1.0, -1.0, 1.0, -1.0]);
+    }
+
+    #[test]
+    fn airmode_keeps_ratio_and_range() {
+        let (d, sat) = mix(0.5, [0.2, 0.0, 0.0]);
+        assert!(!sat);
+        assert_eq!(d, [0.7, 0.3, 0.3, 0.7]);
+        // Commands spanning 2.0 are halved, then centred on the throttle.
+        let (d, sat) = mix(0.5, [1.0, 0.0, 0.0]);
+        assert!(sat);
+        assert_eq!(d, [1.0, 0.0, 0.0, 1.0]);
+        // A command that fits in span but not at this throttle is shifted.
+        let (d, sat) = mix(0.9, [0.2, 0.0, 0.0]);
+        assert!(sat);
+        assert!((d[0] - 1.0).abs() < 1e-12 && (d[1] - 0.6).abs() < 1e-12);
+        for v in mix(0.0, [5.0, -3.0, 2.0]).0 {
+            assert!((0.0..=1.0).contains(&v));
+        }
+    }
+
+    #[test]
+    fn proportional_response_matches_hand_computation() {
+        let gains = PidGains { roll: [2.0, 0.0, 0.0], pitch: [0.0; 3], yaw: [0.0; 3], ..PidGains::gymfc() };
+        let mut pid = PidController::new(gains, 0.001);
+        // 10 deg/s roll error → 20 µs → 0.02 duty on motors 1, 4.
+        let duty = pid.update([10f64.to_radians(), 0.0, 0.0], [0.0; 3]);
+        for (got, want) in duty.iter().zip([0.52, 0.48, 0.48, 0.52]) {
+            assert!((got - want).abs() < 1e-12, "{duty:?}");
+        }
+    }
+
+    #[test]
+    fn integral_accumulates_and_is_clamped() {
+        let gains = PidGains {
+            roll: [0.0, 10.0, 0.0],
+            pitch: [0.0; 3],
+            yaw: [0.0; 3],
+            integral_limit: 0.05,
+            ..PidGains::gymfc()
+        };
+        let mut pid = PidController::new(gains, 0.001);
+        let err = [100f64.to_radians(), 0.0, 0.0];
+        let first = pid.update(err, [0.0; 3]);
+        // ∫e = 100 deg/s · 1 ms = 0.1 deg → 1 µs → 0.001 duty.
+        assert!((first[0] - 0.501).abs() < 1e-12, "{first:?}");
+        let mut last = first;
+        for _ in 0..10_000 {
+            last = pid.update(err, [0.0; 3]);
+        }
+        assert!((last[0] - 0.55).abs() < 1e-12, "clamped at the limit: {last:?}");
+    }
+
+    #[test]
+    fn derivative_acts_on_measurement_not_on_target_steps() {
+        let gains = PidGains { roll: [0.0, 0.0, 0.01], pitch: [0.0; 3], yaw: [0.0; 3], ..PidGains::gymfc() };
+        let mut pid = PidController::new(gains, 0.001);
+        pid.update([0.0; 3], [0.0; 3]);
+        // The target jumps, the rate does not: no derivative action.
+        let duty = pid.update([1.0, 0.0, 0.0], [0.0; 3]);
+        assert_eq!(duty, [0.5; 4]);
+        // The measured roll rate rises by 1 deg/s in 1 ms: −D·1000 deg/s².
+        let duty = pid.update([1.0, 0.0, 0.0], [1f64.to_radians(), 0.0, 0.0]);
+        assert!((duty[0] - (0.5 - 0.01 * 1000.0 * 1e-3)).abs() < 1e-9, "{duty:?}");
+    }
+
+    #[test]
+    fn integrator_freezes_while_saturated() {
+        let gains = PidGains { roll: [10.0, 10.0, 0.0], pitch: [0.0; 3], yaw: [0.0; 3], ..PidGains::gymfc() };
+        let mut pid = PidController::new(gains, 0.001);
+        // A huge error saturates the mixer: the integral must not grow.
+        for _ in 0..100 {
+            pid.update([10.0, 0.0, 0.0], [0.0; 3]);
+        }
+        assert_eq!(pid.integral_deg, [0.0; 3]);
+    }
+}

@@ -1,0 +1,128 @@
+//! Rewards (spec/SIM.md §4).
+//!
+//! * `eeac` — the paper's algorithm 1, lines 12–17:
+//!   `r = −(α·Δω + ΔΩ)` with `Δω = mean_i |ω'_i − ω_i| / ω_max` (rotor speed
+//!   change over the step, as a fraction of the top speed) and
+//!   `ΔΩ = sqrt(mean_a (Ω*_a − Ω_a)²) / Ω_scale` (RMS rate error as a
+//!   fraction of the target bound `Ω_scale = max_a target_limit_rad_s[a]`,
+//!   2π rad/s by default). The paper gives neither units nor α; this choice
+//!   makes both terms dimensionless and of order one at their worst (a full
+//!   rotor slew moves ~8 % of ω_max in one 1 ms step; an error of the whole
+//!   target range gives 1), so α reads as "how many units of rate error one
+//!   unit of rotor slew costs".
+//! * `gymfc` — GymFC's default PPO reward:
+//!   `r = −clip((|e_r| + |e_p| + |e_y|) / (3·2π), 0, 1)`.
+//!
+//! Both use the true body rates, not the gyro measurement: the reward scores
+//! what the airframe did; the observation carries what the sensor saw.
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::{Validate, check_non_negative, join};
+use crate::error::Result;
+
+/// Which reward the environment returns.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RewardKind {
+    /// The paper's energy-aware reward.
+    #[default]
+    Eeac,
+    /// GymFC's error-only reward.
+    Gymfc,
+}
+
+/// The `[reward]` section.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RewardConfig {
+    /// The reward the environment returns (metrics report both kinds).
+    pub kind: RewardKind,
+    /// Weight α of the rotor-speed-change term of the `eeac` reward.
+    ///
+    /// Provisional default 1.0: the energy term then costs as much as the
+    /// error term when rotors slew at the full-scale error's rate.
+    /// The α sweep that fixes it needs a learner and is recorded with the
+    /// PPO presets.
+    pub alpha: f64,
+}
+
+impl Default for RewardConfig {
+    fn default() -> Self {
+        RewardConfig { kind: RewardKind::Eeac, alpha: 1.0 }
+    }
+}
+
+impl Validate for RewardConfig {
+    fn validate(&self, key: &str) -> Result<()> {
+        check_non_negative(&join(key, "alpha"), self.alpha)
+    }
+}
+
+/// The two terms of the `eeac` reward for one step, both dimensionless.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EeacTerms {
+    /// `Δω`: mean absolute rotor speed change over the step / ω_max.
+    pub rotor_change: f64,
+    /// `ΔΩ`: RMS body-rate error / Ω_scale.
+    pub rate_error: f64,
+}
+
+/// Computes the `eeac` reward terms from the rate error after the step
+/// (`target − Ω`, rad/s), the rotor speeds before and after it (rad/s), and
+/// the normalising scales.
+#[inline]
+pub fn eeac_terms(
+    rate_error_rad_s: [f64; 3],
+    rotor_before: &[f64; 4],
+    rotor_after: &[f64; 4],
+    omega_max: f64,
+    rate_scale: f64,
+) -> EeacTerms {
+    let change: f64 = (0..4).map(|i| (rotor_after[i] - rotor_before[i]).abs()).sum::<f64>() / 4.0;
+    let mse = rate_error_rad_s.iter().map(|e| e * e).sum::<f64>() / 3.0;
+    EeacTerms { rotor_change: change / omega_max, rate_error: mse.sqrt() / rate_scale }
+}
+
+/// The `eeac` reward `−(α·Δω + ΔΩ)`.
+#[inline]
+pub fn eeac(terms: EeacTerms, alpha: f64) -> f64 {
+    -(alpha * terms.rotor_change + terms.rate_error)
+}
+
+/// GymFC's reward `−clip(Σ|e| / (3·2π), 0, 1)`.
+#[inline]
+pub fn gymfc(rate_error_rad_s: [f64; 3]) -> f64 {
+    let sum: f64 = rate_error_rad_s.iter().map(|e| e.abs()).sum();
+    -(sum / (3.0 * std::f64::consts::TAU)).clamp(0.0, 1.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn eeac_matches_algorithm_one_by_hand() {
+        let before = [100.0, 200.0, 300.0, 400.0];
+        let after = [110.0, 190.0, 300.0, 420.0];
+        let t = eeac_terms([1.0, -2.0, 2.0], &before, &after, 1000.0, 2.0);
+        // Δω = (10 + 10 + 0 + 20)/4 = 10 rad/s → 0.01; ΔΩ = sqrt(9/3) = √3 → /2.
+        assert!((t.rotor_change - 0.01).abs() < 1e-15);
+        assert!((t.rate_error - 3f64.sqrt() / 2.0).abs() < 1e-15);
+        assert!((eeac(t, 5.0) - -(0.05 + 3f64.sqrt() / 2.0)).abs() < 1e-15);
+    }
+
+    #[test]
+    fn perfect_tracking_without_motion_scores_zero() {
+        let w = [500.0; 4];
+        assert_eq!(eeac(eeac_terms([0.0; 3], &w, &w, 1100.0, 6.0), 3.0), 0.0);
+        assert_eq!(gymfc([0.0; 3]), 0.0);
+    }
+
+    #[test]
+    fn gymfc_clips_at_minus_one() {
+        let tau = std::f64::consts::TAU;
+        assert!((gymfc([tau, -tau, 0.0]) - -2.0 / 3.0).abs() < 1e-15);
+        assert_eq!(gymfc([10.0 * tau, 0.0, 0.0]), -1.0);
+    }
+}
