@@ -119,8 +119,10 @@ impl Preset for Airframe {
     }
 
     fn preset(name: &str) -> Result<Self> {
-        let (_, text) = PRESETS.iter().find(|(n, _)| *n == name).ok_or_else(|| {
-            Error::UnknownPreset { kind: Self::KIND, name: name.to_owned(), known: Self::names().join(", ") }
+        let (_, text) = PRESETS.iter().find(|(n, _)| *n == name).ok_or_else(|| Error::UnknownPreset {
+            kind: Self::KIND,
+            name: name.to_owned(),
+            known: Self::names().join(", "),
         })?;
         let airframe: Airframe = toml::from_str(text).map_err(|e| Error::ConfigParse(e.to_string()))?;
         airframe.validate("airframe")?;

@@ -368,9 +368,8 @@ impl RigidBodyModel {
         let v_body = s.attitude.inverse_transform_vector(&s.velocity_m_s);
         let (mut torque, force_body) = self.rotor_wrench(w, &v_body);
         if self.sim.rotor_inertia_reaction {
-            let spin = |v: &[f64; 4]| -> f64 {
-                (0..4).map(|i| a.rotor_inertia_kg_m2 * a.rotor_spin[i].axis_z() * v[i]).sum()
-            };
+            let spin =
+                |v: &[f64; 4]| -> f64 { (0..4).map(|i| a.rotor_inertia_kg_m2 * a.rotor_spin[i].axis_z() * v[i]).sum() };
             let h_r = Vector3::new(0.0, 0.0, spin(w));
             torque -= s.omega_rad_s.cross(&h_r) + Vector3::new(0.0, 0.0, spin(w_dot));
         }

@@ -208,3 +208,64 @@ pub fn tune_pid(
     }
     Ok(TuneReport { gains: best, start_mae_rad_s: start_mae, best_mae_rad_s: best_mae, evaluations: evaluations.get() })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn step_suite() -> Config {
+        let mut c = Config::default();
+        c.task.suite = Suite::Step;
+        c.actuator_noise.enabled = false;
+        c
+    }
+
+    /// The retuned gains track the step suite visibly better than GymFC's:
+    /// lower MAE on every axis, small overshoot, and every change settles.
+    #[test]
+    fn retuned_pid_tracks_the_step_suite() {
+        let config = step_suite();
+        let run = |gains: PidGains| {
+            let mut pid = PidController::new(gains, config.sim.dt_s);
+            Summary::of(&evaluate(&config, &mut pid, 6, 11, None).expect("finite actions"))
+        };
+        let (iris, gymfc) = (run(PidGains::iris()), run(PidGains::gymfc()));
+        assert!(iris.mae_rad_s < 0.85 * gymfc.mae_rad_s, "{} vs {}", iris.mae_rad_s, gymfc.mae_rad_s);
+        for a in 0..2 {
+            assert!(iris.mae_axis_rad_s[a] < gymfc.mae_axis_rad_s[a], "axis {a}");
+            let r = iris.step_response[a];
+            assert!(r.count > 0 && r.rose_fraction == 1.0, "axis {a}: {r:?}");
+            assert!(r.mean_overshoot_pct < 10.0, "axis {a}: {r:?}");
+            assert!(r.mean_rise_time_s < 0.2, "axis {a}: {r:?}");
+        }
+        assert!(iris.step_response[2].mean_overshoot_pct < 10.0, "{:?}", iris.step_response[2]);
+    }
+
+    /// Doing nothing scores the MAE of the targets themselves: E|U(−2π, 2π)|
+    /// = π on every axis.
+    #[test]
+    fn constant_controller_scores_the_target_magnitude() {
+        let mut config = Config::default();
+        config.actuator_noise.enabled = false;
+        let mut c = ConstantController { duty: 0.5 };
+        let s = Summary::of(&evaluate(&config, &mut c, 400, 2, None).expect("finite"));
+        // 1200 uniform draws: standard error of the mean of |U| is
+        // π/√3/√1200 ≈ 0.05; allow four.
+        assert!((s.mae_rad_s - std::f64::consts::PI).abs() < 0.2, "{}", s.mae_rad_s);
+        assert!(s.mean_motor_delta_rpm > 0.0);
+    }
+
+    #[test]
+    fn same_seed_same_metrics_and_trace() {
+        let config = Config::default();
+        let mut a = Vec::new();
+        let mut b = Vec::new();
+        let mut pid = PidController::new(PidGains::iris(), 0.001);
+        let m1 = evaluate(&config, &mut pid, 3, 5, Some(&mut a)).expect("finite");
+        let m2 = evaluate(&config, &mut pid, 3, 5, Some(&mut b)).expect("finite");
+        assert_eq!(m1, m2);
+        assert_eq!(a, b);
+        assert_eq!(a.len(), 1000);
+        assert!((a[999].t_s - 1.0).abs() < 1e-12);
+    }
+}

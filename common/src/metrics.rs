@@ -71,7 +71,10 @@ impl MetricsConfig {
     /// Paper eq. (10) power of one rotor at `omega_rad_s`, W.
     pub fn paper_power_w(&self, omega_rad_s: f64) -> f64 {
         let n = rad_s_to_rev_s(omega_rad_s);
-        self.paper_power_coefficient * self.paper_air_density_kg_m3 * n.powi(3) * self.paper_propeller_diameter_m.powi(5)
+        self.paper_power_coefficient
+            * self.paper_air_density_kg_m3
+            * n.powi(3)
+            * self.paper_propeller_diameter_m.powi(5)
     }
 
     /// Shaft power of one rotor at `omega_rad_s` for thrust coefficient

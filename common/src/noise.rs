@@ -187,7 +187,8 @@ mod tests {
     /// spec/SIM.md §7.7: the white-noise std equals σ_n/√dt.
     #[test]
     fn gyro_white_noise_std_matches_density() {
-        let g = GyroNoise { bias_random_walk_rad_s2_sqrt_hz: 0.0, turn_on_bias_sigma_rad_s: 0.0, ..GyroNoise::adis16448() };
+        let g =
+            GyroNoise { bias_random_walk_rad_s2_sqrt_hz: 0.0, turn_on_bias_sigma_rad_s: 0.0, ..GyroNoise::adis16448() };
         let d = g.discrete(0.001);
         let expected = 3.3937e-4 / 0.001f64.sqrt();
         assert!((d.white_sigma_rad_s - expected).abs() < 1e-3 * expected, "{}", d.white_sigma_rad_s);

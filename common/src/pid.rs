@@ -14,10 +14,8 @@
 //! | 3 rear-right  | − | − | + |
 //! | 4 rear-left   | + | − | − |
 //!
-//! which is the paper's motor table read as a mixer. Saturation is handled in
-//! Betaflight "airmode" style: if the axis commands span more than the duty
-//! range they are scaled down together (keeping their ratio), and the result
-//! is shifted into [0, 1] (giving up throttle, never attitude authority).
+//! which is the paper's motor table read as a mixer. On saturation the mixer
+//! gives up throttle and yaw before roll and pitch (see [`mix`]).
 //! Anti-windup: the integrator is clamped to `integral_limit` (in duty) and
 //! frozen while the mixer saturates in the direction the error pushes.
 //!
@@ -72,14 +70,20 @@ impl PidGains {
         }
     }
 
-    /// Gains retuned for the `iris` airframe with `eeac tune-pid --episodes
-    /// 16 --seed 1` on the `step` suite (see the README for the run).
+    /// Gains retuned for the `iris` airframe: the output of
+    /// `eeac tune-pid --start gymfc --episodes 16 --seed 1 --rounds 3`
+    /// (coordinate search on the `step` suite without actuator noise; mean
+    /// MAE 0.597 → 0.461 rad/s on its 16 tuning episodes). Roll and pitch
+    /// gained P and a much larger I (the rig has no gravity, so the
+    /// integrator is what holds a rate against the thrust asymmetry of the
+    /// uneven arms) and D for damping; yaw runs at its authority limit
+    /// (~15 rad/s²) either way.
     pub fn iris() -> PidGains {
         PidGains {
             name: "iris".into(),
-            roll: [2.0, 10.0, 0.005],
-            pitch: [10.0, 10.0, 0.005],
-            yaw: [4.0, 50.0, 0.0],
+            roll: [15.1875, 384.433594, 0.648732],
+            pitch: [15.0, 384.433594, 0.648732],
+            yaw: [45.5625, 50.0, 0.34599],
             output_scale: 1.0e-3,
             throttle: 0.5,
             integral_limit: 0.3,
@@ -137,25 +141,45 @@ impl Validate for PidGains {
 }
 
 /// Mixes axis commands (duty) around `throttle` into four motor duties in
-/// [0, 1], airmode style. Returns the duties and whether the commands had to
-/// be scaled or shifted (saturation).
+/// [0, 1]. Returns the duties and whether the commands had to be cut or the
+/// throttle moved (saturation).
+///
+/// Saturation is resolved in the order a flight controller would (PX4's
+/// multirotor mixer gives up yaw first; Betaflight's airmode gives up
+/// throttle): roll and pitch commands that alone span more than the duty
+/// range are scaled down together, keeping their ratio, and yaw is dropped;
+/// otherwise yaw is scaled down until the motors' spread fits (found by
+/// bisection: the spread is convex in the yaw scale); finally the whole set
+/// is shifted into [0, 1], moving the throttle as little as possible.
 pub fn mix(throttle: f64, axis: [f64; 3]) -> ([f64; 4], bool) {
-    let mut delta: [f64; 4] = std::array::from_fn(|i| (0..3).map(|a| MIXER[i][a] * axis[a]).sum());
-    let lo = delta.iter().copied().fold(f64::INFINITY, f64::min);
-    let hi = delta.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    let spread = hi - lo;
+    let part = |roll_pitch_scale: f64, yaw_scale: f64| -> [f64; 4] {
+        std::array::from_fn(|i| {
+            roll_pitch_scale * (MIXER[i][0] * axis[0] + MIXER[i][1] * axis[1]) + yaw_scale * MIXER[i][2] * axis[2]
+        })
+    };
+    let spread = |d: &[f64; 4]| {
+        let hi = d.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let lo = d.iter().copied().fold(f64::INFINITY, f64::min);
+        (lo, hi, hi - lo)
+    };
     let mut saturated = false;
-    let (mut lo, mut hi) = (lo, hi);
-    if spread > 1.0 {
-        for d in &mut delta {
-            *d /= spread;
-        }
-        lo /= spread;
-        hi /= spread;
+    let mut delta = part(1.0, 1.0);
+    if spread(&delta).2 > 1.0 {
         saturated = true;
+        let roll_pitch = part(1.0, 0.0);
+        let rp_spread = spread(&roll_pitch).2;
+        if rp_spread >= 1.0 {
+            delta = part(1.0 / rp_spread, 0.0);
+        } else {
+            let (mut ok, mut too_much) = (0.0, 1.0);
+            for _ in 0..40 {
+                let k = 0.5 * (ok + too_much);
+                if spread(&part(1.0, k)).2 <= 1.0 { ok = k } else { too_much = k }
+            }
+            delta = part(1.0, ok);
+        }
     }
-    // Shift the whole set into [0, 1], moving the throttle as little as
-    // possible.
+    let (lo, hi, _) = spread(&delta);
     let shift = if throttle + lo < 0.0 {
         -(throttle + lo)
     } else if throttle + hi > 1.0 {
@@ -257,10 +281,22 @@ mod tests {
         let (d, sat) = mix(0.5, [0.2, 0.0, 0.0]);
         assert!(!sat);
         assert_eq!(d, [0.7, 0.3, 0.3, 0.7]);
-        // Commands spanning 2.0 are halved, then centred on the throttle.
+        // Roll and pitch spanning 2.0 are halved together, then centred.
         let (d, sat) = mix(0.5, [1.0, 0.0, 0.0]);
         assert!(sat);
         assert_eq!(d, [1.0, 0.0, 0.0, 1.0]);
+        let (d, _) = mix(0.5, [0.6, 0.4, 0.3]);
+        assert!((d[0] - 1.0).abs() < 1e-12 && (d[2] - 0.0).abs() < 1e-12, "{d:?}");
+        // Yaw gives way first: roll fits alone, so it is kept whole and the
+        // yaw command is cut until the spread is exactly the duty range.
+        let (d, sat) = mix(0.5, [0.3, 0.0, 0.4]);
+        assert!(sat);
+        let roll = (d[0] + d[3] - d[1] - d[2]) / 4.0;
+        let yaw = (d[0] + d[2] - d[1] - d[3]) / 4.0;
+        assert!((roll - 0.3).abs() < 1e-9, "{d:?}");
+        assert!(yaw > 0.0 && yaw < 0.4, "{d:?}");
+        let spread = d.iter().copied().fold(0.0, f64::max) - d.iter().copied().fold(1.0, f64::min);
+        assert!((spread - 1.0).abs() < 1e-9, "{d:?}");
         // A command that fits in span but not at this throttle is shifted.
         let (d, sat) = mix(0.9, [0.2, 0.0, 0.0]);
         assert!(sat);

@@ -27,8 +27,7 @@ pub fn splitmix64(mut x: u64) -> u64 {
 /// Derives the seed of a sub-stream from a run seed and a path of indices
 /// (for example `[actor_id, env_index]`).
 pub fn derive(run_seed: u64, path: &[u64]) -> u64 {
-    path.iter()
-        .fold(splitmix64(run_seed), |state, &index| splitmix64(state ^ splitmix64(index)))
+    path.iter().fold(splitmix64(run_seed), |state, &index| splitmix64(state ^ splitmix64(index)))
 }
 
 /// A generator for the sub-stream `path` of `run_seed`.

@@ -1,1 +1,36 @@
-fn main() {}
+//! `eeac`: train and evaluate energy-efficient quadcopter attitude
+//! controllers. This file only parses flags, installs logging and hands off
+//! to the command.
+
+mod cli;
+mod eval;
+mod plot;
+mod table;
+
+use std::io::IsTerminal;
+use std::process::ExitCode;
+
+use clap::Parser;
+
+fn main() -> ExitCode {
+    let cli = cli::Cli::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_env("EEAC_LOG")
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal())
+        .init();
+    let result = match cli.command {
+        cli::Command::Eval(args) => eval::run(args),
+        cli::Command::TunePid(args) => eval::tune(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

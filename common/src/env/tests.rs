@@ -159,7 +159,8 @@ fn reward_is_the_configured_formula_of_the_step() {
             let step = env.step(some_actions(1, k).try_into().expect("four")).expect("step");
             let i = step.info;
             let err: [f64; 3] = std::array::from_fn(|a| i.target_rad_s[a] - i.omega_rad_s[a]);
-            let terms = reward::eeac_terms(err, &i.rotor_before_rad_s, &i.rotor_after_rad_s, 1100.0, std::f64::consts::TAU);
+            let terms =
+                reward::eeac_terms(err, &i.rotor_before_rad_s, &i.rotor_after_rad_s, 1100.0, std::f64::consts::TAU);
             let want = match kind {
                 RewardKind::Eeac => reward::eeac(terms, 3.0),
                 RewardKind::Gymfc => reward::gymfc(err),
