@@ -1,1 +1,3 @@
+//! Neural-network benchmarks (being written).
+
 fn main() {}
