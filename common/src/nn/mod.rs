@@ -1,1 +1,102 @@
-//! Neural networks of the PPO agent (being written).
+//! Neural networks of the PPO agent: a small MLP with a hand-written
+//! backward pass, the Gaussian policy and the value function, Adam, and the
+//! PPO minibatch loss with its exact gradient.
+//!
+//! Everything here is pure, deterministic and single-threaded: the same
+//! parameters and inputs give the same outputs bit for bit, and every random
+//! draw comes from an explicit [`crate::seed::Rng`].
+//!
+//! # Layout conventions
+//!
+//! - Batches are **sample-major** slices: a batch of `B` observations is a
+//!   `&[T]` of `B * OBS_DIM` values with sample `b` at `[b * OBS_DIM..]`, the
+//!   same layout [`crate::env::VecEnv`] uses; actions are `B * ACT_DIM`,
+//!   per-sample scalars (log-probabilities, values) are `B`.
+//! - Parameters of a network live in **one flat `Vec`**, so Adam, the
+//!   gradient-norm clip and serialisation work on plain slices. An [`Mlp`]
+//!   stores its layers in order from the input; each layer is its weights
+//!   row-major `[out][in]` (`W[j][i]` at `weights.start + j * n_in + i`)
+//!   followed by its bias `[out]` ([`Mlp::layer_ranges`]).
+//! - The [`Policy`]'s flat parameters are its MLP's (7 → 32 → 32 → 4,
+//!   1444 values) followed by `log_std` (4 values, [`Policy::log_std_range`]),
+//!   1448 in all ([`POLICY_NUM_PARAMS`]). The [`Value`] net is 7 → 32 → 32 → 1,
+//!   1345 values ([`VALUE_NUM_PARAMS`]). Gradients use the same layouts.
+//!
+//! # Precision
+//!
+//! The maths is generic over a small float trait, [`Real`], implemented for
+//! `f32` (training and inference) and `f64` (the finite-difference gradient
+//! checks in the tests run the very same forward and backward code in double
+//! precision). The `f32` hidden activation is [`fast_tanh`], a rational
+//! approximation about five times faster than glibc's `tanhf`; the `f64` one
+//! is the exact `tanh`.
+//!
+//! # One PPO gradient step
+//!
+//! ```
+//! use eeac_common::nn::{Adam, Head, Minibatch, Policy, PpoCoefs, PpoLoss, Value, clip_grad_norm};
+//! use eeac_common::seed;
+//!
+//! let mut rng = seed::rng(1, &[0]);
+//! let mut policy = Policy::<f32>::new(Head::Sigmoid, -1.6, &mut rng);
+//! let mut value = Value::<f32>::new(&mut rng);
+//! let (mut adam_pi, mut adam_v) = (Adam::new(policy.params().len()), Adam::new(value.params().len()));
+//! let mut grad_pi = vec![0.0; policy.params().len()];
+//! let mut grad_v = vec![0.0; value.params().len()];
+//! let mut ppo = PpoLoss::new();
+//!
+//! // A minibatch of two samples, gathered by the learner from its rollout buffer.
+//! let b_obs = [0.1, -0.2, 0.3, 0.5, 0.5, 0.5, 0.5, 0.0, 0.1, 0.0, 0.4, 0.6, 0.5, 0.5];
+//! let b_actions = [0.5, 0.4, 0.6, 0.5, 0.3, 0.5, 0.5, 0.7];
+//! let mb = Minibatch {
+//!     b_obs: &b_obs,
+//!     b_actions: &b_actions,
+//!     b_logprobs: &[1.2, 0.9],
+//!     b_advantages: &[0.3, -0.1],
+//!     b_returns: &[1.0, 0.8],
+//!     b_values: &[0.9, 0.7],
+//! };
+//! let coefs = PpoCoefs { clip_coef: 0.2, vf_coef: 0.5, ent_coef: 0.0, norm_adv: true, clip_vloss: true };
+//! let stats = ppo.compute(&mut policy, &mut value, &mb, &coefs, &mut grad_pi, &mut grad_v);
+//! let grad_norm = clip_grad_norm(&mut [&mut grad_pi[..], &mut grad_v[..]], 0.5);
+//! adam_pi.step(policy.params_mut(), &grad_pi, 1e-4);
+//! adam_v.step(value.params_mut(), &grad_v, 1e-4);
+//! assert!(stats.loss.is_finite() && grad_norm.is_finite());
+//! ```
+
+mod adam;
+mod mlp;
+mod policy;
+mod ppo;
+mod real;
+mod tanh;
+mod value;
+
+pub use adam::{ADAM_BETA1, ADAM_BETA2, ADAM_EPS, Adam};
+pub use mlp::{Mlp, MlpCache};
+pub use policy::{
+    HIDDEN, Head, POLICY_INIT_GAINS, POLICY_NUM_PARAMS, Policy, SIGMOID_PREACT_LIMIT, gaussian_entropy,
+    gaussian_log_prob,
+};
+pub use ppo::{Minibatch, PpoCoefs, PpoLoss, PpoLossStats, clip_grad_norm};
+pub use real::Real;
+pub use tanh::{FAST_TANH_CLAMP, fast_tanh};
+pub use value::{VALUE_INIT_GAINS, VALUE_NUM_PARAMS, Value};
+
+/// A flat parameter (or optimiser state) slice of the wrong length, for
+/// example a checkpoint written for another architecture.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("{what}: expected {expected} values, got {got}")]
+pub struct ShapeError {
+    /// What was being loaded (`policy parameters`, `Adam first moment`, ...).
+    pub what: &'static str,
+    /// The length the architecture needs.
+    pub expected: usize,
+    /// The length that was passed.
+    pub got: usize,
+}
+
+/// Checks that `got` equals `expected`, naming `what` otherwise.
+pub(crate) fn check_len(what: &'static str, expected: usize, got: usize) -> Result<(), ShapeError> {
+    if expected == got { Ok(()) } else { Err(ShapeError { what, expected, got }) }
+}

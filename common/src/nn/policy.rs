@@ -1,0 +1,410 @@
+//! The Gaussian policy: an MLP that gives the mean of each motor's action,
+//! and a learned, state-independent log standard deviation per motor.
+
+use std::f64::consts::SQRT_2;
+use std::ops::Range;
+
+use serde::{Deserialize, Serialize};
+
+use super::mlp::{Mlp, MlpCache};
+use super::real::Real;
+use super::{ShapeError, check_len};
+use crate::env::{ACT_DIM, OBS_DIM};
+use crate::seed::Rng;
+
+/// Width of both hidden layers of the policy and value nets (the paper's
+/// section V-A: two hidden layers of 32 units).
+pub const HIDDEN: usize = 32;
+
+/// Layer widths of the policy MLP: 7 → 32 → 32 → 4.
+const POLICY_SIZES: [usize; 4] = [OBS_DIM, HIDDEN, HIDDEN, ACT_DIM];
+
+/// Parameters of the policy MLP alone: 256 + 1056 + 132.
+const POLICY_MLP_NUM_PARAMS: usize = (OBS_DIM + 1) * HIDDEN + (HIDDEN + 1) * HIDDEN + (HIDDEN + 1) * ACT_DIM;
+
+/// Length of the policy's flat parameters: the MLP's 1444, then `log_std`'s 4.
+pub const POLICY_NUM_PARAMS: usize = POLICY_MLP_NUM_PARAMS + ACT_DIM;
+
+/// Orthogonal-init gains of the policy's layers: √2 for the tanh layers and
+/// 0.01 for the output, so the initial mean barely depends on the
+/// observation (OpenAI baselines' `ppo2` and CleanRL's
+/// `ppo_continuous_action.py`, `layer_init(..., std=0.01)`).
+pub const POLICY_INIT_GAINS: [f64; 3] = [SQRT_2, SQRT_2, 0.01];
+
+/// The sigmoid head clamps its pre-activation to `±SIGMOID_PREACT_LIMIT`.
+///
+/// `sigmoid(15) = 1 − 3.1e-7` is still below 1 in `f32`, whereas `sigmoid(17)`
+/// already rounds to exactly 1; the clamp keeps the mean strictly inside
+/// (0, 1) for any input. Beyond it the true slope is below 3.1e-7, so the
+/// zero gradient of the clamp loses nothing that matters.
+pub const SIGMOID_PREACT_LIMIT: f64 = 15.0;
+
+/// `½ ln(2π)`, the normalising constant of a unit Gaussian's log-density.
+const HALF_LN_2PI: f64 = 0.918_938_533_204_672_8;
+
+/// How the policy MLP's output `z` becomes the action mean.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Head {
+    /// The paper's change (section V-A): `mean = sigmoid(z)`, inside (0, 1),
+    /// the PWM range the ESCs take.
+    Sigmoid,
+    /// The GymFC-default PPO baseline: `mean = z`; the environment clips the
+    /// action to [0, 1].
+    Linear,
+}
+
+impl Head {
+    /// The mean for the MLP output `z`, and `d mean / d z`.
+    #[inline]
+    pub fn mean_and_slope<T: Real>(self, z: T) -> (T, T) {
+        match self {
+            Head::Linear => (z, T::ONE),
+            Head::Sigmoid => {
+                let limit = T::from_f64(SIGMOID_PREACT_LIMIT);
+                if z > limit || z < -limit {
+                    let m = T::ONE / (T::ONE + (-clamp(z, -limit, limit)).exp());
+                    (m, T::ZERO)
+                } else {
+                    let m = T::ONE / (T::ONE + (-z).exp());
+                    (m, m * (T::ONE - m))
+                }
+            }
+        }
+    }
+}
+
+/// `x` clamped to `[lo, hi]` (NaN stays NaN).
+#[inline]
+pub(super) fn clamp<T: Real>(x: T, lo: T, hi: T) -> T {
+    if x < lo {
+        lo
+    } else if x > hi {
+        hi
+    } else {
+        x
+    }
+}
+
+/// Log-density of `action` under the diagonal Gaussian with `mean` and
+/// per-dimension `log_std`, summed over the dimensions:
+/// `Σ_d −(a_d − μ_d)² / (2σ_d²) − ln σ_d − ½ ln 2π` (as
+/// `torch.distributions.Normal.log_prob(...).sum(1)`).
+pub fn gaussian_log_prob<T: Real>(action: &[T], mean: &[T], log_std: &[T]) -> T {
+    debug_assert_eq!(action.len(), mean.len());
+    debug_assert_eq!(action.len(), log_std.len());
+    let half_ln_2pi = T::from_f64(HALF_LN_2PI);
+    let half = T::from_f64(0.5);
+    let mut total = T::ZERO;
+    for ((&a, &m), &s) in action.iter().zip(mean).zip(log_std) {
+        let diff = a - m;
+        total += -half * diff * diff * (-(s + s)).exp() - s - half_ln_2pi;
+    }
+    total
+}
+
+/// Differential entropy of the diagonal Gaussian with per-dimension
+/// `log_std`: `Σ_d ½ + ½ ln 2π + ln σ_d` (as
+/// `torch.distributions.Normal.entropy().sum(1)`). It does not depend on the
+/// mean.
+pub fn gaussian_entropy<T: Real>(log_std: &[T]) -> T {
+    let per_dim = T::from_f64(0.5 + HALF_LN_2PI);
+    log_std.iter().fold(T::ZERO, |total, &s| total + per_dim + s)
+}
+
+/// The policy: `a ~ N(mean(obs), diag(exp(log_std))²)` with
+/// `mean = head(MLP(obs))` and the MLP 7 → 32 → 32 → 4.
+///
+/// Parameters are one flat vector of [`POLICY_NUM_PARAMS`] values: the MLP's
+/// (layout at [`Mlp::layer_ranges`]) followed by `log_std`
+/// ([`Policy::log_std_range`]), so Adam, the gradient clip and checkpoints
+/// treat `log_std` like any other parameter. Methods that run the network
+/// take `&mut self` because they reuse the activation buffers inside.
+#[derive(Clone, Debug)]
+pub struct Policy<T: Real = f32> {
+    /// How the MLP output becomes the mean.
+    pub(super) head: Head,
+    /// The MLP's shape.
+    pub(super) mlp: Mlp,
+    /// MLP parameters, then `log_std`.
+    pub(super) params: Vec<T>,
+    /// Activations of the last forward pass, for the loss's backward pass.
+    pub(super) cache: MlpCache<T>,
+}
+
+impl<T: Real> Policy<T> {
+    /// A freshly initialised policy: orthogonal weights with
+    /// [`POLICY_INIT_GAINS`] and zero biases drawn from `rng`, and every
+    /// `log_std` set to `log_std_init`.
+    ///
+    /// `log_std_init` is the learner's choice (spec/PPO.md asks for a std
+    /// that is a modest fraction of the [0, 1] action range, not baselines'
+    /// std of 1); for example −1.6 gives σ ≈ 0.2.
+    pub fn new(head: Head, log_std_init: f64, rng: &mut Rng) -> Self {
+        let mlp = Mlp::new(&POLICY_SIZES);
+        let mut params = mlp.init_orthogonal(&POLICY_INIT_GAINS, rng);
+        params.resize(POLICY_NUM_PARAMS, T::from_f64(log_std_init));
+        Policy { head, mlp, params, cache: MlpCache::new() }
+    }
+
+    /// A policy with the given flat parameters (for example from a checkpoint
+    /// or from the learner), which must be [`POLICY_NUM_PARAMS`] long.
+    pub fn from_params(head: Head, params: Vec<T>) -> Result<Self, ShapeError> {
+        check_len("policy parameters", POLICY_NUM_PARAMS, params.len())?;
+        Ok(Policy { head, mlp: Mlp::new(&POLICY_SIZES), params, cache: MlpCache::new() })
+    }
+
+    /// The head.
+    pub fn head(&self) -> Head {
+        self.head
+    }
+
+    /// The MLP's shape, whose [`Mlp::layer_ranges`] index into
+    /// [`Policy::params`].
+    pub fn mlp(&self) -> &Mlp {
+        &self.mlp
+    }
+
+    /// The flat parameters: MLP, then `log_std`.
+    pub fn params(&self) -> &[T] {
+        &self.params
+    }
+
+    /// The flat parameters, for the optimiser.
+    pub fn params_mut(&mut self) -> &mut [T] {
+        &mut self.params
+    }
+
+    /// Replaces the flat parameters (for example with a new policy version
+    /// received by an actor), which must be [`POLICY_NUM_PARAMS`] long.
+    pub fn set_params(&mut self, params: &[T]) -> Result<(), ShapeError> {
+        check_len("policy parameters", POLICY_NUM_PARAMS, params.len())?;
+        self.params.copy_from_slice(params);
+        Ok(())
+    }
+
+    /// Where `log_std` lives in the flat parameters (and gradients): the
+    /// last [`ACT_DIM`] values, `1444..1448`.
+    pub fn log_std_range() -> Range<usize> {
+        POLICY_MLP_NUM_PARAMS..POLICY_NUM_PARAMS
+    }
+
+    /// The learned log standard deviation, one per motor.
+    pub fn log_std(&self) -> &[T] {
+        &self.params[Self::log_std_range()]
+    }
+
+    /// Runs the MLP on `obs` (`B × OBS_DIM`) and returns its output `z`
+    /// (`B × ACT_DIM`, before the head), keeping the activations.
+    pub(super) fn forward_z(&mut self, obs: &[T]) -> &[T] {
+        assert_eq!(obs.len() % OBS_DIM, 0, "observation length {} is not a multiple of {OBS_DIM}", obs.len());
+        self.mlp.forward(&self.params[..POLICY_MLP_NUM_PARAMS], obs, &mut self.cache)
+    }
+
+    /// The deterministic action, which is the mean, for a batch of
+    /// observations (`obs`: `B × OBS_DIM`, `actions`: `B × ACT_DIM`). Makes no
+    /// allocation once the buffers have seen a batch this large.
+    ///
+    /// # Panics
+    /// If the lengths do not describe the same batch.
+    pub fn act_deterministic(&mut self, obs: &[T], actions: &mut [T]) {
+        let head = self.head;
+        let z = self.forward_z(obs);
+        assert_eq!(actions.len(), z.len(), "action buffer length for {} observations", obs.len() / OBS_DIM);
+        for (a, &z) in actions.iter_mut().zip(z) {
+            *a = head.mean_and_slope(z).0;
+        }
+    }
+
+    /// Samples `a = mean + σ·n`, `n ~ N(0, 1)`, for a batch of observations,
+    /// and writes the actions (unclipped, `B × ACT_DIM`) and their
+    /// log-probabilities (`B`). The `B × ACT_DIM` normal draws are taken from
+    /// `rng` in sample-major order. Clipping to [0, 1] is the environment's
+    /// business; the log-probability is of the unclipped sample, as PPO needs.
+    ///
+    /// # Panics
+    /// If the lengths do not describe the same batch.
+    pub fn sample(&mut self, obs: &[T], rng: &mut Rng, actions: &mut [T], logprobs: &mut [T]) {
+        self.act_deterministic(obs, actions);
+        assert_eq!(logprobs.len() * ACT_DIM, actions.len(), "log-prob buffer length");
+        let log_std: [T; ACT_DIM] = self.log_std().try_into().expect("log_std has ACT_DIM values");
+        let std = log_std.map(|s| s.exp());
+        let mut mean = [T::ZERO; ACT_DIM];
+        for (a, lp) in actions.chunks_exact_mut(ACT_DIM).zip(logprobs.iter_mut()) {
+            mean.copy_from_slice(a);
+            for (a, &s) in a.iter_mut().zip(&std) {
+                *a += s * T::sample_standard_normal(rng);
+            }
+            *lp = gaussian_log_prob(a, &mean, &log_std);
+        }
+    }
+
+    /// Log-probabilities (`B`) of given actions (`B × ACT_DIM`) at the given
+    /// observations (`B × OBS_DIM`).
+    ///
+    /// # Panics
+    /// If the lengths do not describe the same batch.
+    pub fn log_prob(&mut self, obs: &[T], actions: &[T], logprobs: &mut [T]) {
+        let head = self.head;
+        let log_std: [T; ACT_DIM] = self.log_std().try_into().expect("log_std has ACT_DIM values");
+        let z = self.forward_z(obs);
+        assert_eq!(actions.len(), z.len(), "action length for {} observations", obs.len() / OBS_DIM);
+        assert_eq!(logprobs.len() * ACT_DIM, z.len(), "log-prob buffer length");
+        for ((z, a), lp) in z.chunks_exact(ACT_DIM).zip(actions.chunks_exact(ACT_DIM)).zip(logprobs.iter_mut()) {
+            let mean: [T; ACT_DIM] = std::array::from_fn(|d| head.mean_and_slope(z[d]).0);
+            *lp = gaussian_log_prob(a, &mean, &log_std);
+        }
+    }
+
+    /// Entropy of the action distribution, the same for every observation
+    /// because the std does not depend on it.
+    pub fn entropy(&self) -> T {
+        gaussian_entropy(self.log_std())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::seed;
+
+    fn obs_batch(batch: usize, scale: f32, rng: &mut Rng) -> Vec<f32> {
+        (0..batch * OBS_DIM).map(|_| scale * f32::sample_standard_normal(rng)).collect()
+    }
+
+    #[test]
+    fn parameter_count_and_log_std_placement() {
+        let policy = Policy::<f32>::new(Head::Sigmoid, -1.6, &mut seed::rng(1, &[]));
+        assert_eq!(policy.params().len(), 1448);
+        assert_eq!(policy.mlp().num_params(), 1444);
+        assert_eq!(Policy::<f32>::log_std_range(), 1444..1448);
+        assert_eq!(policy.log_std(), &[-1.6f32; 4]);
+        assert_eq!(policy.entropy(), gaussian_entropy(&[-1.6f32; 4]));
+    }
+
+    #[test]
+    fn sigmoid_mean_stays_strictly_inside_unit_interval() {
+        for z in [-1e30f32, -1e4, -100.0, -20.0, -15.0, 0.0, 15.0, 20.0, 100.0, 1e4, 1e30, f32::MAX, f32::MIN] {
+            let (m, _) = Head::Sigmoid.mean_and_slope(z);
+            assert!(m > 0.0 && m < 1.0, "sigmoid({z}) = {m}");
+        }
+        // Blow up the output layer so the pre-activations are huge.
+        let mut rng = seed::rng(2, &[]);
+        let mut policy = Policy::<f32>::new(Head::Sigmoid, -1.6, &mut rng);
+        let (weights, _) = policy.mlp().layer_ranges(2);
+        for w in &mut policy.params_mut()[weights] {
+            *w *= 1e6;
+        }
+        let obs = obs_batch(64, 10.0, &mut rng);
+        let mut mean = vec![0.0; 64 * ACT_DIM];
+        policy.act_deterministic(&obs, &mut mean);
+        assert!(mean.iter().all(|&m| m > 0.0 && m < 1.0));
+        assert!(mean.iter().any(|&m| m < 1e-6) && mean.iter().any(|&m| m > 1.0 - 1e-6), "inputs were not extreme");
+    }
+
+    #[test]
+    fn head_slopes_match_finite_differences() {
+        for head in [Head::Sigmoid, Head::Linear] {
+            for z in [-3.0f64, -0.4, 0.0, 0.7, 5.0] {
+                let (_, slope) = head.mean_and_slope(z);
+                let h = 1e-6;
+                let fd = (head.mean_and_slope(z + h).0 - head.mean_and_slope(z - h).0) / (2.0 * h);
+                assert!((fd - slope).abs() < 1e-9, "{head:?} at {z}: {fd} vs {slope}");
+            }
+        }
+        assert_eq!(Head::Sigmoid.mean_and_slope(0.0f64), (0.5, 0.25));
+        assert_eq!(Head::Linear.mean_and_slope(0.3f64), (0.3, 1.0));
+    }
+
+    #[test]
+    fn deterministic_action_is_the_mean_of_the_sampled_distribution() {
+        let mut rng = seed::rng(3, &[]);
+        for head in [Head::Sigmoid, Head::Linear] {
+            let mut policy = Policy::<f32>::new(head, -1.0, &mut rng);
+            let obs = obs_batch(5, 1.0, &mut rng);
+            let mut mean = vec![0.0; 5 * ACT_DIM];
+            policy.act_deterministic(&obs, &mut mean);
+            // The mean is the head applied to the MLP output.
+            let z = policy.forward_z(&obs).to_vec();
+            for (m, z) in mean.iter().zip(&z) {
+                assert_eq!(*m, head.mean_and_slope(*z).0);
+            }
+            // With a vanishing std, samples collapse onto the deterministic action.
+            let mut narrow = Policy::from_params(head, policy.params().to_vec()).expect("same length");
+            let range = Policy::<f32>::log_std_range();
+            narrow.params_mut()[range].fill(-30.0);
+            let (mut actions, mut logprobs) = (vec![0.0; 5 * ACT_DIM], vec![0.0; 5]);
+            narrow.sample(&obs, &mut rng, &mut actions, &mut logprobs);
+            assert_eq!(actions, mean);
+        }
+    }
+
+    #[test]
+    fn sampling_has_the_right_moments_and_log_probs() {
+        let mut rng = seed::rng(4, &[]);
+        let mut policy = Policy::<f64>::new(Head::Sigmoid, 0.0, &mut rng);
+        let log_std = [-1.0, -2.0, 0.5, -0.3];
+        policy.params_mut()[Policy::<f64>::log_std_range()].copy_from_slice(&log_std);
+        let n = 20_000;
+        let obs = vec![0.25; n * OBS_DIM];
+        let (mut actions, mut logprobs) = (vec![0.0; n * ACT_DIM], vec![0.0; n]);
+        policy.sample(&obs, &mut rng, &mut actions, &mut logprobs);
+        let mut mean = vec![0.0; ACT_DIM];
+        policy.act_deterministic(&obs[..OBS_DIM], &mut mean);
+        for d in 0..ACT_DIM {
+            let xs: Vec<f64> = actions.iter().skip(d).step_by(ACT_DIM).copied().collect();
+            let m = xs.iter().sum::<f64>() / n as f64;
+            let var = xs.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1) as f64;
+            let sigma = f64::exp(log_std[d]);
+            // Four standard errors of the mean and of the std.
+            assert!((m - mean[d]).abs() < 4.0 * sigma / (n as f64).sqrt(), "dim {d} mean {m} vs {}", mean[d]);
+            assert!((var.sqrt() - sigma).abs() < 4.0 * sigma / (2.0 * n as f64).sqrt(), "dim {d} std");
+        }
+        // The returned log-probs are those `log_prob` recomputes.
+        let mut again = vec![0.0; n];
+        policy.log_prob(&obs, &actions, &mut again);
+        for (a, b) in logprobs.iter().zip(&again) {
+            assert!((a - b).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn log_prob_and_entropy_match_closed_forms() {
+        let action = [0.3f64, 0.9, -0.2, 0.5];
+        let mean = [0.5f64, 0.4, 0.1, 0.5];
+        let log_std = [-1.0f64, 0.2, -0.5, -2.0];
+        // Product of the four 1-D densities exp(−(a−μ)²/2σ²)/(σ√(2π)).
+        let density: f64 = (0..4)
+            .map(|d| {
+                let sigma = log_std[d].exp();
+                (-(action[d] - mean[d]).powi(2) / (2.0 * sigma * sigma)).exp()
+                    / (sigma * (2.0 * std::f64::consts::PI).sqrt())
+            })
+            .product();
+        assert!((gaussian_log_prob(&action, &mean, &log_std) - density.ln()).abs() < 1e-12);
+        // Entropy of a diagonal Gaussian: ½ ln((2πe)^k det Σ).
+        let det: f64 = log_std.iter().map(|s| (2.0 * s).exp()).product();
+        let closed = 0.5 * ((2.0 * std::f64::consts::PI * std::f64::consts::E).powi(4) * det).ln();
+        assert!((gaussian_entropy(&log_std) - closed).abs() < 1e-12);
+        // Policy::log_prob uses the head's mean and the learned log_std.
+        let mut policy = Policy::<f64>::new(Head::Linear, 0.0, &mut seed::rng(5, &[]));
+        policy.params_mut()[Policy::<f64>::log_std_range()].copy_from_slice(&log_std);
+        let obs = [0.1, 0.2, -0.3, 0.4, 0.5, 0.6, 0.7];
+        let mut m = [0.0; ACT_DIM];
+        policy.act_deterministic(&obs, &mut m);
+        let mut lp = [0.0];
+        policy.log_prob(&obs, &action, &mut lp);
+        assert!((lp[0] - gaussian_log_prob(&action, &m, &log_std)).abs() < 1e-12);
+        assert!((policy.entropy() - closed).abs() < 1e-12);
+    }
+
+    #[test]
+    fn wrong_parameter_length_is_an_error() {
+        let err = Policy::<f32>::from_params(Head::Sigmoid, vec![0.0; 10]).expect_err("too short");
+        assert_eq!(err, ShapeError { what: "policy parameters", expected: 1448, got: 10 });
+        let mut policy = Policy::<f32>::new(Head::Linear, -1.0, &mut seed::rng(6, &[]));
+        assert!(policy.set_params(&[0.0; 1449]).is_err());
+        assert!(policy.set_params(&vec![0.5; 1448]).is_ok());
+        assert_eq!(policy.log_std(), &[0.5; 4]);
+    }
+}

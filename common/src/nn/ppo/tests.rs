@@ -1,0 +1,338 @@
+//! Tests of the PPO loss: every gradient entry against central finite
+//! differences in `f64`, the loss components against a plain restatement of
+//! CleanRL's formulas, and the gradient-norm clip.
+
+use rand::RngExt;
+
+use super::*;
+use crate::nn::{Head, Policy, Value};
+use crate::seed::{self, Rng};
+
+/// Coefficients of the checks: the spec's ε and CleanRL's `vf_coef`, and a
+/// non-zero entropy coefficient so that its gradient term is exercised.
+const COEFS: PpoCoefs = PpoCoefs { clip_coef: 0.2, vf_coef: 0.5, ent_coef: 0.01, norm_adv: true, clip_vloss: true };
+
+/// An owned minibatch.
+struct Batch<T> {
+    obs: Vec<T>,
+    actions: Vec<T>,
+    logprobs: Vec<T>,
+    advantages: Vec<T>,
+    returns: Vec<T>,
+    values: Vec<T>,
+}
+
+impl<T: Real> Batch<T> {
+    fn view(&self) -> Minibatch<'_, T> {
+        Minibatch {
+            b_obs: &self.obs,
+            b_actions: &self.actions,
+            b_logprobs: &self.logprobs,
+            b_advantages: &self.advantages,
+            b_returns: &self.returns,
+            b_values: &self.values,
+        }
+    }
+
+    fn cast<U: Real>(&self) -> Batch<U> {
+        let c = |v: &[T]| v.iter().map(|x| U::from_f64(x.to_f64())).collect();
+        Batch {
+            obs: c(&self.obs),
+            actions: c(&self.actions),
+            logprobs: c(&self.logprobs),
+            advantages: c(&self.advantages),
+            returns: c(&self.returns),
+            values: c(&self.values),
+        }
+    }
+}
+
+/// Networks with every parameter drawn from N(0, 0.4²) (an orthogonal init's
+/// 0.01 output gain would leave the policy's hidden-layer gradients tiny) and
+/// distinct `log_std`s.
+fn random_nets(head: Head, rng: &mut Rng) -> (Policy<f64>, Value<f64>) {
+    let mut normal = |n: usize| -> Vec<f64> { (0..n).map(|_| 0.4 * f64::sample_standard_normal(rng)).collect() };
+    let mut pi = normal(crate::nn::POLICY_NUM_PARAMS);
+    pi[Policy::<f64>::log_std_range()].copy_from_slice(&[-1.2, -0.7, -1.6, -0.3]);
+    let v = normal(crate::nn::VALUE_NUM_PARAMS);
+    (Policy::from_params(head, pi).expect("policy length"), Value::from_params(v).expect("value length"))
+}
+
+/// A minibatch of `batch` samples in which about half the ratios lie inside
+/// `[1 − ε, 1 + ε]` and half outside, and likewise for the new values
+/// against `b_values ± ε`, every one at least 0.02 in log space away from a
+/// kink so that a finite-difference step never crosses one.
+fn random_batch(policy: &mut Policy<f64>, value: &mut Value<f64>, batch: usize, rng: &mut Rng) -> Batch<f64> {
+    let obs: Vec<f64> = (0..batch * OBS_DIM).map(|_| f64::sample_standard_normal(rng)).collect();
+    let mut actions = vec![0.0; batch * ACT_DIM];
+    let mut logprobs = vec![0.0; batch];
+    policy.sample(&obs, rng, &mut actions, &mut logprobs);
+    let mut newvalue = vec![0.0; batch];
+    value.forward(&obs, &mut newvalue);
+    // ratio = exp(newlogprob − b_logprobs) = exp(−offset).
+    let logprobs = logprobs.iter().enumerate().map(|(k, lp)| lp + offset(rng, k)).collect();
+    // newvalue − b_values = offset; draw the inside/outside pattern independently.
+    let flip: Vec<usize> = (0..batch).map(|_| rng.random_range(0..2)).collect();
+    let values = newvalue.iter().zip(&flip).map(|(v, &f)| v - offset(rng, f)).collect();
+    let advantages = (0..batch).map(|_| 0.3 + f64::sample_standard_normal(rng)).collect();
+    let returns = newvalue.iter().map(|v| v + f64::sample_standard_normal(rng)).collect();
+    Batch { obs, actions, logprobs, advantages, returns, values }
+}
+
+/// An offset of magnitude in [0.02, 0.15] (inside ε = 0.2) for even `k`,
+/// in [0.3, 0.8] (outside) for odd `k`, of random sign.
+fn offset(rng: &mut Rng, k: usize) -> f64 {
+    let magnitude = if k.is_multiple_of(2) { rng.random_range(0.02..0.15) } else { rng.random_range(0.3..0.8) };
+    if rng.random_bool(0.5) { magnitude } else { -magnitude }
+}
+
+fn loss_only(policy: &mut Policy<f64>, value: &mut Value<f64>, batch: &Batch<f64>, coefs: &PpoCoefs) -> f64 {
+    let mut ppo = PpoLoss::new();
+    let mut gp = vec![0.0; policy.params().len()];
+    let mut gv = vec![0.0; value.params().len()];
+    ppo.compute(policy, value, &batch.view(), coefs, &mut gp, &mut gv).loss
+}
+
+/// Central differences of the loss with respect to every policy parameter
+/// (`log_std` included) and every value parameter, compared with the
+/// analytic gradient.
+fn check_gradient_by_finite_differences(head: Head, clip_vloss: bool, seed: u64) {
+    let mut rng = seed::rng(seed, &[]);
+    let (mut policy, mut value) = random_nets(head, &mut rng);
+    let batch = random_batch(&mut policy, &mut value, 24, &mut rng);
+    let coefs = PpoCoefs { clip_vloss, ..COEFS };
+
+    let mut ppo = PpoLoss::new();
+    let mut grad_pi = vec![0.0; policy.params().len()];
+    let mut grad_v = vec![0.0; value.params().len()];
+    let stats = ppo.compute(&mut policy, &mut value, &batch.view(), &coefs, &mut grad_pi, &mut grad_v);
+    // Both sides of the clip are present, so both gradient branches are checked.
+    assert!(stats.clipfrac > 0.2 && stats.clipfrac < 0.8, "clipfrac {}", stats.clipfrac);
+
+    // With h = 1e-5 the difference quotient's rounding (~ε·|L|/h) and
+    // truncation (~h²·L'''/6) errors are both ~1e-11, far below the tolerance;
+    // the largest relative error seen over all four configurations is 5e-6.
+    let h = 1e-5;
+    let mut max_rel = 0.0f64;
+    let mut nonzero = 0;
+    let mut check = |k: usize, fd: f64, analytic: f64, what: &str| {
+        let err = (fd - analytic).abs();
+        assert!(err <= 1e-6 * (fd.abs() + analytic.abs()) + 1e-9, "{what} param {k}: fd {fd:e}, analytic {analytic:e}");
+        if analytic.abs() > 1e-6 {
+            max_rel = max_rel.max(err / analytic.abs());
+            nonzero += 1;
+        }
+    };
+    for k in 0..policy.params().len() {
+        let p0 = policy.params()[k];
+        policy.params_mut()[k] = p0 + h;
+        let up = loss_only(&mut policy, &mut value, &batch, &coefs);
+        policy.params_mut()[k] = p0 - h;
+        let down = loss_only(&mut policy, &mut value, &batch, &coefs);
+        policy.params_mut()[k] = p0;
+        check(k, (up - down) / (2.0 * h), grad_pi[k], "policy");
+    }
+    for k in 0..value.params().len() {
+        let p0 = value.params()[k];
+        value.params_mut()[k] = p0 + h;
+        let up = loss_only(&mut policy, &mut value, &batch, &coefs);
+        value.params_mut()[k] = p0 - h;
+        let down = loss_only(&mut policy, &mut value, &batch, &coefs);
+        value.params_mut()[k] = p0;
+        check(k, (up - down) / (2.0 * h), grad_v[k], "value");
+    }
+    assert!(max_rel < 1e-5, "max relative error {max_rel:e}");
+    // Nearly every parameter carries gradient, so the check is not vacuous.
+    assert!(nonzero > 9 * (grad_pi.len() + grad_v.len()) / 10, "only {nonzero} non-zero gradients");
+    assert!(grad_pi[Policy::<f64>::log_std_range()].iter().all(|g| g.abs() > 1e-4));
+}
+
+#[test]
+fn gradient_matches_finite_differences_sigmoid_head_clipped_value_loss() {
+    check_gradient_by_finite_differences(Head::Sigmoid, true, 11);
+}
+
+#[test]
+fn gradient_matches_finite_differences_sigmoid_head_plain_value_loss() {
+    check_gradient_by_finite_differences(Head::Sigmoid, false, 12);
+}
+
+#[test]
+fn gradient_matches_finite_differences_linear_head_clipped_value_loss() {
+    check_gradient_by_finite_differences(Head::Linear, true, 13);
+}
+
+#[test]
+fn gradient_matches_finite_differences_linear_head_plain_value_loss() {
+    check_gradient_by_finite_differences(Head::Linear, false, 14);
+}
+
+/// CleanRL's minibatch block restated with plain loops over the public
+/// `log_prob` and `forward` outputs.
+fn reference_stats(policy: &mut Policy<f64>, value: &mut Value<f64>, b: &Batch<f64>, c: &PpoCoefs) -> PpoLossStats {
+    let n = b.logprobs.len();
+    let nf = n as f64;
+    let mut newlogprob = vec![0.0; n];
+    policy.log_prob(&b.obs, &b.actions, &mut newlogprob);
+    let mut newvalue = vec![0.0; n];
+    value.forward(&b.obs, &mut newvalue);
+    let entropy = policy.entropy();
+
+    let logratio: Vec<f64> = newlogprob.iter().zip(&b.logprobs).map(|(a, b)| a - b).collect();
+    let ratio: Vec<f64> = logratio.iter().map(|x| x.exp()).collect();
+    let old_approx_kl = logratio.iter().map(|x| -x).sum::<f64>() / nf;
+    let approx_kl = ratio.iter().zip(&logratio).map(|(r, l)| (r - 1.0) - l).sum::<f64>() / nf;
+    let clipfrac = ratio.iter().filter(|r| (*r - 1.0).abs() > c.clip_coef).count() as f64 / nf;
+
+    let mut adv = b.advantages.clone();
+    if c.norm_adv {
+        let mean = adv.iter().sum::<f64>() / nf;
+        let std = (adv.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / (nf - 1.0)).sqrt();
+        adv.iter_mut().for_each(|a| *a = (*a - mean) / (std + 1e-8));
+    }
+    let pg_loss = (0..n)
+        .map(|i| {
+            let l1 = -adv[i] * ratio[i];
+            let l2 = -adv[i] * ratio[i].clamp(1.0 - c.clip_coef, 1.0 + c.clip_coef);
+            l1.max(l2)
+        })
+        .sum::<f64>()
+        / nf;
+    let v_loss = if c.clip_vloss {
+        let m = (0..n)
+            .map(|i| {
+                let unclipped = (newvalue[i] - b.returns[i]).powi(2);
+                let v_clipped = b.values[i] + (newvalue[i] - b.values[i]).clamp(-c.clip_coef, c.clip_coef);
+                unclipped.max((v_clipped - b.returns[i]).powi(2))
+            })
+            .sum::<f64>();
+        0.5 * m / nf
+    } else {
+        0.5 * (0..n).map(|i| (newvalue[i] - b.returns[i]).powi(2)).sum::<f64>() / nf
+    };
+    PpoLossStats {
+        loss: pg_loss - c.ent_coef * entropy + c.vf_coef * v_loss,
+        pg_loss,
+        v_loss,
+        entropy_loss: entropy,
+        approx_kl,
+        old_approx_kl,
+        clipfrac,
+    }
+}
+
+#[test]
+fn loss_components_match_cleanrl_formulas() {
+    let mut rng = seed::rng(21, &[]);
+    for head in [Head::Sigmoid, Head::Linear] {
+        let (mut policy, mut value) = random_nets(head, &mut rng);
+        let batch = random_batch(&mut policy, &mut value, 40, &mut rng);
+        for norm_adv in [false, true] {
+            for clip_vloss in [false, true] {
+                let coefs = PpoCoefs { norm_adv, clip_vloss, ..COEFS };
+                let want = reference_stats(&mut policy, &mut value, &batch, &coefs);
+                let mut gp = vec![0.0; policy.params().len()];
+                let mut gv = vec![0.0; value.params().len()];
+                let got = PpoLoss::new().compute(&mut policy, &mut value, &batch.view(), &coefs, &mut gp, &mut gv);
+                let pairs = [
+                    ("loss", got.loss, want.loss),
+                    ("pg_loss", got.pg_loss, want.pg_loss),
+                    ("v_loss", got.v_loss, want.v_loss),
+                    ("entropy_loss", got.entropy_loss, want.entropy_loss),
+                    ("approx_kl", got.approx_kl, want.approx_kl),
+                    ("old_approx_kl", got.old_approx_kl, want.old_approx_kl),
+                    ("clipfrac", got.clipfrac, want.clipfrac),
+                ];
+                for (name, g, w) in pairs {
+                    assert!((g - w).abs() < 1e-12 * (1.0 + w.abs()), "{head:?} {coefs:?} {name}: {g} vs {w}");
+                }
+                assert!(got.approx_kl > 0.0 && got.clipfrac > 0.0);
+            }
+        }
+    }
+}
+
+#[test]
+fn fresh_samples_have_unit_ratio_and_the_gradient_step_lowers_the_loss() {
+    let mut rng = seed::rng(22, &[]);
+    let mut policy = Policy::<f32>::new(Head::Sigmoid, -1.6, &mut rng);
+    let mut value = Value::<f32>::new(&mut rng);
+    let n = 64;
+    let obs: Vec<f32> = (0..n * OBS_DIM).map(|_| f32::sample_standard_normal(&mut rng)).collect();
+    let (mut actions, mut logprobs) = (vec![0.0; n * ACT_DIM], vec![0.0; n]);
+    policy.sample(&obs, &mut rng, &mut actions, &mut logprobs);
+    let mut values = vec![0.0; n];
+    value.forward(&obs, &mut values);
+    let advantages: Vec<f32> = (0..n).map(|_| f32::sample_standard_normal(&mut rng)).collect();
+    let returns: Vec<f32> = values.iter().zip(&advantages).map(|(v, a)| v + a).collect();
+    let batch = Batch { obs, actions, logprobs, advantages, returns, values };
+
+    let mut ppo = PpoLoss::new();
+    let mut gp = vec![0.0; policy.params().len()];
+    let mut gv = vec![0.0; value.params().len()];
+    let before = ppo.compute(&mut policy, &mut value, &batch.view(), &COEFS, &mut gp, &mut gv);
+    // The rollout policy is the current one: ratio 1 up to f32 rounding.
+    assert!(before.approx_kl.abs() < 1e-10 && before.old_approx_kl.abs() < 1e-5, "{before:?}");
+    assert_eq!(before.clipfrac, 0.0);
+    // A small step against the gradient lowers the loss.
+    for (p, g) in policy.params_mut().iter_mut().zip(&gp) {
+        *p -= 1e-3 * g;
+    }
+    for (p, g) in value.params_mut().iter_mut().zip(&gv) {
+        *p -= 1e-3 * g;
+    }
+    let after = ppo.compute(&mut policy, &mut value, &batch.view(), &COEFS, &mut gp, &mut gv);
+    assert!(after.loss < before.loss, "{} !< {}", after.loss, before.loss);
+}
+
+#[test]
+fn f32_and_f64_paths_agree() {
+    let mut rng = seed::rng(23, &[]);
+    let (mut policy64, mut value64) = random_nets(Head::Sigmoid, &mut rng);
+    let batch64 = random_batch(&mut policy64, &mut value64, 32, &mut rng);
+    let cast = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
+    let mut policy32 = Policy::from_params(Head::Sigmoid, cast(policy64.params())).expect("policy length");
+    let mut value32 = Value::from_params(cast(value64.params())).expect("value length");
+    let batch32: Batch<f32> = batch64.cast();
+
+    let (mut gp64, mut gv64) = (vec![0.0; policy64.params().len()], vec![0.0; value64.params().len()]);
+    let (mut gp32, mut gv32) = (vec![0.0f32; gp64.len()], vec![0.0f32; gv64.len()]);
+    let s64 = PpoLoss::new().compute(&mut policy64, &mut value64, &batch64.view(), &COEFS, &mut gp64, &mut gv64);
+    let s32 = PpoLoss::new().compute(&mut policy32, &mut value32, &batch32.view(), &COEFS, &mut gp32, &mut gv32);
+    assert!((s64.loss - s32.loss).abs() < 1e-4 * (1.0 + s64.loss.abs()));
+    let scale = gp64.iter().chain(&gv64).fold(0.0f64, |m, g| m.max(g.abs()));
+    for (g32, g64) in gp32.iter().chain(&gv32).zip(gp64.iter().chain(&gv64)) {
+        assert!((f64::from(*g32) - g64).abs() < 1e-4 * scale, "{g32} vs {g64}");
+    }
+}
+
+#[test]
+fn single_sample_minibatch_with_norm_adv_stays_finite() {
+    let mut rng = seed::rng(24, &[]);
+    let (mut policy, mut value) = random_nets(Head::Linear, &mut rng);
+    let batch = random_batch(&mut policy, &mut value, 1, &mut rng);
+    let mut gp = vec![0.0; policy.params().len()];
+    let mut gv = vec![0.0; value.params().len()];
+    let stats = PpoLoss::new().compute(&mut policy, &mut value, &batch.view(), &COEFS, &mut gp, &mut gv);
+    assert_eq!(stats.pg_loss, 0.0);
+    assert!(stats.loss.is_finite() && gp.iter().chain(&gv).all(|g| g.is_finite()));
+}
+
+#[test]
+fn grad_norm_clip_rescales_above_and_leaves_below() {
+    let mut a = [3.0f32, 0.0];
+    let mut b = [0.0f32, 4.0, 12.0];
+    let norm = clip_grad_norm(&mut [&mut a[..], &mut b[..]], 0.5);
+    assert_eq!(norm, 13.0);
+    let after = a.iter().chain(&b).map(|&g| f64::from(g).powi(2)).sum::<f64>().sqrt();
+    assert!((after - 0.5).abs() < 1e-6, "norm after clipping {after}");
+    // The direction is kept.
+    assert!((f64::from(b[2]) / f64::from(a[0]) - 4.0).abs() < 1e-6);
+
+    let mut c = [0.1f32, -0.2];
+    let mut d = [0.05f32];
+    let (c0, d0) = (c, d);
+    let norm = clip_grad_norm(&mut [&mut c[..], &mut d[..]], 0.5);
+    assert!((norm - (0.01f64 + 0.04 + 0.0025).sqrt()).abs() < 1e-7);
+    assert_eq!((c, d), (c0, d0));
+}
