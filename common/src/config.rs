@@ -29,6 +29,7 @@ use crate::noise::ActuatorNoiseConfig;
 use crate::pid::PidGains;
 use crate::reward::RewardConfig;
 use crate::task::TaskConfig;
+use crate::train::{PpoConfig, RunConfig};
 
 /// The configuration root: everything that defines the simulated task and
 /// how it is scored. Each component is handed only its own section.
@@ -48,6 +49,10 @@ pub struct Config {
     pub pid: PidGains,
     /// Constants of the energy measures.
     pub metrics: MetricsConfig,
+    /// PPO hyperparameters.
+    pub ppo: PpoConfig,
+    /// Seed, length, checkpoints and actors of a training run.
+    pub run: RunConfig,
 }
 
 impl Config {
@@ -57,6 +62,16 @@ impl Config {
         let config: Config = toml::from_str(text).map_err(|e| Error::ConfigParse(e.to_string()))?;
         config.validate("")?;
         Ok(config)
+    }
+
+    /// A shipped preset (`configs/<name>.toml`): `eeac` or `gymfc-ppo`.
+    pub fn preset(name: &str) -> Result<Config> {
+        let text = PRESETS.iter().find(|(n, _)| *n == name).map(|(_, t)| *t).ok_or_else(|| Error::UnknownPreset {
+            kind: "run",
+            name: name.to_owned(),
+            known: PRESETS.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", "),
+        })?;
+        Config::from_toml_str(text)
     }
 
     /// The configuration as a complete TOML document (every key written out),
@@ -74,9 +89,25 @@ impl Validate for Config {
         self.actuator_noise.validate("actuator_noise")?;
         self.pid.validate("pid")?;
         self.metrics.validate("metrics")?;
+        self.ppo.validate("ppo")?;
+        self.run.validate("run")?;
+        if self.ppo.minibatch_size > self.ppo.num_steps * self.run.total_envs() {
+            return Err(Error::ConfigInvalid {
+                key: "ppo.minibatch_size".into(),
+                reason: format!(
+                    "{} is larger than a rollout batch (ppo.num_steps x run.actors x run.envs_per_actor = {})",
+                    self.ppo.minibatch_size,
+                    self.ppo.num_steps * self.run.total_envs()
+                ),
+            });
+        }
         Ok(())
     }
 }
+
+/// `(name, TOML)` of the shipped run presets.
+pub const PRESETS: &[(&str, &str)] =
+    &[("eeac", include_str!("../../configs/eeac.toml")), ("gymfc-ppo", include_str!("../../configs/gymfc-ppo.toml"))];
 
 /// A configuration section that checks its own values.
 pub trait Validate {
@@ -175,6 +206,23 @@ mod tests {
     fn shipped_default_file_equals_code_defaults() {
         let text = include_str!("../../configs/default.toml");
         assert_eq!(Config::from_toml_str(text).expect("default.toml is valid"), Config::default());
+    }
+
+    #[test]
+    fn presets_load_and_differ_where_documented() {
+        let eeac = Config::preset("eeac").expect("eeac preset");
+        let gymfc = Config::preset("gymfc-ppo").expect("gymfc-ppo preset");
+        assert_eq!(eeac.ppo.head, crate::nn::Head::Sigmoid);
+        assert_eq!(gymfc.ppo.head, crate::nn::Head::Linear);
+        assert!(eeac.actuator_noise.enabled && !gymfc.actuator_noise.enabled);
+        assert_eq!(gymfc.reward.kind, crate::reward::RewardKind::Gymfc);
+        // Table I holds in both.
+        for c in [&eeac, &gymfc] {
+            assert_eq!((c.ppo.num_steps, c.ppo.update_epochs, c.ppo.minibatch_size), (500, 5, 32));
+            assert_eq!((c.ppo.gamma, c.ppo.gae_lambda, c.ppo.learning_rate), (0.99, 0.95, 1e-4));
+            assert_eq!((c.run.total_steps, c.run.checkpoint_every_steps), (10_000_000, 100_000));
+        }
+        assert!(Config::preset("fast").expect_err("unknown").to_string().contains("gymfc-ppo"));
     }
 
     #[test]

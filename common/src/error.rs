@@ -49,6 +49,18 @@ pub enum Error {
         /// The offending value.
         value: f32,
     },
+    /// A trajectory chunk with a wrong shape or a non-finite value.
+    #[error("invalid trajectory chunk: {what}: {detail}")]
+    InvalidChunk {
+        /// Which field is wrong.
+        what: String,
+        /// What is wrong with it.
+        detail: String,
+    },
+    /// A checkpoint that cannot be used: corrupt, truncated, of another
+    /// format, or missing a tensor.
+    #[error("invalid checkpoint: {0}")]
+    InvalidCheckpoint(String),
     /// A seed slice whose length does not match the number of environments.
     #[error("expected {expected} seeds, got {got}")]
     SeedCount {

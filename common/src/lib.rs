@@ -11,7 +11,9 @@
 //! motors numbered as in the paper, 1 front-left, 2 front-right, 3 rear-right,
 //! 4 rear-left (0-based in arrays); SI units everywhere, RPM only in reports.
 
+pub mod agent;
 pub mod airframe;
+pub mod checkpoint;
 pub mod config;
 pub mod dynamics;
 pub mod env;
@@ -20,10 +22,13 @@ pub mod eval;
 pub mod metrics;
 pub mod nn;
 pub mod noise;
+pub mod obs_norm;
 pub mod pid;
 pub mod reward;
+pub mod rollout;
 pub mod seed;
 pub mod task;
+pub mod train;
 pub mod units;
 
 pub use config::Config;

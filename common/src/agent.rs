@@ -1,0 +1,269 @@
+//! The PPO agent as a unit: policy and value networks, observation
+//! normaliser and optimiser state, and their mapping to checkpoint tensors.
+//!
+//! Tensor names and shapes in a checkpoint (row-major, little-endian):
+//!
+//! | name | dtype | shape | meaning |
+//! |---|---|---|---|
+//! | `policy.fc0.weight` | F32 | [32, 7] | first hidden layer, `W[out][in]` |
+//! | `policy.fc0.bias` | F32 | [32] | |
+//! | `policy.fc1.weight` | F32 | [32, 32] | second hidden layer |
+//! | `policy.fc1.bias` | F32 | [32] | |
+//! | `policy.fc2.weight` | F32 | [4, 32] | output layer (before the head) |
+//! | `policy.fc2.bias` | F32 | [4] | |
+//! | `policy.log_std` | F32 | [4] | log standard deviation per motor |
+//! | `value.fc0.weight` … `value.fc2.bias` | F32 | as above, output [1, 32], [1] | value network |
+//! | `obs_norm.mean` | F64 | [7] | running mean of raw observations |
+//! | `obs_norm.var` | F64 | [7] | running (population) variance |
+//! | `obs_norm.count` | F64 | [1] | observations seen |
+//! | `obs_norm.m2` | F64 | [7] | sum of squared deviations (exact resume) |
+//! | `adam.policy.m`, `adam.policy.v` | F32 | [1448] | Adam moments, flat policy layout |
+//! | `adam.value.m`, `adam.value.v` | F32 | [1345] | Adam moments, flat value layout |
+//! | `adam.policy.step`, `adam.value.step` | F64 | [1] | Adam step counts |
+//!
+//! The deterministic action of a checkpoint for a raw observation `o` is
+//! `h = tanh(W0 x + b0)`, `h = tanh(W1 h + b1)`, `z = W2 h + b2`,
+//! `a = sigmoid(z)` (or `z` for the linear head), with
+//! `x = clip((o − mean) / sqrt(var + 1e-8), −10, 10)` when `ppo.obs_norm` is
+//! on in the checkpoint's configuration (metadata `config`), `x = o` otherwise.
+
+use std::collections::BTreeMap;
+
+use crate::checkpoint::{Checkpoint, CheckpointMeta, Tensor};
+use crate::config::Config;
+use crate::env::{ACT_DIM, OBS_DIM};
+use crate::error::{Error, Result};
+use crate::eval::Controller;
+use crate::nn::{Adam, Head, Mlp, POLICY_NUM_PARAMS, Policy, VALUE_NUM_PARAMS, Value};
+use crate::obs_norm::{ObsNormalizer, ObsStats};
+use crate::rollout::PolicySnapshot;
+use crate::seed;
+
+/// Stream index of the network initialisation draws.
+pub const INIT_STREAM: u64 = 0x1417;
+
+/// Policy, value net, normaliser and optimisers.
+#[derive(Clone, Debug)]
+pub struct Agent {
+    /// The Gaussian policy.
+    pub policy: Policy<f32>,
+    /// The value function.
+    pub value: Value<f32>,
+    /// Observation normaliser.
+    pub obs_norm: ObsNormalizer,
+    /// Adam state of the policy parameters.
+    pub adam_policy: Adam<f32>,
+    /// Adam state of the value parameters.
+    pub adam_value: Adam<f32>,
+}
+
+impl Agent {
+    /// A freshly initialised agent for `config`, drawn from the run seed's
+    /// initialisation stream.
+    pub fn new(config: &Config) -> Agent {
+        let mut rng = seed::rng(config.run.seed, &[INIT_STREAM]);
+        let policy = Policy::new(config.ppo.head, config.ppo.log_std_init, &mut rng);
+        let value = Value::new(&mut rng);
+        Agent {
+            adam_policy: Adam::new(policy.params().len()),
+            adam_value: Adam::new(value.params().len()),
+            policy,
+            value,
+            obs_norm: ObsNormalizer::new(config.ppo.obs_norm),
+        }
+    }
+
+    /// What actors need of version `version`.
+    pub fn snapshot(&self, version: u64) -> PolicySnapshot {
+        PolicySnapshot { version, policy_params: self.policy.params().to_vec(), obs_norm: self.obs_norm.clone() }
+    }
+
+    /// The agent as checkpoint tensors.
+    pub fn to_tensors(&self) -> BTreeMap<String, Tensor> {
+        let mut t = BTreeMap::new();
+        put_mlp(&mut t, "policy", self.policy.mlp(), self.policy.params());
+        t.insert("policy.log_std".into(), Tensor::f32(&[ACT_DIM], self.policy.log_std().to_vec()));
+        put_mlp(&mut t, "value", self.value.mlp(), self.value.params());
+        let s = &self.obs_norm.stats;
+        t.insert("obs_norm.mean".into(), Tensor::f64(&[OBS_DIM], s.mean.to_vec()));
+        t.insert("obs_norm.var".into(), Tensor::f64(&[OBS_DIM], s.var().to_vec()));
+        t.insert("obs_norm.count".into(), Tensor::f64(&[1], vec![s.count]));
+        t.insert("obs_norm.m2".into(), Tensor::f64(&[OBS_DIM], s.m2.to_vec()));
+        for (name, adam) in [("policy", &self.adam_policy), ("value", &self.adam_value)] {
+            t.insert(format!("adam.{name}.m"), Tensor::f32(&[adam.m.len()], adam.m.clone()));
+            t.insert(format!("adam.{name}.v"), Tensor::f32(&[adam.v.len()], adam.v.clone()));
+            t.insert(format!("adam.{name}.step"), Tensor::f64(&[1], vec![adam.step as f64]));
+        }
+        t
+    }
+
+    /// A checkpoint of the agent with `meta`.
+    pub fn to_checkpoint(&self, meta: CheckpointMeta) -> Checkpoint {
+        Checkpoint { meta, tensors: self.to_tensors() }
+    }
+
+    /// Rebuilds an agent from a checkpoint, checking every tensor's shape.
+    /// Returns the agent and the configuration it was trained with.
+    pub fn from_checkpoint(checkpoint: &Checkpoint) -> Result<(Agent, Config)> {
+        let config = Config::from_toml_str(&checkpoint.meta.config_toml)
+            .map_err(|e| Error::InvalidCheckpoint(format!("its configuration does not load: {e}")))?;
+        let shape = |e: crate::nn::ShapeError| Error::InvalidCheckpoint(e.to_string());
+        let policy_mlp = Policy::<f32>::from_params(config.ppo.head, vec![0.0; POLICY_NUM_PARAMS]).map_err(shape)?;
+        let mut policy_params = take_mlp(checkpoint, "policy", policy_mlp.mlp())?;
+        policy_params.extend_from_slice(checkpoint.f32("policy.log_std", &[ACT_DIM])?);
+        let policy = Policy::from_params(config.ppo.head, policy_params).map_err(shape)?;
+        let value_mlp = Value::<f32>::from_params(vec![0.0; VALUE_NUM_PARAMS]).map_err(shape)?;
+        let value = Value::from_params(take_mlp(checkpoint, "value", value_mlp.mlp())?).map_err(shape)?;
+        let mean: [f64; OBS_DIM] = checkpoint.f64("obs_norm.mean", &[OBS_DIM])?.try_into().expect("shape checked");
+        let m2: [f64; OBS_DIM] = checkpoint.f64("obs_norm.m2", &[OBS_DIM])?.try_into().expect("shape checked");
+        let count = checkpoint.f64("obs_norm.count", &[1])?[0];
+        let obs_norm = ObsNormalizer { enabled: config.ppo.obs_norm, stats: ObsStats { count, mean, m2 } };
+        let adam = |name: &str, len: usize| -> Result<Adam<f32>> {
+            let m = checkpoint.f32(&format!("adam.{name}.m"), &[len])?.to_vec();
+            let v = checkpoint.f32(&format!("adam.{name}.v"), &[len])?.to_vec();
+            let step = checkpoint.f64(&format!("adam.{name}.step"), &[1])?[0];
+            Adam::from_state(m, v, step as u64).map_err(shape)
+        };
+        let agent = Agent {
+            adam_policy: adam("policy", POLICY_NUM_PARAMS)?,
+            adam_value: adam("value", VALUE_NUM_PARAMS)?,
+            policy,
+            value,
+            obs_norm,
+        };
+        Ok((agent, config))
+    }
+}
+
+fn put_mlp(t: &mut BTreeMap<String, Tensor>, prefix: &str, mlp: &Mlp, params: &[f32]) {
+    let sizes = mlp.sizes();
+    for layer in 0..mlp.num_layers() {
+        let (w, b) = mlp.layer_ranges(layer);
+        let (n_in, n_out) = (sizes[layer], sizes[layer + 1]);
+        t.insert(format!("{prefix}.fc{layer}.weight"), Tensor::f32(&[n_out, n_in], params[w].to_vec()));
+        t.insert(format!("{prefix}.fc{layer}.bias"), Tensor::f32(&[n_out], params[b].to_vec()));
+    }
+}
+
+fn take_mlp(c: &Checkpoint, prefix: &str, mlp: &Mlp) -> Result<Vec<f32>> {
+    let sizes = mlp.sizes();
+    let mut params = vec![0.0; mlp.num_params()];
+    for layer in 0..mlp.num_layers() {
+        let (w, b) = mlp.layer_ranges(layer);
+        let (n_in, n_out) = (sizes[layer], sizes[layer + 1]);
+        params[w].copy_from_slice(c.f32(&format!("{prefix}.fc{layer}.weight"), &[n_out, n_in])?);
+        params[b].copy_from_slice(c.f32(&format!("{prefix}.fc{layer}.bias"), &[n_out])?);
+    }
+    Ok(params)
+}
+
+/// A trained policy as a controller: normalise, then the mean action.
+#[derive(Clone, Debug)]
+pub struct PolicyController {
+    /// The policy.
+    policy: Policy<f32>,
+    /// Normaliser coefficients `(mean, 1/std)`, or `None` when off.
+    norm: Option<([f32; OBS_DIM], [f32; OBS_DIM])>,
+}
+
+impl PolicyController {
+    /// The deterministic controller of `agent`.
+    pub fn new(agent: &Agent) -> PolicyController {
+        PolicyController {
+            policy: agent.policy.clone(),
+            norm: agent.obs_norm.enabled.then(|| agent.obs_norm.coefficients()),
+        }
+    }
+
+    /// Deterministic actions for a batch of raw observations.
+    pub fn act_batch(&mut self, obs: &[f32], actions: &mut [f32]) {
+        match &self.norm {
+            None => self.policy.act_deterministic(obs, actions),
+            Some((mean, inv_std)) => {
+                let mut x = vec![0.0; obs.len()];
+                crate::obs_norm::apply_with(mean, inv_std, obs, &mut x);
+                self.policy.act_deterministic(&x, actions);
+            }
+        }
+    }
+
+    /// The head of the policy.
+    pub fn head(&self) -> Head {
+        self.policy.head()
+    }
+}
+
+impl Controller for PolicyController {
+    fn reset(&mut self) {}
+
+    fn act(&mut self, obs: &[f32; OBS_DIM], _target_rad_s: [f64; 3]) -> [f32; ACT_DIM] {
+        let mut out = [0.0; ACT_DIM];
+        self.act_batch(obs, &mut out);
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::checkpoint::CheckpointMeta;
+
+    fn meta(config: &Config) -> CheckpointMeta {
+        CheckpointMeta {
+            step: 5,
+            policy_version: 2,
+            updates: 2,
+            run_id: "t".into(),
+            config_toml: config.to_toml_string(),
+        }
+    }
+
+    #[test]
+    fn checkpoint_round_trip_gives_identical_outputs() {
+        let config = Config::default();
+        let mut agent = Agent::new(&config);
+        for i in 0..50 {
+            let o: [f32; OBS_DIM] = std::array::from_fn(|k| (i * 7 + k) as f32 * 0.1 - 2.0);
+            agent.obs_norm.stats.push(&o);
+        }
+        agent.adam_policy.step = 17;
+        agent.adam_policy.m[3] = 0.25;
+        let bytes = agent.to_checkpoint(meta(&config)).to_bytes().expect("serialises");
+        let (back, back_config) =
+            Agent::from_checkpoint(&Checkpoint::from_bytes(&bytes).expect("verifies")).expect("loads");
+        assert_eq!(back_config, config);
+        assert_eq!(back.policy.params(), agent.policy.params());
+        assert_eq!(back.value.params(), agent.value.params());
+        assert_eq!(back.obs_norm, agent.obs_norm);
+        assert_eq!(back.adam_policy, agent.adam_policy);
+        assert_eq!(back.adam_value, agent.adam_value);
+        let obs: Vec<f32> = (0..5 * OBS_DIM).map(|k| (k as f32 * 0.37).sin() * 3.0).collect();
+        let (mut a, mut b) = (vec![0.0; 5 * ACT_DIM], vec![0.0; 5 * ACT_DIM]);
+        PolicyController::new(&agent).act_batch(&obs, &mut a);
+        PolicyController::new(&back).act_batch(&obs, &mut b);
+        assert_eq!(a, b);
+        assert!(a.iter().all(|v| *v > 0.0 && *v < 1.0), "sigmoid head: {a:?}");
+    }
+
+    #[test]
+    fn wrong_shapes_are_refused() {
+        let config = Config::default();
+        let mut c = Agent::new(&config).to_checkpoint(meta(&config));
+        c.tensors.insert("policy.fc1.weight".into(), Tensor::f32(&[32, 31], vec![0.0; 32 * 31]));
+        let err = Agent::from_checkpoint(&c).expect_err("shape mismatch refused").to_string();
+        assert!(err.contains("policy.fc1.weight"), "{err}");
+        let mut c = Agent::new(&config).to_checkpoint(meta(&config));
+        c.tensors.remove("obs_norm.m2");
+        assert!(Agent::from_checkpoint(&c).expect_err("missing tensor refused").to_string().contains("obs_norm.m2"));
+    }
+
+    #[test]
+    fn same_seed_same_init_different_seed_different() {
+        let mut config = Config::default();
+        let a = Agent::new(&config);
+        let b = Agent::new(&config);
+        assert_eq!(a.policy.params(), b.policy.params());
+        config.run.seed += 1;
+        assert_ne!(Agent::new(&config).policy.params(), a.policy.params());
+    }
+}

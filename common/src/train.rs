@@ -1,0 +1,196 @@
+//! Configuration of training: the PPO hyperparameters (`[ppo]`) and the run
+//! (`[run]`: seed, length, checkpoints, actors).
+//!
+//! Defaults are the paper's Table I where it speaks (horizon 500, Adam step
+//! 1e-4 annealed linearly to 0, 5 epochs, minibatch 32, γ 0.99, λ 0.95, 10 M
+//! steps, a checkpoint every 100 k) and OpenAI baselines' PPO defaults where
+//! it does not (clip 0.2, entropy 0 as ppo1 for GymFC, value coefficient
+//! 0.5, gradient-norm clip 0.5). Names follow CleanRL's
+//! `ppo_continuous_action.py` so the two read side by side.
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::{Validate, check_non_negative, check_positive, check_range, join};
+use crate::error::{Error, Result};
+use crate::nn::Head;
+
+/// The `[ppo]` section.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PpoConfig {
+    /// Output head of the policy: `sigmoid` (the paper: mean in (0, 1)) or
+    /// `linear` (GymFC's default PPO: the env clips to [0, 1]).
+    pub head: Head,
+    /// Initial `log_std` of every motor. The default, ln 0.1, gives a
+    /// standard deviation of 10 % of the duty range: baselines' std of 1
+    /// would be as wide as the whole range and drown the signal.
+    pub log_std_init: f64,
+    /// Normalise observations with a running mean and variance (kept in the
+    /// checkpoint, applied by actors).
+    pub obs_norm: bool,
+    /// Steps per environment per rollout (Table I horizon T).
+    pub num_steps: usize,
+    /// Adam step size at the start (Table I: 1e-4).
+    pub learning_rate: f64,
+    /// Anneal the step size linearly to 0 over the run (Table I: ρ 1 → 0).
+    pub anneal_lr: bool,
+    /// Passes over each rollout batch (Table I: 5).
+    pub update_epochs: usize,
+    /// Samples per gradient step (Table I: 32).
+    pub minibatch_size: usize,
+    /// Discount γ (Table I: 0.99).
+    pub gamma: f64,
+    /// GAE λ (Table I: 0.95).
+    pub gae_lambda: f64,
+    /// Surrogate clip ε (baselines: 0.2).
+    pub clip_coef: f64,
+    /// Entropy bonus coefficient (baselines ppo1 for GymFC: 0).
+    pub ent_coef: f64,
+    /// Value-loss coefficient (baselines: 0.5).
+    pub vf_coef: f64,
+    /// Global gradient-norm clip (baselines: 0.5).
+    pub max_grad_norm: f64,
+    /// Normalise advantages per minibatch.
+    pub norm_adv: bool,
+    /// Clip the value loss around the old values (baselines ppo2).
+    pub clip_vloss: bool,
+    /// Stop an update's epochs early when the approximate KL exceeds this.
+    pub target_kl: Option<f64>,
+    /// Rewards are multiplied by this before learning.
+    ///
+    /// Default 0.1, not the paper's implicit 1: with the `eeac` reward an
+    /// untrained policy collects about −1.4 per step, so discounted returns
+    /// reach −140, and a value net moved by Adam at 1e-4 per step needs
+    /// millions of steps to get there (measured: explained variance stayed at
+    /// 0 for the first 3 M steps at scale 1, and passed 0.98 within 1 M at
+    /// 0.1). Both scales reach a similar policy by 10 M steps; 0.1 gets there
+    /// 3 M steps sooner. See the README's learning section for the numbers.
+    pub reward_scale: f64,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        PpoConfig {
+            head: Head::Sigmoid,
+            log_std_init: 0.1f64.ln(),
+            obs_norm: true,
+            num_steps: 500,
+            learning_rate: 1e-4,
+            anneal_lr: true,
+            update_epochs: 5,
+            minibatch_size: 32,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            clip_coef: 0.2,
+            ent_coef: 0.0,
+            vf_coef: 0.5,
+            max_grad_norm: 0.5,
+            norm_adv: true,
+            clip_vloss: true,
+            target_kl: None,
+            reward_scale: 0.1,
+        }
+    }
+}
+
+impl Validate for PpoConfig {
+    fn validate(&self, key: &str) -> Result<()> {
+        check_range(&join(key, "log_std_init"), self.log_std_init, -10.0, 2.0)?;
+        check_count(&join(key, "num_steps"), self.num_steps, 1_000_000)?;
+        check_positive(&join(key, "learning_rate"), self.learning_rate)?;
+        check_count(&join(key, "update_epochs"), self.update_epochs, 1_000)?;
+        check_count(&join(key, "minibatch_size"), self.minibatch_size, 1_000_000)?;
+        check_range(&join(key, "gamma"), self.gamma, 0.0, 1.0)?;
+        check_range(&join(key, "gae_lambda"), self.gae_lambda, 0.0, 1.0)?;
+        check_positive(&join(key, "clip_coef"), self.clip_coef)?;
+        check_non_negative(&join(key, "ent_coef"), self.ent_coef)?;
+        check_non_negative(&join(key, "vf_coef"), self.vf_coef)?;
+        check_positive(&join(key, "max_grad_norm"), self.max_grad_norm)?;
+        if let Some(kl) = self.target_kl {
+            check_positive(&join(key, "target_kl"), kl)?;
+        }
+        check_positive(&join(key, "reward_scale"), self.reward_scale)
+    }
+}
+
+/// How the learner treats actors' chunks.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SyncMode {
+    /// Publish version v, wait for every actor's chunk of v, merge in actor
+    /// id order, update: bit-for-bit reproducible.
+    #[default]
+    Sync,
+    /// Actors never wait; chunks older than `max_policy_lag` are dropped.
+    Async,
+}
+
+/// The `[run]` section.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// The run seed; every stream derives from it (see [`crate::seed`]).
+    pub seed: u64,
+    /// Environment steps to train for (Table I: 10 M).
+    pub total_steps: u64,
+    /// Write a checkpoint every this many environment steps (paper: 100 k).
+    pub checkpoint_every_steps: u64,
+    /// Actor count (threads for `inproc`, processes otherwise).
+    pub actors: usize,
+    /// Environments stepped by each actor.
+    pub envs_per_actor: usize,
+    /// Sync or async collection.
+    pub mode: SyncMode,
+    /// Async mode: drop chunks more than this many versions old.
+    pub max_policy_lag: u32,
+    /// Sync mode: an actor whose chunk is this late is dropped from the
+    /// update, s.
+    pub straggler_deadline_s: f64,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        RunConfig {
+            seed: 1,
+            total_steps: 10_000_000,
+            checkpoint_every_steps: 100_000,
+            actors: 2,
+            envs_per_actor: 10,
+            mode: SyncMode::Sync,
+            max_policy_lag: 1,
+            straggler_deadline_s: 30.0,
+        }
+    }
+}
+
+impl Validate for RunConfig {
+    fn validate(&self, key: &str) -> Result<()> {
+        if self.total_steps == 0 {
+            return Err(invalid(&join(key, "total_steps"), "must be > 0"));
+        }
+        if self.checkpoint_every_steps == 0 {
+            return Err(invalid(&join(key, "checkpoint_every_steps"), "must be > 0"));
+        }
+        check_count(&join(key, "actors"), self.actors, 4096)?;
+        check_count(&join(key, "envs_per_actor"), self.envs_per_actor, 1 << 20)?;
+        check_positive(&join(key, "straggler_deadline_s"), self.straggler_deadline_s)
+    }
+}
+
+impl RunConfig {
+    /// Environments across all actors.
+    pub fn total_envs(&self) -> usize {
+        self.actors * self.envs_per_actor
+    }
+}
+
+fn invalid(key: &str, reason: &str) -> Error {
+    Error::ConfigInvalid { key: key.to_owned(), reason: reason.to_owned() }
+}
+
+fn check_count(key: &str, value: usize, max: usize) -> Result<()> {
+    if value == 0 || value > max {
+        return Err(invalid(key, &format!("must lie in [1, {max}], got {value}")));
+    }
+    Ok(())
+}
