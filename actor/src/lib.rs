@@ -1,6 +1,9 @@
 //! The actor: steps a batch of local simulators with the current policy and
-//! streams trajectory chunks to the learner.
+//! produces trajectory chunks for the learner.
 //!
-//! Nothing is here yet: actors arrive with the distributed-training work.
 //! Actor and learner meet only through `eeac-proto` and `eeac-common`; this
 //! crate never depends on `eeac-learner`.
+
+pub mod rollout;
+
+pub use rollout::RolloutWorker;

@@ -1,6 +1,13 @@
 //! The learner: runs PPO on the trajectories the actors send, publishes each
 //! new parameter version, and writes checkpoints.
 //!
-//! Nothing is here yet: the PPO learner arrives with the learning work.
 //! Actor and learner meet only through `eeac-proto` and `eeac-common`; this
 //! crate never depends on `eeac-actor`.
+
+pub mod error;
+pub mod gae;
+pub mod ppo;
+pub mod store;
+
+pub use error::{LearnerError, Result};
+pub use ppo::{Learner, UpdateStats};

@@ -1,0 +1,230 @@
+//! The rollout worker: a vectorised environment, the policy in force, and
+//! the buffers of one chunk.
+//!
+//! Seeds: environment `e` of actor `a` in a run with seed `s` is seeded with
+//! `seed::derive(s, &[ENV_STREAM, a, e])`; the actor's action noise comes
+//! from `seed::derive(s, &[SAMPLE_STREAM, a])`. With the same snapshots, a
+//! worker produces the same chunks bit for bit.
+
+use eeac_common::Config;
+use eeac_common::env::{ACT_DIM, OBS_DIM, VecEnv};
+use eeac_common::error::Result;
+use eeac_common::nn::Policy;
+use eeac_common::obs_norm::{ObsStats, apply_with};
+use eeac_common::rollout::{EpisodeStat, PolicySnapshot, TrajectoryChunk};
+use eeac_common::seed;
+
+/// Stream index of environment seeds.
+pub const ENV_STREAM: u64 = 0xE4F;
+/// Stream index of action-sampling noise.
+pub const SAMPLE_STREAM: u64 = 0x5A3;
+
+/// Running totals of one environment's current episode.
+#[derive(Clone, Copy, Debug, Default)]
+struct EpisodeAcc {
+    /// Sum of rewards.
+    episode_return: f64,
+    /// Steps so far.
+    length: u32,
+    /// Sum over steps of the mean |measured rate error|, rad/s.
+    abs_error: f64,
+}
+
+/// Steps `num_envs` environments with the policy of the last snapshot.
+#[derive(Debug)]
+pub struct RolloutWorker {
+    /// Actor id, stamped on chunks.
+    actor_id: u32,
+    /// The environments.
+    env: VecEnv,
+    /// The policy in force.
+    policy: Policy<f32>,
+    /// Its version.
+    policy_version: u64,
+    /// Normaliser coefficients of the snapshot: mean and 1/std per component.
+    norm: ([f32; OBS_DIM], [f32; OBS_DIM]),
+    /// Whether observations are normalised at all.
+    normalise: bool,
+    /// Action-sampling generator.
+    rng: seed::Rng,
+    /// Steps per environment per chunk.
+    num_steps: usize,
+    /// Scratch: one step's normalised observations.
+    norm_obs: Vec<f32>,
+    /// Scratch: one step's sampled actions.
+    actions: Vec<f32>,
+    /// Scratch: one step's log-probabilities.
+    logprobs: Vec<f32>,
+    /// Episode totals per environment.
+    episodes: Vec<EpisodeAcc>,
+}
+
+impl RolloutWorker {
+    /// A worker for actor `actor_id` with `num_envs` environments, its
+    /// policy initialised from `snapshot`.
+    pub fn new(config: &Config, actor_id: u32, num_envs: usize, snapshot: &PolicySnapshot) -> Result<RolloutWorker> {
+        let s = config.run.seed;
+        let seeds: Vec<u64> =
+            (0..num_envs as u64).map(|e| seed::derive(s, &[ENV_STREAM, u64::from(actor_id), e])).collect();
+        let mut env = VecEnv::new(config, &seeds);
+        env.set_record_info(false);
+        let policy = Policy::from_params(config.ppo.head, snapshot.policy_params.clone())
+            .map_err(|e| eeac_common::Error::InvalidChunk { what: "policy".into(), detail: e.to_string() })?;
+        let mut worker = RolloutWorker {
+            actor_id,
+            env,
+            policy,
+            policy_version: snapshot.version,
+            norm: snapshot.obs_norm.coefficients(),
+            normalise: snapshot.obs_norm.enabled,
+            rng: seed::rng(s, &[SAMPLE_STREAM, u64::from(actor_id)]),
+            num_steps: config.ppo.num_steps,
+            norm_obs: vec![0.0; num_envs * OBS_DIM],
+            actions: vec![0.0; num_envs * ACT_DIM],
+            logprobs: vec![0.0; num_envs],
+            episodes: vec![EpisodeAcc::default(); num_envs],
+        };
+        worker.set_policy(snapshot)?;
+        Ok(worker)
+    }
+
+    /// Adopts a new policy version.
+    pub fn set_policy(&mut self, snapshot: &PolicySnapshot) -> Result<()> {
+        self.policy
+            .set_params(&snapshot.policy_params)
+            .map_err(|e| eeac_common::Error::InvalidChunk { what: "policy".into(), detail: e.to_string() })?;
+        self.policy_version = snapshot.version;
+        self.norm = snapshot.obs_norm.coefficients();
+        self.normalise = snapshot.obs_norm.enabled;
+        Ok(())
+    }
+
+    /// Version of the policy in force.
+    pub fn policy_version(&self) -> u64 {
+        self.policy_version
+    }
+
+    /// Environments stepped per call.
+    pub fn num_envs(&self) -> usize {
+        self.env.len()
+    }
+
+    fn normalise_into(&self, raw: &[f32], out: &mut [f32]) {
+        if self.normalise {
+            apply_with(&self.norm.0, &self.norm.1, raw, out);
+        } else {
+            out.copy_from_slice(raw);
+        }
+    }
+
+    /// Runs `num_steps` steps of every environment and returns the chunk.
+    pub fn collect(&mut self) -> Result<TrajectoryChunk> {
+        let (n, t_max) = (self.env.len(), self.num_steps);
+        let mut chunk = TrajectoryChunk {
+            actor_id: self.actor_id,
+            policy_version: self.policy_version,
+            num_envs: n,
+            num_steps: t_max,
+            obs: Vec::with_capacity(n * t_max * OBS_DIM),
+            actions: Vec::with_capacity(n * t_max * ACT_DIM),
+            logprobs: Vec::with_capacity(n * t_max),
+            rewards: Vec::with_capacity(n * t_max),
+            terminated: Vec::with_capacity(n * t_max),
+            truncated: Vec::with_capacity(n * t_max),
+            next_obs: vec![0.0; n * OBS_DIM],
+            final_obs: Vec::new(),
+            obs_stats: ObsStats::default(),
+            episodes: Vec::new(),
+        };
+        let mut norm_obs = std::mem::take(&mut self.norm_obs);
+        for t in 0..t_max {
+            let raw = self.env.obs();
+            for (e, o) in raw.chunks_exact(OBS_DIM).enumerate() {
+                chunk.obs_stats.push(o);
+                let acc = &mut self.episodes[e];
+                acc.abs_error += f64::from(o[0].abs() + o[1].abs() + o[2].abs()) / 3.0;
+            }
+            self.normalise_into(raw, &mut norm_obs);
+            self.policy.sample(&norm_obs, &mut self.rng, &mut self.actions, &mut self.logprobs);
+            chunk.obs.extend_from_slice(&norm_obs);
+            chunk.actions.extend_from_slice(&self.actions);
+            chunk.logprobs.extend_from_slice(&self.logprobs);
+            self.env.step(&self.actions)?;
+            chunk.rewards.extend_from_slice(self.env.rewards());
+            chunk.terminated.extend_from_slice(self.env.terminated());
+            chunk.truncated.extend_from_slice(self.env.truncated());
+            for e in 0..n {
+                let (term, trunc) = (self.env.terminated()[e], self.env.truncated()[e]);
+                if trunc {
+                    let mut fin = [0.0f32; OBS_DIM];
+                    self.normalise_into(&self.env.final_obs()[e * OBS_DIM..(e + 1) * OBS_DIM], &mut fin);
+                    chunk.final_obs.push(((t * n + e) as u32, fin));
+                }
+                let acc = &mut self.episodes[e];
+                acc.episode_return += f64::from(self.env.rewards()[e]);
+                acc.length += 1;
+                if term || trunc {
+                    chunk.episodes.push(EpisodeStat {
+                        episode_return: acc.episode_return,
+                        length: acc.length,
+                        mean_abs_rate_error_rad_s: acc.abs_error / f64::from(acc.length),
+                    });
+                    *acc = EpisodeAcc::default();
+                }
+            }
+        }
+        let raw = self.env.obs().to_vec();
+        self.normalise_into(&raw, &mut chunk.next_obs);
+        self.norm_obs = norm_obs;
+        Ok(chunk)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use eeac_common::agent::Agent;
+
+    fn small_config() -> Config {
+        let mut c = Config::default();
+        c.ppo.num_steps = 300;
+        c.task.ep_episode_s = 0.25;
+        c
+    }
+
+    #[test]
+    fn chunks_are_valid_and_reproducible() {
+        let config = small_config();
+        let snapshot = Agent::new(&config).snapshot(0);
+        let mut a = RolloutWorker::new(&config, 3, 5, &snapshot).expect("worker");
+        let mut b = RolloutWorker::new(&config, 3, 5, &snapshot).expect("worker");
+        let (ca, cb) = (a.collect().expect("collects"), b.collect().expect("collects"));
+        ca.validate().expect("valid chunk");
+        assert_eq!(ca, cb);
+        assert_eq!(ca.actor_id, 3);
+        assert_eq!(ca.steps(), 1500);
+        // 300 steps of 250-step episodes: one truncation per env, at t = 249.
+        assert_eq!(ca.final_obs.len(), 5);
+        assert!(ca.final_obs.iter().all(|(i, _)| (*i as usize) / 5 == 249));
+        assert_eq!(ca.episodes.len(), 5);
+        assert!(ca.episodes.iter().all(|e| e.length == 250 && e.episode_return < 0.0));
+        assert_eq!(ca.obs_stats.count, 1500.0);
+        // Another actor id draws other environments.
+        let mut c = RolloutWorker::new(&config, 4, 5, &snapshot).expect("worker");
+        assert_ne!(c.collect().expect("collects").rewards, ca.rewards);
+    }
+
+    #[test]
+    fn logprobs_match_the_policy_on_stored_observations() {
+        let config = small_config();
+        let agent = Agent::new(&config);
+        let mut worker = RolloutWorker::new(&config, 0, 2, &agent.snapshot(0)).expect("worker");
+        let chunk = worker.collect().expect("collects");
+        let mut policy = agent.policy.clone();
+        let mut lp = vec![0.0; chunk.steps()];
+        policy.log_prob(&chunk.obs, &chunk.actions, &mut lp);
+        for (a, b) in lp.iter().zip(&chunk.logprobs) {
+            assert!((a - b).abs() < 1e-5, "{a} vs {b}");
+        }
+    }
+}

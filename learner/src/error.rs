@@ -1,0 +1,44 @@
+//! The one error type of `eeac-learner`.
+
+use std::path::PathBuf;
+
+/// What can go wrong in the learner.
+#[derive(Debug, thiserror::Error)]
+pub enum LearnerError {
+    /// A chunk or checkpoint failed validation in the pure core.
+    #[error(transparent)]
+    Common(#[from] eeac_common::Error),
+    /// The update produced a non-finite loss or gradient; the parameters
+    /// were left as they were before the minibatch.
+    #[error("the update diverged at minibatch {minibatch} of epoch {epoch}: {what} is not finite")]
+    Diverged {
+        /// Epoch of the update.
+        epoch: usize,
+        /// Minibatch within the epoch.
+        minibatch: usize,
+        /// What was non-finite.
+        what: &'static str,
+    },
+    /// A chunk does not fit the run (wrong step count, version from the
+    /// future, ...).
+    #[error("chunk from actor {actor}: {reason}")]
+    BadChunk {
+        /// Actor that sent it.
+        actor: u32,
+        /// Why it cannot be used.
+        reason: String,
+    },
+    /// A filesystem operation on the run directory failed.
+    #[error("{action} {path}: {source}")]
+    Io {
+        /// What was being done.
+        action: &'static str,
+        /// The path involved.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+}
+
+/// Result alias of `eeac-learner`.
+pub type Result<T, E = LearnerError> = std::result::Result<T, E>;

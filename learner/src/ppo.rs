@@ -1,0 +1,514 @@
+//! The PPO update (spec/PPO.md), read top to bottom like CleanRL's
+//! `ppo_continuous_action.py`: values and GAE per chunk, then
+//! `update_epochs` passes of shuffled minibatches with the clipped
+//! surrogate, value loss, global gradient-norm clip and Adam with a linearly
+//! annealed step size.
+//!
+//! Determinism: chunks are taken in the order given (the caller sorts them
+//! by actor id), minibatch order comes from
+//! `seed::derive(run_seed, &[SHUFFLE_STREAM, update])`, and every reduction
+//! runs in a fixed order on one thread, so the same chunks give the same
+//! parameters bit for bit.
+
+use eeac_common::Config;
+use eeac_common::agent::Agent;
+use eeac_common::checkpoint::{Checkpoint, CheckpointMeta};
+use eeac_common::env::{ACT_DIM, OBS_DIM};
+use eeac_common::nn::{Minibatch, PpoCoefs, PpoLoss, clip_grad_norm};
+use eeac_common::rollout::{PolicySnapshot, TrajectoryChunk};
+use eeac_common::seed;
+use rand::seq::SliceRandom;
+
+use crate::error::{LearnerError, Result};
+use crate::gae::{self, GaeInput};
+
+/// Stream index of the minibatch shuffles.
+pub const SHUFFLE_STREAM: u64 = 0x5BF1;
+
+/// What one update did, named as CleanRL logs it.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct UpdateStats {
+    /// Policy version after the update.
+    pub policy_version: u64,
+    /// Environment steps trained on so far.
+    pub global_step: u64,
+    /// Samples in the update's batch.
+    pub batch_size: usize,
+    /// `charts/learning_rate`.
+    pub learning_rate: f64,
+    /// `losses/value_loss`, mean over minibatches.
+    pub value_loss: f64,
+    /// `losses/policy_loss`, mean over minibatches.
+    pub policy_loss: f64,
+    /// `losses/entropy`.
+    pub entropy: f64,
+    /// `losses/old_approx_kl`, mean over minibatches.
+    pub old_approx_kl: f64,
+    /// `losses/approx_kl`, mean over minibatches.
+    pub approx_kl: f64,
+    /// `losses/clipfrac`, mean over minibatches.
+    pub clipfrac: f64,
+    /// `losses/explained_variance` of the rollout values.
+    pub explained_variance: f64,
+    /// Mean global gradient norm before clipping.
+    pub grad_norm: f64,
+    /// Epochs actually run (fewer when `target_kl` stopped early).
+    pub epochs: usize,
+    /// Mean policy standard deviation after the update.
+    pub mean_std: f64,
+}
+
+/// The learner's state: the agent and its counters.
+#[derive(Debug)]
+pub struct Learner {
+    /// The run's configuration.
+    config: Config,
+    /// Networks, normaliser and optimisers.
+    agent: Agent,
+    /// Loss scratch space.
+    loss: PpoLoss<f32>,
+    /// Policy gradient buffer.
+    grad_pi: Vec<f32>,
+    /// Value gradient buffer.
+    grad_v: Vec<f32>,
+    /// Current policy version (number of updates + the version at start).
+    version: u64,
+    /// Environment steps trained on.
+    global_step: u64,
+    /// Updates done.
+    updates: u64,
+    /// Batch buffers (`b_obs`, ...), reused between updates.
+    batch: Batch,
+}
+
+/// The flattened rollout batch.
+#[derive(Debug, Default)]
+struct Batch {
+    b_obs: Vec<f32>,
+    b_actions: Vec<f32>,
+    b_logprobs: Vec<f32>,
+    b_advantages: Vec<f32>,
+    b_returns: Vec<f32>,
+    b_values: Vec<f32>,
+    /// Gathered minibatch.
+    mb_obs: Vec<f32>,
+    mb_actions: Vec<f32>,
+    mb_logprobs: Vec<f32>,
+    mb_advantages: Vec<f32>,
+    mb_returns: Vec<f32>,
+    mb_values: Vec<f32>,
+}
+
+impl Learner {
+    /// A fresh learner for `config`.
+    pub fn new(config: &Config) -> Learner {
+        Learner::with_agent(config, Agent::new(config), 0, 0, 0)
+    }
+
+    /// A learner resumed from a checkpoint (its configuration is the
+    /// checkpoint's).
+    pub fn from_checkpoint(checkpoint: &Checkpoint) -> Result<Learner> {
+        let (agent, config) = Agent::from_checkpoint(checkpoint)?;
+        let m = &checkpoint.meta;
+        Ok(Learner::with_agent(&config, agent, m.policy_version, m.step, m.updates))
+    }
+
+    fn with_agent(config: &Config, agent: Agent, version: u64, global_step: u64, updates: u64) -> Learner {
+        Learner {
+            config: config.clone(),
+            grad_pi: vec![0.0; agent.policy.params().len()],
+            grad_v: vec![0.0; agent.value.params().len()],
+            agent,
+            loss: PpoLoss::new(),
+            version,
+            global_step,
+            updates,
+            batch: Batch::default(),
+        }
+    }
+
+    /// The configuration of the run.
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    /// The agent.
+    pub fn agent(&self) -> &Agent {
+        &self.agent
+    }
+
+    /// Current policy version.
+    pub fn version(&self) -> u64 {
+        self.version
+    }
+
+    /// Environment steps trained on.
+    pub fn global_step(&self) -> u64 {
+        self.global_step
+    }
+
+    /// Updates done.
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    /// What actors need to act with the current version.
+    pub fn snapshot(&self) -> PolicySnapshot {
+        self.agent.snapshot(self.version)
+    }
+
+    /// A checkpoint of the current state.
+    pub fn checkpoint(&self, run_id: &str) -> Checkpoint {
+        self.agent.to_checkpoint(CheckpointMeta {
+            step: self.global_step,
+            policy_version: self.version,
+            updates: self.updates,
+            run_id: run_id.to_owned(),
+            config_toml: self.config.to_toml_string(),
+        })
+    }
+
+    /// Updates planned for the whole run with batches of `batch_size`
+    /// (the denominator of the learning-rate annealing).
+    pub fn planned_updates(&self, batch_size: usize) -> u64 {
+        self.config.run.total_steps.div_ceil(batch_size as u64).max(1)
+    }
+
+    /// Checks that a chunk can be trained on now.
+    pub fn check_chunk(&self, chunk: &TrajectoryChunk) -> Result<()> {
+        chunk.validate()?;
+        let bad = |reason: String| LearnerError::BadChunk { actor: chunk.actor_id, reason };
+        if chunk.num_steps != self.config.ppo.num_steps {
+            return Err(bad(format!("{} steps per env, the run uses {}", chunk.num_steps, self.config.ppo.num_steps)));
+        }
+        if chunk.policy_version > self.version {
+            return Err(bad(format!(
+                "policy version {} is from the future (current {})",
+                chunk.policy_version, self.version
+            )));
+        }
+        Ok(())
+    }
+
+    /// One PPO update on `chunks` (in actor-id order), then the normaliser
+    /// absorbs their observation statistics and the version advances.
+    pub fn update(&mut self, chunks: &[TrajectoryChunk]) -> Result<UpdateStats> {
+        for c in chunks {
+            self.check_chunk(c)?;
+        }
+        let ppo = self.config.ppo.clone();
+        let batch_size: usize = chunks.iter().map(TrajectoryChunk::steps).sum();
+        self.assemble(chunks, ppo.gamma as f32, ppo.gae_lambda as f32, ppo.reward_scale as f32);
+
+        // Annealing as CleanRL: frac = 1 − (iteration − 1) / num_iterations.
+        let frac =
+            if ppo.anneal_lr { 1.0 - self.updates as f64 / self.planned_updates(batch_size) as f64 } else { 1.0 };
+        let lr = ppo.learning_rate * frac.max(0.0);
+        let coefs = PpoCoefs {
+            clip_coef: ppo.clip_coef,
+            vf_coef: ppo.vf_coef,
+            ent_coef: ppo.ent_coef,
+            norm_adv: ppo.norm_adv,
+            clip_vloss: ppo.clip_vloss,
+        };
+        let mut rng = seed::rng(self.config.run.seed, &[SHUFFLE_STREAM, self.updates]);
+        let mut b_inds: Vec<usize> = (0..batch_size).collect();
+        let mut stats = UpdateStats { batch_size, learning_rate: lr, ..UpdateStats::default() };
+        let mut minibatches = 0usize;
+        for epoch in 0..ppo.update_epochs {
+            b_inds.shuffle(&mut rng);
+            let mut epoch_kl = 0.0;
+            let mut epoch_mbs = 0usize;
+            for (m, mb_inds) in b_inds.chunks(ppo.minibatch_size).enumerate() {
+                self.gather(mb_inds);
+                let b = &self.batch;
+                let mb = Minibatch {
+                    b_obs: &b.mb_obs,
+                    b_actions: &b.mb_actions,
+                    b_logprobs: &b.mb_logprobs,
+                    b_advantages: &b.mb_advantages,
+                    b_returns: &b.mb_returns,
+                    b_values: &b.mb_values,
+                };
+                let s = self.loss.compute(
+                    &mut self.agent.policy,
+                    &mut self.agent.value,
+                    &mb,
+                    &coefs,
+                    &mut self.grad_pi,
+                    &mut self.grad_v,
+                );
+                if !s.loss.is_finite() {
+                    return Err(LearnerError::Diverged { epoch, minibatch: m, what: "the loss" });
+                }
+                let norm = clip_grad_norm(&mut [&mut self.grad_pi[..], &mut self.grad_v[..]], ppo.max_grad_norm);
+                if !norm.is_finite() {
+                    return Err(LearnerError::Diverged { epoch, minibatch: m, what: "the gradient norm" });
+                }
+                self.agent.adam_policy.step(self.agent.policy.params_mut(), &self.grad_pi, lr);
+                self.agent.adam_value.step(self.agent.value.params_mut(), &self.grad_v, lr);
+                stats.value_loss += s.v_loss;
+                stats.policy_loss += s.pg_loss;
+                stats.entropy += s.entropy_loss;
+                stats.old_approx_kl += s.old_approx_kl;
+                stats.approx_kl += s.approx_kl;
+                stats.clipfrac += s.clipfrac;
+                stats.grad_norm += norm;
+                epoch_kl += s.approx_kl;
+                epoch_mbs += 1;
+                minibatches += 1;
+            }
+            stats.epochs = epoch + 1;
+            if let Some(target) = ppo.target_kl
+                && epoch_kl / epoch_mbs.max(1) as f64 > target
+            {
+                break;
+            }
+        }
+        let k = minibatches.max(1) as f64;
+        for v in [
+            &mut stats.value_loss,
+            &mut stats.policy_loss,
+            &mut stats.entropy,
+            &mut stats.old_approx_kl,
+            &mut stats.approx_kl,
+            &mut stats.clipfrac,
+            &mut stats.grad_norm,
+        ] {
+            *v /= k;
+        }
+        stats.explained_variance = explained_variance(&self.batch.b_values, &self.batch.b_returns);
+        for c in chunks {
+            self.agent.obs_norm.stats.merge(&c.obs_stats);
+        }
+        self.version += 1;
+        self.updates += 1;
+        self.global_step += batch_size as u64;
+        stats.policy_version = self.version;
+        stats.global_step = self.global_step;
+        stats.mean_std = self.agent.policy.log_std().iter().map(|s| f64::from(s.exp())).sum::<f64>() / ACT_DIM as f64;
+        Ok(stats)
+    }
+
+    /// Values, GAE and the flat batch from `chunks`.
+    fn assemble(&mut self, chunks: &[TrajectoryChunk], gamma: f32, lambda: f32, reward_scale: f32) {
+        let b = &mut self.batch;
+        for v in
+            [&mut b.b_obs, &mut b.b_actions, &mut b.b_logprobs, &mut b.b_advantages, &mut b.b_returns, &mut b.b_values]
+        {
+            v.clear();
+        }
+        for c in chunks {
+            let (n, t_max) = (c.num_envs, c.num_steps);
+            let steps = c.steps();
+            let mut values = vec![0.0f32; steps];
+            self.agent.value.forward(&c.obs, &mut values);
+            let mut next_values = vec![0.0f32; steps];
+            let mut boot = vec![0.0f32; n];
+            self.agent.value.forward(&c.next_obs, &mut boot);
+            for t in 0..t_max {
+                for e in 0..n {
+                    next_values[t * n + e] = if t + 1 < t_max { values[(t + 1) * n + e] } else { boot[e] };
+                }
+            }
+            if !c.final_obs.is_empty() {
+                let fin: Vec<f32> = c.final_obs.iter().flat_map(|(_, o)| o.iter().copied()).collect();
+                let mut fin_values = vec![0.0f32; c.final_obs.len()];
+                self.agent.value.forward(&fin, &mut fin_values);
+                for ((i, _), v) in c.final_obs.iter().zip(fin_values) {
+                    next_values[*i as usize] = v;
+                }
+            }
+            let rewards: Vec<f32> = c.rewards.iter().map(|r| r * reward_scale).collect();
+            let (mut adv, mut ret) = (vec![0.0f32; steps], vec![0.0f32; steps]);
+            let input = GaeInput {
+                num_envs: n,
+                num_steps: t_max,
+                rewards: &rewards,
+                values: &values,
+                next_values: &next_values,
+                terminated: &c.terminated,
+                truncated: &c.truncated,
+            };
+            gae::compute(&input, gamma, lambda, &mut adv, &mut ret);
+            b.b_obs.extend_from_slice(&c.obs);
+            b.b_actions.extend_from_slice(&c.actions);
+            b.b_logprobs.extend_from_slice(&c.logprobs);
+            b.b_advantages.extend_from_slice(&adv);
+            b.b_returns.extend_from_slice(&ret);
+            b.b_values.extend_from_slice(&values);
+        }
+    }
+
+    /// Copies the samples `mb_inds` into the minibatch buffers.
+    fn gather(&mut self, mb_inds: &[usize]) {
+        let b = &mut self.batch;
+        b.mb_obs.clear();
+        b.mb_actions.clear();
+        b.mb_logprobs.clear();
+        b.mb_advantages.clear();
+        b.mb_returns.clear();
+        b.mb_values.clear();
+        for &i in mb_inds {
+            b.mb_obs.extend_from_slice(&b.b_obs[i * OBS_DIM..(i + 1) * OBS_DIM]);
+            b.mb_actions.extend_from_slice(&b.b_actions[i * ACT_DIM..(i + 1) * ACT_DIM]);
+            b.mb_logprobs.push(b.b_logprobs[i]);
+            b.mb_advantages.push(b.b_advantages[i]);
+            b.mb_returns.push(b.b_returns[i]);
+            b.mb_values.push(b.b_values[i]);
+        }
+    }
+}
+
+/// `1 − Var(returns − values) / Var(returns)` (NaN when the returns are
+/// constant), as CleanRL's `explained_var`.
+pub fn explained_variance(values: &[f32], returns: &[f32]) -> f64 {
+    let n = returns.len() as f64;
+    let var = |xs: &[f64]| {
+        let m = xs.iter().sum::<f64>() / n;
+        xs.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n
+    };
+    let r: Vec<f64> = returns.iter().map(|x| f64::from(*x)).collect();
+    let diff: Vec<f64> = returns.iter().zip(values).map(|(r, v)| f64::from(r - v)).collect();
+    let var_r = var(&r);
+    if var_r == 0.0 { f64::NAN } else { 1.0 - var(&diff) / var_r }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use eeac_common::obs_norm::ObsStats;
+
+    fn config() -> Config {
+        let mut c = Config::default();
+        c.ppo.num_steps = 64;
+        c.run.total_steps = 10_000;
+        c.ppo.minibatch_size = 32;
+        c
+    }
+
+    /// A synthetic chunk: observations and actions from a fixed pattern, the
+    /// log-probabilities the current policy gives them, and rewards that
+    /// prefer small first action components.
+    fn chunk(learner: &Learner, actor: u32, version: u64) -> TrajectoryChunk {
+        let (n, t) = (4, learner.config().ppo.num_steps);
+        let obs: Vec<f32> =
+            (0..n * t * OBS_DIM).map(|k| ((k * 37 + actor as usize) % 101) as f32 / 50.0 - 1.0).collect();
+        let actions: Vec<f32> = (0..n * t * ACT_DIM).map(|k| ((k * 13) % 17) as f32 / 16.0).collect();
+        let mut policy = learner.agent().policy.clone();
+        let mut logprobs = vec![0.0; n * t];
+        policy.log_prob(&obs, &actions, &mut logprobs);
+        let rewards = (0..n * t).map(|i| -actions[i * ACT_DIM]).collect();
+        let truncated: Vec<bool> = (0..n * t).map(|i| i == n * (t - 1)).collect();
+        TrajectoryChunk {
+            actor_id: actor,
+            policy_version: version,
+            num_envs: n,
+            num_steps: t,
+            obs,
+            actions,
+            logprobs,
+            rewards,
+            terminated: vec![false; n * t],
+            truncated,
+            next_obs: vec![0.1; n * OBS_DIM],
+            final_obs: vec![((n * (t - 1)) as u32, [0.2; OBS_DIM])],
+            obs_stats: ObsStats::default(),
+            episodes: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn same_chunks_give_bit_identical_parameters() {
+        let config = config();
+        let mut a = Learner::new(&config);
+        let mut b = Learner::new(&config);
+        for _ in 0..3 {
+            let chunks = [chunk(&a, 0, a.version()), chunk(&a, 1, a.version())];
+            let sa = a.update(&chunks).expect("update");
+            let sb = b.update(&chunks).expect("update");
+            assert_eq!(sa, sb);
+        }
+        assert_eq!(a.agent().policy.params(), b.agent().policy.params());
+        assert_eq!(a.agent().value.params(), b.agent().value.params());
+        assert_eq!(a.version(), 3);
+        assert_eq!(a.global_step(), 3 * 2 * 4 * 64);
+    }
+
+    #[test]
+    fn bad_chunks_are_refused_and_change_nothing() {
+        let config = config();
+        let mut learner = Learner::new(&config);
+        let before = learner.agent().policy.params().to_vec();
+        let future = chunk(&learner, 0, 5);
+        let err = learner.update(&[future]).expect_err("future version refused").to_string();
+        assert!(err.contains("future"), "{err}");
+        let mut short = chunk(&learner, 0, 0);
+        short.rewards.pop();
+        assert!(learner.update(&[short]).expect_err("bad shape refused").to_string().contains("rewards"));
+        let mut nan = chunk(&learner, 0, 0);
+        nan.obs[10] = f32::NAN;
+        assert!(learner.update(&[nan]).expect_err("NaN refused").to_string().contains("not finite"));
+        assert_eq!(learner.agent().policy.params(), &before[..]);
+        assert_eq!((learner.version(), learner.global_step()), (0, 0));
+    }
+
+    #[test]
+    fn repeated_updates_fit_the_value_and_follow_the_advantage() {
+        let mut config = config();
+        config.ppo.learning_rate = 3e-3;
+        config.ppo.anneal_lr = false;
+        let mut learner = Learner::new(&config);
+        let first = learner.update(&[chunk(&learner, 0, 0)]).expect("update");
+        let mut last = first;
+        for _ in 0..30 {
+            let c = chunk(&learner, 0, learner.version());
+            last = learner.update(&[c]).expect("update");
+        }
+        assert!(last.value_loss < 0.5 * first.value_loss, "{} -> {}", first.value_loss, last.value_loss);
+        // Rewards penalise motor 1's duty: its mean action must fall.
+        let obs = vec![0.0f32; OBS_DIM];
+        let (mut a0, mut a1) = ([0.0f32; ACT_DIM], [0.0f32; ACT_DIM]);
+        Learner::new(&config).agent().policy.clone().act_deterministic(&obs, &mut a0);
+        learner.agent().policy.clone().act_deterministic(&obs, &mut a1);
+        assert!(a1[0] < a0[0], "{a0:?} -> {a1:?}");
+    }
+
+    #[test]
+    fn learning_rate_anneals_linearly_to_zero() {
+        let mut config = config();
+        config.run.total_steps = 4 * 4 * 64;
+        let mut learner = Learner::new(&config);
+        let mut lrs = Vec::new();
+        for _ in 0..4 {
+            let c = chunk(&learner, 0, learner.version());
+            lrs.push(learner.update(&[c]).expect("update").learning_rate);
+        }
+        for (lr, frac) in lrs.iter().zip([1.0, 0.75, 0.5, 0.25]) {
+            assert!((lr - 1e-4 * frac).abs() < 1e-12, "{lrs:?}");
+        }
+    }
+
+    #[test]
+    fn explained_variance_matches_closed_form() {
+        assert!((explained_variance(&[1.0, 2.0, 3.0], &[1.0, 2.0, 3.0]) - 1.0).abs() < 1e-12);
+        assert!(explained_variance(&[0.0; 3], &[1.0, 2.0, 3.0]).abs() < 1e-12);
+        assert!(explained_variance(&[0.0; 2], &[1.0, 1.0]).is_nan());
+    }
+
+    #[test]
+    fn resumes_from_a_checkpoint_exactly() {
+        let config = config();
+        let mut a = Learner::new(&config);
+        let c0 = chunk(&a, 0, 0);
+        a.update(&[c0]).expect("update");
+        let bytes = a.checkpoint("t").to_bytes().expect("serialises");
+        let mut b = Learner::from_checkpoint(&Checkpoint::from_bytes(&bytes).expect("verifies")).expect("loads");
+        assert_eq!((b.version(), b.global_step(), b.updates()), (a.version(), a.global_step(), a.updates()));
+        let c1 = chunk(&a, 0, 1);
+        let sa = a.update(std::slice::from_ref(&c1)).expect("update");
+        let sb = b.update(&[c1]).expect("update");
+        assert_eq!(sa, sb);
+        assert_eq!(a.agent().policy.params(), b.agent().policy.params());
+    }
+}
