@@ -21,20 +21,51 @@ pub enum Command {
         eeac eval --controller pid --suite ep --episodes 100 --seed 1\n  \
         eeac eval --controller pid --suite step --trace step.csv --plot step.png\n  \
         eeac eval --controller pid --pid gymfc --json\n  \
-        eeac eval --controller constant --duty 0.5")]
+        eeac eval --controller constant --duty 0.5\n  \
+        eeac eval --controller runs/eeac-s1/checkpoints/step-010000000.safetensors --suite step --plot step.png\n  \
+        eeac eval --controller latest --run runs/eeac-s1 --actuator-noise off")]
     Eval(EvalArgs),
+    /// Train a controller with PPO.
+    #[command(after_help = "Examples:\n  \
+        eeac train                                        # the eeac preset, 10 M steps, runs/eeac-s1\n  \
+        eeac train --preset gymfc-ppo --steps 2000000 --seed 3 --out runs/gymfc\n  \
+        eeac train --config my.toml --out runs/mine\n  \
+        eeac train --out runs/mine --resume               # continue from the newest valid checkpoint")]
+    Train(TrainArgs),
     /// Retune the PID gains by coordinate search on the step suite.
     #[command(after_help = "Example:\n  eeac tune-pid --start gymfc --episodes 16 --seed 1")]
     TunePid(TuneArgs),
 }
 
-/// Which controller `eeac eval` runs.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+/// Which controller `eeac eval` runs, parsed from `--controller`.
+#[derive(Clone, Debug, PartialEq, Eq)]
 pub enum ControllerKind {
     /// The PID baseline with the configured (or `--pid`) gains.
     Pid,
     /// The same duty on every motor, always (the do-nothing reference).
     Constant,
+    /// The newest valid checkpoint of `--run`.
+    Latest,
+    /// A checkpoint file.
+    Checkpoint(PathBuf),
+}
+
+impl std::str::FromStr for ControllerKind {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Ok(match s {
+            "pid" => ControllerKind::Pid,
+            "constant" => ControllerKind::Constant,
+            "latest" => ControllerKind::Latest,
+            path if path.ends_with(".safetensors") => ControllerKind::Checkpoint(PathBuf::from(path)),
+            other => {
+                return Err(format!(
+                    "`{other}` is not a controller: use pid, constant, latest (with --run) or a .safetensors checkpoint"
+                ));
+            }
+        })
+    }
 }
 
 /// Target suites.
@@ -70,9 +101,15 @@ pub struct EvalArgs {
     /// Configuration.
     #[command(flatten)]
     pub config: ConfigArgs,
-    /// Controller to run.
-    #[arg(long, value_enum, default_value = "pid")]
+    /// Controller to run: `pid`, `constant`, `latest` (the newest valid
+    /// checkpoint of `--run`) or a checkpoint file. A checkpoint is evaluated
+    /// with its deterministic policy (the mean) in its own configuration,
+    /// with `--suite` and `--actuator-noise` applied on top.
+    #[arg(long, default_value = "pid")]
     pub controller: ControllerKind,
+    /// Run directory for `--controller latest`.
+    #[arg(long, value_name = "DIR")]
+    pub run: Option<PathBuf>,
     /// PID gain preset (`iris`, `gymfc`) overriding the configuration's.
     #[arg(long, value_name = "PRESET")]
     pub pid: Option<String>,
@@ -122,4 +159,46 @@ pub struct TuneArgs {
     /// Rounds of the coordinate search over all nine gains.
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=50))]
     pub rounds: u32,
+}
+
+/// How trajectories reach the learner.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Transport {
+    /// Actor threads and the learner in this process, over channels.
+    Inproc,
+}
+
+/// `eeac train` flags. Each run flag overrides its configuration key.
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// Configuration file (replaces the preset).
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// Shipped preset (configs/<name>.toml): `eeac` or `gymfc-ppo`.
+    #[arg(long, default_value = "eeac")]
+    pub preset: String,
+    /// Data plane between actors and learner.
+    #[arg(long, value_enum, default_value = "inproc")]
+    pub transport: Transport,
+    /// Environment steps to train (`run.total_steps`).
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Run seed (`run.seed`).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Actor threads (`run.actors`).
+    #[arg(long)]
+    pub actors: Option<usize>,
+    /// Environments per actor (`run.envs_per_actor`).
+    #[arg(long)]
+    pub envs: Option<usize>,
+    /// Run directory (default `runs/<preset>-s<seed>`).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Continue the run in `--out` from its newest valid checkpoint.
+    #[arg(long)]
+    pub resume: bool,
+    /// No progress output.
+    #[arg(long)]
+    pub quiet: bool,
 }

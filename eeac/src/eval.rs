@@ -6,11 +6,13 @@ use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 use eeac_common::Config;
+use eeac_common::agent::{Agent, PolicyController};
 use eeac_common::config::Preset;
 use eeac_common::eval::{self, ConstantController, Controller, TRACE_HEADER, TraceRow};
 use eeac_common::metrics::Summary;
 use eeac_common::pid::{PidController, PidGains};
 use eeac_common::task::Suite;
+use eeac_learner::store;
 use serde::Serialize;
 
 use crate::cli::{ConfigArgs, ControllerKind, EvalArgs, SuiteArg, Switch, TuneArgs};
@@ -45,7 +47,19 @@ struct EvalReport<'a> {
 
 /// Runs `eeac eval`.
 pub fn run(args: EvalArgs) -> Result<()> {
-    let mut config = load_config(&args.config)?;
+    let checkpoint = match &args.controller {
+        ControllerKind::Checkpoint(path) => Some((path.clone(), store::load(path)?)),
+        ControllerKind::Latest => {
+            let run = args.run.as_ref().context("--controller latest needs --run DIR")?;
+            let dir = run.join("checkpoints");
+            Some(store::latest_valid(&dir)?.with_context(|| format!("no valid checkpoint in {}", dir.display()))?)
+        }
+        _ => None,
+    };
+    let mut config = match (&checkpoint, &args.config.config) {
+        (Some((_, c)), None) => Agent::from_checkpoint(c)?.1,
+        _ => load_config(&args.config)?,
+    };
     config.task.suite = match args.suite {
         SuiteArg::Ep => Suite::Ep,
         SuiteArg::Step => Suite::Step,
@@ -56,7 +70,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     if let Some(name) = &args.pid {
         config.pid = PidGains::preset(name)?;
     }
-    let (label, mut controller): (String, Box<dyn Controller>) = match args.controller {
+    let (label, mut controller): (String, Box<dyn Controller>) = match &args.controller {
         ControllerKind::Pid => {
             (format!("pid:{}", config.pid.name), Box::new(PidController::new(config.pid.clone(), config.sim.dt_s)))
         }
@@ -65,6 +79,13 @@ pub fn run(args: EvalArgs) -> Result<()> {
                 bail!("--duty must lie in [0, 1], got {}", args.duty);
             }
             (format!("constant:{}", args.duty), Box::new(ConstantController { duty: args.duty }))
+        }
+        ControllerKind::Checkpoint(_) | ControllerKind::Latest => {
+            let (path, c) = checkpoint.as_ref().expect("a checkpoint was loaded for this controller");
+            let (agent, _) = Agent::from_checkpoint(c)?;
+            let name =
+                path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned());
+            (format!("policy:{name}"), Box::new(PolicyController::new(&agent)))
         }
     };
     let want_trace = args.trace.is_some() || args.plot.is_some();

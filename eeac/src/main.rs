@@ -6,6 +6,7 @@ mod cli;
 mod eval;
 mod plot;
 mod table;
+mod train;
 
 use std::io::IsTerminal;
 use std::process::ExitCode;
@@ -25,6 +26,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         cli::Command::Eval(args) => eval::run(args),
         cli::Command::TunePid(args) => eval::tune(args),
+        cli::Command::Train(args) => train::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,403 @@
+//! `eeac train`: a whole training run in one process (the `inproc`
+//! transport): actor threads step their environments and send chunks over
+//! channels; this thread runs the learner, writes `progress.csv` and the
+//! checkpoints, and shows progress.
+//!
+//! Run directory (`--out`, default `runs/<preset>-s<seed>`):
+//!
+//! | path | what |
+//! |---|---|
+//! | `config.toml` | the full configuration of the run |
+//! | `progress.csv` | one row per update, CleanRL metric names |
+//! | `checkpoints/step-XXXXXXXXX.safetensors` | every `run.checkpoint_every_steps`, and at the end |
+//!
+//! Checkpoints are written at the first update boundary at or after each
+//! multiple of `run.checkpoint_every_steps` and named by the step actually
+//! reached (the defaults, 2 actors × 10 envs × 500 steps = 10 000 steps per
+//! update, land exactly on the multiples). Ctrl-C (or SIGTERM) finishes the
+//! update in progress, writes a final checkpoint and exits 0; a second
+//! Ctrl-C exits at once.
+
+use std::fs;
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::sync::{Arc, Condvar, Mutex};
+use std::thread;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use eeac_actor::RolloutWorker;
+use eeac_common::Config;
+use eeac_common::agent::{Agent, PolicyController};
+use eeac_common::config::Validate;
+use eeac_common::eval;
+use eeac_common::metrics::Summary;
+use eeac_common::pid::PidController;
+use eeac_common::rollout::{PolicySnapshot, TrajectoryChunk};
+use eeac_common::train::SyncMode;
+use eeac_learner::{Learner, UpdateStats, store};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::cli::TrainArgs;
+
+/// Column names of `progress.csv`.
+pub const PROGRESS_HEADER: &str = "global_step,policy_version,time_s,charts/SPS,charts/episodic_return,\
+charts/episodic_length,charts/mean_abs_rate_error_rad_s,charts/learning_rate,charts/policy_std,\
+losses/value_loss,losses/policy_loss,losses/entropy,losses/old_approx_kl,losses/approx_kl,losses/clipfrac,\
+losses/explained_variance,losses/grad_norm,async/dropped_chunks,async/mean_lag";
+
+/// The latest policy, shared by the learner and the actor threads.
+struct Board {
+    /// Latest snapshot and whether the run is over.
+    state: Mutex<(Arc<PolicySnapshot>, bool)>,
+    /// Signalled on every publish and on close.
+    changed: Condvar,
+}
+
+impl Board {
+    fn publish(&self, snapshot: PolicySnapshot) {
+        let mut s = self.state.lock().expect("no thread panics while holding the board");
+        s.0 = Arc::new(snapshot);
+        self.changed.notify_all();
+    }
+
+    fn close(&self) {
+        self.state.lock().expect("no thread panics while holding the board").1 = true;
+        self.changed.notify_all();
+    }
+
+    /// The latest snapshot newer than `seen` (waiting for one in sync mode),
+    /// or `None` once closed.
+    fn next(&self, seen: Option<u64>, wait: bool) -> Option<Arc<PolicySnapshot>> {
+        let mut s = self.state.lock().expect("no thread panics while holding the board");
+        loop {
+            if s.1 {
+                return None;
+            }
+            if !wait || seen.is_none_or(|v| s.0.version > v) {
+                return Some(s.0.clone());
+            }
+            s = self.changed.wait(s).expect("no thread panics while holding the board");
+        }
+    }
+}
+
+/// Resolves flags and files into the run's configuration and directory.
+fn prepare(args: &TrainArgs) -> Result<(Config, PathBuf, Option<Learner>)> {
+    let mut config = match &args.config.config {
+        Some(path) => crate::eval::load_config(&args.config).with_context(|| format!("loading {}", path.display()))?,
+        None => Config::preset(&args.preset)?,
+    };
+    if let Some(s) = args.seed {
+        config.run.seed = s;
+    }
+    if let Some(s) = args.steps {
+        config.run.total_steps = s;
+    }
+    if let Some(a) = args.actors {
+        config.run.actors = a;
+    }
+    if let Some(e) = args.envs {
+        config.run.envs_per_actor = e;
+    }
+    config.validate("").context("invalid run configuration")?;
+    let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/{}-s{}", args.preset, config.run.seed)));
+    let ckpt_dir = out.join("checkpoints");
+    let existing = store::list(&ckpt_dir)?;
+    let learner = if args.resume {
+        let (path, checkpoint) = store::latest_valid(&ckpt_dir)?
+            .with_context(|| format!("--resume: no valid checkpoint in {}", ckpt_dir.display()))?;
+        let mut learner = Learner::from_checkpoint(&checkpoint)?;
+        eprintln!("resuming from {} (step {})", path.display(), checkpoint.meta.step);
+        // The run keeps its own configuration; only its length may change.
+        config = learner.config().clone();
+        if let Some(s) = args.steps {
+            config.run.total_steps = s;
+            learner = Learner::from_checkpoint(&{
+                let mut c = checkpoint.clone();
+                c.meta.config_toml = config.to_toml_string();
+                c
+            })?;
+        }
+        Some(learner)
+    } else {
+        if !existing.is_empty() {
+            bail!(
+                "{} already holds checkpoints: pass --resume to continue that run, or choose another --out",
+                out.display()
+            );
+        }
+        None
+    };
+    Ok((config, out, learner))
+}
+
+/// Writes `text` to `path` through a temporary file and a rename.
+fn write_file_atomic(path: &Path, text: &str) -> Result<()> {
+    let tmp = path.with_extension("tmp");
+    fs::write(&tmp, text).with_context(|| format!("cannot write {}", tmp.display()))?;
+    fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}
+
+/// Runs `eeac train`.
+pub fn run(args: TrainArgs) -> Result<()> {
+    let (config, out, resumed) = prepare(&args)?;
+    fs::create_dir_all(out.join("checkpoints")).with_context(|| format!("cannot create {}", out.display()))?;
+    write_file_atomic(&out.join("config.toml"), &config.to_toml_string())?;
+    let run_id = out.file_name().map_or_else(|| "run".to_owned(), |n| n.to_string_lossy().into_owned());
+
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        ctrlc::set_handler(move || {
+            if stop.swap(true, Ordering::SeqCst) {
+                eprintln!("\nsecond interrupt: exiting without a final checkpoint");
+                std::process::exit(130);
+            }
+            eprintln!("\ninterrupted: finishing this update and writing a final checkpoint (Ctrl-C again to abort)");
+        })
+        .context("cannot install the Ctrl-C handler")?;
+    }
+
+    let mut learner = resumed.unwrap_or_else(|| Learner::new(&config));
+    let outcome = train_inproc(&config, &mut learner, &out, &run_id, &stop, args.quiet);
+    // Whatever happened, keep the learner's state.
+    let final_path = store::write_atomic(&out.join("checkpoints"), &learner.checkpoint(&run_id))?;
+    let summary = outcome?;
+    eprintln!(
+        "trained {} steps in {:.1} s ({:.0} steps/s), policy version {}; final checkpoint {}",
+        summary.steps,
+        summary.seconds,
+        summary.steps as f64 / summary.seconds.max(1e-9),
+        learner.version(),
+        final_path.display()
+    );
+    report_final(&config, learner.agent())?;
+    Ok(())
+}
+
+/// What the training loop reports at the end.
+struct RunSummary {
+    /// Steps trained in this invocation.
+    steps: u64,
+    /// Wall time, s.
+    seconds: f64,
+}
+
+fn train_inproc(
+    config: &Config,
+    learner: &mut Learner,
+    out: &Path,
+    run_id: &str,
+    stop: &AtomicBool,
+    quiet: bool,
+) -> Result<RunSummary> {
+    let run = &config.run;
+    let board = Arc::new(Board { state: Mutex::new((Arc::new(learner.snapshot()), false)), changed: Condvar::new() });
+    let (chunk_tx, chunk_rx) = mpsc::sync_channel::<(u32, Result<TrajectoryChunk, String>)>(run.actors * 2);
+    let sync = run.mode == SyncMode::Sync;
+    let mut actors = Vec::new();
+    for id in 0..run.actors as u32 {
+        let (board, tx, config) = (board.clone(), chunk_tx.clone(), config.clone());
+        let first = learner.snapshot();
+        let handle = thread::Builder::new()
+            .name(format!("actor-{id}"))
+            .spawn(move || {
+                let mut worker = match RolloutWorker::new(&config, id, config.run.envs_per_actor, &first) {
+                    Ok(w) => w,
+                    Err(e) => {
+                        let _ = tx.send((id, Err(e.to_string())));
+                        return;
+                    }
+                };
+                let mut seen = None;
+                while let Some(snapshot) = board.next(seen, sync) {
+                    seen = Some(snapshot.version);
+                    let chunk = worker.set_policy(&snapshot).and_then(|()| worker.collect()).map_err(|e| e.to_string());
+                    let failed = chunk.is_err();
+                    if tx.send((id, chunk)).is_err() || failed {
+                        return;
+                    }
+                }
+            })
+            .context("cannot start an actor thread")?;
+        actors.push(handle);
+    }
+    drop(chunk_tx);
+
+    let ckpt_dir = out.join("checkpoints");
+    let progress_path = out.join("progress.csv");
+    let new_file = !progress_path.exists();
+    let mut progress = std::io::BufWriter::new(
+        fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&progress_path)
+            .with_context(|| format!("cannot open {}", progress_path.display()))?,
+    );
+    if new_file {
+        writeln!(progress, "{PROGRESS_HEADER}")?;
+    }
+    let bar = progress_bar(run.total_steps, learner.global_step(), quiet);
+    let start = Instant::now();
+    let start_step = learner.global_step();
+    let every = run.checkpoint_every_steps;
+    let mut next_checkpoint = (learner.global_step() / every + 1) * every;
+    let mut last_line = Instant::now();
+    let mut result = Ok(());
+    while learner.global_step() < run.total_steps && !stop.load(Ordering::SeqCst) {
+        let mut chunks = Vec::with_capacity(run.actors);
+        let mut dropped = 0usize;
+        let mut lag_sum = 0u64;
+        while chunks.len() < run.actors {
+            match chunk_rx.recv_timeout(Duration::from_secs_f64(run.straggler_deadline_s)) {
+                Ok((_, Ok(chunk))) => {
+                    let lag = learner.version() - chunk.policy_version.min(learner.version());
+                    if !sync && lag > u64::from(run.max_policy_lag) {
+                        dropped += 1;
+                        continue;
+                    }
+                    lag_sum += lag;
+                    chunks.push(chunk);
+                }
+                Ok((id, Err(e))) => {
+                    result = Err(anyhow::anyhow!("actor {id} failed: {e}"));
+                    break;
+                }
+                Err(mpsc::RecvTimeoutError::Timeout) => {
+                    result = Err(anyhow::anyhow!(
+                        "no chunk within the straggler deadline of {} s (run.straggler_deadline_s)",
+                        run.straggler_deadline_s
+                    ));
+                    break;
+                }
+                Err(mpsc::RecvTimeoutError::Disconnected) => {
+                    result = Err(anyhow::anyhow!("every actor thread has stopped"));
+                    break;
+                }
+            }
+        }
+        if result.is_err() {
+            break;
+        }
+        chunks.sort_by_key(|c| c.actor_id);
+        let stats = match learner.update(&chunks) {
+            Ok(s) => s,
+            Err(e) => {
+                result = Err(e.into());
+                break;
+            }
+        };
+        board.publish(learner.snapshot());
+        let episodes: Vec<_> = chunks.iter().flat_map(|c| c.episodes.iter()).collect();
+        let k = episodes.len().max(1) as f64;
+        let ep_return = episodes.iter().map(|e| e.episode_return).sum::<f64>() / k;
+        let ep_len = episodes.iter().map(|e| f64::from(e.length)).sum::<f64>() / k;
+        let ep_err = episodes.iter().map(|e| e.mean_abs_rate_error_rad_s).sum::<f64>() / k;
+        let elapsed = start.elapsed().as_secs_f64();
+        let sps = (learner.global_step() - start_step) as f64 / elapsed.max(1e-9);
+        write_progress(
+            &mut progress,
+            &stats,
+            elapsed,
+            sps,
+            [ep_return, ep_len, ep_err],
+            dropped,
+            lag_sum,
+            chunks.len(),
+        )?;
+        bar.set_position(learner.global_step());
+        bar.set_message(format!("return {ep_return:.2}  rate error {ep_err:.3} rad/s"));
+        if bar.is_hidden() && !quiet && last_line.elapsed() > Duration::from_secs(10) {
+            eprintln!(
+                "step {:>10} / {}  {:>7.0} steps/s  return {ep_return:.2}  rate error {ep_err:.3} rad/s",
+                learner.global_step(),
+                run.total_steps,
+                sps
+            );
+            last_line = Instant::now();
+        }
+        while learner.global_step() >= next_checkpoint {
+            store::write_atomic(&ckpt_dir, &learner.checkpoint(run_id))?;
+            next_checkpoint += every;
+        }
+    }
+    progress.flush()?;
+    bar.finish_and_clear();
+    board.close();
+    drop(chunk_rx);
+    for a in actors {
+        let _ = a.join();
+    }
+    result.map(|()| RunSummary { steps: learner.global_step() - start_step, seconds: start.elapsed().as_secs_f64() })
+}
+
+#[allow(clippy::too_many_arguments)]
+fn write_progress(
+    out: &mut impl Write,
+    s: &UpdateStats,
+    elapsed: f64,
+    sps: f64,
+    [ep_return, ep_len, ep_err]: [f64; 3],
+    dropped: usize,
+    lag_sum: u64,
+    kept: usize,
+) -> Result<()> {
+    writeln!(
+        out,
+        "{},{},{elapsed:.3},{sps:.1},{ep_return},{ep_len},{ep_err},{},{},{},{},{},{},{},{},{},{},{dropped},{}",
+        s.global_step,
+        s.policy_version,
+        s.learning_rate,
+        s.mean_std,
+        s.value_loss,
+        s.policy_loss,
+        s.entropy,
+        s.old_approx_kl,
+        s.approx_kl,
+        s.clipfrac,
+        s.explained_variance,
+        s.grad_norm,
+        lag_sum as f64 / kept.max(1) as f64
+    )?;
+    Ok(())
+}
+
+fn progress_bar(total: u64, at: u64, quiet: bool) -> ProgressBar {
+    if quiet || !std::io::stderr().is_terminal() {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(total);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{elapsed_precise} [{wide_bar}] {human_pos}/{human_len} steps  {per_sec}  ETA {eta}  {msg}",
+        )
+        .expect("the template is valid")
+        .progress_chars("=> "),
+    );
+    bar.set_position(at);
+    bar
+}
+
+/// Evaluates the final policy beside the PID on the same episodes.
+fn report_final(config: &Config, agent: &Agent) -> Result<()> {
+    let episodes = 20;
+    let seed = 12345;
+    let mut policy = PolicyController::new(agent);
+    let trained = Summary::of(&eval::evaluate(config, &mut policy, episodes, seed, None)?);
+    let mut pid = PidController::new(config.pid.clone(), config.sim.dt_s);
+    let baseline = Summary::of(&eval::evaluate(config, &mut pid, episodes, seed, None)?);
+    eprintln!(
+        "final policy on {episodes} ep-suite episodes (actuator noise {}): MAE {:.3} rad/s, motor change {:.2} RPM/step; \
+         PID on the same episodes: MAE {:.3} rad/s, motor change {:.2} RPM/step",
+        if config.actuator_noise.enabled { "on" } else { "off" },
+        trained.mae_rad_s,
+        trained.mean_motor_delta_rpm,
+        baseline.mae_rad_s,
+        baseline.mean_motor_delta_rpm
+    );
+    Ok(())
+}

@@ -1,0 +1,184 @@
+//! `eeac train` from the outside: a tiny run, its files, reproducibility,
+//! resume, interruption, and the checkpoint read by Python.
+
+use std::path::{Path, PathBuf};
+use std::process::Stdio;
+use std::time::{Duration, Instant};
+
+use eeac_common::agent::{Agent, PolicyController};
+use eeac_common::checkpoint::Checkpoint;
+use eeac_common::env::OBS_DIM;
+
+use crate::{eeac, run, scratch, stderr};
+
+/// A configuration small enough to train in seconds in a debug build:
+/// 2 actors × 2 envs × 250 steps = 1000 steps per update.
+const TINY: &str = "[ppo]\nnum_steps = 250\nlearning_rate = 0.001\nanneal_lr = false\nreward_scale = 0.1\n\
+[reward]\nkind = \"gymfc\"\n[actuator_noise]\nenabled = false\n\
+[run]\nactors = 2\nenvs_per_actor = 2\ncheckpoint_every_steps = 4000\n";
+
+fn tiny_config(dir: &Path) -> PathBuf {
+    let path = dir.join("tiny.toml");
+    std::fs::write(&path, TINY).expect("write config");
+    path
+}
+
+fn train(dir: &Path, out: &str, extra: &[&str]) -> std::process::Output {
+    let config = tiny_config(dir);
+    let out = dir.join(out);
+    let mut args = vec!["train", "--quiet", "--config", config.to_str().expect("utf-8"), "--out"];
+    args.push(out.to_str().expect("utf-8"));
+    args.extend_from_slice(extra);
+    run(&args)
+}
+
+fn progress_rows(path: &Path) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(path).expect("progress.csv written");
+    text.lines().skip(1).map(|l| l.split(',').map(str::to_owned).collect()).collect()
+}
+
+#[test]
+fn tiny_run_writes_progress_and_checkpoints_and_learns_its_value() {
+    let dir = scratch("train-tiny");
+    let out = train(&dir, "run", &["--steps", "12000", "--seed", "5"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let run_dir = dir.join("run");
+    let header = std::fs::read_to_string(run_dir.join("progress.csv")).expect("progress");
+    let header: Vec<&str> = header.lines().next().expect("header").split(',').collect();
+    for name in ["global_step", "charts/SPS", "losses/value_loss", "losses/approx_kl", "losses/clipfrac"] {
+        assert!(header.contains(&name), "{name} missing from {header:?}");
+    }
+    let rows = progress_rows(&run_dir.join("progress.csv"));
+    assert_eq!(rows.len(), 12, "one row per 1000-step update");
+    assert_eq!(rows[11][0], "12000");
+    let vl = header.iter().position(|h| *h == "losses/value_loss").expect("column");
+    let first: f64 = rows[0][vl].parse().expect("number");
+    let last: f64 = rows[11][vl].parse().expect("number");
+    assert!(last < first, "value loss {first} -> {last}");
+    // Checkpoints every 4000 steps, and the final one.
+    let ckpts: Vec<String> = std::fs::read_dir(run_dir.join("checkpoints"))
+        .expect("checkpoints")
+        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+        .collect();
+    let mut ckpts = ckpts;
+    ckpts.sort();
+    assert_eq!(ckpts, ["step-000004000.safetensors", "step-000008000.safetensors", "step-000012000.safetensors"]);
+    let config = std::fs::read_to_string(run_dir.join("config.toml")).expect("config written");
+    assert!(config.contains("total_steps = 12000"), "{config}");
+}
+
+#[test]
+fn same_seed_gives_bit_identical_checkpoints_and_another_seed_does_not() {
+    let dir = scratch("train-repro");
+    for (name, seed) in [("a", "9"), ("b", "9"), ("c", "10")] {
+        let out = train(&dir, name, &["--steps", "3000", "--seed", seed]);
+        assert!(out.status.success(), "{}", stderr(&out));
+    }
+    let read = |name: &str| std::fs::read(dir.join(name).join("checkpoints/step-000003000.safetensors")).expect("ckpt");
+    let (a, b, c) = (read("a"), read("b"), read("c"));
+    // The run id (directory name) is in the metadata; compare the tensors.
+    let tensors = |bytes: &[u8]| Checkpoint::from_bytes(bytes).expect("verifies").tensors;
+    assert_eq!(tensors(&a), tensors(&b));
+    assert_ne!(tensors(&a), tensors(&c));
+}
+
+#[test]
+fn checkpoint_round_trips_and_matches_numpy() {
+    let dir = scratch("train-numpy");
+    let out = train(&dir, "run", &["--steps", "2000"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let path = dir.join("run/checkpoints/step-000002000.safetensors");
+    let checkpoint = Checkpoint::from_bytes(&std::fs::read(&path).expect("read")).expect("verifies");
+    let (agent, _) = Agent::from_checkpoint(&checkpoint).expect("loads");
+    let obs: Vec<f32> = (0..16 * OBS_DIM).map(|k| ((k * 7919) % 1000) as f32 / 100.0 - 5.0).collect();
+    let mut actions = vec![0.0f32; 16 * 4];
+    PolicyController::new(&agent).act_batch(&obs, &mut actions);
+    // Reloading gives identical outputs.
+    let (again, _) = Agent::from_checkpoint(&Checkpoint::from_bytes(&std::fs::read(&path).expect("read")).expect("ok"))
+        .expect("loads");
+    let mut actions2 = vec![0.0f32; 16 * 4];
+    PolicyController::new(&again).act_batch(&obs, &mut actions2);
+    assert_eq!(actions, actions2);
+
+    let Some(python) = std::env::var_os("EEAC_PYTHON") else {
+        assert!(std::env::var_os("CI").is_none(), "CI must set EEAC_PYTHON (see .ci/run)");
+        eprintln!("EEAC_PYTHON is not set: skipping the numpy comparison");
+        return;
+    };
+    let cases = dir.join("cases.json");
+    let rows = |v: &[f32], n: usize| -> Vec<Vec<f32>> { v.chunks(n).map(<[f32]>::to_vec).collect() };
+    let json = format!("{{\"obs\": {:?}, \"actions\": {:?}}}", rows(&obs, OBS_DIM), rows(&actions, 4));
+    std::fs::write(&cases, json).expect("write cases");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/python/check_checkpoint.py");
+    let out = std::process::Command::new(python).arg(script).arg(&path).arg(&cases).output().expect("python starts");
+    assert!(
+        out.status.success(),
+        "numpy disagrees: {}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    eprintln!("{}", String::from_utf8_lossy(&out.stdout));
+    // The comparison can fail: actions off by 1e-4 are caught.
+    let mut off = actions.clone();
+    off[5] += 1e-4;
+    std::fs::write(&cases, format!("{{\"obs\": {:?}, \"actions\": {:?}}}", rows(&obs, OBS_DIM), rows(&off, 4)))
+        .expect("write cases");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/python/check_checkpoint.py");
+    let python = std::env::var_os("EEAC_PYTHON").expect("checked above");
+    let out = std::process::Command::new(python).arg(script).arg(&path).arg(&cases).output().expect("python starts");
+    assert!(!out.status.success(), "a 1e-4 error went unnoticed");
+}
+
+#[test]
+fn an_existing_run_needs_resume_and_resume_continues_it() {
+    let dir = scratch("train-resume");
+    assert!(train(&dir, "run", &["--steps", "2000"]).status.success());
+    let again = train(&dir, "run", &["--steps", "2000"]);
+    assert!(!again.status.success());
+    assert!(stderr(&again).contains("--resume"), "{}", stderr(&again));
+    let resumed = train(&dir, "run", &["--steps", "4000", "--resume"]);
+    assert!(resumed.status.success(), "{}", stderr(&resumed));
+    let rows = progress_rows(&dir.join("run/progress.csv"));
+    let steps: Vec<&str> = rows.iter().map(|r| r[0].as_str()).collect();
+    assert_eq!(steps, ["1000", "2000", "3000", "4000"]);
+    assert!(dir.join("run/checkpoints/step-000004000.safetensors").exists());
+    // Resuming a run without checkpoints is a clear error.
+    let none = train(&dir, "empty", &["--resume"]);
+    assert!(!none.status.success());
+    assert!(stderr(&none).contains("no valid checkpoint"), "{}", stderr(&none));
+}
+
+#[test]
+fn interrupt_writes_a_final_checkpoint_and_exits_cleanly() {
+    let dir = scratch("train-sigint");
+    let config = tiny_config(&dir);
+    let out = dir.join("run");
+    let child = eeac()
+        .args(["train", "--quiet", "--steps", "100000000", "--config"])
+        .arg(&config)
+        .arg("--out")
+        .arg(&out)
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("eeac starts");
+    // Wait until training is under way (a few updates in progress.csv).
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while progress_len(&out) < 3 {
+        assert!(Instant::now() < deadline, "training did not start");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let status =
+        std::process::Command::new("kill").args(["-INT", &child.id().to_string()]).status().expect("kill runs");
+    assert!(status.success());
+    let output = child.wait_with_output().expect("eeac exits");
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let rows = progress_rows(&out.join("progress.csv"));
+    let last_step = &rows.last().expect("rows")[0];
+    let final_ckpt = out.join(format!("checkpoints/step-{:0>9}.safetensors", last_step));
+    assert!(final_ckpt.exists(), "no final checkpoint at step {last_step}");
+    Checkpoint::from_bytes(&std::fs::read(final_ckpt).expect("read")).expect("final checkpoint verifies");
+}
+
+fn progress_len(run: &Path) -> usize {
+    std::fs::read_to_string(run.join("progress.csv")).map_or(0, |t| t.lines().count().saturating_sub(1))
+}
