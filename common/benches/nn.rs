@@ -1,3 +1,98 @@
-//! Neural-network benchmarks (being written).
+//! Benchmarks of the network hot paths.
+//!
+//! - `nn/ppo_step/B`: one learner gradient step on a minibatch of `B`
+//!   samples: the PPO loss and its gradient for the policy (sigmoid head)
+//!   and the value net, the global gradient-norm clip, and an Adam update of
+//!   both networks. The paper's minibatch is 32 (spec/PPO.md, Table I).
+//! - `nn/act_deterministic/256`: batched inference of the policy mean, as an
+//!   actor runs it for its environments.
+//!
+//! Throughput is reported in samples per second. The step benchmark updates
+//! the networks on the same minibatch again and again, so after a while every
+//! ratio is clipped; the cost does not depend on that (the passes are dense).
+//! Run: `cargo bench -p eeac-common --bench nn`.
 
-fn main() {}
+use std::hint::black_box;
+
+use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
+use eeac_common::env::{ACT_DIM, OBS_DIM};
+use eeac_common::nn::{Adam, Head, Minibatch, Policy, PpoCoefs, PpoLoss, Real, Value, clip_grad_norm};
+use eeac_common::seed::{self, Rng};
+
+/// The spec's coefficients (Table I and CleanRL defaults).
+const COEFS: PpoCoefs = PpoCoefs { clip_coef: 0.2, vf_coef: 0.5, ent_coef: 0.0, norm_adv: true, clip_vloss: true };
+
+/// Max global gradient norm (spec/PPO.md).
+const MAX_GRAD_NORM: f64 = 0.5;
+
+/// Adam step size of Table I before annealing.
+const LEARNING_RATE: f64 = 1e-4;
+
+/// `n` draws of N(0, scale²).
+fn normal(n: usize, scale: f32, rng: &mut Rng) -> Vec<f32> {
+    (0..n).map(|_| scale * f32::sample_standard_normal(rng)).collect()
+}
+
+fn ppo_step(c: &mut Criterion) {
+    let mut group = c.benchmark_group("nn/ppo_step");
+    for batch in [32usize, 64, 512] {
+        let mut rng = seed::rng(1, &[batch as u64]);
+        let mut policy = Policy::<f32>::new(Head::Sigmoid, -1.6, &mut rng);
+        let mut value = Value::<f32>::new(&mut rng);
+        // A minibatch as a rollout would produce it.
+        let b_obs = normal(batch * OBS_DIM, 0.5, &mut rng);
+        let mut b_actions = vec![0.0; batch * ACT_DIM];
+        let mut b_logprobs = vec![0.0; batch];
+        policy.sample(&b_obs, &mut rng, &mut b_actions, &mut b_logprobs);
+        let mut b_values = vec![0.0; batch];
+        value.forward(&b_obs, &mut b_values);
+        let b_advantages = normal(batch, 1.0, &mut rng);
+        let b_returns: Vec<f32> = b_values.iter().zip(&b_advantages).map(|(v, a)| v + a).collect();
+        let mb = Minibatch {
+            b_obs: &b_obs,
+            b_actions: &b_actions,
+            b_logprobs: &b_logprobs,
+            b_advantages: &b_advantages,
+            b_returns: &b_returns,
+            b_values: &b_values,
+        };
+
+        let mut adam_pi = Adam::new(policy.params().len());
+        let mut adam_v = Adam::new(value.params().len());
+        let mut grad_pi = vec![0.0; policy.params().len()];
+        let mut grad_v = vec![0.0; value.params().len()];
+        let mut ppo = PpoLoss::new();
+
+        group.throughput(Throughput::Elements(batch as u64));
+        group.bench_function(BenchmarkId::from_parameter(batch), |b| {
+            b.iter(|| {
+                let stats = ppo.compute(&mut policy, &mut value, black_box(&mb), &COEFS, &mut grad_pi, &mut grad_v);
+                let norm = clip_grad_norm(&mut [&mut grad_pi[..], &mut grad_v[..]], MAX_GRAD_NORM);
+                adam_pi.step(policy.params_mut(), &grad_pi, LEARNING_RATE);
+                adam_v.step(value.params_mut(), &grad_v, LEARNING_RATE);
+                black_box((stats, norm))
+            })
+        });
+    }
+    group.finish();
+}
+
+fn act_deterministic(c: &mut Criterion) {
+    let batch = 256;
+    let mut rng = seed::rng(2, &[]);
+    let mut policy = Policy::<f32>::new(Head::Sigmoid, -1.6, &mut rng);
+    let obs = normal(batch * OBS_DIM, 0.5, &mut rng);
+    let mut actions = vec![0.0; batch * ACT_DIM];
+    let mut group = c.benchmark_group("nn/act_deterministic");
+    group.throughput(Throughput::Elements(batch as u64));
+    group.bench_function(BenchmarkId::from_parameter(batch), |b| {
+        b.iter(|| {
+            policy.act_deterministic(black_box(&obs), &mut actions);
+            black_box(&actions);
+        })
+    });
+    group.finish();
+}
+
+criterion_group!(benches, ppo_step, act_deterministic);
+criterion_main!(benches);
