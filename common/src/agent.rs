@@ -5,21 +5,21 @@
 //!
 //! | name | dtype | shape | meaning |
 //! |---|---|---|---|
-//! | `policy.fc0.weight` | F32 | [32, 7] | first hidden layer, `W[out][in]` |
-//! | `policy.fc0.bias` | F32 | [32] | |
-//! | `policy.fc1.weight` | F32 | [32, 32] | second hidden layer |
-//! | `policy.fc1.bias` | F32 | [32] | |
-//! | `policy.fc2.weight` | F32 | [4, 32] | output layer (before the head) |
-//! | `policy.fc2.bias` | F32 | [4] | |
-//! | `policy.log_std` | F32 | [4] | log standard deviation per motor |
-//! | `value.fc0.weight` … `value.fc2.bias` | F32 | as above, output [1, 32], [1] | value network |
-//! | `obs_norm.mean` | F64 | [7] | running mean of raw observations |
-//! | `obs_norm.var` | F64 | [7] | running (population) variance |
-//! | `obs_norm.count` | F64 | [1] | observations seen |
-//! | `obs_norm.m2` | F64 | [7] | sum of squared deviations (exact resume) |
-//! | `adam.policy.m`, `adam.policy.v` | F32 | [1448] | Adam moments, flat policy layout |
-//! | `adam.value.m`, `adam.value.v` | F32 | [1345] | Adam moments, flat value layout |
-//! | `adam.policy.step`, `adam.value.step` | F64 | [1] | Adam step counts |
+//! | `policy.fc0.weight` | F32 | \[32, 7\] | first hidden layer, `W[out][in]` |
+//! | `policy.fc0.bias` | F32 | \[32\] | |
+//! | `policy.fc1.weight` | F32 | \[32, 32\] | second hidden layer |
+//! | `policy.fc1.bias` | F32 | \[32\] | |
+//! | `policy.fc2.weight` | F32 | \[4, 32\] | output layer (before the head) |
+//! | `policy.fc2.bias` | F32 | \[4\] | |
+//! | `policy.log_std` | F32 | \[4\] | log standard deviation per motor |
+//! | `value.fc0.weight` … `value.fc2.bias` | F32 | as above, output \[1, 32\], \[1\] | value network |
+//! | `obs_norm.mean` | F64 | \[7\] | running mean of raw observations |
+//! | `obs_norm.var` | F64 | \[7\] | running (population) variance |
+//! | `obs_norm.count` | F64 | \[1\] | observations seen |
+//! | `obs_norm.m2` | F64 | \[7\] | sum of squared deviations (exact resume) |
+//! | `adam.policy.m`, `adam.policy.v` | F32 | \[1448\] | Adam moments, flat policy layout |
+//! | `adam.value.m`, `adam.value.v` | F32 | \[1345\] | Adam moments, flat value layout |
+//! | `adam.policy.step`, `adam.value.step` | F64 | \[1\] | Adam step counts |
 //!
 //! The deterministic action of a checkpoint for a raw observation `o` is
 //! `h = tanh(W0 x + b0)`, `h = tanh(W1 h + b1)`, `z = W2 h + b2`,

@@ -32,6 +32,15 @@ pub enum Command {
         eeac train --config my.toml --out runs/mine\n  \
         eeac train --out runs/mine --resume               # continue from the newest valid checkpoint")]
     Train(TrainArgs),
+    /// Evaluate every checkpoint of runs against the PID and draw the
+    /// paper's figures.
+    #[command(after_help = "Example:\n  \
+        eeac report --run runs/eeac-s1 --run runs/gymfc-ppo-s1 --out reports/paper --actuator-noise on")]
+    Report(ReportArgs),
+    /// Measure the throughput of the simulator, the networks, the learner
+    /// and end-to-end training.
+    #[command(after_help = "Examples:\n  eeac bench\n  eeac bench --rounds 9 --json")]
+    Bench(BenchArgs),
     /// Retune the PID gains by coordinate search on the step suite.
     #[command(after_help = "Example:\n  eeac tune-pid --start gymfc --episodes 16 --seed 1")]
     TunePid(TuneArgs),
@@ -174,7 +183,7 @@ pub struct TrainArgs {
     /// Configuration file (replaces the preset).
     #[command(flatten)]
     pub config: ConfigArgs,
-    /// Shipped preset (configs/<name>.toml): `eeac` or `gymfc-ppo`.
+    /// Shipped preset (`configs/<name>.toml`): `eeac` or `gymfc-ppo`.
     #[arg(long, default_value = "eeac")]
     pub preset: String,
     /// Data plane between actors and learner.
@@ -201,4 +210,44 @@ pub struct TrainArgs {
     /// No progress output.
     #[arg(long)]
     pub quiet: bool,
+}
+
+/// `eeac report` flags.
+#[derive(Debug, Args)]
+pub struct ReportArgs {
+    /// Evaluation configuration (default: the first run's `config.toml`).
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// Run directory (repeat for several runs).
+    #[arg(long, value_name = "DIR", required = true)]
+    pub run: Vec<PathBuf>,
+    /// Output directory for figures, CSV and summary.
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// Episodes per checkpoint.
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u32).range(1..=10_000))]
+    pub episodes: u32,
+    /// Evaluation seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Actuator noise in the evaluation environment.
+    #[arg(long, value_enum)]
+    pub actuator_noise: Option<Switch>,
+    /// Evaluate every N-th checkpoint (the last one always).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    pub every: u64,
+}
+
+/// `eeac bench` flags.
+#[derive(Debug, Args)]
+pub struct BenchArgs {
+    /// Timed rounds per benchmark (the median is reported).
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    pub rounds: u32,
+    /// Steps of each end-to-end training round.
+    #[arg(long, default_value_t = 300_000)]
+    pub train_steps: u64,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
 }

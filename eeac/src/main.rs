@@ -2,9 +2,11 @@
 //! controllers. This file only parses flags, installs logging and hands off
 //! to the command.
 
+mod bench;
 mod cli;
 mod eval;
 mod plot;
+mod report;
 mod table;
 mod train;
 
@@ -27,6 +29,8 @@ fn main() -> ExitCode {
         cli::Command::Eval(args) => eval::run(args),
         cli::Command::TunePid(args) => eval::tune(args),
         cli::Command::Train(args) => train::run(args),
+        cli::Command::Report(args) => report::run(args),
+        cli::Command::Bench(args) => bench::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -13,6 +13,10 @@ use plotters::prelude::*;
 /// DejaVu Sans (Bitstream Vera licence, see assets/fonts/DejaVu-LICENSE.txt).
 static FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
 
+/// Colours for successive runs; the PID is red, targets black.
+pub const RUN_COLOURS: [RGBColor; 6] =
+    [BLUE, RGBColor(0, 150, 0), MAGENTA, RGBColor(230, 140, 0), CYAN, RGBColor(120, 70, 20)];
+
 fn register_font() -> Result<()> {
     static ONCE: Once = Once::new();
     let mut result = Ok(());
@@ -23,107 +27,138 @@ fn register_font() -> Result<()> {
     result
 }
 
-/// Plots a trace (roll, pitch and yaw rate against target, and the rotor
-/// speeds) to `png` and to the same path with an `.svg` extension.
-pub fn trace(png: &Path, rows: &[TraceRow], title: &str) -> Result<()> {
+/// One line of a panel.
+#[derive(Clone, Debug)]
+pub struct Series {
+    /// Legend entry.
+    pub name: String,
+    /// Line colour.
+    pub colour: RGBColor,
+    /// Points `(x, y)`; non-finite ones are skipped.
+    pub points: Vec<(f64, f64)>,
+}
+
+/// One chart of a figure.
+#[derive(Clone, Debug)]
+pub struct Panel {
+    /// Y-axis label.
+    pub y_label: String,
+    /// Lines to draw.
+    pub series: Vec<Series>,
+}
+
+/// Draws `panels` stacked vertically, sharing the x axis, to `png` and to the
+/// same path with an `.svg` extension.
+pub fn figure(png: &Path, title: &str, x_label: &str, panels: &[Panel]) -> Result<()> {
     register_font()?;
-    if rows.is_empty() {
-        return Err(anyhow!("nothing to plot: the trace is empty"));
+    if panels.iter().all(|p| p.series.iter().all(|s| s.points.is_empty())) {
+        return Err(anyhow!("nothing to plot for {}", png.display()));
     }
-    let size = (1200, 1000);
+    let size = (1200, 260 * panels.len() as u32 + 40);
     {
         let root = BitMapBackend::new(png, size).into_drawing_area();
-        draw_trace(&root, rows, title)?;
+        draw(&root, title, x_label, panels)?;
         root.present().map_err(|e| anyhow!("cannot write {}: {e}", png.display()))?;
     }
     let svg = png.with_extension("svg");
     let root = SVGBackend::new(&svg, size).into_drawing_area();
-    draw_trace(&root, rows, title)?;
+    draw(&root, title, x_label, panels)?;
     root.present().map_err(|e| anyhow!("cannot write {}: {e}", svg.display()))?;
     Ok(())
 }
 
-fn draw_trace<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, rows: &[TraceRow], title: &str) -> Result<()>
+fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, title: &str, x_label: &str, panels: &[Panel]) -> Result<()>
 where
     DB::ErrorType: 'static,
 {
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("plotting failed: {e}");
     root.fill(&WHITE).map_err(err)?;
     let root = root.titled(title, ("sans-serif", 24)).map_err(err)?;
-    let panels = root.split_evenly((4, 1));
-    let t_end = rows.last().map_or(1.0, |r| r.t_s);
-    let names = ["roll", "pitch", "yaw"];
-    for (axis, panel) in panels.iter().take(3).enumerate() {
-        let values = rows.iter().flat_map(|r| [r.target_rad_s[axis], r.omega_rad_s[axis]]);
-        let (lo, hi) = bounds(values);
-        let mut chart = ChartBuilder::on(panel)
+    let areas = root.split_evenly((panels.len(), 1));
+    let finite = |p: &&(f64, f64)| p.0.is_finite() && p.1.is_finite();
+    let xs = panels.iter().flat_map(|p| p.series.iter().flat_map(|s| s.points.iter().filter(finite).map(|p| p.0)));
+    let (x_lo, x_hi) = bounds(xs, 0.0);
+    for (panel, area) in panels.iter().zip(areas.iter()) {
+        let ys = panel.series.iter().flat_map(|s| s.points.iter().filter(finite).map(|p| p.1));
+        let (lo, hi) = bounds(ys, 0.08);
+        let mut chart = ChartBuilder::on(area)
             .margin(8)
-            .x_label_area_size(30)
-            .y_label_area_size(60)
-            .build_cartesian_2d(0.0..t_end, lo..hi)
+            .x_label_area_size(32)
+            .y_label_area_size(70)
+            .build_cartesian_2d(x_lo..x_hi, lo..hi)
             .map_err(err)?;
         chart
             .configure_mesh()
-            .x_desc("time (s)")
-            .y_desc(format!("{} rate (rad/s)", names[axis]))
+            .x_desc(x_label)
+            .y_desc(panel.y_label.as_str())
             .label_style(("sans-serif", 14))
             .draw()
             .map_err(err)?;
-        chart
-            .draw_series(LineSeries::new(rows.iter().map(|r| (r.t_s, r.target_rad_s[axis])), BLACK.stroke_width(2)))
-            .map_err(err)?
-            .label("target")
-            .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLACK.stroke_width(2)));
-        chart
-            .draw_series(LineSeries::new(rows.iter().map(|r| (r.t_s, r.omega_rad_s[axis])), BLUE.stroke_width(2)))
-            .map_err(err)?
-            .label("rate")
-            .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLUE.stroke_width(2)));
+        for s in &panel.series {
+            let colour = s.colour;
+            chart
+                .draw_series(LineSeries::new(s.points.iter().filter(finite).copied(), colour.stroke_width(2)))
+                .map_err(err)?
+                .label(s.name.as_str())
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2)));
+        }
         chart
             .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
             .background_style(WHITE.mix(0.8))
             .border_style(BLACK)
             .label_font(("sans-serif", 14))
             .draw()
             .map_err(err)?;
     }
-    let (lo, hi) = bounds(rows.iter().flat_map(|r| r.rotor_rad_s.map(rad_s_to_rpm)));
-    let mut chart = ChartBuilder::on(&panels[3])
-        .margin(8)
-        .x_label_area_size(30)
-        .y_label_area_size(60)
-        .build_cartesian_2d(0.0..t_end, lo.min(0.0)..hi)
-        .map_err(err)?;
-    chart
-        .configure_mesh()
-        .x_desc("time (s)")
-        .y_desc("rotor speed (RPM)")
-        .label_style(("sans-serif", 14))
-        .draw()
-        .map_err(err)?;
-    for (i, colour) in [RED, GREEN, MAGENTA, CYAN].into_iter().enumerate() {
-        chart
-            .draw_series(LineSeries::new(rows.iter().map(|r| (r.t_s, rad_s_to_rpm(r.rotor_rad_s[i]))), colour))
-            .map_err(err)?
-            .label(format!("motor {}", i + 1))
-            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour));
-    }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 14))
-        .draw()
-        .map_err(err)?;
     Ok(())
 }
 
-/// A padded value range that is never empty.
-fn bounds(values: impl Iterator<Item = f64>) -> (f64, f64) {
+/// Plots a trace: roll, pitch and yaw rate against target, and the rotor
+/// speeds.
+pub fn trace(png: &Path, rows: &[TraceRow], title: &str) -> Result<()> {
+    if rows.is_empty() {
+        return Err(anyhow!("nothing to plot: the trace is empty"));
+    }
+    let mut panels: Vec<Panel> = ["roll", "pitch", "yaw"]
+        .iter()
+        .enumerate()
+        .map(|(a, name)| Panel {
+            y_label: format!("{name} rate (rad/s)"),
+            series: vec![
+                Series {
+                    name: "target".into(),
+                    colour: BLACK,
+                    points: rows.iter().map(|r| (r.t_s, r.target_rad_s[a])).collect(),
+                },
+                Series {
+                    name: "rate".into(),
+                    colour: BLUE,
+                    points: rows.iter().map(|r| (r.t_s, r.omega_rad_s[a])).collect(),
+                },
+            ],
+        })
+        .collect();
+    panels.push(Panel {
+        y_label: "rotor speed (RPM)".into(),
+        series: (0..4)
+            .map(|i| Series {
+                name: format!("motor {}", i + 1),
+                colour: [RED, RGBColor(0, 150, 0), MAGENTA, CYAN][i],
+                points: rows.iter().map(|r| (r.t_s, rad_s_to_rpm(r.rotor_rad_s[i]))).collect(),
+            })
+            .collect(),
+    });
+    figure(png, title, "time (s)", &panels)
+}
+
+/// A padded value range that is never empty (`pad` as a fraction of the
+/// span).
+fn bounds(values: impl Iterator<Item = f64>, pad: f64) -> (f64, f64) {
     let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
     if !lo.is_finite() || !hi.is_finite() {
         return (-1.0, 1.0);
     }
-    let pad = ((hi - lo) * 0.08).max(0.1);
-    (lo - pad, hi + pad)
+    let margin = ((hi - lo) * pad).max(if pad > 0.0 { 1e-3 } else { 0.0 });
+    if hi - lo < 1e-12 { (lo - 1.0, hi + 1.0) } else { (lo - margin, hi + margin) }
 }

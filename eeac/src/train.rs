@@ -179,6 +179,15 @@ pub fn run(args: TrainArgs) -> Result<()> {
     Ok(())
 }
 
+/// Trains `config` for its `run.total_steps` in a scratch directory and
+/// returns the end-to-end environment steps per second (for `eeac bench`).
+pub fn measure_inproc(config: &Config, scratch: &Path) -> Result<f64> {
+    let mut learner = Learner::new(config);
+    let stop = AtomicBool::new(false);
+    let summary = train_inproc(config, &mut learner, scratch, "bench", &stop, true)?;
+    Ok(summary.steps as f64 / summary.seconds)
+}
+
 /// What the training loop reports at the end.
 struct RunSummary {
     /// Steps trained in this invocation.

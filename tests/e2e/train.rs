@@ -182,3 +182,59 @@ fn interrupt_writes_a_final_checkpoint_and_exits_cleanly() {
 fn progress_len(run: &Path) -> usize {
     std::fs::read_to_string(run.join("progress.csv")).map_or(0, |t| t.lines().count().saturating_sub(1))
 }
+
+#[test]
+fn report_evaluates_checkpoints_and_draws_the_figures() {
+    let dir = scratch("report");
+    assert!(train(&dir, "a", &["--steps", "3000", "--seed", "1"]).status.success());
+    assert!(train(&dir, "b", &["--steps", "2000", "--seed", "2"]).status.success());
+    let out = dir.join("report");
+    let result = run(&[
+        "report",
+        "--run",
+        dir.join("a").to_str().expect("utf-8"),
+        "--run",
+        dir.join("b").to_str().expect("utf-8"),
+        "--out",
+        out.to_str().expect("utf-8"),
+        "--episodes",
+        "2",
+    ]);
+    assert!(result.status.success(), "{}", stderr(&result));
+    for f in ["learning", "fig7", "fig8", "fig9"] {
+        let png = std::fs::read(out.join(format!("{f}.png"))).expect("png written");
+        assert_eq!(&png[..4], b"\x89PNG", "{f}");
+        assert!(out.join(format!("{f}.svg")).exists(), "{f}.svg");
+    }
+    let csv = std::fs::read_to_string(out.join("checkpoints.csv")).expect("csv");
+    // Run a has checkpoints at 3000 (final) only: every 4000 was never
+    // reached; run b at 2000. One row each plus the header.
+    assert_eq!(csv.lines().count(), 3, "{csv}");
+    let md = std::fs::read_to_string(out.join("summary.md")).expect("summary");
+    assert!(md.contains("| PID |") && md.contains("| a @ 3000 |") && md.contains("| b @ 2000 |"), "{md}");
+}
+
+#[test]
+fn bench_reports_every_benchmark() {
+    let out = run(&["bench", "--rounds", "1", "--train-steps", "2000", "--json"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let v: serde_json::Value = serde_json::from_str(&crate::stdout(&out)).expect("json");
+    let names: Vec<&str> = v.as_array().expect("array").iter().map(|m| m["name"].as_str().expect("name")).collect();
+    assert_eq!(
+        names,
+        [
+            "env/vec256/physics",
+            "env/vec256/full",
+            "policy/act256",
+            "policy/sample256",
+            "learner/mb32",
+            "learner/mb512",
+            "train/inproc"
+        ]
+    );
+    for m in v.as_array().expect("array") {
+        let median = m["median"].as_f64().expect("number");
+        assert!(median > 0.0 && median.is_finite(), "{m}");
+        assert!(m["min"].as_f64() <= Some(median) && Some(median) <= m["max"].as_f64(), "{m}");
+    }
+}

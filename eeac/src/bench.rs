@@ -1,0 +1,155 @@
+//! `eeac bench`: throughput of the hot paths, measured in this process.
+//!
+//! Each figure is the median over `--rounds` timed rounds (with the smallest
+//! and largest beside it), so a noisy shared machine shows as a wide range
+//! rather than a wrong number. Units are environment steps or samples per
+//! second.
+//!
+//! * `env/vec256/physics` and `env/vec256/full` — one call steps 256
+//!   environments without and with actuator noise.
+//! * `policy/act256` and `policy/sample256` — batched inference of 256
+//!   observations: the mean, and a sampled action with its log-probability.
+//! * `learner/mb32` and `learner/mb512` — one PPO epoch over a 5000-sample
+//!   rollout (values, GAE, shuffled minibatches of forward + backward + Adam
+//!   for both networks), in samples per second per epoch.
+//! * `train/inproc` — end-to-end training with the paper's hyperparameters
+//!   (default configuration, 2 actor threads): environment steps per second.
+
+use std::time::Instant;
+
+use anyhow::Result;
+use eeac_actor::RolloutWorker;
+use eeac_common::Config;
+use eeac_common::agent::Agent;
+use eeac_common::env::{ACT_DIM, OBS_DIM, VecEnv};
+use eeac_common::seed;
+use eeac_learner::Learner;
+use serde::Serialize;
+
+use crate::cli::BenchArgs;
+
+/// One benchmark's result.
+#[derive(Debug, Serialize)]
+struct Measurement {
+    /// Benchmark name.
+    name: &'static str,
+    /// Unit of the figures.
+    unit: &'static str,
+    /// Median over the rounds.
+    median: f64,
+    /// Slowest round.
+    min: f64,
+    /// Fastest round.
+    max: f64,
+}
+
+fn measure(
+    name: &'static str,
+    unit: &'static str,
+    rounds: usize,
+    mut round: impl FnMut() -> Result<f64>,
+) -> Result<Measurement> {
+    let mut v = (0..rounds).map(|_| round()).collect::<Result<Vec<f64>>>()?;
+    v.sort_by(f64::total_cmp);
+    Ok(Measurement { name, unit, median: v[v.len() / 2], min: v[0], max: v[v.len() - 1] })
+}
+
+/// Runs `eeac bench`.
+pub fn run(args: BenchArgs) -> Result<()> {
+    let rounds = args.rounds as usize;
+    let mut results = Vec::new();
+    let progress = |name: &str| {
+        if !args.json {
+            eprintln!("measuring {name} ...");
+        }
+    };
+
+    for (name, noise) in [("env/vec256/physics", false), ("env/vec256/full", true)] {
+        progress(name);
+        let mut config = Config::default();
+        config.actuator_noise.enabled = noise;
+        let seeds: Vec<u64> = (0..256).collect();
+        let mut env = VecEnv::new(&config, &seeds);
+        env.set_record_info(false);
+        let actions: Vec<f32> = (0..256 * ACT_DIM).map(|k| 0.3 + 0.1 * (k % 5) as f32).collect();
+        results.push(measure(name, "env steps/s", rounds, || {
+            let t = Instant::now();
+            for _ in 0..400 {
+                env.step(&actions)?;
+            }
+            Ok(400.0 * 256.0 / t.elapsed().as_secs_f64())
+        })?);
+    }
+
+    let config = Config::default();
+    let mut policy = Agent::new(&config).policy;
+    let obs: Vec<f32> = (0..256 * OBS_DIM).map(|k| ((k * 37) % 100) as f32 / 50.0 - 1.0).collect();
+    let mut actions = vec![0.0; 256 * ACT_DIM];
+    let mut logprobs = vec![0.0; 256];
+    let mut rng = seed::rng(0, &[]);
+    progress("policy/act256");
+    results.push(measure("policy/act256", "samples/s", rounds, || {
+        let t = Instant::now();
+        for _ in 0..400 {
+            policy.act_deterministic(&obs, &mut actions);
+        }
+        Ok(400.0 * 256.0 / t.elapsed().as_secs_f64())
+    })?);
+    progress("policy/sample256");
+    results.push(measure("policy/sample256", "samples/s", rounds, || {
+        let t = Instant::now();
+        for _ in 0..400 {
+            policy.sample(&obs, &mut rng, &mut actions, &mut logprobs);
+        }
+        Ok(400.0 * 256.0 / t.elapsed().as_secs_f64())
+    })?);
+
+    for (name, minibatch) in [("learner/mb32", 32usize), ("learner/mb512", 512)] {
+        progress(name);
+        let mut config = Config::default();
+        config.ppo.minibatch_size = minibatch;
+        config.ppo.update_epochs = 1;
+        let agent = Agent::new(&config);
+        let mut worker = RolloutWorker::new(&config, 0, 10, &agent.snapshot(0))?;
+        let chunk = worker.collect()?;
+        results.push(measure(name, "samples/s/epoch", rounds, || {
+            let mut learner = Learner::new(&config);
+            let t = Instant::now();
+            learner.update(std::slice::from_ref(&chunk))?;
+            Ok(chunk.steps() as f64 / t.elapsed().as_secs_f64())
+        })?);
+    }
+
+    progress("train/inproc");
+    let mut config = Config::default();
+    config.run.total_steps = args.train_steps;
+    results.push(measure("train/inproc", "env steps/s", rounds, || {
+        let dir = std::env::temp_dir().join(format!("eeac-bench-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir)?;
+        let sps = crate::train::measure_inproc(&config, &dir);
+        let _ = std::fs::remove_dir_all(&dir);
+        sps
+    })?);
+
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&results)?);
+    } else {
+        println!("{:<22} {:>14} {:>26}  unit", "benchmark", "median", "range over rounds");
+        for m in &results {
+            println!(
+                "{:<22} {:>14} {:>26}  {}",
+                m.name,
+                human(m.median),
+                format!("{} .. {}", human(m.min), human(m.max)),
+                m.unit
+            );
+        }
+    }
+    Ok(())
+}
+
+/// `12.3 M`, `456.7 k`.
+fn human(v: f64) -> String {
+    if v >= 1e6 { format!("{:.2} M", v / 1e6) } else { format!("{:.1} k", v / 1e3) }
+}

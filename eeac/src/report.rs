@@ -1,0 +1,327 @@
+//! `eeac report`: evaluates every checkpoint of one or more runs and draws
+//! the paper's figures, plus the learning curves, with a Markdown summary.
+//!
+//! All runs and the PID are evaluated in one environment, so their numbers
+//! compare: the configuration of the first run (or `--config`), on the `ep`
+//! suite, with `--actuator-noise` applied, over the same seeded episodes.
+//!
+//! | file | what |
+//! |---|---|
+//! | `learning.png` | episodic return and measured rate error while training (from `progress.csv`) |
+//! | `fig7.png` | MAE, mean motor speed, mean motor-speed change, mean reward per checkpoint (paper Fig. 7a–d) |
+//! | `fig8.png` | energy per checkpoint, the paper's eq. (10) and shaft energy (paper Fig. 8) |
+//! | `fig9.png` | step-suite response of each run's last checkpoint against the PID (paper Fig. 9) |
+//! | `checkpoints.csv` | every evaluated checkpoint's metrics |
+//! | `summary.md` | last checkpoints against the PID |
+//!
+//! Every figure is also written as SVG.
+
+use std::fmt::Write as _;
+use std::fs;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use eeac_common::Config;
+use eeac_common::agent::{Agent, PolicyController};
+use eeac_common::eval::{self, Controller, TraceRow};
+use eeac_common::metrics::Summary;
+use eeac_common::pid::PidController;
+use eeac_common::task::Suite;
+use eeac_learner::store;
+use indicatif::{ProgressBar, ProgressStyle};
+use plotters::style::{BLACK, RED, RGBColor};
+
+use crate::cli::{ReportArgs, Switch};
+use crate::plot::{self, Panel, RUN_COLOURS, Series};
+
+/// One run's evaluated checkpoints.
+struct RunReport {
+    /// Label (the directory name).
+    name: String,
+    /// `(step, summary)` per evaluated checkpoint.
+    checkpoints: Vec<(u64, Summary)>,
+    /// `(step, episodic return, rate error)` from `progress.csv`.
+    progress: Vec<(f64, f64, f64)>,
+    /// Controller of the last checkpoint, for the step-response figure.
+    last: Option<PolicyController>,
+}
+
+/// Reads `(global_step, charts/episodic_return, charts/mean_abs_rate_error_rad_s)`
+/// rows of a `progress.csv`, skipping updates in which no episode ended.
+fn read_progress(path: &Path) -> Result<Vec<(f64, f64, f64)>> {
+    let text = fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().context("progress.csv is empty")?.split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).with_context(|| format!("no column {name}"));
+    let (s, r, e) = (col("global_step")?, col("charts/episodic_return")?, col("charts/mean_abs_rate_error_rad_s")?);
+    let mut out = Vec::new();
+    for line in lines {
+        let f: Vec<&str> = line.split(',').collect();
+        let num = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok());
+        if let (Some(step), Some(ret), Some(err)) = (num(s), num(r), num(e))
+            && ret.is_finite()
+        {
+            out.push((step, ret, err));
+        }
+    }
+    Ok(out)
+}
+
+/// Runs `eeac report`.
+pub fn run(args: ReportArgs) -> Result<()> {
+    if args.run.is_empty() {
+        bail!("give at least one --run DIR");
+    }
+    let mut config = match &args.config.config {
+        Some(_) => crate::eval::load_config(&args.config)?,
+        None => {
+            let path = args.run[0].join("config.toml");
+            let text = fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+            Config::from_toml_str(&text).with_context(|| format!("in {}", path.display()))?
+        }
+    };
+    config.task.suite = Suite::Ep;
+    if let Some(s) = args.actuator_noise {
+        config.actuator_noise.enabled = s == Switch::On;
+    }
+    fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+
+    let mut plan: Vec<(PathBuf, Vec<(u64, PathBuf)>)> = Vec::new();
+    for dir in &args.run {
+        let all = store::list(&dir.join("checkpoints"))?;
+        if all.is_empty() {
+            bail!("{} has no checkpoints", dir.display());
+        }
+        let n = all.len();
+        let chosen: Vec<(u64, PathBuf)> = all
+            .into_iter()
+            .enumerate()
+            .filter(|(i, _)| (*i as u64).is_multiple_of(args.every) || *i == n - 1)
+            .map(|(_, c)| c)
+            .collect();
+        plan.push((dir.clone(), chosen));
+    }
+    let total: usize = plan.iter().map(|(_, c)| c.len()).sum();
+    let bar = if std::io::stderr().is_terminal() { ProgressBar::new(total as u64) } else { ProgressBar::hidden() };
+    bar.set_style(
+        ProgressStyle::with_template("evaluating checkpoints [{wide_bar}] {pos}/{len}  ETA {eta}  {msg}")
+            .expect("the template is valid"),
+    );
+
+    let episodes = args.episodes as usize;
+    let mut pid = PidController::new(config.pid.clone(), config.sim.dt_s);
+    let pid_summary = Summary::of(&eval::evaluate(&config, &mut pid, episodes, args.seed, None)?);
+    let mut reports = Vec::new();
+    for (dir, checkpoints) in plan {
+        let name = dir.file_name().map_or_else(|| dir.display().to_string(), |n| n.to_string_lossy().into_owned());
+        let mut rows = Vec::new();
+        let mut last = None;
+        for (step, path) in checkpoints {
+            bar.set_message(format!("{name} step {step}"));
+            let checkpoint = match store::load(&path) {
+                Ok(c) => c,
+                Err(e) => {
+                    bar.suspend(|| eprintln!("skipping {}: {e}", path.display()));
+                    bar.inc(1);
+                    continue;
+                }
+            };
+            let (agent, _) = Agent::from_checkpoint(&checkpoint)?;
+            let mut controller = PolicyController::new(&agent);
+            rows.push((step, Summary::of(&eval::evaluate(&config, &mut controller, episodes, args.seed, None)?)));
+            last = Some(controller);
+            bar.inc(1);
+        }
+        let progress = read_progress(&dir.join("progress.csv")).unwrap_or_default();
+        reports.push(RunReport { name, checkpoints: rows, progress, last });
+    }
+    bar.finish_and_clear();
+
+    write_checkpoints_csv(&args.out.join("checkpoints.csv"), &reports)?;
+    draw_learning(&args.out, &reports)?;
+    draw_fig7_fig8(&args.out, &reports, &pid_summary)?;
+    draw_fig9(&args.out, &config, &mut reports, args.seed)?;
+    let md = summary_markdown(&config, episodes, args.seed, &reports, &pid_summary);
+    fs::write(args.out.join("summary.md"), &md).context("cannot write summary.md")?;
+    print!("{md}");
+    eprintln!("report written to {}", args.out.display());
+    Ok(())
+}
+
+fn colour(i: usize) -> RGBColor {
+    RUN_COLOURS[i % RUN_COLOURS.len()]
+}
+
+fn write_checkpoints_csv(path: &Path, reports: &[RunReport]) -> Result<()> {
+    let mut text = String::from(
+        "run,step,mae_rad_s,mae_roll_rad_s,mae_pitch_rad_s,mae_yaw_rad_s,mean_motor_rpm,mean_motor_delta_rpm,\
+mean_reward_eeac,mean_reward_gymfc,energy_paper_j,energy_paper_sum,energy_mech_j,mean_mech_power_w\n",
+    );
+    for r in reports {
+        for (step, s) in &r.checkpoints {
+            let a = s.mae_axis_rad_s;
+            writeln!(
+                text,
+                "{},{step},{},{},{},{},{},{},{},{},{},{},{},{}",
+                r.name,
+                s.mae_rad_s,
+                a[0],
+                a[1],
+                a[2],
+                s.mean_motor_rpm,
+                s.mean_motor_delta_rpm,
+                s.mean_reward_eeac,
+                s.mean_reward_gymfc,
+                s.energy_paper_j,
+                s.energy_paper_sum,
+                s.energy_mech_j,
+                s.mean_mech_power_w
+            )?;
+        }
+    }
+    fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))
+}
+
+fn draw_learning(out: &Path, reports: &[RunReport]) -> Result<()> {
+    let series = |f: fn(&(f64, f64, f64)) -> f64| -> Vec<Series> {
+        reports
+            .iter()
+            .enumerate()
+            .map(|(i, r)| Series {
+                name: r.name.clone(),
+                colour: colour(i),
+                points: r.progress.iter().map(|p| (p.0 / 1e6, f(p))).collect(),
+            })
+            .collect()
+    };
+    if reports.iter().all(|r| r.progress.is_empty()) {
+        return Ok(());
+    }
+    plot::figure(
+        &out.join("learning.png"),
+        "Learning curves (training episodes, with the run's own reward and noise)",
+        "environment steps (millions)",
+        &[
+            Panel { y_label: "episodic return".into(), series: series(|p| p.1) },
+            Panel { y_label: "measured |rate error| (rad/s)".into(), series: series(|p| p.2) },
+        ],
+    )
+}
+
+fn draw_fig7_fig8(out: &Path, reports: &[RunReport], pid: &Summary) -> Result<()> {
+    let x_max = reports.iter().flat_map(|r| r.checkpoints.iter().map(|c| c.0)).max().unwrap_or(1) as f64 / 1e6;
+    let panel = |label: &str, f: fn(&Summary) -> f64| -> Panel {
+        let mut series: Vec<Series> = reports
+            .iter()
+            .enumerate()
+            .map(|(i, r)| Series {
+                name: r.name.clone(),
+                colour: colour(i),
+                points: r.checkpoints.iter().map(|(s, m)| (*s as f64 / 1e6, f(m))).collect(),
+            })
+            .collect();
+        series.push(Series { name: "PID".into(), colour: RED, points: vec![(0.0, f(pid)), (x_max, f(pid))] });
+        Panel { y_label: label.into(), series }
+    };
+    plot::figure(
+        &out.join("fig7.png"),
+        "Checkpoints against the PID (paper Fig. 7)",
+        "environment steps (millions)",
+        &[
+            panel("MAE (rad/s)", |s| s.mae_rad_s),
+            panel("mean motor speed (RPM)", |s| s.mean_motor_rpm),
+            panel("mean motor change (RPM/step)", |s| s.mean_motor_delta_rpm),
+            panel("mean eeac reward", |s| s.mean_reward_eeac),
+        ],
+    )?;
+    plot::figure(
+        &out.join("fig8.png"),
+        "Energy per episode (paper Fig. 8)",
+        "environment steps (millions)",
+        &[
+            panel("paper eq. (10), summed over steps", |s| s.energy_paper_sum),
+            panel("shaft energy (J)", |s| s.energy_mech_j),
+        ],
+    )
+}
+
+fn draw_fig9(out: &Path, config: &Config, reports: &mut [RunReport], seed: u64) -> Result<()> {
+    let mut step = config.clone();
+    step.task.suite = Suite::Step;
+    let trace = |c: &mut dyn Controller| -> Result<Vec<TraceRow>> {
+        let mut rows = Vec::new();
+        eval::evaluate(&step, c, 1, seed, Some(&mut rows))?;
+        Ok(rows)
+    };
+    let mut pid = PidController::new(config.pid.clone(), config.sim.dt_s);
+    let pid_rows = trace(&mut pid)?;
+    let mut runs = Vec::new();
+    for (i, r) in reports.iter_mut().enumerate() {
+        if let Some(c) = r.last.as_mut() {
+            runs.push((r.name.clone(), colour(i), trace(c)?));
+        }
+    }
+    let panels: Vec<Panel> = ["roll", "pitch", "yaw"]
+        .iter()
+        .enumerate()
+        .map(|(a, name)| {
+            let pts = |rows: &[TraceRow]| rows.iter().map(|r| (r.t_s, r.omega_rad_s[a])).collect();
+            let mut series = vec![Series {
+                name: "target".into(),
+                colour: BLACK,
+                points: pid_rows.iter().map(|r| (r.t_s, r.target_rad_s[a])).collect(),
+            }];
+            series.push(Series { name: "PID".into(), colour: RED, points: pts(&pid_rows) });
+            for (n, c, rows) in &runs {
+                series.push(Series { name: n.clone(), colour: *c, points: pts(rows) });
+            }
+            Panel { y_label: format!("{name} rate (rad/s)"), series }
+        })
+        .collect();
+    plot::figure(
+        &out.join("fig9.png"),
+        "Step response: last checkpoints against the PID (paper Fig. 9)",
+        "time (s)",
+        &panels,
+    )
+}
+
+fn summary_markdown(config: &Config, episodes: usize, seed: u64, reports: &[RunReport], pid: &Summary) -> String {
+    let mut md = String::new();
+    let _ = writeln!(
+        md,
+        "# eeac report\n\n{episodes} `ep`-suite episodes per controller, seed {seed}, actuator noise {}, reward kind of the table's \"reward\" column: {:?}.\n",
+        if config.actuator_noise.enabled { "on" } else { "off" },
+        config.reward.kind
+    );
+    let _ = writeln!(
+        md,
+        "| controller | MAE (rad/s) | roll / pitch / yaw | motor (RPM) | motor change (RPM/step) | reward eeac | reward gymfc | energy eq. 10 (sum) | shaft energy (J) |\n|---|---|---|---|---|---|---|---|---|"
+    );
+    let row = |md: &mut String, name: &str, s: &Summary| {
+        let a = s.mae_axis_rad_s;
+        let _ = writeln!(
+            md,
+            "| {name} | {:.3} | {:.3} / {:.3} / {:.3} | {:.0} | {:.2} | {:.4} | {:.4} | {:.1} | {:.1} |",
+            s.mae_rad_s,
+            a[0],
+            a[1],
+            a[2],
+            s.mean_motor_rpm,
+            s.mean_motor_delta_rpm,
+            s.mean_reward_eeac,
+            s.mean_reward_gymfc,
+            s.energy_paper_sum,
+            s.energy_mech_j
+        );
+    };
+    row(&mut md, "PID", pid);
+    for r in reports {
+        if let Some((step, s)) = r.checkpoints.last() {
+            row(&mut md, &format!("{} @ {step}", r.name), s);
+        }
+    }
+    md.push_str("\n![learning](learning.png)\n![fig7](fig7.png)\n![fig8](fig8.png)\n![fig9](fig9.png)\n");
+    md
+}
