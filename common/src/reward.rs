@@ -40,16 +40,19 @@ pub struct RewardConfig {
     pub kind: RewardKind,
     /// Weight α of the rotor-speed-change term of the `eeac` reward.
     ///
-    /// Provisional default 1.0: the energy term then costs as much as the
-    /// error term when rotors slew at the full-scale error's rate.
-    /// The α sweep that fixes it needs a learner and is recorded with the
-    /// PPO presets.
+    /// Default 10, from a sweep (5 M steps each, `eeac` preset, seed 1,
+    /// evaluated on 50 `ep` episodes without actuator noise; README,
+    /// "Choosing α"): α ≤ 3 changes nothing measurable, because one step's
+    /// rotor change is ~1 % of ω_max while the rate error is ~10 % of its
+    /// scale; α = 10 cuts shaft energy by 26 % (85.6 → 63.5 J per episode)
+    /// for 4 % more MAE (0.748 → 0.776 rad/s); α = 30 costs 44 % MAE and
+    /// α = 100 stops tracking.
     pub alpha: f64,
 }
 
 impl Default for RewardConfig {
     fn default() -> Self {
-        RewardConfig { kind: RewardKind::Eeac, alpha: 1.0 }
+        RewardConfig { kind: RewardKind::Eeac, alpha: 10.0 }
     }
 }
 

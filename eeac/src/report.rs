@@ -183,15 +183,33 @@ mean_reward_eeac,mean_reward_gymfc,energy_paper_j,energy_paper_sum,energy_mech_j
     fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))
 }
 
+/// Number of updates the learning curves average over.
+const SMOOTHING: usize = 25;
+
+/// Trailing mean over `window` points.
+fn smooth(points: &[(f64, f64)], window: usize) -> Vec<(f64, f64)> {
+    let mut sum = 0.0;
+    points
+        .iter()
+        .enumerate()
+        .map(|(i, &(x, y))| {
+            sum += y;
+            if i >= window {
+                sum -= points[i - window].1;
+            }
+            (x, sum / (i + 1).min(window) as f64)
+        })
+        .collect()
+}
+
 fn draw_learning(out: &Path, reports: &[RunReport]) -> Result<()> {
     let series = |f: fn(&(f64, f64, f64)) -> f64| -> Vec<Series> {
         reports
             .iter()
             .enumerate()
-            .map(|(i, r)| Series {
-                name: r.name.clone(),
-                colour: colour(i),
-                points: r.progress.iter().map(|p| (p.0 / 1e6, f(p))).collect(),
+            .map(|(i, r)| {
+                let raw: Vec<(f64, f64)> = r.progress.iter().map(|p| (p.0 / 1e6, f(p))).collect();
+                Series { name: r.name.clone(), colour: colour(i), points: smooth(&raw, SMOOTHING) }
             })
             .collect()
     };
@@ -200,7 +218,7 @@ fn draw_learning(out: &Path, reports: &[RunReport]) -> Result<()> {
     }
     plot::figure(
         &out.join("learning.png"),
-        "Learning curves (training episodes, with the run's own reward and noise)",
+        "Learning curves (training episodes with each run's own reward and noise; mean of 25 updates)",
         "environment steps (millions)",
         &[
             Panel { y_label: "episodic return".into(), series: series(|p| p.1) },
@@ -291,9 +309,10 @@ fn summary_markdown(config: &Config, episodes: usize, seed: u64, reports: &[RunR
     let mut md = String::new();
     let _ = writeln!(
         md,
-        "# eeac report\n\n{episodes} `ep`-suite episodes per controller, seed {seed}, actuator noise {}, reward kind of the table's \"reward\" column: {:?}.\n",
+        "# eeac report\n\n{episodes} `ep`-suite episodes per controller, seed {seed}, actuator noise {}; \
+         the eeac reward column uses α = {}.\n",
         if config.actuator_noise.enabled { "on" } else { "off" },
-        config.reward.kind
+        config.reward.alpha
     );
     let _ = writeln!(
         md,
@@ -324,4 +343,16 @@ fn summary_markdown(config: &Config, episodes: usize, seed: u64, reports: &[RunR
     }
     md.push_str("\n![learning](learning.png)\n![fig7](fig7.png)\n![fig8](fig8.png)\n![fig9](fig9.png)\n");
     md
+}
+
+#[cfg(test)]
+mod tests {
+    use super::smooth;
+
+    #[test]
+    fn trailing_mean_matches_hand_computation() {
+        let p: Vec<(f64, f64)> = [1.0, 2.0, 3.0, 10.0].iter().enumerate().map(|(i, y)| (i as f64, *y)).collect();
+        let s: Vec<f64> = smooth(&p, 2).into_iter().map(|(_, y)| y).collect();
+        assert_eq!(s, [1.0, 1.5, 2.5, 6.5]);
+    }
 }
