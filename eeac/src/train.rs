@@ -19,7 +19,7 @@
 //! Ctrl-C exits at once.
 
 use std::fs;
-use std::io::{IsTerminal, Write};
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
@@ -37,16 +37,11 @@ use eeac_common::metrics::Summary;
 use eeac_common::pid::PidController;
 use eeac_common::rollout::{PolicySnapshot, TrajectoryChunk};
 use eeac_common::train::SyncMode;
-use eeac_learner::{Learner, UpdateStats, store};
+use eeac_learner::driver::{self, Inbound, LoopSummary, RecvError, Transport};
+use eeac_learner::{Learner, store};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::cli::TrainArgs;
-
-/// Column names of `progress.csv`.
-pub const PROGRESS_HEADER: &str = "global_step,policy_version,time_s,charts/SPS,charts/episodic_return,\
-charts/episodic_length,charts/mean_abs_rate_error_rad_s,charts/learning_rate,charts/policy_std,\
-losses/value_loss,losses/policy_loss,losses/entropy,losses/old_approx_kl,losses/approx_kl,losses/clipfrac,\
-losses/explained_variance,losses/grad_norm,async/dropped_chunks,async/mean_lag";
 
 /// The latest policy, shared by the learner and the actor threads.
 struct Board {
@@ -188,12 +183,35 @@ pub fn measure_inproc(config: &Config, scratch: &Path) -> Result<f64> {
     Ok(summary.steps as f64 / summary.seconds)
 }
 
-/// What the training loop reports at the end.
-struct RunSummary {
-    /// Steps trained in this invocation.
-    steps: u64,
-    /// Wall time, s.
-    seconds: f64,
+/// Actor threads over channels: the `inproc` transport.
+struct Inproc {
+    /// Chunks (or an actor's failure) from the actor threads.
+    rx: mpsc::Receiver<(u32, Result<TrajectoryChunk, String>)>,
+    /// Where snapshots are published.
+    board: Arc<Board>,
+    /// Actor count.
+    actors: u32,
+}
+
+impl Transport for Inproc {
+    fn recv(&mut self, timeout: Duration) -> Result<Inbound, RecvError> {
+        match self.rx.recv_timeout(timeout) {
+            Ok((_, Ok(chunk))) => Ok(Inbound::Chunk(chunk)),
+            Ok((actor, Err(error))) => Ok(Inbound::Failed { actor, error }),
+            Err(mpsc::RecvTimeoutError::Timeout) => Err(RecvError::Timeout),
+            Err(mpsc::RecvTimeoutError::Disconnected) => Err(RecvError::Closed),
+        }
+    }
+
+    fn publish(&mut self, snapshot: PolicySnapshot) {
+        self.board.publish(snapshot);
+    }
+
+    fn participants(&self) -> Vec<u32> {
+        (0..self.actors).collect()
+    }
+
+    fn left_out(&mut self, _actors: &[u32]) {}
 }
 
 fn train_inproc(
@@ -203,7 +221,7 @@ fn train_inproc(
     run_id: &str,
     stop: &AtomicBool,
     quiet: bool,
-) -> Result<RunSummary> {
+) -> Result<LoopSummary> {
     let run = &config.run;
     let board = Arc::new(Board { state: Mutex::new((Arc::new(learner.snapshot()), false)), changed: Condvar::new() });
     let (chunk_tx, chunk_rx) = mpsc::sync_channel::<(u32, Result<TrajectoryChunk, String>)>(run.actors * 2);
@@ -237,142 +255,30 @@ fn train_inproc(
     }
     drop(chunk_tx);
 
-    let ckpt_dir = out.join("checkpoints");
-    let progress_path = out.join("progress.csv");
-    let new_file = !progress_path.exists();
-    let mut progress = std::io::BufWriter::new(
-        fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&progress_path)
-            .with_context(|| format!("cannot open {}", progress_path.display()))?,
-    );
-    if new_file {
-        writeln!(progress, "{PROGRESS_HEADER}")?;
-    }
     let bar = progress_bar(run.total_steps, learner.global_step(), quiet);
-    let start = Instant::now();
-    let start_step = learner.global_step();
-    let every = run.checkpoint_every_steps;
-    let mut next_checkpoint = (learner.global_step() / every + 1) * every;
     let mut last_line = Instant::now();
-    let mut result = Ok(());
-    while learner.global_step() < run.total_steps && !stop.load(Ordering::SeqCst) {
-        let mut chunks = Vec::with_capacity(run.actors);
-        let mut dropped = 0usize;
-        let mut lag_sum = 0u64;
-        while chunks.len() < run.actors {
-            match chunk_rx.recv_timeout(Duration::from_secs_f64(run.straggler_deadline_s)) {
-                Ok((_, Ok(chunk))) => {
-                    let lag = learner.version() - chunk.policy_version.min(learner.version());
-                    if !sync && lag > u64::from(run.max_policy_lag) {
-                        dropped += 1;
-                        continue;
-                    }
-                    lag_sum += lag;
-                    chunks.push(chunk);
-                }
-                Ok((id, Err(e))) => {
-                    result = Err(anyhow::anyhow!("actor {id} failed: {e}"));
-                    break;
-                }
-                Err(mpsc::RecvTimeoutError::Timeout) => {
-                    result = Err(anyhow::anyhow!(
-                        "no chunk within the straggler deadline of {} s (run.straggler_deadline_s)",
-                        run.straggler_deadline_s
-                    ));
-                    break;
-                }
-                Err(mpsc::RecvTimeoutError::Disconnected) => {
-                    result = Err(anyhow::anyhow!("every actor thread has stopped"));
-                    break;
-                }
-            }
-        }
-        if result.is_err() {
-            break;
-        }
-        chunks.sort_by_key(|c| c.actor_id);
-        let stats = match learner.update(&chunks) {
-            Ok(s) => s,
-            Err(e) => {
-                result = Err(e.into());
-                break;
-            }
-        };
-        board.publish(learner.snapshot());
-        let episodes: Vec<_> = chunks.iter().flat_map(|c| c.episodes.iter()).collect();
-        let k = episodes.len().max(1) as f64;
-        let ep_return = episodes.iter().map(|e| e.episode_return).sum::<f64>() / k;
-        let ep_len = episodes.iter().map(|e| f64::from(e.length)).sum::<f64>() / k;
-        let ep_err = episodes.iter().map(|e| e.mean_abs_rate_error_rad_s).sum::<f64>() / k;
-        let elapsed = start.elapsed().as_secs_f64();
-        let sps = (learner.global_step() - start_step) as f64 / elapsed.max(1e-9);
-        write_progress(
-            &mut progress,
-            &stats,
-            elapsed,
-            sps,
-            [ep_return, ep_len, ep_err],
-            dropped,
-            lag_sum,
-            chunks.len(),
-        )?;
-        bar.set_position(learner.global_step());
-        bar.set_message(format!("return {ep_return:.2}  rate error {ep_err:.3} rad/s"));
+    let mut transport = Inproc { rx: chunk_rx, board: board.clone(), actors: run.actors as u32 };
+    let total = run.total_steps;
+    let result = driver::run(config, learner, &mut transport, out, run_id, stop, &mut |r| {
+        bar.set_position(r.stats.global_step);
+        let ret = r.episodic_return.map_or_else(|| "-".to_owned(), |v| format!("{v:.2}"));
+        let err = r.rate_error_rad_s.map_or_else(|| "-".to_owned(), |v| format!("{v:.3}"));
+        bar.set_message(format!("return {ret}  rate error {err} rad/s"));
         if bar.is_hidden() && !quiet && last_line.elapsed() > Duration::from_secs(10) {
             eprintln!(
-                "step {:>10} / {}  {:>7.0} steps/s  return {ep_return:.2}  rate error {ep_err:.3} rad/s",
-                learner.global_step(),
-                run.total_steps,
-                sps
+                "step {:>10} / {total}  {:>7.0} steps/s  return {ret}  rate error {err} rad/s",
+                r.stats.global_step, r.steps_per_s
             );
             last_line = Instant::now();
         }
-        while learner.global_step() >= next_checkpoint {
-            store::write_atomic(&ckpt_dir, &learner.checkpoint(run_id))?;
-            next_checkpoint += every;
-        }
-    }
-    progress.flush()?;
+    });
     bar.finish_and_clear();
     board.close();
-    drop(chunk_rx);
+    drop(transport);
     for a in actors {
         let _ = a.join();
     }
-    result.map(|()| RunSummary { steps: learner.global_step() - start_step, seconds: start.elapsed().as_secs_f64() })
-}
-
-#[allow(clippy::too_many_arguments)]
-fn write_progress(
-    out: &mut impl Write,
-    s: &UpdateStats,
-    elapsed: f64,
-    sps: f64,
-    [ep_return, ep_len, ep_err]: [f64; 3],
-    dropped: usize,
-    lag_sum: u64,
-    kept: usize,
-) -> Result<()> {
-    writeln!(
-        out,
-        "{},{},{elapsed:.3},{sps:.1},{ep_return},{ep_len},{ep_err},{},{},{},{},{},{},{},{},{},{},{dropped},{}",
-        s.global_step,
-        s.policy_version,
-        s.learning_rate,
-        s.mean_std,
-        s.value_loss,
-        s.policy_loss,
-        s.entropy,
-        s.old_approx_kl,
-        s.approx_kl,
-        s.clipfrac,
-        s.explained_variance,
-        s.grad_norm,
-        lag_sum as f64 / kept.max(1) as f64
-    )?;
-    Ok(())
+    Ok(result?)
 }
 
 fn progress_bar(total: u64, at: u64, quiet: bool) -> ProgressBar {

@@ -4,6 +4,7 @@
 //! Actor and learner meet only through `eeac-proto` and `eeac-common`; this
 //! crate never depends on `eeac-actor`.
 
+pub mod driver;
 pub mod error;
 pub mod gae;
 pub mod ppo;

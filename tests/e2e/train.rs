@@ -12,9 +12,10 @@ use eeac_common::env::OBS_DIM;
 use crate::{eeac, run, scratch, stderr};
 
 /// A configuration small enough to train in seconds in a debug build:
-/// 2 actors × 2 envs × 250 steps = 1000 steps per update.
+/// 2 actors × 2 envs × 250 steps = 1000 steps per update, 250-step episodes
+/// (so every chunk ends episodes).
 const TINY: &str = "[ppo]\nnum_steps = 250\nlearning_rate = 0.001\nanneal_lr = false\nreward_scale = 0.1\n\
-[reward]\nkind = \"gymfc\"\n[actuator_noise]\nenabled = false\n\
+[reward]\nkind = \"gymfc\"\n[task]\nep_episode_s = 0.25\n[actuator_noise]\nenabled = false\n\
 [run]\nactors = 2\nenvs_per_actor = 2\ncheckpoint_every_steps = 4000\n";
 
 fn tiny_config(dir: &Path) -> PathBuf {
