@@ -196,7 +196,7 @@ struct Inproc {
 impl Transport for Inproc {
     fn recv(&mut self, timeout: Duration) -> Result<Inbound, RecvError> {
         match self.rx.recv_timeout(timeout) {
-            Ok((_, Ok(chunk))) => Ok(Inbound::Chunk(chunk)),
+            Ok((_, Ok(chunk))) => Ok(Inbound::Chunk(Box::new(chunk))),
             Ok((actor, Err(error))) => Ok(Inbound::Failed { actor, error }),
             Err(mpsc::RecvTimeoutError::Timeout) => Err(RecvError::Timeout),
             Err(mpsc::RecvTimeoutError::Disconnected) => Err(RecvError::Closed),

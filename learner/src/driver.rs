@@ -41,7 +41,7 @@ losses/explained_variance,losses/grad_norm,async/dropped_chunks,async/lag_mean";
 #[derive(Debug)]
 pub enum Inbound {
     /// A chunk, already validated at the edge.
-    Chunk(TrajectoryChunk),
+    Chunk(Box<TrajectoryChunk>),
     /// An actor failed and will send nothing more (fatal for `inproc`).
     Failed {
         /// The actor.
@@ -167,7 +167,7 @@ pub fn run(
                         continue;
                     }
                     learner.check_chunk(&c)?;
-                    chunks.push(c);
+                    chunks.push(*c);
                 }
                 Ok(Inbound::Failed { actor, error }) => {
                     return Err(LearnerError::BadChunk { actor, reason: format!("actor failed: {error}") });
