@@ -1,0 +1,294 @@
+//! Conversions between wire messages and `eeac-common` domain types. Every
+//! conversion from the wire checks sizes and shapes; the domain types'
+//! own validation (finite values, consistency) runs after it.
+
+use eeac_common::env::{ACT_DIM, OBS_DIM};
+use eeac_common::obs_norm::{ObsNormalizer, ObsStats};
+use eeac_common::rollout::{EpisodeStat, PolicySnapshot, TrajectoryChunk};
+
+use crate::v1;
+
+/// A wire message that does not describe a valid domain value.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{field}: {reason}")]
+pub struct WireError {
+    /// The offending field.
+    pub field: String,
+    /// What is wrong.
+    pub reason: String,
+    /// Short machine-readable category for rejection counters
+    /// (`bad_shape`, `non_finite`, ...).
+    pub kind: &'static str,
+}
+
+impl WireError {
+    fn shape(field: &str, reason: String) -> WireError {
+        WireError { field: field.to_owned(), reason, kind: "bad_shape" }
+    }
+}
+
+impl From<WireError> for tonic::Status {
+    fn from(e: WireError) -> Self {
+        tonic::Status::invalid_argument(e.to_string())
+    }
+}
+
+/// A tensor of little-endian f32 values with `shape`.
+pub fn tensor(values: &[f32], shape: &[usize]) -> v1::Tensor {
+    let mut data = Vec::with_capacity(values.len() * 4);
+    for v in values {
+        data.extend_from_slice(&v.to_le_bytes());
+    }
+    v1::Tensor { shape: shape.iter().map(|d| *d as u64).collect(), data }
+}
+
+/// The values of `t`, which must have exactly `shape`.
+pub fn values(field: &str, t: Option<&v1::Tensor>, shape: &[usize]) -> Result<Vec<f32>, WireError> {
+    let t = t.ok_or_else(|| WireError::shape(field, "missing".into()))?;
+    let want: Vec<u64> = shape.iter().map(|d| *d as u64).collect();
+    if t.shape != want {
+        return Err(WireError::shape(field, format!("shape {:?}, expected {:?}", t.shape, want)));
+    }
+    let n: usize = shape.iter().product();
+    if t.data.len() != n * 4 {
+        return Err(WireError::shape(field, format!("{} bytes for {n} f32 values", t.data.len())));
+    }
+    Ok(t.data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
+}
+
+fn flags(field: &str, bytes: &[u8], n: usize) -> Result<Vec<bool>, WireError> {
+    if bytes.len() != n {
+        return Err(WireError::shape(field, format!("{} flags, expected {n}", bytes.len())));
+    }
+    bytes
+        .iter()
+        .map(|b| match b {
+            0 => Ok(false),
+            1 => Ok(true),
+            other => Err(WireError::shape(field, format!("flag byte {other} is neither 0 nor 1"))),
+        })
+        .collect()
+}
+
+impl From<&ObsStats> for v1::ObsStats {
+    fn from(s: &ObsStats) -> Self {
+        v1::ObsStats { count: s.count, mean: s.mean.to_vec(), m2: s.m2.to_vec() }
+    }
+}
+
+fn obs_stats(field: &str, s: Option<&v1::ObsStats>) -> Result<ObsStats, WireError> {
+    let s = s.ok_or_else(|| WireError::shape(field, "missing".into()))?;
+    let arr = |name: &str, v: &[f64]| -> Result<[f64; OBS_DIM], WireError> {
+        v.try_into().map_err(|_| {
+            WireError::shape(&format!("{field}.{name}"), format!("{} values, expected {OBS_DIM}", v.len()))
+        })
+    };
+    let stats = ObsStats { count: s.count, mean: arr("mean", &s.mean)?, m2: arr("m2", &s.m2)? };
+    let finite = stats.count.is_finite()
+        && stats.count >= 0.0
+        && stats.mean.iter().chain(&stats.m2).all(|v| v.is_finite())
+        && stats.m2.iter().all(|v| *v >= 0.0);
+    if !finite {
+        return Err(WireError {
+            field: field.to_owned(),
+            reason: "non-finite or negative statistics".into(),
+            kind: "non_finite",
+        });
+    }
+    Ok(stats)
+}
+
+impl From<&TrajectoryChunk> for v1::TrajectoryChunk {
+    fn from(c: &TrajectoryChunk) -> Self {
+        let n = c.steps();
+        let finals: Vec<f32> = c.final_obs.iter().flat_map(|(_, o)| o.iter().copied()).collect();
+        v1::TrajectoryChunk {
+            actor_id: c.actor_id,
+            policy_version: c.policy_version,
+            num_envs: c.num_envs as u32,
+            num_steps: c.num_steps as u32,
+            obs: Some(tensor(&c.obs, &[n, OBS_DIM])),
+            actions: Some(tensor(&c.actions, &[n, ACT_DIM])),
+            logprobs: Some(tensor(&c.logprobs, &[n])),
+            rewards: Some(tensor(&c.rewards, &[n])),
+            terminated: c.terminated.iter().map(|b| u8::from(*b)).collect(),
+            truncated: c.truncated.iter().map(|b| u8::from(*b)).collect(),
+            next_obs: Some(tensor(&c.next_obs, &[c.num_envs, OBS_DIM])),
+            final_obs_index: c.final_obs.iter().map(|(i, _)| *i).collect(),
+            final_obs: Some(tensor(&finals, &[c.final_obs.len(), OBS_DIM])),
+            obs_stats: Some((&c.obs_stats).into()),
+            episodes: c
+                .episodes
+                .iter()
+                .map(|e| v1::EpisodeStat {
+                    episode_return: e.episode_return,
+                    length: e.length,
+                    mean_abs_rate_error_rad_s: e.mean_abs_rate_error_rad_s,
+                })
+                .collect(),
+        }
+    }
+}
+
+impl TryFrom<v1::TrajectoryChunk> for TrajectoryChunk {
+    type Error = WireError;
+
+    fn try_from(m: v1::TrajectoryChunk) -> Result<Self, WireError> {
+        let (envs, steps) = (m.num_envs as usize, m.num_steps as usize);
+        if envs == 0 || steps == 0 {
+            return Err(WireError::shape("num_envs/num_steps", format!("{envs} x {steps} is empty")));
+        }
+        let n = envs.checked_mul(steps).ok_or_else(|| WireError::shape("num_envs", "overflow".into()))?;
+        let finals = m.final_obs_index.len();
+        let final_values = values("final_obs", m.final_obs.as_ref(), &[finals, OBS_DIM])?;
+        let chunk = TrajectoryChunk {
+            actor_id: m.actor_id,
+            policy_version: m.policy_version,
+            num_envs: envs,
+            num_steps: steps,
+            obs: values("obs", m.obs.as_ref(), &[n, OBS_DIM])?,
+            actions: values("actions", m.actions.as_ref(), &[n, ACT_DIM])?,
+            logprobs: values("logprobs", m.logprobs.as_ref(), &[n])?,
+            rewards: values("rewards", m.rewards.as_ref(), &[n])?,
+            terminated: flags("terminated", &m.terminated, n)?,
+            truncated: flags("truncated", &m.truncated, n)?,
+            next_obs: values("next_obs", m.next_obs.as_ref(), &[envs, OBS_DIM])?,
+            final_obs: m
+                .final_obs_index
+                .iter()
+                .zip(final_values.chunks_exact(OBS_DIM))
+                .map(|(i, o)| (*i, o.try_into().expect("chunks of OBS_DIM")))
+                .collect(),
+            obs_stats: obs_stats("obs_stats", m.obs_stats.as_ref())?,
+            episodes: m
+                .episodes
+                .iter()
+                .map(|e| EpisodeStat {
+                    episode_return: e.episode_return,
+                    length: e.length,
+                    mean_abs_rate_error_rad_s: e.mean_abs_rate_error_rad_s,
+                })
+                .collect(),
+        };
+        chunk.validate().map_err(|e| {
+            let text = e.to_string();
+            let kind = if text.contains("not finite") { "non_finite" } else { "bad_shape" };
+            WireError { field: "chunk".into(), reason: text, kind }
+        })?;
+        Ok(chunk)
+    }
+}
+
+impl From<&PolicySnapshot> for v1::PolicyParameters {
+    fn from(s: &PolicySnapshot) -> Self {
+        v1::PolicyParameters {
+            version: s.version,
+            policy: Some(tensor(&s.policy_params, &[s.policy_params.len()])),
+            obs_norm: Some(v1::ObsNormalizer { enabled: s.obs_norm.enabled, stats: Some((&s.obs_norm.stats).into()) }),
+        }
+    }
+}
+
+impl TryFrom<&v1::PolicyParameters> for PolicySnapshot {
+    type Error = WireError;
+
+    fn try_from(m: &v1::PolicyParameters) -> Result<Self, WireError> {
+        let n = eeac_common::nn::POLICY_NUM_PARAMS;
+        let policy_params = values("policy", m.policy.as_ref(), &[n])?;
+        if policy_params.iter().any(|v| !v.is_finite()) {
+            return Err(WireError {
+                field: "policy".into(),
+                reason: "non-finite parameter".into(),
+                kind: "non_finite",
+            });
+        }
+        let norm = m.obs_norm.as_ref().ok_or_else(|| WireError::shape("obs_norm", "missing".into()))?;
+        Ok(PolicySnapshot {
+            version: m.version,
+            policy_params,
+            obs_norm: ObsNormalizer { enabled: norm.enabled, stats: obs_stats("obs_norm.stats", norm.stats.as_ref())? },
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn chunk() -> TrajectoryChunk {
+        let (n, t) = (2, 3);
+        let mut stats = ObsStats::default();
+        stats.push(&[0.5; OBS_DIM]);
+        TrajectoryChunk {
+            actor_id: 4,
+            policy_version: 7,
+            num_envs: n,
+            num_steps: t,
+            obs: (0..n * t * OBS_DIM).map(|k| k as f32 * 0.1).collect(),
+            actions: (0..n * t * ACT_DIM).map(|k| k as f32 * 0.01).collect(),
+            logprobs: vec![-1.5; n * t],
+            rewards: vec![-0.25; n * t],
+            terminated: vec![false; n * t],
+            truncated: vec![false, false, false, false, true, false],
+            next_obs: vec![0.3; n * OBS_DIM],
+            final_obs: vec![(4, [0.9; OBS_DIM])],
+            obs_stats: stats,
+            episodes: vec![EpisodeStat { episode_return: -3.0, length: 3, mean_abs_rate_error_rad_s: 0.4 }],
+        }
+    }
+
+    #[test]
+    fn chunk_round_trips_exactly() {
+        let c = chunk();
+        let wire = v1::TrajectoryChunk::from(&c);
+        assert_eq!(TrajectoryChunk::try_from(wire).expect("valid"), c);
+    }
+
+    #[test]
+    fn malformed_chunks_are_refused_with_the_field_named() {
+        let mut wire = v1::TrajectoryChunk::from(&chunk());
+        wire.obs.as_mut().expect("obs").data.pop();
+        assert!(TrajectoryChunk::try_from(wire).expect_err("short").to_string().contains("obs"));
+
+        let mut wire = v1::TrajectoryChunk::from(&chunk());
+        wire.actions.as_mut().expect("actions").shape = vec![6, 3];
+        assert!(TrajectoryChunk::try_from(wire).expect_err("bad shape").to_string().contains("actions"));
+
+        let mut wire = v1::TrajectoryChunk::from(&chunk());
+        wire.rewards = Some(tensor(&[f32::NAN, 0.0, 0.0, 0.0, 0.0, 0.0], &[6]));
+        let err = TrajectoryChunk::try_from(wire).expect_err("NaN");
+        assert_eq!(err.kind, "non_finite");
+
+        let mut wire = v1::TrajectoryChunk::from(&chunk());
+        wire.truncated[0] = 2;
+        assert!(TrajectoryChunk::try_from(wire).expect_err("bad flag").to_string().contains("truncated"));
+
+        let mut wire = v1::TrajectoryChunk::from(&chunk());
+        wire.final_obs_index = vec![0];
+        assert!(TrajectoryChunk::try_from(wire).is_err(), "final obs must point at a truncated step");
+
+        let mut wire = v1::TrajectoryChunk::from(&chunk());
+        wire.num_envs = 0;
+        assert!(TrajectoryChunk::try_from(wire).is_err());
+
+        let mut wire = v1::TrajectoryChunk::from(&chunk());
+        wire.obs_stats.as_mut().expect("stats").mean.pop();
+        assert!(TrajectoryChunk::try_from(wire).expect_err("stats").to_string().contains("obs_stats.mean"));
+    }
+
+    #[test]
+    fn snapshot_round_trips_and_bad_parameters_are_refused() {
+        let config = eeac_common::Config::default();
+        let s = eeac_common::agent::Agent::new(&config).snapshot(3);
+        let wire = v1::PolicyParameters::from(&s);
+        assert_eq!(PolicySnapshot::try_from(&wire).expect("valid"), s);
+        let mut short = wire.clone();
+        short.policy = Some(tensor(&[0.0; 10], &[10]));
+        assert!(PolicySnapshot::try_from(&short).is_err());
+        let mut nan = wire;
+        let mut p = s.policy_params.clone();
+        p[0] = f32::INFINITY;
+        nan.policy = Some(tensor(&p, &[p.len()]));
+        assert!(PolicySnapshot::try_from(&nan).is_err());
+    }
+}
