@@ -4,6 +4,7 @@
 //! Actor and learner meet only through `eeac-proto` and `eeac-common`; this
 //! crate never depends on `eeac-learner`.
 
+pub mod remote;
 pub mod rollout;
 
 pub use rollout::RolloutWorker;

@@ -30,8 +30,23 @@ pub enum Command {
         eeac train                                        # the eeac preset, 10 M steps, runs/eeac-s1\n  \
         eeac train --preset gymfc-ppo --steps 2000000 --seed 3 --out runs/gymfc\n  \
         eeac train --config my.toml --out runs/mine\n  \
-        eeac train --out runs/mine --resume               # continue from the newest valid checkpoint")]
+        eeac train --out runs/mine --resume               # continue from the newest valid checkpoint\n  \
+        eeac train --transport grpc --actors 2            # learner and actor processes over loopback gRPC")]
     Train(TrainArgs),
+    /// Serve a training run: the learner alone, for a cluster.
+    #[command(after_help = "Example:\n  eeac learner --listen 0.0.0.0:50051 --out runs/cluster --actors 8")]
+    Learner(LearnerArgs),
+    /// One actor process: step environments for a learner.
+    #[command(after_help = "Example:\n  eeac actor --learner http://learner:50051 --transport grpc --envs 16")]
+    Actor(ActorArgs),
+    /// Query a learner's status.
+    #[command(
+        after_help = "Examples:\n  eeac status --learner http://127.0.0.1:50051\n  eeac status --json\n  eeac status --watch"
+    )]
+    Status(StatusArgs),
+    /// List or download a learner's checkpoints.
+    #[command(subcommand)]
+    Checkpoints(CheckpointsCommand),
     /// Evaluate every checkpoint of runs against the PID and draw the
     /// paper's figures.
     #[command(after_help = "Example:\n  \
@@ -175,27 +190,28 @@ pub struct TuneArgs {
 pub enum Transport {
     /// Actor threads and the learner in this process, over channels.
     Inproc,
+    /// A learner process and actor processes, over gRPC on loopback.
+    Grpc,
 }
 
-/// `eeac train` flags. Each run flag overrides its configuration key.
+/// Flags that define a training run. Each run flag overrides its
+/// configuration key.
 #[derive(Debug, Args)]
-pub struct TrainArgs {
+pub struct RunArgs {
     /// Configuration file (replaces the preset).
     #[command(flatten)]
     pub config: ConfigArgs,
     /// Shipped preset (`configs/<name>.toml`): `eeac` or `gymfc-ppo`.
     #[arg(long, default_value = "eeac")]
     pub preset: String,
-    /// Data plane between actors and learner.
-    #[arg(long, value_enum, default_value = "inproc")]
-    pub transport: Transport,
     /// Environment steps to train (`run.total_steps`).
     #[arg(long)]
     pub steps: Option<u64>,
     /// Run seed (`run.seed`).
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Actor threads (`run.actors`).
+    /// Actors (`run.actors`): threads for inproc, processes for grpc; the
+    /// learner waits for this many before its first update.
     #[arg(long)]
     pub actors: Option<usize>,
     /// Environments per actor (`run.envs_per_actor`).
@@ -210,6 +226,110 @@ pub struct TrainArgs {
     /// No progress output.
     #[arg(long)]
     pub quiet: bool,
+}
+
+/// `eeac train` flags.
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// The run.
+    #[command(flatten)]
+    pub run: RunArgs,
+    /// Data plane between actors and learner: `inproc` (threads in this
+    /// process) or `grpc` (a learner process and actor processes on
+    /// loopback).
+    #[arg(long, value_enum, default_value = "inproc")]
+    pub transport: Transport,
+}
+
+/// `eeac learner` flags.
+#[derive(Debug, Args)]
+pub struct LearnerArgs {
+    /// The run.
+    #[command(flatten)]
+    pub run: RunArgs,
+    /// Address to serve on (`127.0.0.1:0`: any free port; the bound address
+    /// is printed as `listening on ADDR`).
+    #[arg(long, default_value = "127.0.0.1:50051")]
+    pub listen: std::net::SocketAddr,
+    /// Token every RPC must carry (`authorization: Bearer <token>`).
+    #[arg(long, env = "EEAC_AUTH_TOKEN", hide_env_values = true)]
+    pub auth_token: Option<String>,
+}
+
+/// `eeac actor` flags.
+#[derive(Debug, Args)]
+pub struct ActorArgs {
+    /// Learner URL.
+    #[arg(long, default_value = "http://127.0.0.1:50051")]
+    pub learner: String,
+    /// Data plane.
+    #[arg(long, value_enum, default_value = "grpc")]
+    pub transport: ActorTransport,
+    /// Environments to step (default: the run's `run.envs_per_actor`).
+    #[arg(long)]
+    pub envs: Option<usize>,
+    /// Actor id to ask for (default: the lowest free one).
+    #[arg(long)]
+    pub id: Option<u32>,
+    /// Token for the learner (`authorization: Bearer <token>`).
+    #[arg(long, env = "EEAC_AUTH_TOKEN", hide_env_values = true)]
+    pub auth_token: Option<String>,
+}
+
+/// Data planes an actor process can use.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ActorTransport {
+    /// Streaming RPCs (any host).
+    Grpc,
+}
+
+/// `eeac status` flags.
+#[derive(Debug, Args)]
+pub struct StatusArgs {
+    /// Learner URL.
+    #[arg(long, default_value = "http://127.0.0.1:50051")]
+    pub learner: String,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Refresh every second until interrupted or the learner goes away.
+    #[arg(long)]
+    pub watch: bool,
+    /// Token for the learner.
+    #[arg(long, env = "EEAC_AUTH_TOKEN", hide_env_values = true)]
+    pub auth_token: Option<String>,
+}
+
+/// `eeac checkpoints` subcommands.
+#[derive(Debug, Subcommand)]
+pub enum CheckpointsCommand {
+    /// List a learner's checkpoints.
+    List {
+        /// Learner URL.
+        #[arg(long, default_value = "http://127.0.0.1:50051")]
+        learner: String,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+        /// Token for the learner.
+        #[arg(long, env = "EEAC_AUTH_TOKEN", hide_env_values = true)]
+        auth_token: Option<String>,
+    },
+    /// Download a checkpoint, verified by SHA-256.
+    Pull {
+        /// Learner URL.
+        #[arg(long, default_value = "http://127.0.0.1:50051")]
+        learner: String,
+        /// Step of the checkpoint, or `latest`.
+        #[arg(long, default_value = "latest")]
+        step: String,
+        /// Where to write it.
+        #[arg(short = 'o', long, value_name = "FILE")]
+        output: PathBuf,
+        /// Token for the learner.
+        #[arg(long, env = "EEAC_AUTH_TOKEN", hide_env_values = true)]
+        auth_token: Option<String>,
+    },
 }
 
 /// `eeac report` flags.

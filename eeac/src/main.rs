@@ -7,6 +7,7 @@ mod cli;
 mod eval;
 mod plot;
 mod report;
+mod service;
 mod table;
 mod train;
 
@@ -31,6 +32,10 @@ fn main() -> ExitCode {
         cli::Command::Train(args) => train::run(args),
         cli::Command::Report(args) => report::run(args),
         cli::Command::Bench(args) => bench::run(args),
+        cli::Command::Learner(args) => service::learner(args),
+        cli::Command::Actor(args) => service::actor(args),
+        cli::Command::Status(args) => service::status(args),
+        cli::Command::Checkpoints(cmd) => service::checkpoints(cmd),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

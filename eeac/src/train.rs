@@ -41,7 +41,7 @@ use eeac_learner::driver::{self, Inbound, LoopSummary, RecvError, Transport};
 use eeac_learner::{Learner, store};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::cli::TrainArgs;
+use crate::cli::{RunArgs, TrainArgs, Transport as TransportArg};
 
 /// The latest policy, shared by the learner and the actor threads.
 struct Board {
@@ -80,7 +80,7 @@ impl Board {
 }
 
 /// Resolves flags and files into the run's configuration and directory.
-fn prepare(args: &TrainArgs) -> Result<(Config, PathBuf, Option<Learner>)> {
+pub fn prepare(args: &RunArgs) -> Result<(Config, PathBuf, Option<Learner>)> {
     let mut config = match &args.config.config {
         Some(path) => crate::eval::load_config(&args.config).with_context(|| format!("loading {}", path.display()))?,
         None => Config::preset(&args.preset)?,
@@ -129,8 +129,23 @@ fn prepare(args: &TrainArgs) -> Result<(Config, PathBuf, Option<Learner>)> {
     Ok((config, out, learner))
 }
 
+/// A flag set by the first Ctrl-C (or SIGTERM); the second exits at once.
+pub fn stop_on_interrupt(what: &'static str) -> Result<Arc<AtomicBool>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || {
+        if flag.swap(true, Ordering::SeqCst) {
+            eprintln!("\nsecond interrupt: exiting now");
+            std::process::exit(130);
+        }
+        eprintln!("\ninterrupted: {what} (Ctrl-C again to abort)");
+    })
+    .context("cannot install the Ctrl-C handler")?;
+    Ok(stop)
+}
+
 /// Writes `text` to `path` through a temporary file and a rename.
-fn write_file_atomic(path: &Path, text: &str) -> Result<()> {
+pub fn write_file_atomic(path: &Path, text: &str) -> Result<()> {
     let tmp = path.with_extension("tmp");
     fs::write(&tmp, text).with_context(|| format!("cannot write {}", tmp.display()))?;
     fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
@@ -139,23 +154,16 @@ fn write_file_atomic(path: &Path, text: &str) -> Result<()> {
 
 /// Runs `eeac train`.
 pub fn run(args: TrainArgs) -> Result<()> {
+    if args.transport == TransportArg::Grpc {
+        return crate::service::launch(args.run);
+    }
+    let args = args.run;
     let (config, out, resumed) = prepare(&args)?;
     fs::create_dir_all(out.join("checkpoints")).with_context(|| format!("cannot create {}", out.display()))?;
     write_file_atomic(&out.join("config.toml"), &config.to_toml_string())?;
     let run_id = out.file_name().map_or_else(|| "run".to_owned(), |n| n.to_string_lossy().into_owned());
 
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let stop = stop.clone();
-        ctrlc::set_handler(move || {
-            if stop.swap(true, Ordering::SeqCst) {
-                eprintln!("\nsecond interrupt: exiting without a final checkpoint");
-                std::process::exit(130);
-            }
-            eprintln!("\ninterrupted: finishing this update and writing a final checkpoint (Ctrl-C again to abort)");
-        })
-        .context("cannot install the Ctrl-C handler")?;
-    }
+    let stop = stop_on_interrupt("finishing this update and writing a final checkpoint")?;
 
     let mut learner = resumed.unwrap_or_else(|| Learner::new(&config));
     let outcome = train_inproc(&config, &mut learner, &out, &run_id, &stop, args.quiet);
@@ -281,7 +289,7 @@ fn train_inproc(
     Ok(result?)
 }
 
-fn progress_bar(total: u64, at: u64, quiet: bool) -> ProgressBar {
+pub fn progress_bar(total: u64, at: u64, quiet: bool) -> ProgressBar {
     if quiet || !std::io::stderr().is_terminal() {
         return ProgressBar::hidden();
     }
@@ -298,7 +306,7 @@ fn progress_bar(total: u64, at: u64, quiet: bool) -> ProgressBar {
 }
 
 /// Evaluates the final policy beside the PID on the same episodes.
-fn report_final(config: &Config, agent: &Agent) -> Result<()> {
+pub fn report_final(config: &Config, agent: &Agent) -> Result<()> {
     let episodes = 20;
     let seed = 12345;
     let mut policy = PolicyController::new(agent);

@@ -8,6 +8,7 @@ pub mod driver;
 pub mod error;
 pub mod gae;
 pub mod ppo;
+pub mod service;
 pub mod store;
 
 pub use error::{LearnerError, Result};

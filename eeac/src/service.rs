@@ -1,0 +1,423 @@
+//! The distributed commands: `eeac learner`, `eeac actor`, `eeac status`,
+//! `eeac checkpoints`, and `eeac train --transport grpc`, which launches a
+//! learner process and actor processes of this same binary on loopback.
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use eeac_actor::remote::{self, RemoteOptions};
+use eeac_learner::service::{ServiceOptions, serve, sha256_hex};
+use eeac_learner::{Learner, store};
+use eeac_proto::v1;
+use eeac_proto::v1::learner_client::LearnerClient;
+use serde::Serialize;
+use tonic::transport::Channel;
+
+use crate::cli::{ActorArgs, CheckpointsCommand, LearnerArgs, RunArgs, StatusArgs};
+use crate::train::{prepare, progress_bar, report_final, stop_on_interrupt, write_file_atomic};
+
+/// Runs `eeac learner`.
+pub fn learner(args: LearnerArgs) -> Result<()> {
+    let (config, out, resumed) = prepare(&args.run)?;
+    std::fs::create_dir_all(out.join("checkpoints")).with_context(|| format!("cannot create {}", out.display()))?;
+    write_file_atomic(&out.join("config.toml"), &config.to_toml_string())?;
+    let run_id = out.file_name().map_or_else(|| "run".to_owned(), |n| n.to_string_lossy().into_owned());
+    let stop = stop_on_interrupt("finishing this update and writing a final checkpoint")?;
+    let mut learner = resumed.unwrap_or_else(|| Learner::new(&config));
+    let options =
+        ServiceOptions { listen: args.listen, out: out.clone(), run_id: run_id.clone(), auth_token: args.auth_token };
+    let quiet = args.run.quiet;
+    let mut last = Instant::now();
+    let outcome = serve(
+        &mut learner,
+        &options,
+        &stop,
+        &mut |addr| {
+            // The first line of stdout: launchers read the port from it.
+            println!("listening on {addr}");
+            if !quiet {
+                eprintln!("learner for {run_id} listening on {addr}; waiting for {} actors", config.run.actors);
+            }
+        },
+        &mut |r| {
+            if !quiet && last.elapsed() > Duration::from_secs(10) {
+                eprintln!(
+                    "step {:>10} / {}  {:>7.0} steps/s  version {}",
+                    r.stats.global_step, config.run.total_steps, r.steps_per_s, r.stats.policy_version
+                );
+                last = Instant::now();
+            }
+        },
+    );
+    let final_path = store::write_atomic(&out.join("checkpoints"), &learner.checkpoint(&run_id))?;
+    let summary = outcome?;
+    if !quiet {
+        eprintln!(
+            "trained {} steps in {:.1} s ({:.0} steps/s); final checkpoint {}",
+            summary.steps,
+            summary.seconds,
+            summary.steps as f64 / summary.seconds.max(1e-9),
+            final_path.display()
+        );
+    }
+    Ok(())
+}
+
+/// Runs `eeac actor`.
+pub fn actor(args: ActorArgs) -> Result<()> {
+    let stop = stop_on_interrupt("stopping after this chunk")?;
+    let host =
+        std::fs::read_to_string("/etc/hostname").map(|h| h.trim().to_owned()).unwrap_or_else(|_| "unknown".into());
+    let options = RemoteOptions {
+        learner: args.learner,
+        num_envs: args.envs,
+        requested_id: args.id,
+        host,
+        auth_token: args.auth_token,
+    };
+    remote::run(&options, stop)?;
+    Ok(())
+}
+
+fn runtime() -> Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_current_thread().enable_all().build().context("cannot start the runtime")
+}
+
+async fn client(
+    url: &str,
+    token: Option<&str>,
+) -> Result<LearnerClient<tonic::service::interceptor::InterceptedService<Channel, Bearer>>> {
+    let channel = tonic::transport::Endpoint::from_shared(url.to_owned())
+        .with_context(|| format!("bad learner URL {url}"))?
+        .connect_timeout(Duration::from_secs(3))
+        .tcp_nodelay(true)
+        .connect()
+        .await
+        .with_context(|| format!("cannot reach the learner at {url}"))?;
+    let header = token.map(|t| format!("Bearer {t}").parse()).transpose().context("the auth token is not ASCII")?;
+    Ok(LearnerClient::with_interceptor(channel, Bearer(header)).max_decoding_message_size(64 << 20))
+}
+
+/// Adds `authorization` to every call.
+#[derive(Clone)]
+pub struct Bearer(Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>>);
+
+impl tonic::service::Interceptor for Bearer {
+    fn call(&mut self, mut r: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
+        if let Some(v) = &self.0 {
+            r.metadata_mut().insert("authorization", v.clone());
+        }
+        Ok(r)
+    }
+}
+
+/// `GetStatus` as JSON.
+#[derive(Serialize)]
+struct StatusJson {
+    run_id: String,
+    phase: String,
+    mode: String,
+    env_steps: u64,
+    total_steps: u64,
+    updates: u64,
+    policy_version: u64,
+    collected_steps_per_s: f64,
+    trained_steps_per_s: f64,
+    recent_episode_return: f64,
+    recent_rate_error_rad_s: f64,
+    latest_checkpoint_step: u64,
+    uptime_s: f64,
+    dropped_chunks: u64,
+    lag: (u64, f64, u64),
+    rejected: Vec<(String, u64)>,
+    actors: Vec<ActorJson>,
+}
+
+/// One actor's row.
+#[derive(Serialize)]
+struct ActorJson {
+    id: u32,
+    host: String,
+    transport: String,
+    steps: u64,
+    lag: u64,
+    last_seen_s_ago: f64,
+    connected: bool,
+}
+
+fn status_json(s: v1::Status) -> StatusJson {
+    StatusJson {
+        run_id: s.run_id,
+        phase: s.phase,
+        mode: s.mode,
+        env_steps: s.env_steps,
+        total_steps: s.total_steps,
+        updates: s.updates,
+        policy_version: s.policy_version,
+        collected_steps_per_s: s.collected_steps_per_s,
+        trained_steps_per_s: s.trained_steps_per_s,
+        recent_episode_return: s.recent_episode_return,
+        recent_rate_error_rad_s: s.recent_rate_error_rad_s,
+        latest_checkpoint_step: s.latest_checkpoint_step,
+        uptime_s: s.uptime_s,
+        dropped_chunks: s.dropped_chunks,
+        lag: (s.lag_min, s.lag_mean, s.lag_max),
+        rejected: s.rejected.into_iter().map(|r| (r.reason, r.count)).collect(),
+        actors: s
+            .actors
+            .into_iter()
+            .map(|a| ActorJson {
+                id: a.id,
+                host: a.host,
+                transport: match v1::Transport::try_from(a.transport) {
+                    Ok(v1::Transport::Shm) => "shm".into(),
+                    _ => "grpc".into(),
+                },
+                steps: a.steps,
+                lag: a.lag,
+                last_seen_s_ago: a.last_seen_s_ago,
+                connected: a.connected,
+            })
+            .collect(),
+    }
+}
+
+fn print_status(s: &StatusJson) {
+    println!(
+        "run {}  phase {}  mode {}  steps {} / {}  updates {}  version {}",
+        s.run_id, s.phase, s.mode, s.env_steps, s.total_steps, s.updates, s.policy_version
+    );
+    println!(
+        "  collected {:.0} steps/s  trained {:.0} steps/s  return {:.2}  rate error {:.3} rad/s  checkpoint {}  up {:.0} s",
+        s.collected_steps_per_s,
+        s.trained_steps_per_s,
+        s.recent_episode_return,
+        s.recent_rate_error_rad_s,
+        s.latest_checkpoint_step,
+        s.uptime_s
+    );
+    println!(
+        "  dropped {}  lag min/mean/max {}/{:.2}/{}  rejected {:?}",
+        s.dropped_chunks, s.lag.0, s.lag.1, s.lag.2, s.rejected
+    );
+    println!(
+        "  {:>4}  {:<16} {:<9} {:>12} {:>5} {:>10}  connected",
+        "id", "host", "transport", "steps", "lag", "seen (s)"
+    );
+    for a in &s.actors {
+        println!(
+            "  {:>4}  {:<16} {:<9} {:>12} {:>5} {:>10.1}  {}",
+            a.id, a.host, a.transport, a.steps, a.lag, a.last_seen_s_ago, a.connected
+        );
+    }
+}
+
+/// Runs `eeac status`.
+pub fn status(args: StatusArgs) -> Result<()> {
+    runtime()?.block_on(async {
+        let mut c = client(&args.learner, args.auth_token.as_deref()).await?;
+        loop {
+            let s = status_json(c.get_status(v1::StatusRequest {}).await.context("GetStatus")?.into_inner());
+            if args.json {
+                println!("{}", serde_json::to_string(&s)?);
+            } else {
+                print_status(&s);
+            }
+            if !args.watch {
+                return Ok(());
+            }
+            tokio::time::sleep(Duration::from_secs(1)).await;
+        }
+    })
+}
+
+/// Runs `eeac checkpoints`.
+pub fn checkpoints(cmd: CheckpointsCommand) -> Result<()> {
+    runtime()?.block_on(async {
+        match cmd {
+            CheckpointsCommand::List { learner, json, auth_token } => {
+                let mut c = client(&learner, auth_token.as_deref()).await?;
+                let list = c.list_checkpoints(v1::ListCheckpointsRequest {}).await.context("ListCheckpoints")?.into_inner();
+                if json {
+                    let rows: Vec<_> = list
+                        .checkpoints
+                        .iter()
+                        .map(|c| serde_json::json!({"step": c.step, "name": c.name, "size_bytes": c.size_bytes, "sha256": c.sha256}))
+                        .collect();
+                    println!("{}", serde_json::to_string_pretty(&rows)?);
+                } else {
+                    for c in &list.checkpoints {
+                        println!("{:>12}  {:<28} {:>8} B  {}", c.step, c.name, c.size_bytes, c.sha256);
+                    }
+                }
+                Ok(())
+            }
+            CheckpointsCommand::Pull { learner, step, output, auth_token } => {
+                let which = if step == "latest" {
+                    v1::get_checkpoint_request::Which::Latest(true)
+                } else {
+                    v1::get_checkpoint_request::Which::Step(
+                        step.parse().with_context(|| format!("--step must be a number or `latest`, got `{step}`"))?,
+                    )
+                };
+                let mut c = client(&learner, auth_token.as_deref()).await?;
+                let mut stream = c
+                    .get_checkpoint(v1::GetCheckpointRequest { which: Some(which) })
+                    .await
+                    .context("GetCheckpoint")?
+                    .into_inner();
+                let (mut bytes, mut sha, mut total, mut got_step) = (Vec::new(), String::new(), 0u64, 0u64);
+                while let Some(chunk) = stream.message().await.context("GetCheckpoint stream")? {
+                    if bytes.is_empty() {
+                        sha = chunk.sha256.clone();
+                        total = chunk.total_size;
+                        got_step = chunk.step;
+                    }
+                    if chunk.offset != bytes.len() as u64 {
+                        bail!("chunk at offset {} arrived when {} bytes were in", chunk.offset, bytes.len());
+                    }
+                    bytes.extend_from_slice(&chunk.data);
+                }
+                if bytes.len() as u64 != total {
+                    bail!("received {} of {total} bytes", bytes.len());
+                }
+                let actual = sha256_hex(&bytes);
+                if actual != sha {
+                    bail!("SHA-256 mismatch: the learner said {sha}, the bytes hash to {actual}; nothing written");
+                }
+                eeac_common::checkpoint::Checkpoint::from_bytes(&bytes).context("the downloaded checkpoint does not verify")?;
+                let tmp = output.with_extension("part");
+                std::fs::write(&tmp, &bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
+                std::fs::rename(&tmp, &output).with_context(|| format!("cannot write {}", output.display()))?;
+                eprintln!("step {got_step}: {} bytes, sha256 {actual}, written to {}", bytes.len(), output.display());
+                Ok(())
+            }
+        }
+    })
+}
+
+/// Sends SIGINT to a child (std has no signal API; `kill` is everywhere).
+fn interrupt(child: &Child) {
+    let _ = Command::new("kill").args(["-INT", &child.id().to_string()]).status();
+}
+
+/// `eeac train --transport grpc`: one learner process and `run.actors`
+/// actor processes of this binary on loopback, one progress bar.
+pub fn launch(args: RunArgs) -> Result<()> {
+    let (config, out, _) = prepare(&args)?;
+    let exe = std::env::current_exe().context("cannot find the eeac binary")?;
+    let mut learner_cmd = Command::new(&exe);
+    learner_cmd.arg("learner").arg("--listen").arg("127.0.0.1:0").arg("--out").arg(&out).arg("--quiet");
+    match &args.config.config {
+        Some(path) => {
+            learner_cmd.arg("--config").arg(path);
+        }
+        None => {
+            learner_cmd.arg("--preset").arg(&args.preset);
+        }
+    }
+    for (flag, value) in [
+        ("--steps", args.steps.map(|v| v.to_string())),
+        ("--seed", args.seed.map(|v| v.to_string())),
+        ("--actors", args.actors.map(|v| v.to_string())),
+        ("--envs", args.envs.map(|v| v.to_string())),
+    ] {
+        if let Some(v) = value {
+            learner_cmd.arg(flag).arg(v);
+        }
+    }
+    if args.resume {
+        learner_cmd.arg("--resume");
+    }
+    let mut learner = learner_cmd.stdout(Stdio::piped()).spawn().context("cannot start the learner process")?;
+    let stdout = learner.stdout.take().context("the learner has no stdout")?;
+    let mut line = String::new();
+    BufReader::new(stdout).read_line(&mut line).context("cannot read the learner's address")?;
+    let Some(addr) = line.trim().strip_prefix("listening on ") else {
+        let status = learner.wait()?;
+        bail!("the learner did not start ({status}); see its message above");
+    };
+    let url = format!("http://{addr}");
+    let mut actors = Vec::new();
+    for id in 0..config.run.actors {
+        let child = Command::new(&exe)
+            .args(["actor", "--learner", &url, "--transport", "grpc", "--id", &id.to_string()])
+            .stdout(Stdio::null())
+            .spawn();
+        match child {
+            Ok(c) => actors.push(c),
+            Err(e) => {
+                interrupt(&learner);
+                for a in &mut actors {
+                    let _ = a.kill();
+                }
+                let _ = learner.wait();
+                bail!("cannot start actor process {id}: {e}");
+            }
+        }
+    }
+    let stop = stop_on_interrupt("stopping the learner and the actors")?;
+    let bar = progress_bar(config.run.total_steps, 0, args.quiet);
+    let rt = runtime()?;
+    let mut status_client = rt.block_on(client(&url, None)).ok();
+    let mut forwarded = false;
+    let learner_status = loop {
+        if let Some(status) = learner.try_wait()? {
+            break status;
+        }
+        if stop.load(Ordering::SeqCst) && !forwarded {
+            interrupt(&learner);
+            for a in &actors {
+                interrupt(a);
+            }
+            forwarded = true;
+        }
+        for (i, a) in actors.iter_mut().enumerate() {
+            if let Some(s) = a.try_wait()?
+                && !s.success()
+                && !forwarded
+            {
+                bar.suspend(|| eprintln!("actor process {i} exited with {s}"));
+            }
+        }
+        if let Some(c) = status_client.as_mut()
+            && let Ok(s) = rt.block_on(c.get_status(v1::StatusRequest {}))
+        {
+            let s = s.into_inner();
+            bar.set_position(s.env_steps);
+            bar.set_message(format!(
+                "{}  {} actors  return {:.2}  rate error {:.3} rad/s",
+                s.phase,
+                s.actors.iter().filter(|a| a.connected).count(),
+                s.recent_episode_return,
+                s.recent_rate_error_rad_s
+            ));
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    bar.finish_and_clear();
+    // The actors exit when the learner's parameter stream ends; give them a
+    // moment, then make sure.
+    let deadline = Instant::now() + Duration::from_secs(5);
+    for a in &mut actors {
+        while a.try_wait()?.is_none() && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        if a.try_wait()?.is_none() {
+            let _ = a.kill();
+            let _ = a.wait();
+        }
+    }
+    if !learner_status.success() {
+        bail!("the learner exited with {learner_status}");
+    }
+    if let Some((_, checkpoint)) = store::latest_valid(&out.join("checkpoints"))? {
+        let (agent, cfg) = eeac_common::agent::Agent::from_checkpoint(&checkpoint)?;
+        eprintln!("trained to step {} over gRPC with {} actor processes", checkpoint.meta.step, config.run.actors);
+        report_final(&cfg, &agent)?;
+    }
+    Ok(())
+}
