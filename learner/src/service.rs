@@ -126,9 +126,11 @@ impl Shared {
     /// Edge validation of one chunk (see the module docs).
     fn admit(&self, m: v1::TrajectoryChunk) -> std::result::Result<TrajectoryChunk, Status> {
         let actor = m.actor_id;
-        let envs = match self.state().actors.get(&actor) {
-            Some(a) => a.num_envs,
-            None => return Err(self.reject("unknown_actor", format!("unknown actor id {actor}: register first"))),
+        // Take the value out first: the guard must be gone before `reject`
+        // locks the state again.
+        let envs = self.state().actors.get(&actor).map(|a| a.num_envs);
+        let Some(envs) = envs else {
+            return Err(self.reject("unknown_actor", format!("unknown actor id {actor}: register first")));
         };
         let chunk = TrajectoryChunk::try_from(m).map_err(|e| self.reject(e.kind, e.to_string()))?;
         if chunk.num_steps != self.config.ppo.num_steps || chunk.num_envs != envs {

@@ -1,6 +1,7 @@
 //! End-to-end tests: they run the real `eeac` binary as a user would.
 
 mod eval;
+mod grpc;
 mod train;
 
 use std::path::PathBuf;

@@ -1,0 +1,253 @@
+//! The distributed service with real processes on loopback: a learner, actor
+//! processes, status, checkpoints, bad input, reproducibility.
+
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Child, Stdio};
+use std::time::{Duration, Instant};
+
+use eeac_common::checkpoint::Checkpoint;
+use eeac_proto::v1;
+use eeac_proto::v1::learner_client::LearnerClient;
+
+use crate::{eeac, run, scratch, stderr, stdout};
+
+/// 1000 steps per update with two actors of two envs (250-step episodes).
+const SMALL: &str = "[ppo]\nnum_steps = 250\nreward_scale = 0.1\n[task]\nep_episode_s = 0.25\n\
+[run]\nactors = 2\nenvs_per_actor = 2\ncheckpoint_every_steps = 2000\nstraggler_deadline_s = 20.0\n";
+
+/// A learner process; killed on drop if still running.
+struct Proc(Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn interrupt(child: &Child) {
+    let ok = std::process::Command::new("kill").args(["-INT", &child.id().to_string()]).status().expect("kill runs");
+    assert!(ok.success());
+}
+
+/// Starts `eeac learner` on a free port; returns it and its URL.
+fn start_learner(dir: &Path, steps: u64, extra: &[&str]) -> (Proc, String) {
+    let config = dir.join("small.toml");
+    std::fs::write(&config, SMALL).expect("write config");
+    let mut child = eeac()
+        .args(["learner", "--listen", "127.0.0.1:0", "--quiet", "--steps", &steps.to_string(), "--config"])
+        .arg(&config)
+        .arg("--out")
+        .arg(dir.join("run"))
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("learner starts");
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().expect("stdout")).read_line(&mut line).expect("address line");
+    let addr = line.trim().strip_prefix("listening on ").unwrap_or_else(|| panic!("unexpected first line {line:?}"));
+    let url = format!("http://{addr}");
+    (Proc(child), url)
+}
+
+fn start_actor(url: &str, id: u32) -> Proc {
+    Proc(
+        eeac()
+            .args(["actor", "--learner", url, "--transport", "grpc", "--id", &id.to_string()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("actor starts"),
+    )
+}
+
+fn status(url: &str) -> serde_json::Value {
+    let out = run(&["status", "--learner", url, "--json"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    serde_json::from_str(stdout(&out).trim()).expect("status JSON")
+}
+
+fn wait_for(what: &str, mut ok: impl FnMut() -> bool) {
+    let deadline = Instant::now() + Duration::from_secs(90);
+    while !ok() {
+        assert!(Instant::now() < deadline, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+#[test]
+fn learner_and_two_actors_train_report_status_and_serve_checkpoints() {
+    let dir = scratch("grpc-train");
+    let (mut learner, url) = start_learner(&dir, 100_000_000, &[]);
+    let before = status(&url);
+    assert_eq!(before["phase"], "waiting_for_actors");
+    let _a0 = start_actor(&url, 0);
+    let _a1 = start_actor(&url, 1);
+    wait_for("4000 trained steps", || status(&url)["env_steps"].as_u64().unwrap_or(0) >= 4000);
+    let s = status(&url);
+    assert_eq!(s["phase"], "training");
+    assert_eq!(s["mode"], "sync");
+    let actors = s["actors"].as_array().expect("actors");
+    assert_eq!(actors.len(), 2, "{s}");
+    for (i, a) in actors.iter().enumerate() {
+        assert_eq!(a["id"], i as u64);
+        assert_eq!(a["connected"], true);
+        assert_eq!(a["transport"], "grpc");
+        assert!(a["steps"].as_u64().expect("steps") >= 2000, "{a}");
+    }
+    let version = s["policy_version"].as_u64().expect("version");
+    assert!(version >= 4 && s["updates"].as_u64() >= Some(4), "{s}");
+    assert!(s["latest_checkpoint_step"].as_u64() >= Some(2000), "{s}");
+    assert_eq!(s["rejected"].as_array().map(Vec::len), Some(0));
+
+    // Checkpoints: listed, pulled intact (the same bytes as on disk).
+    let out = run(&["checkpoints", "list", "--learner", &url, "--json"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let list: serde_json::Value = serde_json::from_str(&stdout(&out)).expect("json");
+    let first = &list.as_array().expect("array")[0];
+    assert_eq!(first["step"], 2000);
+    let pulled = dir.join("pulled.safetensors");
+    let out = run(&["checkpoints", "pull", "--learner", &url, "--step", "2000", "-o", pulled.to_str().expect("utf-8")]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let on_disk = std::fs::read(dir.join("run/checkpoints/step-000002000.safetensors")).expect("on disk");
+    assert_eq!(std::fs::read(&pulled).expect("pulled"), on_disk);
+    Checkpoint::from_bytes(&on_disk).expect("verifies");
+    let out = run(&["checkpoints", "pull", "--learner", &url, "--step", "123", "-o", "/tmp/never.safetensors"]);
+    assert!(!out.status.success() && stderr(&out).contains("no checkpoint at step 123"), "{}", stderr(&out));
+
+    // Ctrl-C: the learner finishes its update, writes a final checkpoint and
+    // exits 0; the actors see the end of the parameter stream and exit too.
+    interrupt(&learner.0);
+    let status = learner.0.wait().expect("learner exits");
+    assert!(status.success(), "learner exited with {status}");
+    let rows = std::fs::read_to_string(dir.join("run/progress.csv")).expect("progress");
+    let last_step = rows.lines().last().expect("rows").split(',').next().expect("step").to_owned();
+    assert!(dir.join(format!("run/checkpoints/step-{last_step:0>9}.safetensors")).exists(), "final checkpoint");
+}
+
+#[test]
+fn grpc_runs_are_bit_identical_to_each_other_and_to_inproc() {
+    let dir = scratch("grpc-repro");
+    let config = dir.join("small.toml");
+    std::fs::write(&config, SMALL).expect("write config");
+    let mut tensors = Vec::new();
+    for (name, transport) in [("g1", "grpc"), ("g2", "grpc"), ("i1", "inproc")] {
+        let out = run(&[
+            "train",
+            "--quiet",
+            "--transport",
+            transport,
+            "--steps",
+            "4000",
+            "--config",
+            config.to_str().expect("utf-8"),
+            "--out",
+            dir.join(name).to_str().expect("utf-8"),
+        ]);
+        assert!(out.status.success(), "{name}: {}", stderr(&out));
+        let bytes = std::fs::read(dir.join(name).join("checkpoints/step-000004000.safetensors")).expect("checkpoint");
+        tensors.push(Checkpoint::from_bytes(&bytes).expect("verifies").tensors);
+    }
+    assert_eq!(tensors[0], tensors[1], "two grpc runs differ");
+    assert_eq!(tensors[0], tensors[2], "grpc differs from inproc");
+}
+
+async fn client(url: &str) -> LearnerClient<tonic::transport::Channel> {
+    LearnerClient::connect(url.to_owned()).await.expect("connects").max_encoding_message_size(80 << 20)
+}
+
+fn chunk_for(actor: u32, envs: usize, version: u64) -> v1::TrajectoryChunk {
+    let steps = 250;
+    let n = envs * steps;
+    let mut stats = eeac_common::obs_norm::ObsStats::default();
+    stats.push(&[0.0; 7]);
+    let c = eeac_common::rollout::TrajectoryChunk {
+        actor_id: actor,
+        policy_version: version,
+        num_envs: envs,
+        num_steps: steps,
+        obs: vec![0.1; n * 7],
+        actions: vec![0.5; n * 4],
+        logprobs: vec![1.0; n],
+        rewards: vec![-0.1; n],
+        terminated: vec![false; n],
+        truncated: vec![false; n],
+        next_obs: vec![0.0; envs * 7],
+        final_obs: Vec::new(),
+        obs_stats: stats,
+        episodes: Vec::new(),
+    };
+    v1::TrajectoryChunk::from(&c)
+}
+
+#[test]
+fn bad_input_is_refused_counted_and_changes_nothing() {
+    let dir = scratch("grpc-bad");
+    let (_learner, url) = start_learner(&dir, 1_000_000, &["--actors", "1"]);
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().expect("runtime");
+    rt.block_on(async {
+        let mut c = client(&url).await;
+        let hello = v1::ActorHello {
+            host: "test".into(),
+            transport: v1::Transport::Grpc as i32,
+            num_envs: 2,
+            requested_id: None,
+        };
+        let id = c.register(hello).await.expect("registers").into_inner().actor_id;
+        let pusher = c.clone();
+        let push = |m: v1::TrajectoryChunk| {
+            let mut c = pusher.clone();
+            async move { c.push_trajectories(tokio_stream::iter(vec![m])).await }
+        };
+        let mut cases: Vec<(&str, v1::TrajectoryChunk)> = Vec::new();
+        let mut short = chunk_for(id, 2, 0);
+        short.obs.as_mut().expect("obs").data.truncate(100);
+        cases.push(("bad_shape", short));
+        let mut nan = chunk_for(id, 2, 0);
+        nan.rewards = Some(eeac_proto::convert::tensor(&[f32::NAN; 500], &[500]));
+        cases.push(("non_finite", nan));
+        cases.push(("unknown_actor", chunk_for(77, 2, 0)));
+        cases.push(("future_version", chunk_for(id, 2, 5)));
+        cases.push(("bad_shape", chunk_for(id, 3, 0)));
+        // Over the 64 MiB message limit.
+        let mut big = chunk_for(id, 2, 0);
+        big.obs.as_mut().expect("obs").data = vec![0u8; 70 << 20];
+        cases.push(("oversized", big));
+        for (kind, m) in cases {
+            let err = push(m).await.expect_err("refused");
+            assert!(
+                matches!(
+                    err.code(),
+                    tonic::Code::InvalidArgument | tonic::Code::OutOfRange | tonic::Code::ResourceExhausted
+                ),
+                "{kind}: {err:?}"
+            );
+            if kind != "oversized" {
+                assert_eq!(err.code(), tonic::Code::InvalidArgument, "{kind}: {err:?}");
+            }
+        }
+        let s = c.get_status(v1::StatusRequest {}).await.expect("status").into_inner();
+        let count = |k: &str| s.rejected.iter().find(|r| r.reason == k).map_or(0, |r| r.count);
+        assert_eq!(count("bad_shape"), 2, "{:?}", s.rejected);
+        assert_eq!(count("non_finite"), 1);
+        assert_eq!(count("unknown_actor"), 1);
+        assert_eq!(count("future_version"), 1);
+        assert_eq!(count("oversized"), 1, "{:?}", s.rejected);
+        assert_eq!((s.env_steps, s.updates, s.policy_version), (0, 0, 0), "nothing changed");
+        // A valid chunk still goes through.
+        push(chunk_for(id, 2, 0)).await.expect("a valid chunk is accepted");
+    });
+}
+
+#[test]
+fn auth_token_is_required_when_set() {
+    let dir = scratch("grpc-auth");
+    let (_learner, url) = start_learner(&dir, 1_000_000, &["--auth-token", "s3cret"]);
+    let out = run(&["status", "--learner", &url]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).to_lowercase().contains("auth"), "{}", stderr(&out));
+    let out = run(&["status", "--learner", &url, "--auth-token", "s3cret", "--json"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+}
