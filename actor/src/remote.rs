@@ -198,6 +198,8 @@ async fn session(
     // The rollout thread: keeps the worker if the run and id are the same.
     let reuse = worker.take().filter(|(toml, wid, _)| *toml == assignment.config_toml && *wid == id);
     let num_envs = assignment.num_envs as usize;
+    // A worker made now starts at the learner's current version.
+    let generation = assignment.policy_version;
     let sync = config.run.mode == SyncMode::Sync;
     let rollout = {
         let (slot, stop) = (slot.clone(), stop.clone());
@@ -212,7 +214,7 @@ async fn session(
                         w.set_policy(&snapshot)?;
                         w
                     }
-                    None => worker.insert(RolloutWorker::new(&config, id, num_envs, &snapshot)?),
+                    None => worker.insert(RolloutWorker::new(&config, id, num_envs, generation, &snapshot)?),
                 };
                 let chunk = w.collect()?;
                 if tx.blocking_send(v1::TrajectoryChunk::from(&chunk)).is_err() {

@@ -4,7 +4,11 @@
 //! Seeds: environment `e` of actor `a` in a run with seed `s` is seeded with
 //! `seed::derive(s, &[ENV_STREAM, a, e])`; the actor's action noise comes
 //! from `seed::derive(s, &[SAMPLE_STREAM, a])`. With the same snapshots, a
-//! worker produces the same chunks bit for bit.
+//! worker produces the same chunks bit for bit. A worker started later in a
+//! run (a resumed run, a restarted actor) passes the policy version it
+//! starts at as its *generation*, appended to both paths, so it draws new
+//! episodes instead of replaying the run's first ones; generation 0 is the
+//! plain paths above.
 
 use eeac_common::Config;
 use eeac_common::env::{ACT_DIM, OBS_DIM, VecEnv};
@@ -62,10 +66,23 @@ pub struct RolloutWorker {
 impl RolloutWorker {
     /// A worker for actor `actor_id` with `num_envs` environments, its
     /// policy initialised from `snapshot`.
-    pub fn new(config: &Config, actor_id: u32, num_envs: usize, snapshot: &PolicySnapshot) -> Result<RolloutWorker> {
+    pub fn new(
+        config: &Config,
+        actor_id: u32,
+        num_envs: usize,
+        generation: u64,
+        snapshot: &PolicySnapshot,
+    ) -> Result<RolloutWorker> {
         let s = config.run.seed;
-        let seeds: Vec<u64> =
-            (0..num_envs as u64).map(|e| seed::derive(s, &[ENV_STREAM, u64::from(actor_id), e])).collect();
+        let a = u64::from(actor_id);
+        let path = |head: &[u64]| -> Vec<u64> {
+            let mut p = head.to_vec();
+            if generation > 0 {
+                p.push(generation);
+            }
+            p
+        };
+        let seeds: Vec<u64> = (0..num_envs as u64).map(|e| seed::derive(s, &path(&[ENV_STREAM, a, e]))).collect();
         let mut env = VecEnv::new(config, &seeds);
         env.set_record_info(false);
         let policy = Policy::from_params(config.ppo.head, snapshot.policy_params.clone())
@@ -77,7 +94,7 @@ impl RolloutWorker {
             policy_version: snapshot.version,
             norm: snapshot.obs_norm.coefficients(),
             normalise: snapshot.obs_norm.enabled,
-            rng: seed::rng(s, &[SAMPLE_STREAM, u64::from(actor_id)]),
+            rng: seed::rng(s, &path(&[SAMPLE_STREAM, a])),
             num_steps: config.ppo.num_steps,
             norm_obs: vec![0.0; num_envs * OBS_DIM],
             actions: vec![0.0; num_envs * ACT_DIM],
@@ -196,8 +213,8 @@ mod tests {
     fn chunks_are_valid_and_reproducible() {
         let config = small_config();
         let snapshot = Agent::new(&config).snapshot(0);
-        let mut a = RolloutWorker::new(&config, 3, 5, &snapshot).expect("worker");
-        let mut b = RolloutWorker::new(&config, 3, 5, &snapshot).expect("worker");
+        let mut a = RolloutWorker::new(&config, 3, 5, 0, &snapshot).expect("worker");
+        let mut b = RolloutWorker::new(&config, 3, 5, 0, &snapshot).expect("worker");
         let (ca, cb) = (a.collect().expect("collects"), b.collect().expect("collects"));
         ca.validate().expect("valid chunk");
         assert_eq!(ca, cb);
@@ -209,8 +226,11 @@ mod tests {
         assert_eq!(ca.episodes.len(), 5);
         assert!(ca.episodes.iter().all(|e| e.length == 250 && e.episode_return < 0.0));
         assert_eq!(ca.obs_stats.count, 1500.0);
+        // A later generation draws other episodes, not a replay.
+        let mut later = RolloutWorker::new(&config, 3, 5, 7, &snapshot).expect("worker");
+        assert_ne!(later.collect().expect("collects").rewards, ca.rewards);
         // Another actor id draws other environments.
-        let mut c = RolloutWorker::new(&config, 4, 5, &snapshot).expect("worker");
+        let mut c = RolloutWorker::new(&config, 4, 5, 0, &snapshot).expect("worker");
         assert_ne!(c.collect().expect("collects").rewards, ca.rewards);
     }
 
@@ -218,7 +238,7 @@ mod tests {
     fn logprobs_match_the_policy_on_stored_observations() {
         let config = small_config();
         let agent = Agent::new(&config);
-        let mut worker = RolloutWorker::new(&config, 0, 2, &agent.snapshot(0)).expect("worker");
+        let mut worker = RolloutWorker::new(&config, 0, 2, 0, &agent.snapshot(0)).expect("worker");
         let chunk = worker.collect().expect("collects");
         let mut policy = agent.policy.clone();
         let mut lp = vec![0.0; chunk.steps()];

@@ -7,7 +7,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{Preset, Validate, check_finite, check_positive};
+use crate::config::{Preset, Validate, check_finite, check_non_negative, check_positive};
 use crate::error::{Error, Result};
 
 /// Spin direction of a rotor seen from above (looking down the body +z axis).
@@ -153,8 +153,8 @@ impl Validate for Airframe {
         check_positive(&format!("{key}.motor_time_constant_up_s"), self.motor_time_constant_up_s)?;
         check_positive(&format!("{key}.motor_time_constant_down_s"), self.motor_time_constant_down_s)?;
         check_positive(&format!("{key}.propeller_diameter_m"), self.propeller_diameter_m)?;
-        check_finite(&format!("{key}.rotor_drag_coefficient"), self.rotor_drag_coefficient)?;
-        check_finite(&format!("{key}.rotor_inertia_kg_m2"), self.rotor_inertia_kg_m2)?;
+        check_non_negative(&format!("{key}.rotor_drag_coefficient"), self.rotor_drag_coefficient)?;
+        check_non_negative(&format!("{key}.rotor_inertia_kg_m2"), self.rotor_inertia_kg_m2)?;
         Ok(())
     }
 }

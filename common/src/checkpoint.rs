@@ -13,15 +13,19 @@
 //! | `updates` | PPO updates done |
 //! | `run_id` | the run's name |
 //! | `config` | the run's full configuration, TOML |
-//! | `tensors_sha256` | SHA-256 of every tensor, see [`Checkpoint::digest`] |
+//! | `tensors_sha256` | SHA-256 of every other metadata entry and every tensor, see [`Checkpoint::digest`] |
 //!
 //! The digest makes a corrupt or truncated file fail to load instead of
-//! loading wrong numbers. This module is pure: bytes in, bytes out; the
-//! learner does the atomic file write.
+//! loading wrong numbers, and covers the metadata too (a resumed run takes
+//! its configuration and step from it). The file is written canonically —
+//! header keys sorted, tensors in name order, the header padded with spaces
+//! to 8 bytes — so the same checkpoint always gives the same bytes and two
+//! identical runs give files with the same SHA-256. This module is pure:
+//! bytes in, bytes out; the learner does the atomic file write.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 
-use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use safetensors::tensor::{Dtype, SafeTensors};
 use sha2::{Digest, Sha256};
 
 use crate::error::{Error, Result};
@@ -110,11 +114,35 @@ pub struct Checkpoint {
 }
 
 impl Checkpoint {
-    /// SHA-256 over every tensor in name order: the name, a zero byte, the
-    /// dtype (`F32`/`F64`), each dimension as u64 little-endian, then the
-    /// data bytes.
+    /// The metadata entries other than the digest, by key.
+    fn metadata_entries(&self) -> BTreeMap<String, String> {
+        let m = &self.meta;
+        [
+            ("format", FORMAT.to_owned()),
+            ("format_version", FORMAT_VERSION.to_string()),
+            ("step", m.step.to_string()),
+            ("policy_version", m.policy_version.to_string()),
+            ("updates", m.updates.to_string()),
+            ("run_id", m.run_id.clone()),
+            ("config", m.config_toml.clone()),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_owned(), v))
+        .collect()
+    }
+
+    /// SHA-256 over every metadata entry but the digest (key, zero byte,
+    /// value, zero byte, in key order), then every tensor in name order: the
+    /// name, a zero byte, the dtype (`F32`/`F64`), each dimension as u64
+    /// little-endian, then the data bytes.
     pub fn digest(&self) -> String {
         let mut h = Sha256::new();
+        for (k, v) in self.metadata_entries() {
+            h.update(k.as_bytes());
+            h.update([0u8]);
+            h.update(v.as_bytes());
+            h.update([0u8]);
+        }
         for (name, t) in &self.tensors {
             h.update(name.as_bytes());
             h.update([0u8]);
@@ -130,8 +158,13 @@ impl Checkpoint {
         h.finalize().iter().map(|b| format!("{b:02x}")).collect()
     }
 
-    /// Serialises to safetensors bytes.
+    /// Serialises to canonical safetensors bytes.
     pub fn to_bytes(&self) -> Result<Vec<u8>> {
+        let mut header = serde_json::Map::new();
+        let mut metadata = self.metadata_entries();
+        metadata.insert("tensors_sha256".into(), self.digest());
+        header.insert("__metadata__".into(), serde_json::to_value(&metadata).expect("strings serialise"));
+        let mut data = Vec::new();
         for (name, t) in &self.tensors {
             if t.shape.iter().product::<usize>() != t.len() {
                 return Err(Error::InvalidCheckpoint(format!(
@@ -140,41 +173,28 @@ impl Checkpoint {
                     t.len()
                 )));
             }
+            let bytes = t.bytes();
+            let dtype = match t.data {
+                TensorData::F32(_) => "F32",
+                TensorData::F64(_) => "F64",
+            };
+            header.insert(
+                name.clone(),
+                serde_json::json!({"dtype": dtype, "shape": t.shape, "data_offsets": [data.len(), data.len() + bytes.len()]}),
+            );
+            data.extend_from_slice(&bytes);
         }
-        let bytes: Vec<(String, Vec<u8>, Dtype, Vec<usize>)> = self
-            .tensors
-            .iter()
-            .map(|(name, t)| {
-                let dtype = match t.data {
-                    TensorData::F32(_) => Dtype::F32,
-                    TensorData::F64(_) => Dtype::F64,
-                };
-                (name.clone(), t.bytes(), dtype, t.shape.clone())
-            })
-            .collect();
-        let views = bytes
-            .iter()
-            .map(|(name, data, dtype, shape)| {
-                TensorView::new(*dtype, shape.clone(), data)
-                    .map(|v| (name.clone(), v))
-                    .map_err(|e| Error::InvalidCheckpoint(format!("tensor `{name}`: {e}")))
-            })
-            .collect::<Result<Vec<_>>>()?;
-        let m = &self.meta;
-        let metadata: HashMap<String, String> = [
-            ("format", FORMAT.to_owned()),
-            ("format_version", FORMAT_VERSION.to_string()),
-            ("step", m.step.to_string()),
-            ("policy_version", m.policy_version.to_string()),
-            ("updates", m.updates.to_string()),
-            ("run_id", m.run_id.clone()),
-            ("config", m.config_toml.clone()),
-            ("tensors_sha256", self.digest()),
-        ]
-        .into_iter()
-        .map(|(k, v)| (k.to_owned(), v))
-        .collect();
-        safetensors::serialize(views, Some(metadata)).map_err(|e| Error::InvalidCheckpoint(e.to_string()))
+        // serde_json's default map is ordered by key, which makes the header
+        // canonical ("__metadata__" sorts first).
+        let mut json = serde_json::to_string(&header).expect("the header serialises");
+        while json.len() % 8 != 0 {
+            json.push(' ');
+        }
+        let mut out = Vec::with_capacity(8 + json.len() + data.len());
+        out.extend_from_slice(&(json.len() as u64).to_le_bytes());
+        out.extend_from_slice(json.as_bytes());
+        out.extend_from_slice(&data);
+        Ok(out)
     }
 
     /// Parses and verifies safetensors bytes: the format, its version, every
@@ -297,6 +317,24 @@ mod tests {
     }
 
     #[test]
+    fn metadata_changes_are_caught_and_bytes_are_canonical() {
+        let c = sample();
+        let bytes = c.to_bytes().expect("serialises");
+        assert_eq!(bytes, c.to_bytes().expect("serialises"), "same checkpoint, same bytes");
+        let len = u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes")) as usize;
+        let header = std::str::from_utf8(&bytes[8..8 + len]).expect("the header is UTF-8");
+        for (from, to) in [("seed = 3", "seed = 4"), ("\"step\":\"100000\"", "\"step\":\"100001\"")] {
+            assert!(header.contains(from), "{from} not in {header}");
+            let tampered = header.replacen(from, to, 1);
+            assert_eq!(tampered.len(), len);
+            let mut raw = bytes.clone();
+            raw[8..8 + len].copy_from_slice(tampered.as_bytes());
+            let err = Checkpoint::from_bytes(&raw).expect_err("tampered metadata refused").to_string();
+            assert!(err.contains("checksum mismatch"), "{err}");
+        }
+    }
+
+    #[test]
     fn truncated_or_foreign_files_are_refused() {
         let bytes = sample().to_bytes().expect("serialises");
         for len in [0, 7, 8, 100, bytes.len() - 1] {
@@ -304,7 +342,7 @@ mod tests {
         }
         // A valid safetensors file that is not ours.
         let data = [0u8; 4];
-        let view = TensorView::new(Dtype::F32, vec![1], &data).expect("valid view");
+        let view = safetensors::tensor::TensorView::new(Dtype::F32, vec![1], &data).expect("valid view");
         let foreign = safetensors::serialize([("x", view)], None).expect("serialises");
         let err = Checkpoint::from_bytes(&foreign).expect_err("foreign file refused").to_string();
         assert!(err.contains("__metadata__"), "{err}");

@@ -91,6 +91,24 @@ impl Validate for Config {
         self.metrics.validate("metrics")?;
         self.ppo.validate("ppo")?;
         self.run.validate("run")?;
+        // Change times are checked in seconds by the task; at this step size
+        // they must also land on distinct steps inside the episode.
+        let mut step_task = self.task.clone();
+        step_task.suite = crate::task::Suite::Step;
+        let schedule = crate::task::Schedule::new(&step_task, self.sim.dt_s);
+        let mut last = 0;
+        for (i, s) in schedule.change_steps.iter().enumerate() {
+            if *s <= last || *s >= schedule.episode_steps {
+                return Err(Error::ConfigInvalid {
+                    key: format!("task.step_change_times_s[{i}]"),
+                    reason: format!(
+                        "falls on step {s} at sim.dt_s = {}, which is not after the previous change and inside the episode",
+                        self.sim.dt_s
+                    ),
+                });
+            }
+            last = *s;
+        }
         if self.ppo.minibatch_size > self.ppo.num_steps * self.run.total_envs() {
             return Err(Error::ConfigInvalid {
                 key: "ppo.minibatch_size".into(),
@@ -266,6 +284,18 @@ mod tests {
         assert!(err.contains("sim.dt_s") && err.contains("NaN"), "{err}");
         let err = Config::from_toml_str("[reward]\nalpha = nan\n").unwrap_err().to_string();
         assert!(err.contains("reward.alpha"), "{err}");
+    }
+
+    #[test]
+    fn change_times_that_collide_on_a_step_are_refused() {
+        let err = Config::from_toml_str("[task]\nstep_change_times_s = [0.75, 0.7504]\n").unwrap_err().to_string();
+        assert!(err.contains("task.step_change_times_s[1]"), "{err}");
+        let err = Config::from_toml_str("[sim.airframe]\nname = 'x'\nmass_kg = 1.0\ninertia_kg_m2 = [0.03, 0.03, 0.05]\n\
+            rotor_positions_m = [[0.1, -0.1], [0.1, 0.1], [-0.1, 0.1], [-0.1, -0.1]]\nrotor_spin = ['ccw', 'cw', 'ccw', 'cw']\n\
+            thrust_coefficient_n_s2_per_rad2 = 5e-6\nmoment_constant_m = 0.06\nmax_rotor_speed_rad_s = 1000.0\n\
+            motor_time_constant_up_s = 0.01\nmotor_time_constant_down_s = 0.02\npropeller_diameter_m = 0.25\n\
+            rotor_drag_coefficient = 0.0\nrotor_inertia_kg_m2 = -1e-5\n").unwrap_err().to_string();
+        assert!(err.contains("sim.airframe.rotor_inertia_kg_m2"), "{err}");
     }
 
     #[test]

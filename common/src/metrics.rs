@@ -243,10 +243,13 @@ pub fn step_responses(trace: &[([f64; 3], [f64; 3])], dt_s: f64) -> Vec<StepResp
             };
             let peak = y.iter().copied().fold(f64::NEG_INFINITY, f64::max);
             let overshoot = ((peak - 1.0) * 100.0).max(0.0);
+            // Sample j is the rate at the end of step j after the change,
+            // (j + 1)·dt after it; settling is the time of the first sample
+            // of the final in-band run.
             let last_out = y.iter().rposition(|v| (v - 1.0).abs() > 0.1);
             let settling = match last_out {
-                None => Some(0.0),
-                Some(k) if k + 1 < y.len() => Some((k + 1) as f64 * dt_s),
+                None => Some(dt_s),
+                Some(k) if k + 1 < y.len() => Some((k + 2) as f64 * dt_s),
                 Some(_) => None,
             };
             out.push(StepResponse {
@@ -426,7 +429,10 @@ mod tests {
         assert_eq!(r.axis, 0);
         assert!((r.rise_time_s.expect("rises") - tau * 9f64.ln()).abs() < 2.0 * dt);
         assert_eq!(r.overshoot_pct, 0.0);
-        assert!((r.settling_time_s.expect("settles") - tau * 10f64.ln()).abs() < 2.0 * dt);
+        // The trace samples y((j + 1)·dt): the first in-band sample is the
+        // first after τ ln 10, at most one step later.
+        let settle = r.settling_time_s.expect("settles");
+        assert!(settle >= tau * 10f64.ln() && settle - tau * 10f64.ln() <= dt + 1e-12, "{settle}");
     }
 
     #[test]

@@ -65,11 +65,17 @@ impl TrajectoryChunk {
         self.num_envs * self.num_steps
     }
 
-    /// Checks shapes and values: every array has its length, every number is
-    /// finite, final observations point at truncated steps.
+    /// Checks shapes and values: at least one environment and step, every
+    /// array has its length, every number is finite, no step is both
+    /// terminated and truncated, final observations cover exactly the
+    /// truncated steps (in increasing order), and the observation statistics
+    /// are finite, non-negative and count exactly the chunk's steps.
     pub fn validate(&self) -> Result<()> {
-        let n = self.steps();
         let bad = |what: &str, detail: String| Error::InvalidChunk { what: what.to_owned(), detail };
+        if self.num_envs == 0 || self.num_steps == 0 {
+            return Err(bad("num_envs", format!("{} envs x {} steps is empty", self.num_envs, self.num_steps)));
+        }
+        let n = self.steps();
         let expect = |what: &str, got: usize, want: usize| {
             if got == want { Ok(()) } else { Err(bad(what, format!("length {got}, expected {want}"))) }
         };
@@ -91,21 +97,34 @@ impl TrajectoryChunk {
                 return Err(bad(what, format!("value {} at index {i} is not finite", values[i])));
             }
         }
-        for (index, obs) in &self.final_obs {
-            let i = *index as usize;
-            if i >= n || !self.truncated[i] {
-                return Err(bad("final_obs", format!("index {i} is not a truncated step")));
-            }
-            if obs.iter().any(|v| !v.is_finite()) {
-                return Err(bad("final_obs", format!("observation at index {i} is not finite")));
-            }
+        if let Some(i) = (0..n).find(|&i| self.terminated[i] && self.truncated[i]) {
+            return Err(bad("terminated", format!("step {i} is both terminated and truncated")));
         }
-        let truncations = self.truncated.iter().filter(|t| **t).count();
-        if truncations != self.final_obs.len() {
+        let truncated: Vec<u32> = (0..n).filter(|&i| self.truncated[i]).map(|i| i as u32).collect();
+        let indices: Vec<u32> = self.final_obs.iter().map(|(i, _)| *i).collect();
+        if indices != truncated {
             return Err(bad(
                 "final_obs",
-                format!("{} entries for {truncations} truncated steps", self.final_obs.len()),
+                format!("indices {indices:?} do not match the truncated steps {truncated:?} one to one, in order"),
             ));
+        }
+        if let Some((i, _)) = self.final_obs.iter().find(|(_, o)| o.iter().any(|v| !v.is_finite())) {
+            return Err(bad("final_obs", format!("observation at index {i} is not finite")));
+        }
+        let s = &self.obs_stats;
+        let stats_ok = s.count == n as f64
+            && s.mean.iter().all(|v| v.is_finite())
+            && s.m2.iter().all(|v| v.is_finite() && *v >= 0.0);
+        if !stats_ok {
+            return Err(bad(
+                "obs_stats",
+                format!("count {} (expected {n}) or a mean/M2 value is not finite and non-negative", s.count),
+            ));
+        }
+        for e in &self.episodes {
+            if !e.episode_return.is_finite() || !e.mean_abs_rate_error_rad_s.is_finite() || e.length == 0 {
+                return Err(bad("episodes", format!("episode statistics {e:?} are not usable")));
+            }
         }
         Ok(())
     }
@@ -120,4 +139,67 @@ pub struct PolicySnapshot {
     pub policy_params: Vec<f32>,
     /// Normaliser to apply to observations before the policy.
     pub obs_norm: ObsNormalizer,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn valid() -> TrajectoryChunk {
+        let (n, t) = (2, 3);
+        let mut obs_stats = ObsStats::default();
+        for _ in 0..n * t {
+            obs_stats.push(&[0.5; OBS_DIM]);
+        }
+        TrajectoryChunk {
+            actor_id: 0,
+            policy_version: 0,
+            num_envs: n,
+            num_steps: t,
+            obs: vec![0.1; n * t * OBS_DIM],
+            actions: vec![0.5; n * t * ACT_DIM],
+            logprobs: vec![1.0; n * t],
+            rewards: vec![-0.1; n * t],
+            terminated: vec![false; n * t],
+            truncated: vec![false, true, false, false, true, false],
+            next_obs: vec![0.0; n * OBS_DIM],
+            final_obs: vec![(1, [0.2; OBS_DIM]), (4, [0.3; OBS_DIM])],
+            obs_stats,
+            episodes: vec![EpisodeStat { episode_return: -1.0, length: 2, mean_abs_rate_error_rad_s: 0.5 }],
+        }
+    }
+
+    #[test]
+    fn every_inconsistency_is_refused() {
+        valid().validate().expect("valid");
+        let cases: Vec<(&str, Box<dyn Fn(&mut TrajectoryChunk)>)> = vec![
+            ("empty", Box::new(|c| c.num_envs = 0)),
+            (
+                "short rewards",
+                Box::new(|c| {
+                    c.rewards.pop();
+                }),
+            ),
+            ("NaN obs", Box::new(|c| c.obs[3] = f32::NAN)),
+            ("both flags", Box::new(|c| c.terminated[1] = true)),
+            ("duplicate final index", Box::new(|c| c.final_obs[1].0 = 1)),
+            (
+                "missing final obs",
+                Box::new(|c| {
+                    c.final_obs.pop();
+                }),
+            ),
+            ("final obs of a live step", Box::new(|c| c.final_obs[0].0 = 0)),
+            ("NaN final obs", Box::new(|c| c.final_obs[0].1[2] = f32::INFINITY)),
+            ("NaN stats", Box::new(|c| c.obs_stats.mean[0] = f64::NAN)),
+            ("negative M2", Box::new(|c| c.obs_stats.m2[0] = -1.0)),
+            ("wrong count", Box::new(|c| c.obs_stats.count = 5.0)),
+            ("NaN episode", Box::new(|c| c.episodes[0].episode_return = f64::NAN)),
+        ];
+        for (name, break_it) in cases {
+            let mut c = valid();
+            break_it(&mut c);
+            assert!(c.validate().is_err(), "{name} was accepted");
+        }
+    }
 }

@@ -110,7 +110,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         config.ppo.minibatch_size = minibatch;
         config.ppo.update_epochs = 1;
         let agent = Agent::new(&config);
-        let mut worker = RolloutWorker::new(&config, 0, 10, &agent.snapshot(0))?;
+        let mut worker = RolloutWorker::new(&config, 0, 10, 0, &agent.snapshot(0))?;
         let chunk = worker.collect()?;
         results.push(measure(name, "samples/s/epoch", rounds, || {
             let mut learner = Learner::new(&config);

@@ -140,9 +140,10 @@ pub struct EvalArgs {
     /// Duty of the constant controller, in [0, 1].
     #[arg(long, default_value_t = 0.5)]
     pub duty: f32,
-    /// Target suite (overrides `task.suite`).
-    #[arg(long, value_enum, default_value = "ep")]
-    pub suite: SuiteArg,
+    /// Target suite (default: the configuration's `task.suite`, `ep` unless
+    /// changed).
+    #[arg(long, value_enum)]
+    pub suite: Option<SuiteArg>,
     /// Number of episodes.
     #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u32).range(1..=100_000))]
     pub episodes: u32,

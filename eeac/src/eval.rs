@@ -60,10 +60,11 @@ pub fn run(args: EvalArgs) -> Result<()> {
         (Some((_, c)), None) => Agent::from_checkpoint(c)?.1,
         _ => load_config(&args.config)?,
     };
-    config.task.suite = match args.suite {
-        SuiteArg::Ep => Suite::Ep,
-        SuiteArg::Step => Suite::Step,
-    };
+    match args.suite {
+        Some(SuiteArg::Ep) => config.task.suite = Suite::Ep,
+        Some(SuiteArg::Step) => config.task.suite = Suite::Step,
+        None => {}
+    }
     if let Some(switch) = args.actuator_noise {
         config.actuator_noise.enabled = switch == Switch::On;
     }

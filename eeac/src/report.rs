@@ -55,12 +55,16 @@ fn read_progress(path: &Path) -> Result<Vec<(f64, f64, f64)>> {
     let header: Vec<&str> = lines.next().context("progress.csv is empty")?.split(',').collect();
     let col = |name: &str| header.iter().position(|h| *h == name).with_context(|| format!("no column {name}"));
     let (s, r, e) = (col("global_step")?, col("charts/episodic_return")?, col("charts/mean_abs_rate_error_rad_s")?);
+    let len = col("charts/episodic_length")?;
     let mut out = Vec::new();
     for line in lines {
         let f: Vec<&str> = line.split(',').collect();
         let num = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok());
-        if let (Some(step), Some(ret), Some(err)) = (num(s), num(r), num(e))
+        // Rows of updates in which no episode ended have empty fields (or,
+        // in older files, zeros with length 0): skip them.
+        if let (Some(step), Some(ret), Some(err), Some(length)) = (num(s), num(r), num(e), num(len))
             && ret.is_finite()
+            && length > 0.0
         {
             out.push((step, ret, err));
         }

@@ -238,10 +238,11 @@ fn train_inproc(
     for id in 0..run.actors as u32 {
         let (board, tx, config) = (board.clone(), chunk_tx.clone(), config.clone());
         let first = learner.snapshot();
+        let generation = learner.version();
         let handle = thread::Builder::new()
             .name(format!("actor-{id}"))
             .spawn(move || {
-                let mut worker = match RolloutWorker::new(&config, id, config.run.envs_per_actor, &first) {
+                let mut worker = match RolloutWorker::new(&config, id, config.run.envs_per_actor, generation, &first) {
                     Ok(w) => w,
                     Err(e) => {
                         let _ = tx.send((id, Err(e.to_string())));

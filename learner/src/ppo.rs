@@ -215,55 +215,21 @@ impl Learner {
         let mut b_inds: Vec<usize> = (0..batch_size).collect();
         let mut stats = UpdateStats { batch_size, learning_rate: lr, ..UpdateStats::default() };
         let mut minibatches = 0usize;
-        for epoch in 0..ppo.update_epochs {
-            b_inds.shuffle(&mut rng);
-            let mut epoch_kl = 0.0;
-            let mut epoch_mbs = 0usize;
-            for (m, mb_inds) in b_inds.chunks(ppo.minibatch_size).enumerate() {
-                self.gather(mb_inds);
-                let b = &self.batch;
-                let mb = Minibatch {
-                    b_obs: &b.mb_obs,
-                    b_actions: &b.mb_actions,
-                    b_logprobs: &b.mb_logprobs,
-                    b_advantages: &b.mb_advantages,
-                    b_returns: &b.mb_returns,
-                    b_values: &b.mb_values,
-                };
-                let s = self.loss.compute(
-                    &mut self.agent.policy,
-                    &mut self.agent.value,
-                    &mb,
-                    &coefs,
-                    &mut self.grad_pi,
-                    &mut self.grad_v,
-                );
-                if !s.loss.is_finite() {
-                    return Err(LearnerError::Diverged { epoch, minibatch: m, what: "the loss" });
-                }
-                let norm = clip_grad_norm(&mut [&mut self.grad_pi[..], &mut self.grad_v[..]], ppo.max_grad_norm);
-                if !norm.is_finite() {
-                    return Err(LearnerError::Diverged { epoch, minibatch: m, what: "the gradient norm" });
-                }
-                self.agent.adam_policy.step(self.agent.policy.params_mut(), &self.grad_pi, lr);
-                self.agent.adam_value.step(self.agent.value.params_mut(), &self.grad_v, lr);
-                stats.value_loss += s.v_loss;
-                stats.policy_loss += s.pg_loss;
-                stats.entropy += s.entropy_loss;
-                stats.old_approx_kl += s.old_approx_kl;
-                stats.approx_kl += s.approx_kl;
-                stats.clipfrac += s.clipfrac;
-                stats.grad_norm += norm;
-                epoch_kl += s.approx_kl;
-                epoch_mbs += 1;
-                minibatches += 1;
-            }
-            stats.epochs = epoch + 1;
-            if let Some(target) = ppo.target_kl
-                && epoch_kl / epoch_mbs.max(1) as f64 > target
-            {
-                break;
-            }
+        // A failed update must leave nothing behind: keep what it changes.
+        let backup = (
+            self.agent.policy.params().to_vec(),
+            self.agent.value.params().to_vec(),
+            self.agent.adam_policy.clone(),
+            self.agent.adam_value.clone(),
+        );
+        let outcome = self.epochs(&ppo, &coefs, lr, &mut rng, &mut b_inds, &mut stats, &mut minibatches);
+        if let Err(e) = outcome {
+            let (policy, value, adam_policy, adam_value) = backup;
+            self.agent.policy.params_mut().copy_from_slice(&policy);
+            self.agent.value.params_mut().copy_from_slice(&value);
+            self.agent.adam_policy = adam_policy;
+            self.agent.adam_value = adam_value;
+            return Err(e);
         }
         let k = minibatches.max(1) as f64;
         for v in [
@@ -288,6 +254,71 @@ impl Learner {
         stats.global_step = self.global_step;
         stats.mean_std = self.agent.policy.log_std().iter().map(|s| f64::from(s.exp())).sum::<f64>() / ACT_DIM as f64;
         Ok(stats)
+    }
+
+    /// The epochs of one update (CleanRL's inner loops).
+    #[allow(clippy::too_many_arguments)]
+    fn epochs(
+        &mut self,
+        ppo: &eeac_common::train::PpoConfig,
+        coefs: &PpoCoefs,
+        lr: f64,
+        rng: &mut seed::Rng,
+        b_inds: &mut [usize],
+        stats: &mut UpdateStats,
+        minibatches: &mut usize,
+    ) -> Result<()> {
+        for epoch in 0..ppo.update_epochs {
+            b_inds.shuffle(rng);
+            let mut epoch_kl = 0.0;
+            let mut epoch_mbs = 0usize;
+            for (m, mb_inds) in b_inds.chunks(ppo.minibatch_size).enumerate() {
+                self.gather(mb_inds);
+                let b = &self.batch;
+                let mb = Minibatch {
+                    b_obs: &b.mb_obs,
+                    b_actions: &b.mb_actions,
+                    b_logprobs: &b.mb_logprobs,
+                    b_advantages: &b.mb_advantages,
+                    b_returns: &b.mb_returns,
+                    b_values: &b.mb_values,
+                };
+                let s = self.loss.compute(
+                    &mut self.agent.policy,
+                    &mut self.agent.value,
+                    &mb,
+                    coefs,
+                    &mut self.grad_pi,
+                    &mut self.grad_v,
+                );
+                if !s.loss.is_finite() {
+                    return Err(LearnerError::Diverged { epoch, minibatch: m, what: "the loss" });
+                }
+                let norm = clip_grad_norm(&mut [&mut self.grad_pi[..], &mut self.grad_v[..]], ppo.max_grad_norm);
+                if !norm.is_finite() {
+                    return Err(LearnerError::Diverged { epoch, minibatch: m, what: "the gradient norm" });
+                }
+                self.agent.adam_policy.step(self.agent.policy.params_mut(), &self.grad_pi, lr);
+                self.agent.adam_value.step(self.agent.value.params_mut(), &self.grad_v, lr);
+                stats.value_loss += s.v_loss;
+                stats.policy_loss += s.pg_loss;
+                stats.entropy += s.entropy_loss;
+                stats.old_approx_kl += s.old_approx_kl;
+                stats.approx_kl += s.approx_kl;
+                stats.clipfrac += s.clipfrac;
+                stats.grad_norm += norm;
+                epoch_kl += s.approx_kl;
+                epoch_mbs += 1;
+                *minibatches += 1;
+            }
+            stats.epochs = epoch + 1;
+            if let Some(target) = ppo.target_kl
+                && epoch_kl / epoch_mbs.max(1) as f64 > target
+            {
+                break;
+            }
+        }
+        Ok(())
     }
 
     /// Values, GAE and the flat batch from `chunks`.
@@ -400,6 +431,8 @@ mod tests {
         policy.log_prob(&obs, &actions, &mut logprobs);
         let rewards = (0..n * t).map(|i| -actions[i * ACT_DIM]).collect();
         let truncated: Vec<bool> = (0..n * t).map(|i| i == n * (t - 1)).collect();
+        let mut obs_stats = ObsStats::default();
+        obs.chunks_exact(OBS_DIM).for_each(|o| obs_stats.push(o));
         TrajectoryChunk {
             actor_id: actor,
             policy_version: version,
@@ -413,7 +446,7 @@ mod tests {
             truncated,
             next_obs: vec![0.1; n * OBS_DIM],
             final_obs: vec![((n * (t - 1)) as u32, [0.2; OBS_DIM])],
-            obs_stats: ObsStats::default(),
+            obs_stats,
             episodes: Vec::new(),
         }
     }
@@ -487,6 +520,25 @@ mod tests {
         for (lr, frac) in lrs.iter().zip([1.0, 0.75, 0.5, 0.25]) {
             assert!((lr - 1e-4 * frac).abs() < 1e-12, "{lrs:?}");
         }
+    }
+
+    #[test]
+    fn a_diverging_update_restores_every_parameter() {
+        let config = config();
+        let mut learner = Learner::new(&config);
+        let before = (learner.agent().policy.params().to_vec(), learner.agent().value.params().to_vec());
+        let mut c = chunk(&learner, 0, 0);
+        // Finite but huge: the loss overflows to infinity a few minibatches in.
+        c.rewards[7] = 3e38;
+        let err = learner.update(&[c]).expect_err("diverges").to_string();
+        assert!(err.contains("diverged"), "{err}");
+        assert_eq!(learner.agent().policy.params(), &before.0[..]);
+        assert_eq!(learner.agent().value.params(), &before.1[..]);
+        assert_eq!(learner.agent().adam_policy.step, 0);
+        assert_eq!((learner.version(), learner.global_step()), (0, 0));
+        // And it can still train on good data.
+        let good = chunk(&learner, 0, 0);
+        learner.update(&[good]).expect("update");
     }
 
     #[test]

@@ -218,7 +218,9 @@ mod tests {
     fn chunk() -> TrajectoryChunk {
         let (n, t) = (2, 3);
         let mut stats = ObsStats::default();
-        stats.push(&[0.5; OBS_DIM]);
+        for _ in 0..n * t {
+            stats.push(&[0.5; OBS_DIM]);
+        }
         TrajectoryChunk {
             actor_id: 4,
             policy_version: 7,

@@ -162,7 +162,9 @@ fn chunk_for(actor: u32, envs: usize, version: u64) -> v1::TrajectoryChunk {
     let steps = 250;
     let n = envs * steps;
     let mut stats = eeac_common::obs_norm::ObsStats::default();
-    stats.push(&[0.0; 7]);
+    for _ in 0..n {
+        stats.push(&[0.0; 7]);
+    }
     let c = eeac_common::rollout::TrajectoryChunk {
         actor_id: actor,
         policy_version: version,
