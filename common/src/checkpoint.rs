@@ -187,7 +187,7 @@ impl Checkpoint {
         // serde_json's default map is ordered by key, which makes the header
         // canonical ("__metadata__" sorts first).
         let mut json = serde_json::to_string(&header).expect("the header serialises");
-        while json.len() % 8 != 0 {
+        while !json.len().is_multiple_of(8) {
             json.push(' ');
         }
         let mut out = Vec::with_capacity(8 + json.len() + data.len());

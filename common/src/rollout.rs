@@ -172,7 +172,8 @@ mod tests {
     #[test]
     fn every_inconsistency_is_refused() {
         valid().validate().expect("valid");
-        let cases: Vec<(&str, Box<dyn Fn(&mut TrajectoryChunk)>)> = vec![
+        type Breaker = Box<dyn Fn(&mut TrajectoryChunk)>;
+        let cases: Vec<(&str, Breaker)> = vec![
             ("empty", Box::new(|c| c.num_envs = 0)),
             (
                 "short rewards",
