@@ -12,8 +12,13 @@
 //! * `learner/mb32` and `learner/mb512` — one PPO epoch over a 5000-sample
 //!   rollout (values, GAE, shuffled minibatches of forward + backward + Adam
 //!   for both networks), in samples per second per epoch.
+//! * `grpc/ingest` — what the learner service accepts over loopback gRPC
+//!   from 4 synthetic actors streaming pre-built 5000-step chunks, edge
+//!   validation included, nothing trained: environment steps per second.
 //! * `train/inproc` — end-to-end training with the paper's hyperparameters
 //!   (default configuration, 2 actor threads): environment steps per second.
+//! * `train/grpc` — the same run as a learner process and 2 actor processes
+//!   over loopback gRPC (process start-up included).
 
 use std::time::Instant;
 
@@ -120,6 +125,16 @@ pub fn run(args: BenchArgs) -> Result<()> {
         })?);
     }
 
+    progress("grpc/ingest");
+    {
+        let config = Config::default();
+        let agent = Agent::new(&config);
+        let chunk = RolloutWorker::new(&config, 0, 10, 0, &agent.snapshot(0))?.collect()?;
+        results.push(measure("grpc/ingest", "env steps/s", rounds, || {
+            Ok(eeac_learner::service::measure_ingest(&config, 4, 20, &chunk)?)
+        })?);
+    }
+
     progress("train/inproc");
     let mut config = Config::default();
     config.run.total_steps = args.train_steps;
@@ -130,6 +145,28 @@ pub fn run(args: BenchArgs) -> Result<()> {
         let sps = crate::train::measure_inproc(&config, &dir);
         let _ = std::fs::remove_dir_all(&dir);
         sps
+    })?);
+
+    progress("train/grpc");
+    results.push(measure("train/grpc", "env steps/s", rounds, || {
+        let dir = std::env::temp_dir().join(format!("eeac-bench-grpc-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let run = crate::cli::RunArgs {
+            config: crate::cli::ConfigArgs { config: None },
+            preset: "eeac".into(),
+            steps: Some(args.train_steps),
+            seed: None,
+            actors: None,
+            envs: None,
+            out: Some(dir.clone()),
+            resume: false,
+            quiet: true,
+        };
+        let t = Instant::now();
+        crate::service::launch(run)?;
+        let sps = args.train_steps as f64 / t.elapsed().as_secs_f64();
+        let _ = std::fs::remove_dir_all(&dir);
+        Ok(sps)
     })?);
 
     if args.json {

@@ -17,7 +17,7 @@ use serde::Serialize;
 use tonic::transport::Channel;
 
 use crate::cli::{ActorArgs, CheckpointsCommand, LearnerArgs, RunArgs, StatusArgs};
-use crate::train::{prepare, progress_bar, report_final, stop_on_interrupt, write_file_atomic};
+use crate::train::{prepare, progress_bar, report_final, stop_flag, stop_on_interrupt, write_file_atomic};
 
 /// Runs `eeac learner`.
 pub fn learner(args: LearnerArgs) -> Result<()> {
@@ -359,7 +359,7 @@ pub fn launch(args: RunArgs) -> Result<()> {
             }
         }
     }
-    let stop = stop_on_interrupt("stopping the learner and the actors")?;
+    let stop = stop_flag("stopping the learner and the actors")?;
     let bar = progress_bar(config.run.total_steps, 0, args.quiet);
     let rt = runtime()?;
     let mut status_client = rt.block_on(client(&url, None)).ok();
@@ -413,6 +413,9 @@ pub fn launch(args: RunArgs) -> Result<()> {
     }
     if !learner_status.success() {
         bail!("the learner exited with {learner_status}");
+    }
+    if args.quiet {
+        return Ok(());
     }
     if let Some((_, checkpoint)) = store::latest_valid(&out.join("checkpoints"))? {
         let (agent, cfg) = eeac_common::agent::Agent::from_checkpoint(&checkpoint)?;

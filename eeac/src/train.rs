@@ -129,6 +129,17 @@ pub fn prepare(args: &RunArgs) -> Result<(Config, PathBuf, Option<Learner>)> {
     Ok((config, out, learner))
 }
 
+/// A stop flag wired to Ctrl-C once per process: later callers (a benchmark
+/// launching several runs) share the first handler's flag.
+pub fn stop_flag(what: &'static str) -> Result<Arc<AtomicBool>> {
+    static FLAG: std::sync::OnceLock<Arc<AtomicBool>> = std::sync::OnceLock::new();
+    if let Some(f) = FLAG.get() {
+        return Ok(f.clone());
+    }
+    let f = stop_on_interrupt(what)?;
+    Ok(FLAG.get_or_init(|| f).clone())
+}
+
 /// A flag set by the first Ctrl-C (or SIGTERM); the second exits at once.
 pub fn stop_on_interrupt(what: &'static str) -> Result<Arc<AtomicBool>> {
     let stop = Arc::new(AtomicBool::new(false));

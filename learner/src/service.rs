@@ -469,6 +469,101 @@ impl tonic::service::Interceptor for Auth {
     }
 }
 
+/// A running service: the server task, its runtime, and the learner side
+/// of its channels.
+struct Running {
+    shared: Arc<Shared>,
+    inbound: mpsc::Receiver<Inbound>,
+    runtime: tokio::runtime::Runtime,
+    server: tokio::task::JoinHandle<std::io::Result<()>>,
+    shutdown: tokio::sync::oneshot::Sender<()>,
+    addr: SocketAddr,
+}
+
+impl Running {
+    /// Binds and starts serving `config` for a learner at (version, step,
+    /// updates).
+    fn start(config: &Config, counters: (u64, u64, u64), options: &ServiceOptions) -> Result<Running> {
+        let io = |action: &'static str| {
+            let path = options.out.clone();
+            move |source| LearnerError::Io { action, path, source }
+        };
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .thread_name("eeac-grpc")
+            .build()
+            .map_err(io("cannot start the gRPC runtime for"))?;
+        let listener = std::net::TcpListener::bind(options.listen).map_err(io("cannot listen for"))?;
+        listener.set_nonblocking(true).map_err(io("cannot listen for"))?;
+        let addr = listener.local_addr().map_err(io("cannot listen for"))?;
+        let (inbound_tx, inbound) = mpsc::sync_channel(config.run.actors.max(1) * 2 + 4);
+        let (params, _) = tokio::sync::watch::channel(Published::NotYet);
+        let shared = Arc::new(Shared {
+            config_toml: config.to_toml_string(),
+            config: config.clone(),
+            run_id: options.run_id.clone(),
+            out: options.out.clone(),
+            started: Instant::now(),
+            inbound: inbound_tx,
+            params,
+            state: Mutex::new(State {
+                actors: BTreeMap::new(),
+                phase: "waiting_for_actors",
+                version: counters.0,
+                env_steps: counters.1,
+                updates: counters.2,
+                collected_steps: 0,
+                trained_steps_per_s: 0.0,
+                rejected: BTreeMap::new(),
+                dropped: 0,
+                recent_return: f64::NAN,
+                recent_rate_error: f64::NAN,
+                latest_checkpoint: store::list(&options.out.join("checkpoints"))?.last().map_or(0, |(s, _)| *s),
+                lag: (0, 0.0, 0),
+            }),
+        });
+        let (shutdown, shutdown_rx) = tokio::sync::oneshot::channel::<()>();
+        let server = {
+            let shared = shared.clone();
+            let auth = Auth(options.auth_token.as_deref().map(Arc::from));
+            runtime.spawn(async move {
+                let listener = tokio::net::TcpListener::from_std(listener)?;
+                // TcpIncoming with nodelay: without it unary calls wait ~40 ms
+                // for Nagle's algorithm.
+                let incoming = tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true));
+                let (health_reporter, health) = tonic_health::server::health_reporter();
+                health_reporter.set_serving::<LearnerServer<Service>>().await;
+                let svc = LearnerServer::new(Service(shared))
+                    .max_decoding_message_size(MAX_MESSAGE_BYTES)
+                    .max_encoding_message_size(MAX_MESSAGE_BYTES);
+                tonic::transport::Server::builder()
+                    .add_service(health)
+                    .add_service(tonic::service::interceptor::InterceptedService::new(svc, auth))
+                    .serve_with_incoming_shutdown(incoming, async {
+                        let _ = shutdown_rx.await;
+                    })
+                    .await
+                    .map_err(std::io::Error::other)
+            })
+        };
+        Ok(Running { shared, inbound, runtime, server, shutdown, addr })
+    }
+
+    /// Ends watch streams, stops the server and its runtime.
+    fn stop(self, phase: &'static str) {
+        self.shared.state().phase = phase;
+        self.shared.params.send_replace(Published::Finished);
+        drop(self.inbound);
+        // Let watch streams close before the server goes.
+        std::thread::sleep(Duration::from_millis(100));
+        let _ = self.shutdown.send(());
+        let server = self.server;
+        let _ = self.runtime.block_on(async { tokio::time::timeout(Duration::from_secs(5), server).await });
+        self.runtime.shutdown_timeout(Duration::from_secs(1));
+    }
+}
+
 /// Serves the learner and trains until `run.total_steps` or `stop`. Calls
 /// `on_listen` with the bound address once the port is open (so a launcher
 /// can learn an OS-chosen port), and `observe` after every update. Returns
@@ -481,70 +576,9 @@ pub fn serve(
     observe: &mut dyn FnMut(&UpdateReport),
 ) -> Result<LoopSummary> {
     let config = learner.config().clone();
-    let io = |action: &'static str| {
-        let path = options.out.clone();
-        move |source| LearnerError::Io { action, path, source }
-    };
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .thread_name("eeac-grpc")
-        .build()
-        .map_err(io("cannot start the gRPC runtime for"))?;
-    let listener = std::net::TcpListener::bind(options.listen).map_err(io("cannot listen for"))?;
-    listener.set_nonblocking(true).map_err(io("cannot listen for"))?;
-    let addr = listener.local_addr().map_err(io("cannot listen for"))?;
-    let (inbound_tx, inbound_rx) = mpsc::sync_channel(config.run.actors.max(1) * 2 + 4);
-    let (params, _) = tokio::sync::watch::channel(Published::NotYet);
-    let shared = Arc::new(Shared {
-        config_toml: config.to_toml_string(),
-        config: config.clone(),
-        run_id: options.run_id.clone(),
-        out: options.out.clone(),
-        started: Instant::now(),
-        inbound: inbound_tx,
-        params,
-        state: Mutex::new(State {
-            actors: BTreeMap::new(),
-            phase: "waiting_for_actors",
-            version: learner.version(),
-            env_steps: learner.global_step(),
-            updates: learner.updates(),
-            collected_steps: 0,
-            trained_steps_per_s: 0.0,
-            rejected: BTreeMap::new(),
-            dropped: 0,
-            recent_return: f64::NAN,
-            recent_rate_error: f64::NAN,
-            latest_checkpoint: store::list(&options.out.join("checkpoints"))?.last().map_or(0, |(s, _)| *s),
-            lag: (0, 0.0, 0),
-        }),
-    });
-    let (shutdown_tx, shutdown_rx) = tokio::sync::oneshot::channel::<()>();
-    let server = {
-        let shared = shared.clone();
-        let auth = Auth(options.auth_token.as_deref().map(Arc::from));
-        runtime.spawn(async move {
-            let listener = tokio::net::TcpListener::from_std(listener)?;
-            // TcpIncoming with nodelay: without it unary calls wait ~40 ms
-            // for Nagle's algorithm.
-            let incoming = tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true));
-            let (health_reporter, health) = tonic_health::server::health_reporter();
-            health_reporter.set_serving::<LearnerServer<Service>>().await;
-            let svc = LearnerServer::new(Service(shared))
-                .max_decoding_message_size(MAX_MESSAGE_BYTES)
-                .max_encoding_message_size(MAX_MESSAGE_BYTES);
-            tonic::transport::Server::builder()
-                .add_service(health)
-                .add_service(tonic::service::interceptor::InterceptedService::new(svc, auth))
-                .serve_with_incoming_shutdown(incoming, async {
-                    let _ = shutdown_rx.await;
-                })
-                .await
-                .map_err(std::io::Error::other)
-        })
-    };
-    on_listen(addr);
+    let running = Running::start(&config, (learner.version(), learner.global_step(), learner.updates()), options)?;
+    let shared = running.shared.clone();
+    on_listen(running.addr);
 
     // Sync runs start only when the planned actors have joined, so that the
     // first batch already has every actor's chunk.
@@ -553,7 +587,8 @@ pub fn serve(
         std::thread::sleep(Duration::from_millis(20));
     }
     shared.state().phase = "training";
-    let mut transport = Grpc { shared: shared.clone(), rx: inbound_rx };
+    let Running { shared: _, inbound, runtime, server, shutdown, addr } = running;
+    let mut transport = Grpc { shared: shared.clone(), rx: inbound };
     let run_id = options.run_id.clone();
     let result = driver::run(&config, learner, &mut transport, &options.out, &run_id, stop, &mut |r| {
         {
@@ -575,13 +610,88 @@ pub fn serve(
         }
         observe(r);
     });
-    shared.state().phase = if stop.load(Ordering::SeqCst) { "stopping" } else { "finished" };
-    shared.params.send_replace(Published::Finished);
-    drop(transport);
-    // Let watch streams close before the server goes.
-    std::thread::sleep(Duration::from_millis(100));
-    let _ = shutdown_tx.send(());
-    let _ = runtime.block_on(async { tokio::time::timeout(Duration::from_secs(5), server).await });
-    runtime.shutdown_timeout(Duration::from_secs(1));
+    let Grpc { rx: inbound, .. } = transport;
+    let phase = if stop.load(Ordering::SeqCst) { "stopping" } else { "finished" };
+    Running { shared, inbound, runtime, server, shutdown, addr }.stop(phase);
     result
+}
+
+/// Ingest capacity: `actors` synthetic clients each stream `chunks` copies of
+/// a pre-built valid chunk to a service that only validates and queues
+/// (nothing trains); returns environment steps per second received.
+pub fn measure_ingest(config: &Config, actors: usize, chunks: usize, chunk: &TrajectoryChunk) -> Result<f64> {
+    let out = std::env::temp_dir().join(format!("eeac-ingest-{}", std::process::id()));
+    let options = ServiceOptions {
+        listen: SocketAddr::from(([127, 0, 0, 1], 0)),
+        out: out.clone(),
+        run_id: "ingest".into(),
+        auth_token: None,
+    };
+    let mut config = config.clone();
+    config.run.actors = actors;
+    let running = Running::start(&config, (0, 0, 0), &options)?;
+    let url = format!("http://{}", running.addr);
+    let wire = v1::TrajectoryChunk::from(chunk);
+    let steps = chunk.steps() as u64;
+    let client_rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(|source| LearnerError::Io { action: "cannot start a runtime for", path: out.clone(), source })?;
+    let clients = client_rt.block_on(async {
+        let mut ids = Vec::new();
+        for _ in 0..actors {
+            let mut c = v1::learner_client::LearnerClient::connect(url.clone())
+                .await
+                .map_err(|e| LearnerError::BadChunk { actor: 0, reason: e.to_string() })?
+                .max_encoding_message_size(MAX_MESSAGE_BYTES);
+            let hello = v1::ActorHello {
+                host: "bench".into(),
+                transport: v1::Transport::Grpc as i32,
+                num_envs: chunk.num_envs as u32,
+                requested_id: None,
+            };
+            let id = c
+                .register(hello)
+                .await
+                .map_err(|e| LearnerError::BadChunk { actor: 0, reason: e.to_string() })?
+                .into_inner()
+                .actor_id;
+            ids.push((c, id));
+        }
+        Ok::<_, LearnerError>(ids)
+    })?;
+    let total = actors * chunks;
+    let start = Instant::now();
+    let sender = std::thread::spawn(move || {
+        client_rt.block_on(async move {
+            let mut tasks = Vec::new();
+            for (mut c, id) in clients {
+                let mut m = wire.clone();
+                m.actor_id = id;
+                let stream = tokio_stream::iter((0..chunks).map(move |_| m.clone()));
+                tasks.push(tokio::spawn(async move { c.push_trajectories(stream).await }));
+            }
+            for t in tasks {
+                let _ = t.await;
+            }
+        })
+    });
+    let mut received = 0u64;
+    for _ in 0..total {
+        match running.inbound.recv_timeout(Duration::from_secs(30)) {
+            Ok(Inbound::Chunk(c)) => received += c.steps() as u64,
+            Ok(Inbound::Failed { .. }) | Err(_) => break,
+        }
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    let _ = sender.join();
+    running.stop("finished");
+    let _ = std::fs::remove_dir_all(&out);
+    if received != total as u64 * steps {
+        return Err(LearnerError::BadChunk {
+            actor: 0,
+            reason: format!("received {received} of {} steps", total as u64 * steps),
+        });
+    }
+    Ok(received as f64 / seconds)
 }

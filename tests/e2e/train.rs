@@ -230,7 +230,9 @@ fn bench_reports_every_benchmark() {
             "policy/sample256",
             "learner/mb32",
             "learner/mb512",
-            "train/inproc"
+            "grpc/ingest",
+            "train/inproc",
+            "train/grpc"
         ]
     );
     for m in v.as_array().expect("array") {
