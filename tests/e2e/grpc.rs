@@ -253,3 +253,35 @@ fn auth_token_is_required_when_set() {
     let out = run(&["status", "--learner", &url, "--auth-token", "s3cret", "--json"]);
     assert!(out.status.success(), "{}", stderr(&out));
 }
+
+#[test]
+fn an_actor_started_before_the_learner_connects_when_it_comes() {
+    let dir = scratch("grpc-late");
+    // A free port, released for the learner to take.
+    let port = std::net::TcpListener::bind("127.0.0.1:0").expect("bind").local_addr().expect("addr").port();
+    let url = format!("http://127.0.0.1:{port}");
+    let _actor = start_actor(&url, 0);
+    std::thread::sleep(Duration::from_millis(700));
+    let config = dir.join("small.toml");
+    std::fs::write(&config, SMALL).expect("write config");
+    let mut learner = eeac()
+        .args(["learner", "--listen", &format!("127.0.0.1:{port}"), "--quiet", "--steps", "3000", "--actors", "1"])
+        .arg("--config")
+        .arg(&config)
+        .arg("--out")
+        .arg(dir.join("run"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("learner starts");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let status = loop {
+        if let Some(s) = learner.try_wait().expect("wait") {
+            break s;
+        }
+        assert!(Instant::now() < deadline, "the late learner never finished: the actor did not reconnect");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert!(status.success(), "{status}");
+    assert!(dir.join("run/checkpoints/step-000003000.safetensors").exists());
+}
