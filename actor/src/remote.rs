@@ -17,6 +17,7 @@ use std::time::Duration;
 use eeac_common::Config;
 use eeac_common::rollout::PolicySnapshot;
 use eeac_common::train::SyncMode;
+use eeac_proto::auth::Bearer;
 use eeac_proto::v1;
 use eeac_proto::v1::learner_client::LearnerClient;
 use tonic::service::interceptor::InterceptedService;
@@ -54,19 +55,6 @@ pub struct RemoteOptions {
     pub host: String,
     /// Token for `authorization: Bearer <token>`.
     pub auth_token: Option<String>,
-}
-
-/// Adds the auth header to every call.
-#[derive(Clone)]
-struct Bearer(Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>>);
-
-impl tonic::service::Interceptor for Bearer {
-    fn call(&mut self, mut request: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
-        if let Some(v) = &self.0 {
-            request.metadata_mut().insert("authorization", v.clone());
-        }
-        Ok(request)
-    }
 }
 
 type Client = LearnerClient<InterceptedService<Channel, Bearer>>;
@@ -156,15 +144,8 @@ async fn connect(options: &RemoteOptions) -> Result<Client, ActorError> {
         .tcp_nodelay(true)
         .connect()
         .await?;
-    let header = match &options.auth_token {
-        Some(t) => Some(
-            format!("Bearer {t}")
-                .parse()
-                .map_err(|_| ActorError::Invalid("the auth token is not valid ASCII".into()))?,
-        ),
-        None => None,
-    };
-    Ok(LearnerClient::with_interceptor(channel, Bearer(header))
+    let bearer = Bearer::new(options.auth_token.as_deref()).map_err(ActorError::Invalid)?;
+    Ok(LearnerClient::with_interceptor(channel, bearer)
         .max_decoding_message_size(64 << 20)
         .max_encoding_message_size(64 << 20))
 }

@@ -11,6 +11,7 @@ use anyhow::{Context, Result, bail};
 use eeac_actor::remote::{self, RemoteOptions};
 use eeac_learner::service::{ServiceOptions, serve, sha256_hex};
 use eeac_learner::{Learner, store};
+use eeac_proto::auth::Bearer;
 use eeac_proto::v1;
 use eeac_proto::v1::learner_client::LearnerClient;
 use serde::Serialize;
@@ -97,21 +98,8 @@ async fn client(
         .connect()
         .await
         .with_context(|| format!("cannot reach the learner at {url}"))?;
-    let header = token.map(|t| format!("Bearer {t}").parse()).transpose().context("the auth token is not ASCII")?;
-    Ok(LearnerClient::with_interceptor(channel, Bearer(header)).max_decoding_message_size(64 << 20))
-}
-
-/// Adds `authorization` to every call.
-#[derive(Clone)]
-pub struct Bearer(Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>>);
-
-impl tonic::service::Interceptor for Bearer {
-    fn call(&mut self, mut r: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
-        if let Some(v) = &self.0 {
-            r.metadata_mut().insert("authorization", v.clone());
-        }
-        Ok(r)
-    }
+    let bearer = Bearer::new(token).map_err(anyhow::Error::msg)?;
+    Ok(LearnerClient::with_interceptor(channel, bearer).max_decoding_message_size(64 << 20))
 }
 
 /// `GetStatus` as JSON.
