@@ -122,8 +122,16 @@ impl Agent {
             let m = checkpoint.f32(&format!("adam.{name}.m"), &[len])?.to_vec();
             let v = checkpoint.f32(&format!("adam.{name}.v"), &[len])?.to_vec();
             let step = checkpoint.f64(&format!("adam.{name}.step"), &[1])?[0];
+            if !step.is_finite() || step < 0.0 || step.fract() != 0.0 {
+                return Err(Error::InvalidCheckpoint(format!("adam.{name}.step {step} is not a step count")));
+            }
             Adam::from_state(m, v, step as u64).map_err(shape)
         };
+        if !count.is_finite() || count < 0.0 || count.fract() != 0.0 {
+            return Err(Error::InvalidCheckpoint(format!(
+                "obs_norm.count {count} is not a whole number of observations"
+            )));
+        }
         let agent = Agent {
             adam_policy: adam("policy", POLICY_NUM_PARAMS)?,
             adam_value: adam("value", VALUE_NUM_PARAMS)?,
@@ -131,6 +139,11 @@ impl Agent {
             value,
             obs_norm,
         };
+        let all_finite = agent.policy.params().iter().chain(agent.value.params()).all(|v| v.is_finite())
+            && agent.obs_norm.stats.mean.iter().chain(&agent.obs_norm.stats.m2).all(|v| v.is_finite());
+        if !all_finite {
+            return Err(Error::InvalidCheckpoint("a weight or normaliser statistic is not finite".into()));
+        }
         Ok((agent, config))
     }
 }
@@ -255,6 +268,9 @@ mod tests {
         let mut c = Agent::new(&config).to_checkpoint(meta(&config));
         c.tensors.remove("obs_norm.m2");
         assert!(Agent::from_checkpoint(&c).expect_err("missing tensor refused").to_string().contains("obs_norm.m2"));
+        let mut c = Agent::new(&config).to_checkpoint(meta(&config));
+        c.tensors.insert("policy.log_std".into(), Tensor::f32(&[ACT_DIM], vec![f32::NAN; ACT_DIM]));
+        assert!(Agent::from_checkpoint(&c).expect_err("NaN refused").to_string().contains("not finite"));
     }
 
     #[test]

@@ -16,7 +16,8 @@ use crate::seed::Rng;
 ///
 /// Discretisation, as in the OpenAI baselines `OrnsteinUhlenbeckActionNoise`
 /// that the paper forked: `x ← x + θ(μ − x)·dt + σ·√dt·N(0, 1)` with its
-/// `dt = 0.01`, one process per motor, reset to `μ` at every episode start.
+/// `dt = 0.01`, one process per motor, reset to `μ` at every episode start
+/// (baselines resets to 0; the same for the paper's μ = 0).
 /// Note the stationary standard deviation is `σ/√(2θ)` ≈ 0.55 for the
 /// paper's σ = 0.3, θ = 0.15, with a correlation time of `1/(θ·dt)` ≈ 667
 /// steps: a slow drift of the same size as the action range.

@@ -16,8 +16,11 @@
 //!
 //! which is the paper's motor table read as a mixer. On saturation the mixer
 //! gives up throttle and yaw before roll and pitch (see [`mix`]).
-//! Anti-windup: the integrator is clamped to `integral_limit` (in duty) and
-//! frozen while the mixer saturates in the direction the error pushes.
+//! Anti-windup: each axis' integrator is clamped to `integral_limit` (in
+//! duty), and while the mixer saturates (on any axis) an axis' integrator
+//! keeps its old value whenever integrating would grow its magnitude
+//! (conditional integration); shrinking it is always allowed. The output of
+//! the saturated step itself uses the tentative integral.
 //!
 //! Presets: `gymfc`, GymFC's Iris gains, tuned for a different airframe and
 //! too sluggish here; `iris`, retuned for this project's `iris` airframe by

@@ -81,6 +81,13 @@ impl Board {
 
 /// Resolves flags and files into the run's configuration and directory.
 pub fn prepare(args: &RunArgs) -> Result<(Config, PathBuf, Option<Learner>)> {
+    if args.resume
+        && (args.seed.is_some() || args.actors.is_some() || args.envs.is_some() || args.config.config.is_some())
+    {
+        bail!(
+            "--resume keeps the run's own configuration: only --steps may change (drop --seed/--actors/--envs/--config)"
+        );
+    }
     let mut config = match &args.config.config {
         Some(path) => crate::eval::load_config(&args.config).with_context(|| format!("loading {}", path.display()))?,
         None => Config::preset(&args.preset)?,
@@ -98,7 +105,12 @@ pub fn prepare(args: &RunArgs) -> Result<(Config, PathBuf, Option<Learner>)> {
         config.run.envs_per_actor = e;
     }
     config.validate("").context("invalid run configuration")?;
-    let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/{}-s{}", args.preset, config.run.seed)));
+    // Default run directory: named after the preset, or the config file.
+    let name = match &args.config.config {
+        Some(path) => path.file_stem().map_or_else(|| "run".to_owned(), |s| s.to_string_lossy().into_owned()),
+        None => args.preset.clone(),
+    };
+    let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/{name}-s{}", config.run.seed)));
     let ckpt_dir = out.join("checkpoints");
     let existing = store::list(&ckpt_dir)?;
     let learner = if args.resume {

@@ -28,12 +28,17 @@ pub fn write_atomic(dir: &Path, checkpoint: &Checkpoint) -> Result<PathBuf> {
     let name = checkpoint::file_name(checkpoint.meta.step);
     let path = dir.join(&name);
     let tmp = dir.join(format!(".{name}.tmp"));
-    {
+    let written = (|| {
         let mut f = fs::File::create(&tmp).map_err(io("cannot create", &tmp))?;
         f.write_all(&bytes).map_err(io("cannot write", &tmp))?;
         f.sync_all().map_err(io("cannot flush", &tmp))?;
+        fs::rename(&tmp, &path).map_err(io("cannot rename into", &path))
+    })();
+    if written.is_err() {
+        // Leave no half-written temporary behind.
+        let _ = fs::remove_file(&tmp);
     }
-    fs::rename(&tmp, &path).map_err(io("cannot rename into", &path))?;
+    written?;
     // Persist the rename itself.
     fs::File::open(dir).and_then(|d| d.sync_all()).map_err(io("cannot flush", dir))?;
     Ok(path)

@@ -27,7 +27,12 @@ fn tiny_config(dir: &Path) -> PathBuf {
 fn train(dir: &Path, out: &str, extra: &[&str]) -> std::process::Output {
     let config = tiny_config(dir);
     let out = dir.join(out);
-    let mut args = vec!["train", "--quiet", "--config", config.to_str().expect("utf-8"), "--out"];
+    let mut args = vec!["train", "--quiet"];
+    // A resumed run keeps its own configuration: no --config then.
+    if !extra.contains(&"--resume") {
+        args.extend_from_slice(&["--config", config.to_str().expect("utf-8")]);
+    }
+    args.push("--out");
     args.push(out.to_str().expect("utf-8"));
     args.extend_from_slice(extra);
     run(&args)
@@ -147,6 +152,9 @@ fn an_existing_run_needs_resume_and_resume_continues_it() {
     let none = train(&dir, "empty", &["--resume"]);
     assert!(!none.status.success());
     assert!(stderr(&none).contains("no valid checkpoint"), "{}", stderr(&none));
+    // Flags that would change the run are refused, not ignored.
+    let seed = train(&dir, "run", &["--resume", "--seed", "4"]);
+    assert!(!seed.status.success() && stderr(&seed).contains("only --steps may change"), "{}", stderr(&seed));
 }
 
 #[test]

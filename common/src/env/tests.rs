@@ -183,8 +183,10 @@ fn actuator_noise_perturbs_the_applied_duty() {
             max_offset = max_offset.max((u - 0.5).abs());
         }
     }
-    // σ√(dt·n) ≈ 0.3·√10 ≈ 0.95 after 1000 steps: the drift is large.
-    assert!(max_offset > 0.05, "{max_offset}");
+    // The OU state after 1000 steps has a standard deviation of about 0.53
+    // (σ²/(2θ)·(1 − e^{−2θ·dt·n}) with the paper's values): over four motors
+    // the largest offset from 0.5 is large.
+    assert!(max_offset > 0.2, "{max_offset}");
 }
 
 #[test]
