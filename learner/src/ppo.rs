@@ -541,6 +541,61 @@ mod tests {
         learner.update(&[good]).expect("update");
     }
 
+    /// The next-state values `assemble` feeds GAE: V(obs[t+1]) inside an
+    /// episode, V(final_obs) after a truncation (also at the chunk's last
+    /// step, where next_obs is already the reset observation), V(next_obs)
+    /// after a last step that continues.
+    #[test]
+    fn assemble_bootstraps_from_the_right_observations() {
+        let mut config = config();
+        config.ppo.num_steps = 4;
+        config.ppo.minibatch_size = 2;
+        let mut learner = Learner::new(&config);
+        let obs: Vec<f32> = (0..4 * OBS_DIM).map(|k| (k as f32 * 0.37).sin()).collect();
+        let fin1 = [0.7f32; OBS_DIM];
+        let fin3 = [-0.4f32; OBS_DIM];
+        let next = [0.9f32; OBS_DIM];
+        let mut obs_stats = ObsStats::default();
+        obs.chunks_exact(OBS_DIM).for_each(|o| obs_stats.push(o));
+        let rewards = vec![-0.5f32, -0.25, -1.0, -0.125];
+        let mk = |truncated_last: bool| TrajectoryChunk {
+            actor_id: 0,
+            policy_version: 0,
+            num_envs: 1,
+            num_steps: 4,
+            obs: obs.clone(),
+            actions: vec![0.5; 4 * ACT_DIM],
+            logprobs: vec![0.0; 4],
+            rewards: rewards.clone(),
+            terminated: vec![false; 4],
+            truncated: vec![false, true, false, truncated_last],
+            next_obs: next.to_vec(),
+            final_obs: if truncated_last { vec![(1, fin1), (3, fin3)] } else { vec![(1, fin1)] },
+            obs_stats,
+            episodes: Vec::new(),
+        };
+        for truncated_last in [true, false] {
+            let chunk = mk(truncated_last);
+            let v = |o: &[f32]| {
+                let mut out = [0.0f32];
+                learner.agent.value.clone().forward(o, &mut out);
+                f64::from(out[0])
+            };
+            let values: Vec<f64> = (0..4).map(|t| v(&obs[t * OBS_DIM..(t + 1) * OBS_DIM])).collect();
+            let next_values = [values[1], v(&fin1), values[3], if truncated_last { v(&fin3) } else { v(&next) }];
+            let (g, l) = (0.99f64, 0.95f64);
+            let delta: Vec<f64> =
+                (0..4).map(|t| f64::from(rewards[t]) * 0.1 + g * next_values[t] - values[t]).collect();
+            // Episodes: steps 0-1 (truncated at 1) and 2-3.
+            let want = [delta[0] + g * l * delta[1], delta[1], delta[2] + g * l * delta[3], delta[3]];
+            learner.assemble(std::slice::from_ref(&chunk), 0.99, 0.95, 0.1);
+            for t in 0..4 {
+                let got = f64::from(learner.batch.b_advantages[t]);
+                assert!((got - want[t]).abs() < 1e-5, "truncated_last {truncated_last}, t {t}: {got} vs {}", want[t]);
+            }
+        }
+    }
+
     #[test]
     fn explained_variance_matches_closed_form() {
         assert!((explained_variance(&[1.0, 2.0, 3.0], &[1.0, 2.0, 3.0]) - 1.0).abs() < 1e-12);
