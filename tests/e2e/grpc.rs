@@ -285,3 +285,30 @@ fn an_actor_started_before_the_learner_connects_when_it_comes() {
     assert!(status.success(), "{status}");
     assert!(dir.join("run/checkpoints/step-000003000.safetensors").exists());
 }
+
+#[test]
+fn a_killed_actor_is_dropped_and_a_restarted_one_rejoins() {
+    let dir = scratch("grpc-kill");
+    let (_learner, url) = start_learner(&dir, 100_000_000, &[]);
+    let _a0 = start_actor(&url, 0);
+    let mut a1 = start_actor(&url, 1);
+    wait_for("training with both actors", || status(&url)["env_steps"].as_u64().unwrap_or(0) >= 3000);
+    // SIGKILL: no goodbye. The learner notices the closed stream and stops
+    // waiting for it; training goes on with actor 0.
+    a1.0.kill().expect("kill -9");
+    let _ = a1.0.wait();
+    wait_for("actor 1 marked disconnected", || {
+        status(&url)["actors"].as_array().is_some_and(|a| a.iter().any(|x| x["id"] == 1 && x["connected"] == false))
+    });
+    let steps = status(&url)["env_steps"].as_u64().expect("steps");
+    wait_for("training to continue without actor 1", || {
+        status(&url)["env_steps"].as_u64().unwrap_or(0) >= steps + 2000
+    });
+    // A restarted actor takes its id back and contributes again.
+    let _a1 = start_actor(&url, 1);
+    wait_for("actor 1 back", || {
+        status(&url)["actors"].as_array().is_some_and(|a| a.iter().any(|x| x["id"] == 1 && x["connected"] == true))
+    });
+    let before = status(&url)["actors"][1]["steps"].as_u64().expect("steps");
+    wait_for("actor 1 contributing again", || status(&url)["actors"][1]["steps"].as_u64().unwrap_or(0) > before);
+}
