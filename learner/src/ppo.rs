@@ -168,12 +168,6 @@ impl Learner {
         })
     }
 
-    /// Updates planned for the whole run with batches of `batch_size`
-    /// (the denominator of the learning-rate annealing).
-    pub fn planned_updates(&self, batch_size: usize) -> u64 {
-        self.config.run.total_steps.div_ceil(batch_size as u64).max(1)
-    }
-
     /// Checks that a chunk can be trained on now.
     pub fn check_chunk(&self, chunk: &TrajectoryChunk) -> Result<()> {
         chunk.validate()?;
@@ -200,9 +194,10 @@ impl Learner {
         let batch_size: usize = chunks.iter().map(TrajectoryChunk::steps).sum();
         self.assemble(chunks, ppo.gamma as f32, ppo.gae_lambda as f32, ppo.reward_scale as f32);
 
-        // Annealing as CleanRL: frac = 1 − (iteration − 1) / num_iterations.
-        let frac =
-            if ppo.anneal_lr { 1.0 - self.updates as f64 / self.planned_updates(batch_size) as f64 } else { 1.0 };
+        // Annealing as CleanRL (frac = 1 − (iteration − 1) / num_iterations),
+        // measured in environment steps so that a smaller batch (an actor
+        // left out of a sync update) does not raise the step size.
+        let frac = if ppo.anneal_lr { 1.0 - self.global_step as f64 / self.config.run.total_steps as f64 } else { 1.0 };
         let lr = ppo.learning_rate * frac.max(0.0);
         let coefs = PpoCoefs {
             clip_coef: ppo.clip_coef,
@@ -520,6 +515,19 @@ mod tests {
         for (lr, frac) in lrs.iter().zip([1.0, 0.75, 0.5, 0.25]) {
             assert!((lr - 1e-4 * frac).abs() < 1e-12, "{lrs:?}");
         }
+    }
+
+    #[test]
+    fn a_partial_batch_does_not_raise_the_learning_rate() {
+        // Two actors' chunks per update; in the second update one is missing.
+        let mut config = config();
+        config.run.total_steps = 4 * 4 * 64 * 2;
+        let mut learner = Learner::new(&config);
+        let full = [chunk(&learner, 0, 0), chunk(&learner, 1, 0)];
+        learner.update(&full).expect("update");
+        let partial = learner.update(&[chunk(&learner, 0, 1)]).expect("update").learning_rate;
+        // 512 of 2048 steps are done: frac = 0.75, whatever the batch size.
+        assert!((partial - 0.75e-4).abs() < 1e-12, "{partial}");
     }
 
     #[test]
