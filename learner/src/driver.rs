@@ -166,7 +166,7 @@ pub fn run(
                         dropped += 1;
                         continue;
                     }
-                    learner.check_chunk(&c)?;
+                    // `Learner::update` validates every chunk it is given.
                     chunks.push(*c);
                 }
                 Ok(Inbound::Failed { actor, error }) => {

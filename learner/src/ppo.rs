@@ -58,6 +58,49 @@ pub struct UpdateStats {
     pub mean_std: f64,
 }
 
+/// Why a valid chunk does not fit the run at the current policy version.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Misfit {
+    /// Not the run's `ppo.num_steps`.
+    Steps {
+        /// Steps per environment in the chunk.
+        got: usize,
+        /// The run's.
+        want: usize,
+    },
+    /// Made by a policy version the learner has not published yet.
+    FutureVersion {
+        /// The chunk's version.
+        got: u64,
+        /// The learner's.
+        current: u64,
+    },
+}
+
+impl std::fmt::Display for Misfit {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Misfit::Steps { got, want } => write!(f, "{got} steps per env, the run uses {want}"),
+            Misfit::FutureVersion { got, current } => {
+                write!(f, "policy version {got} is from the future (current {current})")
+            }
+        }
+    }
+}
+
+/// Whether a (validated) chunk fits a run of `num_steps` steps per rollout
+/// whose current policy version is `version`: the one rule the learner and
+/// the gRPC edge both apply.
+pub fn misfit(chunk: &TrajectoryChunk, num_steps: usize, version: u64) -> Option<Misfit> {
+    if chunk.num_steps != num_steps {
+        Some(Misfit::Steps { got: chunk.num_steps, want: num_steps })
+    } else if chunk.policy_version > version {
+        Some(Misfit::FutureVersion { got: chunk.policy_version, current: version })
+    } else {
+        None
+    }
+}
+
 /// The learner's state: the agent and its counters.
 #[derive(Debug)]
 pub struct Learner {
@@ -171,17 +214,10 @@ impl Learner {
     /// Checks that a chunk can be trained on now.
     pub fn check_chunk(&self, chunk: &TrajectoryChunk) -> Result<()> {
         chunk.validate()?;
-        let bad = |reason: String| LearnerError::BadChunk { actor: chunk.actor_id, reason };
-        if chunk.num_steps != self.config.ppo.num_steps {
-            return Err(bad(format!("{} steps per env, the run uses {}", chunk.num_steps, self.config.ppo.num_steps)));
+        match misfit(chunk, self.config.ppo.num_steps, self.version) {
+            Some(m) => Err(LearnerError::BadChunk { actor: chunk.actor_id, reason: m.to_string() }),
+            None => Ok(()),
         }
-        if chunk.policy_version > self.version {
-            return Err(bad(format!(
-                "policy version {} is from the future (current {})",
-                chunk.policy_version, self.version
-            )));
-        }
-        Ok(())
     }
 
     /// One PPO update on `chunks` (in actor-id order), then the normaliser

@@ -34,6 +34,7 @@ use tonic::{Request, Response, Status, Streaming};
 
 use crate::driver::{self, Inbound, LoopSummary, RecvError, Transport, UpdateReport};
 use crate::error::{LearnerError, Result};
+use crate::ppo::{Misfit, misfit};
 use crate::{Learner, store};
 
 /// Largest message the service accepts, bytes (a chunk of 64 envs × 500
@@ -133,21 +134,16 @@ impl Shared {
             return Err(self.reject("unknown_actor", format!("unknown actor id {actor}: register first")));
         };
         let chunk = TrajectoryChunk::try_from(m).map_err(|e| self.reject(e.kind, e.to_string()))?;
-        if chunk.num_steps != self.config.ppo.num_steps || chunk.num_envs != envs {
-            return Err(self.reject(
-                "bad_shape",
-                format!(
-                    "chunk of {} envs x {} steps; actor {actor} must send {envs} x {}",
-                    chunk.num_envs, chunk.num_steps, self.config.ppo.num_steps
-                ),
-            ));
+        if chunk.num_envs != envs {
+            return Err(
+                self.reject("bad_shape", format!("chunk of {} envs; actor {actor} registered {envs}", chunk.num_envs))
+            );
         }
         let current = self.state().version;
-        if chunk.policy_version > current {
-            return Err(self.reject(
-                "future_version",
-                format!("policy version {} is from the future (current {current})", chunk.policy_version),
-            ));
+        match misfit(&chunk, self.config.ppo.num_steps, current) {
+            Some(m @ Misfit::Steps { .. }) => return Err(self.reject("bad_shape", m.to_string())),
+            Some(m @ Misfit::FutureVersion { .. }) => return Err(self.reject("future_version", m.to_string())),
+            None => {}
         }
         let mut s = self.state();
         s.collected_steps += chunk.steps() as u64;
