@@ -4,7 +4,9 @@
 //! Actor and learner meet only through `eeac-proto` and `eeac-common`; this
 //! crate never depends on `eeac-learner`.
 
+pub mod board;
 pub mod remote;
 pub mod rollout;
 
+pub use board::SnapshotBoard;
 pub use rollout::RolloutWorker;

@@ -10,8 +10,8 @@
 //! unsent chunk is lost. When the learner finishes, its parameter stream ends
 //! cleanly and the actor exits 0.
 
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Condvar, Mutex};
 use std::time::Duration;
 
 use eeac_common::Config;
@@ -23,7 +23,7 @@ use eeac_proto::v1::learner_client::LearnerClient;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::{Channel, Endpoint};
 
-use crate::RolloutWorker;
+use crate::{RolloutWorker, SnapshotBoard};
 
 /// What can end an actor.
 #[derive(Debug, thiserror::Error)]
@@ -58,43 +58,6 @@ pub struct RemoteOptions {
 }
 
 type Client = LearnerClient<InterceptedService<Channel, Bearer>>;
-
-/// The newest snapshot received, shared with the rollout thread.
-#[derive(Default)]
-struct Slot {
-    /// Latest snapshot, and whether the stream has ended.
-    state: Mutex<(Option<Arc<PolicySnapshot>>, bool)>,
-    changed: Condvar,
-}
-
-impl Slot {
-    fn put(&self, s: PolicySnapshot) {
-        self.state.lock().expect("no panic while holding the slot").0 = Some(Arc::new(s));
-        self.changed.notify_all();
-    }
-
-    fn close(&self) {
-        self.state.lock().expect("no panic while holding the slot").1 = true;
-        self.changed.notify_all();
-    }
-
-    /// A snapshot newer than `seen` (any, when `wait` is false and one
-    /// exists), or `None` once closed.
-    fn next(&self, seen: Option<u64>, wait: bool, stop: &AtomicBool) -> Option<Arc<PolicySnapshot>> {
-        let mut s = self.state.lock().expect("no panic while holding the slot");
-        loop {
-            if s.1 || stop.load(Ordering::SeqCst) {
-                return None;
-            }
-            if let Some(snap) = &s.0
-                && (!wait || seen.is_none_or(|v| snap.version > v))
-            {
-                return Some(snap.clone());
-            }
-            s = self.changed.wait_timeout(s, Duration::from_millis(200)).expect("no panic while holding the slot").0;
-        }
-    }
-}
 
 /// How a session ended.
 enum SessionEnd {
@@ -168,7 +131,7 @@ async fn session(
     let id = assignment.actor_id;
     tracing::info!("registered as actor {id} of run {}", assignment.run_id);
     let mut watch = client.watch_parameters(v1::WatchRequest { actor_id: id }).await?.into_inner();
-    let slot = Arc::new(Slot::default());
+    let slot = Arc::new(SnapshotBoard::default());
     let (tx, rx) = tokio::sync::mpsc::channel::<v1::TrajectoryChunk>(2);
     let mut push_client = client.clone();
     let push =
@@ -212,7 +175,7 @@ async fn session(
         tokio::select! {
             message = watch.message() => match message {
                 Ok(Some(p)) => match PolicySnapshot::try_from(&p) {
-                    Ok(s) => slot.put(s),
+                    Ok(s) => slot.publish(s),
                     Err(e) => { outcome = Err(ActorError::Invalid(format!("bad parameters from the learner: {e}"))); break; }
                 },
                 Ok(None) => break,

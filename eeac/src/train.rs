@@ -21,14 +21,14 @@
 use std::fs;
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
-use std::sync::{Arc, Condvar, Mutex};
 use std::thread;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use eeac_actor::RolloutWorker;
+use eeac_actor::{RolloutWorker, SnapshotBoard};
 use eeac_common::Config;
 use eeac_common::agent::{Agent, PolicyController};
 use eeac_common::config::Validate;
@@ -42,42 +42,6 @@ use eeac_learner::{Learner, store};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::cli::{RunArgs, TrainArgs, Transport as TransportArg};
-
-/// The latest policy, shared by the learner and the actor threads.
-struct Board {
-    /// Latest snapshot and whether the run is over.
-    state: Mutex<(Arc<PolicySnapshot>, bool)>,
-    /// Signalled on every publish and on close.
-    changed: Condvar,
-}
-
-impl Board {
-    fn publish(&self, snapshot: PolicySnapshot) {
-        let mut s = self.state.lock().expect("no thread panics while holding the board");
-        s.0 = Arc::new(snapshot);
-        self.changed.notify_all();
-    }
-
-    fn close(&self) {
-        self.state.lock().expect("no thread panics while holding the board").1 = true;
-        self.changed.notify_all();
-    }
-
-    /// The latest snapshot newer than `seen` (waiting for one in sync mode),
-    /// or `None` once closed.
-    fn next(&self, seen: Option<u64>, wait: bool) -> Option<Arc<PolicySnapshot>> {
-        let mut s = self.state.lock().expect("no thread panics while holding the board");
-        loop {
-            if s.1 {
-                return None;
-            }
-            if !wait || seen.is_none_or(|v| s.0.version > v) {
-                return Some(s.0.clone());
-            }
-            s = self.changed.wait(s).expect("no thread panics while holding the board");
-        }
-    }
-}
 
 /// Resolves flags and files into the run's configuration and directory.
 pub fn prepare(args: &RunArgs) -> Result<(Config, PathBuf, Option<Learner>)> {
@@ -219,7 +183,7 @@ struct Inproc {
     /// Chunks (or an actor's failure) from the actor threads.
     rx: mpsc::Receiver<(u32, Result<TrajectoryChunk, String>)>,
     /// Where snapshots are published.
-    board: Arc<Board>,
+    board: Arc<SnapshotBoard>,
     /// Actor count.
     actors: u32,
 }
@@ -254,7 +218,7 @@ fn train_inproc(
     quiet: bool,
 ) -> Result<LoopSummary> {
     let run = &config.run;
-    let board = Arc::new(Board { state: Mutex::new((Arc::new(learner.snapshot()), false)), changed: Condvar::new() });
+    let board = Arc::new(SnapshotBoard::with(learner.snapshot()));
     let (chunk_tx, chunk_rx) = mpsc::sync_channel::<(u32, Result<TrajectoryChunk, String>)>(run.actors * 2);
     let sync = run.mode == SyncMode::Sync;
     let mut actors = Vec::new();
@@ -273,7 +237,8 @@ fn train_inproc(
                     }
                 };
                 let mut seen = None;
-                while let Some(snapshot) = board.next(seen, sync) {
+                let never = AtomicBool::new(false);
+                while let Some(snapshot) = board.next(seen, sync, &never) {
                     seen = Some(snapshot.version);
                     let chunk = worker.set_policy(&snapshot).and_then(|()| worker.collect()).map_err(|e| e.to_string());
                     let failed = chunk.is_err();
