@@ -1,7 +1,6 @@
 //! `eeac eval` and `eeac tune-pid`: run controllers on the task.
 
 use std::fs;
-use std::io::Write;
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
@@ -135,18 +134,14 @@ fn suite_name(suite: Suite) -> &'static str {
     }
 }
 
-/// Writes trace rows as CSV, atomically enough for a report file: to a
-/// temporary name, then renamed.
+/// Writes trace rows as CSV, atomically.
 fn write_trace(path: &Path, rows: &[TraceRow]) -> Result<()> {
-    let tmp = path.with_extension("csv.tmp");
-    let mut out =
-        std::io::BufWriter::new(fs::File::create(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?);
-    writeln!(out, "{TRACE_HEADER}")?;
+    let mut text = format!("{TRACE_HEADER}\n");
     for row in rows {
-        writeln!(out, "{}", row.to_csv())?;
+        text.push_str(&row.to_csv());
+        text.push('\n');
     }
-    out.into_inner().map_err(|e| e.into_error())?.sync_all()?;
-    fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
+    store::write_bytes_atomic(path, text.as_bytes())?;
     Ok(())
 }
 

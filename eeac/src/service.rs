@@ -18,13 +18,13 @@ use serde::Serialize;
 use tonic::transport::Channel;
 
 use crate::cli::{ActorArgs, CheckpointsCommand, LearnerArgs, RunArgs, StatusArgs};
-use crate::train::{prepare, progress_bar, report_final, stop_flag, stop_on_interrupt, write_file_atomic};
+use crate::train::{prepare, progress_bar, report_final, stop_flag, stop_on_interrupt};
 
 /// Runs `eeac learner`.
 pub fn learner(args: LearnerArgs) -> Result<()> {
     let (config, out, resumed) = prepare(&args.run)?;
     std::fs::create_dir_all(out.join("checkpoints")).with_context(|| format!("cannot create {}", out.display()))?;
-    write_file_atomic(&out.join("config.toml"), &config.to_toml_string())?;
+    store::write_bytes_atomic(&out.join("config.toml"), config.to_toml_string().as_bytes())?;
     let run_id = out.file_name().map_or_else(|| "run".to_owned(), |n| n.to_string_lossy().into_owned());
     let stop = stop_on_interrupt("finishing this update and writing a final checkpoint")?;
     let mut learner = resumed.unwrap_or_else(|| Learner::new(&config));
@@ -277,9 +277,7 @@ pub fn checkpoints(cmd: CheckpointsCommand) -> Result<()> {
                     bail!("SHA-256 mismatch: the learner said {sha}, the bytes hash to {actual}; nothing written");
                 }
                 eeac_common::checkpoint::Checkpoint::from_bytes(&bytes).context("the downloaded checkpoint does not verify")?;
-                let tmp = output.with_extension("part");
-                std::fs::write(&tmp, &bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
-                std::fs::rename(&tmp, &output).with_context(|| format!("cannot write {}", output.display()))?;
+                store::write_bytes_atomic(&output, &bytes)?;
                 eprintln!("step {got_step}: {} bytes, sha256 {actual}, written to {}", bytes.len(), output.display());
                 Ok(())
             }

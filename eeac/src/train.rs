@@ -131,14 +131,6 @@ pub fn stop_on_interrupt(what: &'static str) -> Result<Arc<AtomicBool>> {
     Ok(stop)
 }
 
-/// Writes `text` to `path` through a temporary file and a rename.
-pub fn write_file_atomic(path: &Path, text: &str) -> Result<()> {
-    let tmp = path.with_extension("tmp");
-    fs::write(&tmp, text).with_context(|| format!("cannot write {}", tmp.display()))?;
-    fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
-    Ok(())
-}
-
 /// Runs `eeac train`.
 pub fn run(args: TrainArgs) -> Result<()> {
     if args.transport == TransportArg::Grpc {
@@ -147,7 +139,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     let args = args.run;
     let (config, out, resumed) = prepare(&args)?;
     fs::create_dir_all(out.join("checkpoints")).with_context(|| format!("cannot create {}", out.display()))?;
-    write_file_atomic(&out.join("config.toml"), &config.to_toml_string())?;
+    store::write_bytes_atomic(&out.join("config.toml"), config.to_toml_string().as_bytes())?;
     let run_id = out.file_name().map_or_else(|| "run".to_owned(), |n| n.to_string_lossy().into_owned());
 
     let stop = stop_on_interrupt("finishing this update and writing a final checkpoint")?;

@@ -20,19 +20,21 @@ fn io(action: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> Learn
     move |source| LearnerError::Io { action, path, source }
 }
 
-/// Writes `checkpoint` into `dir` under its step's name, atomically, and
-/// returns the path.
-pub fn write_atomic(dir: &Path, checkpoint: &Checkpoint) -> Result<PathBuf> {
-    fs::create_dir_all(dir).map_err(io("cannot create", dir))?;
-    let bytes = checkpoint.to_bytes()?;
-    let name = checkpoint::file_name(checkpoint.meta.step);
-    let path = dir.join(&name);
+/// Writes `bytes` to `path` atomically: to a hidden temporary file beside
+/// it, flushed, renamed over `path`, and the directory entry flushed. On
+/// failure the temporary file is removed and `path` is untouched.
+pub fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let name = path.file_name().map_or_else(|| "file".into(), |n| n.to_string_lossy().into_owned());
     let tmp = dir.join(format!(".{name}.tmp"));
     let written = (|| {
         let mut f = fs::File::create(&tmp).map_err(io("cannot create", &tmp))?;
-        f.write_all(&bytes).map_err(io("cannot write", &tmp))?;
+        f.write_all(bytes).map_err(io("cannot write", &tmp))?;
         f.sync_all().map_err(io("cannot flush", &tmp))?;
-        fs::rename(&tmp, &path).map_err(io("cannot rename into", &path))
+        fs::rename(&tmp, path).map_err(io("cannot rename into", path))
     })();
     if written.is_err() {
         // Leave no half-written temporary behind.
@@ -40,7 +42,15 @@ pub fn write_atomic(dir: &Path, checkpoint: &Checkpoint) -> Result<PathBuf> {
     }
     written?;
     // Persist the rename itself.
-    fs::File::open(dir).and_then(|d| d.sync_all()).map_err(io("cannot flush", dir))?;
+    fs::File::open(&dir).and_then(|d| d.sync_all()).map_err(io("cannot flush", &dir))
+}
+
+/// Writes `checkpoint` into `dir` under its step's name, atomically, and
+/// returns the path.
+pub fn write_atomic(dir: &Path, checkpoint: &Checkpoint) -> Result<PathBuf> {
+    fs::create_dir_all(dir).map_err(io("cannot create", dir))?;
+    let path = dir.join(checkpoint::file_name(checkpoint.meta.step));
+    write_bytes_atomic(&path, &checkpoint.to_bytes()?)?;
     Ok(path)
 }
 
