@@ -17,11 +17,8 @@ use std::time::Duration;
 use eeac_common::Config;
 use eeac_common::rollout::PolicySnapshot;
 use eeac_common::train::SyncMode;
-use eeac_proto::auth::Bearer;
+use eeac_proto::client::connect;
 use eeac_proto::v1;
-use eeac_proto::v1::learner_client::LearnerClient;
-use tonic::service::interceptor::InterceptedService;
-use tonic::transport::{Channel, Endpoint};
 
 use crate::{RolloutWorker, SnapshotBoard};
 
@@ -31,9 +28,9 @@ pub enum ActorError {
     /// The learner refused or failed a call.
     #[error("learner: {0}")]
     Rpc(#[from] tonic::Status),
-    /// The connection could not be made or broke.
-    #[error("connection: {0}")]
-    Transport(#[from] tonic::transport::Error),
+    /// The connection could not be made.
+    #[error(transparent)]
+    Connect(#[from] eeac_proto::client::ConnectError),
     /// The run's configuration or a parameter message is unusable.
     #[error("{0}")]
     Invalid(String),
@@ -56,8 +53,6 @@ pub struct RemoteOptions {
     /// Token for `authorization: Bearer <token>`.
     pub auth_token: Option<String>,
 }
-
-type Client = LearnerClient<InterceptedService<Channel, Bearer>>;
 
 /// How a session ended.
 enum SessionEnd {
@@ -100,25 +95,12 @@ pub fn run(options: &RemoteOptions, stop: Arc<AtomicBool>) -> Result<(), ActorEr
     }
 }
 
-async fn connect(options: &RemoteOptions) -> Result<Client, ActorError> {
-    let channel = Endpoint::from_shared(options.learner.clone())
-        .map_err(|e| ActorError::Invalid(format!("bad learner URL {}: {e}", options.learner)))?
-        .connect_timeout(Duration::from_secs(3))
-        .tcp_nodelay(true)
-        .connect()
-        .await?;
-    let bearer = Bearer::new(options.auth_token.as_deref()).map_err(ActorError::Invalid)?;
-    Ok(LearnerClient::with_interceptor(channel, bearer)
-        .max_decoding_message_size(64 << 20)
-        .max_encoding_message_size(64 << 20))
-}
-
 async fn session(
     options: &RemoteOptions,
     worker: &mut Option<(String, u32, RolloutWorker)>,
     stop: &Arc<AtomicBool>,
 ) -> Result<SessionEnd, ActorError> {
-    let mut client = connect(options).await?;
+    let mut client = connect(&options.learner, options.auth_token.as_deref()).await?;
     let hello = v1::ActorHello {
         host: options.host.clone(),
         transport: v1::Transport::Grpc as i32,

@@ -11,11 +11,8 @@ use anyhow::{Context, Result, bail};
 use eeac_actor::remote::{self, RemoteOptions};
 use eeac_learner::service::{ServiceOptions, serve, sha256_hex};
 use eeac_learner::{Learner, store};
-use eeac_proto::auth::Bearer;
 use eeac_proto::v1;
-use eeac_proto::v1::learner_client::LearnerClient;
 use serde::Serialize;
-use tonic::transport::Channel;
 
 use crate::cli::{ActorArgs, CheckpointsCommand, LearnerArgs, RunArgs, StatusArgs};
 use crate::train::{prepare, progress_bar, report_final, stop_flag, stop_on_interrupt};
@@ -87,19 +84,8 @@ fn runtime() -> Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_current_thread().enable_all().build().context("cannot start the runtime")
 }
 
-async fn client(
-    url: &str,
-    token: Option<&str>,
-) -> Result<LearnerClient<tonic::service::interceptor::InterceptedService<Channel, Bearer>>> {
-    let channel = tonic::transport::Endpoint::from_shared(url.to_owned())
-        .with_context(|| format!("bad learner URL {url}"))?
-        .connect_timeout(Duration::from_secs(3))
-        .tcp_nodelay(true)
-        .connect()
-        .await
-        .with_context(|| format!("cannot reach the learner at {url}"))?;
-    let bearer = Bearer::new(token).map_err(anyhow::Error::msg)?;
-    Ok(LearnerClient::with_interceptor(channel, bearer).max_decoding_message_size(64 << 20))
+async fn client(url: &str, token: Option<&str>) -> Result<eeac_proto::client::Client> {
+    Ok(eeac_proto::client::connect(url, token).await?)
 }
 
 /// `GetStatus` as JSON.

@@ -38,8 +38,8 @@ use crate::ppo::{Misfit, misfit};
 use crate::{Learner, store};
 
 /// Largest message the service accepts, bytes (a chunk of 64 envs × 500
-/// steps is about 2.5 MB).
-pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
+/// steps is about 2.5 MB); clients use the same limit.
+pub const MAX_MESSAGE_BYTES: usize = eeac_proto::client::MAX_MESSAGE_BYTES;
 /// An actor not heard from for this long counts as disconnected.
 pub const QUIET_AFTER: Duration = Duration::from_secs(30);
 /// Checkpoint download chunk size, bytes.

@@ -42,3 +42,62 @@ pub mod auth {
         }
     }
 }
+
+pub mod client {
+    //! Connecting to a learner: one place for the timeouts, `TCP_NODELAY`,
+    //! the message-size limit and the bearer token.
+
+    use std::time::Duration;
+
+    use tonic::service::interceptor::InterceptedService;
+    use tonic::transport::{Channel, Endpoint};
+
+    use crate::auth::Bearer;
+    use crate::v1::learner_client::LearnerClient;
+
+    /// Largest message either side sends or accepts, bytes (the learner
+    /// service uses the same limit).
+    pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
+
+    /// A Learner client with the bearer token attached.
+    pub type Client = LearnerClient<InterceptedService<Channel, Bearer>>;
+
+    /// Why a connection could not be made.
+    #[derive(Debug, thiserror::Error)]
+    pub enum ConnectError {
+        /// The URL does not parse.
+        #[error("bad learner URL {url}: {reason}")]
+        BadUrl {
+            /// The URL given.
+            url: String,
+            /// The parser's complaint.
+            reason: String,
+        },
+        /// Nothing answered, or the connection failed.
+        #[error("cannot reach the learner at {url}: {source}")]
+        Unreachable {
+            /// The URL given.
+            url: String,
+            /// The transport error.
+            source: tonic::transport::Error,
+        },
+        /// The token cannot go in a header.
+        #[error("{0}")]
+        BadToken(String),
+    }
+
+    /// Connects to the learner at `url` (3 s timeout, no Nagle delay).
+    pub async fn connect(url: &str, token: Option<&str>) -> Result<Client, ConnectError> {
+        let channel = Endpoint::from_shared(url.to_owned())
+            .map_err(|e| ConnectError::BadUrl { url: url.to_owned(), reason: e.to_string() })?
+            .connect_timeout(Duration::from_secs(3))
+            .tcp_nodelay(true)
+            .connect()
+            .await
+            .map_err(|source| ConnectError::Unreachable { url: url.to_owned(), source })?;
+        let bearer = Bearer::new(token).map_err(ConnectError::BadToken)?;
+        Ok(LearnerClient::with_interceptor(channel, bearer)
+            .max_decoding_message_size(MAX_MESSAGE_BYTES)
+            .max_encoding_message_size(MAX_MESSAGE_BYTES))
+    }
+}
