@@ -119,10 +119,7 @@ pub fn run(
     observe: &mut dyn FnMut(&UpdateReport),
 ) -> Result<LoopSummary> {
     let run = &config.run;
-    let io = |action: &'static str, path: &Path| {
-        let path = path.to_path_buf();
-        move |source| LearnerError::Io { action, path, source }
-    };
+    let io = LearnerError::io;
     let ckpt_dir = out.join("checkpoints");
     fs::create_dir_all(&ckpt_dir).map_err(io("cannot create", &ckpt_dir))?;
     let progress_path = out.join("progress.csv");

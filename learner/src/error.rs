@@ -40,5 +40,14 @@ pub enum LearnerError {
     },
 }
 
+impl LearnerError {
+    /// A `map_err` adapter turning an `std::io::Error` from `action` on
+    /// `path` into [`LearnerError::Io`].
+    pub fn io(action: &'static str, path: &std::path::Path) -> impl FnOnce(std::io::Error) -> LearnerError {
+        let path = path.to_path_buf();
+        move |source| LearnerError::Io { action, path, source }
+    }
+}
+
 /// Result alias of `eeac-learner`.
 pub type Result<T, E = LearnerError> = std::result::Result<T, E>;

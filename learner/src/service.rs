@@ -334,11 +334,7 @@ impl LearnerRpc for Service {
         let list = tokio::task::spawn_blocking(move || -> Result<Vec<v1::CheckpointInfo>> {
             let mut out = Vec::new();
             for (step, path) in store::list(&dir)? {
-                let bytes = std::fs::read(&path).map_err(|source| LearnerError::Io {
-                    action: "cannot read",
-                    path: path.clone(),
-                    source,
-                })?;
+                let bytes = std::fs::read(&path).map_err(LearnerError::io("cannot read", &path))?;
                 out.push(v1::CheckpointInfo {
                     step,
                     name: path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
@@ -480,10 +476,7 @@ impl Running {
     /// Binds and starts serving `config` for a learner at (version, step,
     /// updates).
     fn start(config: &Config, counters: (u64, u64, u64), options: &ServiceOptions) -> Result<Running> {
-        let io = |action: &'static str| {
-            let path = options.out.clone();
-            move |source| LearnerError::Io { action, path, source }
-        };
+        let io = |action| LearnerError::io(action, &options.out);
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
             .enable_all()
@@ -632,7 +625,7 @@ pub fn measure_ingest(config: &Config, actors: usize, chunks: usize, chunk: &Tra
     let client_rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
-        .map_err(|source| LearnerError::Io { action: "cannot start a runtime for", path: out.clone(), source })?;
+        .map_err(LearnerError::io("cannot start a runtime for", &out))?;
     let clients = client_rt.block_on(async {
         let mut ids = Vec::new();
         for _ in 0..actors {

@@ -15,11 +15,6 @@ use eeac_common::checkpoint::{self, Checkpoint};
 
 use crate::error::{LearnerError, Result};
 
-fn io(action: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> LearnerError {
-    let path = path.to_path_buf();
-    move |source| LearnerError::Io { action, path, source }
-}
-
 /// Writes `bytes` to `path` atomically: to a hidden temporary file beside
 /// it, flushed, renamed over `path`, and the directory entry flushed. On
 /// failure the temporary file is removed and `path` is untouched.
@@ -31,10 +26,10 @@ pub fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let name = path.file_name().map_or_else(|| "file".into(), |n| n.to_string_lossy().into_owned());
     let tmp = dir.join(format!(".{name}.tmp"));
     let written = (|| {
-        let mut f = fs::File::create(&tmp).map_err(io("cannot create", &tmp))?;
-        f.write_all(bytes).map_err(io("cannot write", &tmp))?;
-        f.sync_all().map_err(io("cannot flush", &tmp))?;
-        fs::rename(&tmp, path).map_err(io("cannot rename into", path))
+        let mut f = fs::File::create(&tmp).map_err(LearnerError::io("cannot create", &tmp))?;
+        f.write_all(bytes).map_err(LearnerError::io("cannot write", &tmp))?;
+        f.sync_all().map_err(LearnerError::io("cannot flush", &tmp))?;
+        fs::rename(&tmp, path).map_err(LearnerError::io("cannot rename into", path))
     })();
     if written.is_err() {
         // Leave no half-written temporary behind.
@@ -42,13 +37,13 @@ pub fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     }
     written?;
     // Persist the rename itself.
-    fs::File::open(&dir).and_then(|d| d.sync_all()).map_err(io("cannot flush", &dir))
+    fs::File::open(&dir).and_then(|d| d.sync_all()).map_err(LearnerError::io("cannot flush", &dir))
 }
 
 /// Writes `checkpoint` into `dir` under its step's name, atomically, and
 /// returns the path.
 pub fn write_atomic(dir: &Path, checkpoint: &Checkpoint) -> Result<PathBuf> {
-    fs::create_dir_all(dir).map_err(io("cannot create", dir))?;
+    fs::create_dir_all(dir).map_err(LearnerError::io("cannot create", dir))?;
     let path = dir.join(checkpoint::file_name(checkpoint.meta.step));
     write_bytes_atomic(&path, &checkpoint.to_bytes()?)?;
     Ok(path)
@@ -60,11 +55,11 @@ pub fn list(dir: &Path) -> Result<Vec<(u64, PathBuf)>> {
     let entries = match fs::read_dir(dir) {
         Ok(e) => e,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
-        Err(e) => return Err(io("cannot list", dir)(e)),
+        Err(e) => return Err(LearnerError::io("cannot list", dir)(e)),
     };
     let mut out = Vec::new();
     for entry in entries {
-        let entry = entry.map_err(io("cannot list", dir))?;
+        let entry = entry.map_err(LearnerError::io("cannot list", dir))?;
         let name = entry.file_name();
         if let Some(step) = name.to_str().and_then(checkpoint::step_of_file_name) {
             out.push((step, entry.path()));
@@ -76,7 +71,7 @@ pub fn list(dir: &Path) -> Result<Vec<(u64, PathBuf)>> {
 
 /// Reads and verifies one checkpoint file.
 pub fn load(path: &Path) -> Result<Checkpoint> {
-    let bytes = fs::read(path).map_err(io("cannot read", path))?;
+    let bytes = fs::read(path).map_err(LearnerError::io("cannot read", path))?;
     Checkpoint::from_bytes(&bytes)
         .map_err(|e| LearnerError::Common(eeac_common::Error::InvalidCheckpoint(format!("{}: {e}", path.display()))))
 }
