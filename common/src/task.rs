@@ -31,15 +31,27 @@ pub enum Suite {
     Step,
 }
 
+impl Suite {
+    /// Every suite.
+    pub const ALL: [Suite; 2] = [Suite::Ep, Suite::Step];
+
+    /// The suite's name in configuration files and reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Suite::Ep => "ep",
+            Suite::Step => "step",
+        }
+    }
+}
+
 impl std::str::FromStr for Suite {
     type Err = String;
 
     fn from_str(s: &str) -> std::result::Result<Self, Self::Err> {
-        match s {
-            "ep" => Ok(Suite::Ep),
-            "step" => Ok(Suite::Step),
-            other => Err(format!("unknown suite `{other}` (known: ep, step)")),
-        }
+        Suite::ALL
+            .into_iter()
+            .find(|suite| suite.name() == s)
+            .ok_or_else(|| format!("unknown suite `{s}` (known: ep, step)"))
     }
 }
 
@@ -157,6 +169,14 @@ impl Schedule {
 mod tests {
     use super::*;
     use crate::seed;
+
+    #[test]
+    fn suite_names_round_trip() {
+        for suite in Suite::ALL {
+            assert_eq!(suite.name().parse::<Suite>(), Ok(suite));
+        }
+        assert!("loop".parse::<Suite>().is_err());
+    }
 
     #[test]
     fn schedules_count_steps() {

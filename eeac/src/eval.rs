@@ -102,10 +102,10 @@ pub fn run(args: EvalArgs) -> Result<()> {
         write_trace(path, &rows)?;
     }
     if let Some(path) = &args.plot {
-        let title = format!("{label}, {} suite, seed {}", suite_name(config.task.suite), args.seed);
+        let title = format!("{label}, {} suite, seed {}", config.task.suite.name(), args.seed);
         plot::trace(path, &rows, &title)?;
     }
-    let suite = suite_name(config.task.suite);
+    let suite = config.task.suite.name();
     if args.json {
         let report = EvalReport {
             controller: &label,
@@ -125,13 +125,6 @@ pub fn run(args: EvalArgs) -> Result<()> {
         print!("{}", table::summary(&summary));
     }
     Ok(())
-}
-
-fn suite_name(suite: Suite) -> &'static str {
-    match suite {
-        Suite::Ep => "ep",
-        Suite::Step => "step",
-    }
 }
 
 /// Writes trace rows as CSV, atomically.
