@@ -22,9 +22,26 @@ pub struct WireError {
 }
 
 impl WireError {
-    fn shape(field: &str, reason: String) -> WireError {
+    /// A size, shape or layout error (`bad_shape`).
+    pub fn shape(field: &str, reason: String) -> WireError {
         WireError { field: field.to_owned(), reason, kind: "bad_shape" }
     }
+
+    /// A NaN or infinity where a finite number belongs (`non_finite`).
+    pub fn non_finite(field: &str, reason: String) -> WireError {
+        WireError { field: field.to_owned(), reason, kind: "non_finite" }
+    }
+}
+
+/// Runs the chunk's own validation (finite values, consistency), as every
+/// wire format must after decoding, and categorises its error.
+pub fn validated(chunk: TrajectoryChunk) -> Result<TrajectoryChunk, WireError> {
+    chunk.validate().map_err(|e| {
+        let text = e.to_string();
+        let kind = if text.contains("not finite") { "non_finite" } else { "bad_shape" };
+        WireError { field: "chunk".into(), reason: text, kind }
+    })?;
+    Ok(chunk)
 }
 
 impl From<WireError> for tonic::Status {
@@ -170,12 +187,7 @@ impl TryFrom<v1::TrajectoryChunk> for TrajectoryChunk {
                 })
                 .collect(),
         };
-        chunk.validate().map_err(|e| {
-            let text = e.to_string();
-            let kind = if text.contains("not finite") { "non_finite" } else { "bad_shape" };
-            WireError { field: "chunk".into(), reason: text, kind }
-        })?;
-        Ok(chunk)
+        validated(chunk)
     }
 }
 
@@ -196,11 +208,7 @@ impl TryFrom<&v1::PolicyParameters> for PolicySnapshot {
         let n = eeac_common::nn::POLICY_NUM_PARAMS;
         let policy_params = values("policy", m.policy.as_ref(), &[n])?;
         if policy_params.iter().any(|v| !v.is_finite()) {
-            return Err(WireError {
-                field: "policy".into(),
-                reason: "non-finite parameter".into(),
-                kind: "non_finite",
-            });
+            return Err(WireError::non_finite("policy", "non-finite parameter".into()));
         }
         let norm = m.obs_norm.as_ref().ok_or_else(|| WireError::shape("obs_norm", "missing".into()))?;
         Ok(PolicySnapshot {
