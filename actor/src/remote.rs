@@ -1,21 +1,33 @@
-//! An actor process talking to a learner over gRPC (`eeac actor`).
+//! An actor process (`eeac actor`): registers with a learner over gRPC and
+//! moves its data over gRPC or shared memory.
 //!
 //! A session registers (receiving the run's configuration and the actor's
-//! id), subscribes to parameter versions, and streams chunks on one
-//! `PushTrajectories` call. Rollouts run on a plain thread; the tokio
-//! runtime only moves messages. When anything breaks (learner restarted,
-//! network gone) the session ends and a new one starts after a backoff that
-//! doubles from 0.2 s to 5 s; the rollout worker (environments and their
-//! random streams) survives across sessions of the same run, so at most the
-//! unsent chunk is lost. When the learner finishes, its parameter stream ends
-//! cleanly and the actor exits 0.
+//! id), then either
+//!
+//! * **grpc**: subscribes to parameter versions with `WatchParameters` and
+//!   streams chunks on one `PushTrajectories` call; the tokio runtime only
+//!   moves messages; or
+//! * **shm**: opens the learner's iceoryx2 services named in the assignment
+//!   ([`eeac_shm::ActorPlane`]), sleeps on the parameter event and sends
+//!   chunks through shared memory. The learner's liveness is read from the
+//!   service's node list every [`LIVENESS_EVERY`] (a killed learner's node
+//!   shows as dead); the end of training is a final parameter message.
+//!
+//! Rollouts run on a plain thread in both cases, sharing one loop. When
+//! anything breaks (learner restarted, network gone) the session ends and a
+//! new one starts after a backoff that doubles from 0.2 s to 5 s; the
+//! rollout worker (environments and their random streams) survives across
+//! sessions of the same run, so at most the unsent chunk is lost. When the
+//! learner finishes the actor exits 0. Refusals that a retry cannot fix
+//! (bad token, shm asked of a learner on another host, services this host
+//! cannot see) end the actor with the learner's reason.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use eeac_common::Config;
-use eeac_common::rollout::PolicySnapshot;
+use eeac_common::rollout::{PolicySnapshot, TrajectoryChunk};
 use eeac_common::train::SyncMode;
 use eeac_proto::client::connect;
 use eeac_proto::v1;
@@ -37,6 +49,24 @@ pub enum ActorError {
     /// The simulator or policy refused its input.
     #[error(transparent)]
     Common(#[from] eeac_common::Error),
+    /// The shared-memory plane failed.
+    #[error(transparent)]
+    Shm(#[from] eeac_shm::ShmError),
+    /// The learner's shm node went away without finishing.
+    #[error("the learner's shared-memory node is gone")]
+    LearnerGone,
+}
+
+/// How often an shm actor checks that the learner's node is alive.
+pub const LIVENESS_EVERY: Duration = Duration::from_secs(1);
+
+/// Data planes an actor can use.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Plane {
+    /// Streaming RPCs (any host).
+    Grpc,
+    /// iceoryx2 shared memory (the learner's host only).
+    Shm,
 }
 
 /// Where the learner is and how this actor presents itself.
@@ -52,6 +82,8 @@ pub struct RemoteOptions {
     pub host: String,
     /// Token for `authorization: Bearer <token>`.
     pub auth_token: Option<String>,
+    /// Data plane.
+    pub plane: Plane,
 }
 
 /// How a session ended.
@@ -75,8 +107,9 @@ pub fn run(options: &RemoteOptions, stop: Arc<AtomicBool>) -> Result<(), ActorEr
         if stop.load(Ordering::SeqCst) {
             return Ok(());
         }
-        match runtime.block_on(session(options, &mut worker, &stop)) {
+        match session(&runtime, options, &mut worker, &stop) {
             Ok(SessionEnd::Finished) | Ok(SessionEnd::Stopped) => return Ok(()),
+            Err(e @ ActorError::Shm(eeac_shm::ShmError::Missing { .. })) => return Err(e),
             Err(ActorError::Rpc(s))
                 if matches!(
                     s.code(),
@@ -95,23 +128,167 @@ pub fn run(options: &RemoteOptions, stop: Arc<AtomicBool>) -> Result<(), ActorEr
     }
 }
 
-async fn session(
+/// A worker kept across sessions: the run's configuration text, the actor
+/// id, and the worker.
+type Kept = Option<(String, u32, RolloutWorker)>;
+
+/// What a session's rollout thread needs.
+struct Rollout {
+    config: Config,
+    toml: String,
+    id: u32,
+    num_envs: usize,
+    /// A worker made now starts at the learner's current version.
+    generation: u64,
+    /// The previous session's worker, if it is of the same run and id.
+    reuse: Option<RolloutWorker>,
+}
+
+impl Rollout {
+    fn new(assignment: &v1::Assignment, worker: &mut Kept) -> Result<Rollout, ActorError> {
+        let config = Config::from_toml_str(&assignment.config_toml)
+            .map_err(|e| ActorError::Invalid(format!("the learner's configuration does not load: {e}")))?;
+        let id = assignment.actor_id;
+        let reuse = worker.take().filter(|(toml, wid, _)| *toml == assignment.config_toml && *wid == id).map(|w| w.2);
+        Ok(Rollout {
+            config,
+            toml: assignment.config_toml.clone(),
+            id,
+            num_envs: assignment.num_envs as usize,
+            generation: assignment.policy_version,
+            reuse,
+        })
+    }
+
+    /// Collects a chunk per snapshot on `board` (each new version in sync
+    /// mode, the newest there is in async mode) and hands it to `send`
+    /// until the board closes, `stop` is set or `send` says the receiver is
+    /// gone. Returns the worker to keep.
+    fn run(
+        self,
+        board: &SnapshotBoard,
+        stop: &AtomicBool,
+        send: &mut dyn FnMut(&TrajectoryChunk) -> Result<bool, ActorError>,
+    ) -> Result<Kept, ActorError> {
+        let sync = self.config.run.mode == SyncMode::Sync;
+        let mut worker = self.reuse;
+        let mut seen = None;
+        while let Some(snapshot) = board.next(seen, sync, stop) {
+            seen = Some(snapshot.version);
+            let w = match worker.as_mut() {
+                Some(w) => {
+                    w.set_policy(&snapshot)?;
+                    w
+                }
+                None => {
+                    worker.insert(RolloutWorker::new(&self.config, self.id, self.num_envs, self.generation, &snapshot)?)
+                }
+            };
+            if !send(&w.collect()?)? {
+                break;
+            }
+        }
+        Ok(worker.map(|w| (self.toml, self.id, w)))
+    }
+}
+
+fn session(
+    runtime: &tokio::runtime::Runtime,
     options: &RemoteOptions,
-    worker: &mut Option<(String, u32, RolloutWorker)>,
+    worker: &mut Kept,
     stop: &Arc<AtomicBool>,
 ) -> Result<SessionEnd, ActorError> {
-    let mut client = connect(&options.learner, options.auth_token.as_deref()).await?;
-    let hello = v1::ActorHello {
-        host: options.host.clone(),
-        transport: v1::Transport::Grpc as i32,
-        num_envs: options.num_envs.unwrap_or(0) as u32,
-        requested_id: options.requested_id.or(worker.as_ref().map(|w| w.1)),
+    let (client, assignment) = runtime.block_on(async {
+        let mut client = connect(&options.learner, options.auth_token.as_deref()).await?;
+        let hello = v1::ActorHello {
+            host: options.host.clone(),
+            transport: match options.plane {
+                Plane::Grpc => v1::Transport::Grpc,
+                Plane::Shm => v1::Transport::Shm,
+            } as i32,
+            num_envs: options.num_envs.unwrap_or(0) as u32,
+            requested_id: options.requested_id.or(worker.as_ref().map(|w| w.1)),
+            host_key: eeac_shm::host_key(),
+        };
+        let assignment = client.register(hello).await?.into_inner();
+        Ok::<_, ActorError>((client, assignment))
+    })?;
+    tracing::info!("registered as actor {} of run {}", assignment.actor_id, assignment.run_id);
+    match options.plane {
+        Plane::Grpc => runtime.block_on(grpc_session(client, &assignment, worker, stop)),
+        Plane::Shm => shm_session(&assignment, worker, stop),
+    }
+}
+
+/// The shm data plane: parameters from the learner's service onto the
+/// board on this thread, chunks out from the rollout thread.
+fn shm_session(
+    assignment: &v1::Assignment,
+    worker: &mut Kept,
+    stop: &Arc<AtomicBool>,
+) -> Result<SessionEnd, ActorError> {
+    let names = assignment
+        .shm
+        .as_ref()
+        .map(|s| eeac_shm::ServiceNames { trajectories: s.trajectories.clone(), parameters: s.parameters.clone() })
+        .ok_or_else(|| ActorError::Invalid("the learner named no shared-memory services".into()))?;
+    let rollout = Rollout::new(assignment, worker)?;
+    let steps = rollout.config.ppo.num_steps;
+    // Room for one truncation and one finished episode per environment.
+    let words = eeac_shm::layout::payload_words(rollout.num_envs, steps, rollout.num_envs, rollout.num_envs)
+        .ok_or_else(|| ActorError::Invalid("the chunk size overflows".into()))?;
+    let plane = Arc::new(eeac_shm::ActorPlane::open(&names, rollout.id, words)?);
+    let board = Arc::new(SnapshotBoard::default());
+    let thread = {
+        let (plane, board, stop) = (plane.clone(), board.clone(), stop.clone());
+        std::thread::Builder::new()
+            .name("eeac-rollout".into())
+            .spawn(move || {
+                let mut scratch = Vec::new();
+                rollout.run(&board, &stop, &mut |chunk| {
+                    plane.send(chunk, &mut scratch)?;
+                    Ok(true)
+                })
+            })
+            .map_err(|e| ActorError::Invalid(format!("cannot start the rollout thread: {e}")))?
     };
-    let assignment = client.register(hello).await?.into_inner();
-    let config = Config::from_toml_str(&assignment.config_toml)
-        .map_err(|e| ActorError::Invalid(format!("the learner's configuration does not load: {e}")))?;
+    let mut checked = Instant::now();
+    let outcome = loop {
+        if stop.load(Ordering::SeqCst) {
+            break Ok(SessionEnd::Stopped);
+        }
+        if thread.is_finished() {
+            // The rollout failed (its error is returned below).
+            break Ok(SessionEnd::Stopped);
+        }
+        match plane.next_params(Duration::from_millis(200)) {
+            Ok(Some(eeac_shm::Params::Version(s))) => board.publish(s),
+            Ok(Some(eeac_shm::Params::Finished)) => break Ok(SessionEnd::Finished),
+            Ok(None) => {}
+            Err(e) => break Err(ActorError::Shm(e)),
+        }
+        if checked.elapsed() >= LIVENESS_EVERY {
+            checked = Instant::now();
+            if !plane.learner_alive() {
+                break Err(ActorError::LearnerGone);
+            }
+        }
+    };
+    board.close();
+    let kept = thread.join().map_err(|_| ActorError::Invalid("the rollout thread panicked".into()))?;
+    *worker = kept?;
+    outcome
+}
+
+/// The gRPC data plane.
+async fn grpc_session(
+    mut client: eeac_proto::client::Client,
+    assignment: &v1::Assignment,
+    worker: &mut Kept,
+    stop: &Arc<AtomicBool>,
+) -> Result<SessionEnd, ActorError> {
     let id = assignment.actor_id;
-    tracing::info!("registered as actor {id} of run {}", assignment.run_id);
+    let rollout = Rollout::new(assignment, worker)?;
     let mut watch = client.watch_parameters(v1::WatchRequest { actor_id: id }).await?.into_inner();
     let slot = Arc::new(SnapshotBoard::default());
     let (tx, rx) = tokio::sync::mpsc::channel::<v1::TrajectoryChunk>(2);
@@ -120,34 +297,10 @@ async fn session(
         tokio::spawn(
             async move { push_client.push_trajectories(tokio_stream::wrappers::ReceiverStream::new(rx)).await },
         );
-
-    // The rollout thread: keeps the worker if the run and id are the same.
-    let reuse = worker.take().filter(|(toml, wid, _)| *toml == assignment.config_toml && *wid == id);
-    let num_envs = assignment.num_envs as usize;
-    // A worker made now starts at the learner's current version.
-    let generation = assignment.policy_version;
-    let sync = config.run.mode == SyncMode::Sync;
     let rollout = {
         let (slot, stop) = (slot.clone(), stop.clone());
-        let toml = assignment.config_toml.clone();
-        tokio::task::spawn_blocking(move || -> Result<Option<(String, u32, RolloutWorker)>, ActorError> {
-            let mut worker = reuse.map(|w| w.2);
-            let mut seen = None;
-            while let Some(snapshot) = slot.next(seen, sync, &stop) {
-                seen = Some(snapshot.version);
-                let w = match worker.as_mut() {
-                    Some(w) => {
-                        w.set_policy(&snapshot)?;
-                        w
-                    }
-                    None => worker.insert(RolloutWorker::new(&config, id, num_envs, generation, &snapshot)?),
-                };
-                let chunk = w.collect()?;
-                if tx.blocking_send(v1::TrajectoryChunk::from(&chunk)).is_err() {
-                    break;
-                }
-            }
-            Ok(worker.map(|w| (toml, id, w)))
+        tokio::task::spawn_blocking(move || {
+            rollout.run(&slot, &stop, &mut |chunk| Ok(tx.blocking_send(v1::TrajectoryChunk::from(chunk)).is_ok()))
         })
     };
 

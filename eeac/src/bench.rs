@@ -163,7 +163,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             quiet: true,
         };
         let t = Instant::now();
-        crate::service::launch(run)?;
+        crate::service::launch(run, false)?;
         let sps = args.train_steps as f64 / t.elapsed().as_secs_f64();
         let _ = std::fs::remove_dir_all(&dir);
         Ok(sps)

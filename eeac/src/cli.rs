@@ -31,13 +31,18 @@ pub enum Command {
         eeac train --preset gymfc-ppo --steps 2000000 --seed 3 --out runs/gymfc\n  \
         eeac train --config my.toml --out runs/mine\n  \
         eeac train --out runs/mine --resume               # continue from the newest valid checkpoint\n  \
-        eeac train --transport grpc --actors 2            # learner and actor processes over loopback gRPC")]
+        eeac train --transport grpc --actors 2            # actor processes over loopback gRPC instead of shm\n  \
+        eeac train --transport inproc                     # one process: actor threads and the learner")]
     Train(TrainArgs),
     /// Serve a training run: the learner alone, for a cluster.
-    #[command(after_help = "Example:\n  eeac learner --listen 0.0.0.0:50051 --out runs/cluster --actors 8")]
+    #[command(after_help = "Examples:\n  \
+        eeac learner --listen 0.0.0.0:50051 --out runs/cluster --actors 8\n  \
+        eeac learner --listen 0.0.0.0:50051 --out runs/cluster --no-shm   # gRPC actors only")]
     Learner(LearnerArgs),
     /// One actor process: step environments for a learner.
-    #[command(after_help = "Example:\n  eeac actor --learner http://learner:50051 --transport grpc --envs 16")]
+    #[command(after_help = "Examples:\n  \
+        eeac actor --learner http://learner:50051 --transport grpc --envs 16\n  \
+        eeac actor --learner http://127.0.0.1:50051 --transport shm          # on the learner's host")]
     Actor(ActorArgs),
     /// Query a learner's status.
     #[command(
@@ -189,10 +194,12 @@ pub struct TuneArgs {
 /// How trajectories reach the learner.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum Transport {
-    /// Actor threads and the learner in this process, over channels.
-    Inproc,
+    /// A learner process and actor processes, over iceoryx2 shared memory.
+    Shm,
     /// A learner process and actor processes, over gRPC on loopback.
     Grpc,
+    /// Actor threads and the learner in this process, over channels.
+    Inproc,
 }
 
 /// Flags that define a training run. Each run flag overrides its
@@ -235,10 +242,11 @@ pub struct TrainArgs {
     /// The run.
     #[command(flatten)]
     pub run: RunArgs,
-    /// Data plane between actors and learner: `inproc` (threads in this
-    /// process) or `grpc` (a learner process and actor processes on
-    /// loopback).
-    #[arg(long, value_enum, default_value = "inproc")]
+    /// Data plane between actors and learner: `shm` (a learner process and
+    /// actor processes over shared memory), `grpc` (the same processes over
+    /// loopback gRPC) or `inproc` (threads in this process). See the
+    /// README's "Transports" for which to pick.
+    #[arg(long, value_enum, default_value = "shm")]
     pub transport: Transport,
 }
 
@@ -255,6 +263,9 @@ pub struct LearnerArgs {
     /// Token every RPC must carry (`authorization: Bearer <token>`).
     #[arg(long, env = "EEAC_AUTH_TOKEN", hide_env_values = true)]
     pub auth_token: Option<String>,
+    /// Do not offer the shared-memory data plane (shm actors are refused).
+    #[arg(long)]
+    pub no_shm: bool,
 }
 
 /// `eeac actor` flags.
@@ -263,7 +274,7 @@ pub struct ActorArgs {
     /// Learner URL.
     #[arg(long, default_value = "http://127.0.0.1:50051")]
     pub learner: String,
-    /// Data plane.
+    /// Data plane: `grpc` (any host) or `shm` (the learner's host only).
     #[arg(long, value_enum, default_value = "grpc")]
     pub transport: ActorTransport,
     /// Environments to step (default: the run's `run.envs_per_actor`).
@@ -282,6 +293,8 @@ pub struct ActorArgs {
 pub enum ActorTransport {
     /// Streaming RPCs (any host).
     Grpc,
+    /// iceoryx2 shared memory (the learner's host only).
+    Shm,
 }
 
 /// `eeac status` flags.

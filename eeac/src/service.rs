@@ -1,6 +1,6 @@
 //! The distributed commands: `eeac learner`, `eeac actor`, `eeac status`,
-//! `eeac checkpoints`, and `eeac train --transport grpc`, which launches a
-//! learner process and actor processes of this same binary on loopback.
+//! `eeac checkpoints`, and `eeac train --transport shm|grpc`, which launches
+//! a learner process and actor processes of this same binary on this host.
 
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
@@ -25,8 +25,13 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
     let run_id = out.file_name().map_or_else(|| "run".to_owned(), |n| n.to_string_lossy().into_owned());
     let stop = stop_on_interrupt("finishing this update and writing a final checkpoint")?;
     let mut learner = resumed.unwrap_or_else(|| Learner::new(&config));
-    let options =
-        ServiceOptions { listen: args.listen, out: out.clone(), run_id: run_id.clone(), auth_token: args.auth_token };
+    let options = ServiceOptions {
+        listen: args.listen,
+        out: out.clone(),
+        run_id: run_id.clone(),
+        auth_token: args.auth_token,
+        shm: !args.no_shm,
+    };
     let quiet = args.run.quiet;
     let mut last = Instant::now();
     let outcome = serve(
@@ -75,6 +80,10 @@ pub fn actor(args: ActorArgs) -> Result<()> {
         requested_id: args.id,
         host,
         auth_token: args.auth_token,
+        plane: match args.transport {
+            crate::cli::ActorTransport::Grpc => remote::Plane::Grpc,
+            crate::cli::ActorTransport::Shm => remote::Plane::Shm,
+        },
     };
     remote::run(&options, stop)?;
     Ok(())
@@ -276,9 +285,10 @@ fn interrupt(child: &Child) {
     let _ = Command::new("kill").args(["-INT", &child.id().to_string()]).status();
 }
 
-/// `eeac train --transport grpc`: one learner process and `run.actors`
-/// actor processes of this binary on loopback, one progress bar.
-pub fn launch(args: RunArgs) -> Result<()> {
+/// `eeac train --transport shm|grpc`: one learner process and `run.actors`
+/// actor processes of this binary on this host, whose data goes over shared
+/// memory (`shm`) or loopback gRPC; one progress bar.
+pub fn launch(args: RunArgs, shm: bool) -> Result<()> {
     let (config, out, _) = prepare(&args)?;
     let exe = std::env::current_exe().context("cannot find the eeac binary")?;
     let mut learner_cmd = Command::new(&exe);
@@ -316,7 +326,15 @@ pub fn launch(args: RunArgs) -> Result<()> {
     let mut actors = Vec::new();
     for id in 0..config.run.actors {
         let child = Command::new(&exe)
-            .args(["actor", "--learner", &url, "--transport", "grpc", "--id", &id.to_string()])
+            .args([
+                "actor",
+                "--learner",
+                &url,
+                "--transport",
+                if shm { "shm" } else { "grpc" },
+                "--id",
+                &id.to_string(),
+            ])
             .stdout(Stdio::null())
             .spawn();
         match child {

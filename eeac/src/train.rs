@@ -1,7 +1,10 @@
-//! `eeac train`: a whole training run in one process (the `inproc`
-//! transport): actor threads step their environments and send chunks over
+//! `eeac train`: a whole training run on one box. With `--transport shm`
+//! (the default) or `grpc` it launches a learner process and actor
+//! processes ([`crate::service::launch`]); with `inproc` it runs in one
+//! process: actor threads step their environments and send chunks over
 //! channels; this thread runs the learner, writes `progress.csv` and the
-//! checkpoints, and shows progress.
+//! checkpoints, and shows progress. All three train bit-identically in sync
+//! mode.
 //!
 //! Run directory (`--out`, default `runs/<preset>-s<seed>`):
 //!
@@ -133,8 +136,10 @@ pub fn stop_on_interrupt(what: &'static str) -> Result<Arc<AtomicBool>> {
 
 /// Runs `eeac train`.
 pub fn run(args: TrainArgs) -> Result<()> {
-    if args.transport == TransportArg::Grpc {
-        return crate::service::launch(args.run);
+    match args.transport {
+        TransportArg::Shm => return crate::service::launch(args.run, true),
+        TransportArg::Grpc => return crate::service::launch(args.run, false),
+        TransportArg::Inproc => {}
     }
     let args = args.run;
     let (config, out, resumed) = prepare(&args)?;

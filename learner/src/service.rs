@@ -1,7 +1,18 @@
 //! The learner as a gRPC service (`eeac learner`): actors register, stream
 //! chunks and follow parameter versions; users query status and download
 //! checkpoints. The control plane is this service; the data plane is
-//! `PushTrajectories`/`WatchParameters` for `grpc` actors.
+//! `PushTrajectories`/`WatchParameters` for `grpc` actors and the iceoryx2
+//! services of [`eeac_shm`] for `shm` actors on this host. Both feed the same
+//! queue, so one run may mix them.
+//!
+//! The shared-memory plane is created when the service starts; where it
+//! cannot be (no `/dev/shm`), the learner serves gRPC only and refuses shm
+//! registrations with the reason. An shm actor must present this host's
+//! [`eeac_shm::host_key`]; any other gets `FAILED_PRECONDITION` at once. A
+//! thread receives shm chunks (sleeping on the plane's event, not polling),
+//! and every [`TEND_EVERY`] tends the plane: new subscribers get the current
+//! version, and an shm actor whose node has died or left is marked
+//! disconnected (sync updates stop waiting for it).
 //!
 //! Threads: tonic serves on a small tokio runtime; the training loop
 //! ([`crate::driver`]) runs on the calling thread, and the two meet through a
@@ -12,7 +23,8 @@
 //! registered, the chunk must convert (shapes, byte counts, flags), hold only
 //! finite values, have the run's step count and the actor's env count, and
 //! carry a policy version that is not from the future. A refused chunk ends
-//! its stream with `INVALID_ARGUMENT` and is counted in the status by reason.
+//! its stream with `INVALID_ARGUMENT` and is counted in the status by reason;
+//! over shm, where there is no stream to end, it is counted and logged.
 
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
@@ -44,6 +56,12 @@ pub const MAX_MESSAGE_BYTES: usize = eeac_proto::client::MAX_MESSAGE_BYTES;
 pub const QUIET_AFTER: Duration = Duration::from_secs(30);
 /// Checkpoint download chunk size, bytes.
 const CHECKPOINT_CHUNK: usize = 256 << 10;
+/// How often the shared-memory plane is tended (new subscribers, dead
+/// nodes).
+pub const TEND_EVERY: Duration = Duration::from_millis(250);
+/// An shm actor whose node has not appeared this long after it registered
+/// counts as gone.
+const SHM_JOIN_GRACE: Duration = Duration::from_secs(10);
 
 /// How the service is reached and where it writes.
 #[derive(Clone, Debug)]
@@ -56,6 +74,8 @@ pub struct ServiceOptions {
     pub run_id: String,
     /// Token every RPC must carry as `authorization: Bearer <token>`.
     pub auth_token: Option<String>,
+    /// Offer the shared-memory data plane to actors on this host.
+    pub shm: bool,
 }
 
 /// The parameters actors see.
@@ -82,6 +102,10 @@ struct ActorEntry {
     /// Waited for in sync updates (cleared when it misses a deadline, set
     /// again by its next chunk).
     participating: bool,
+    /// When it registered.
+    registered: Instant,
+    /// Whether its shm node has been seen alive since it registered.
+    shm_seen: bool,
 }
 
 /// Everything `GetStatus` reports.
@@ -112,6 +136,12 @@ struct Shared {
     inbound: mpsc::SyncSender<Inbound>,
     params: tokio::sync::watch::Sender<Published>,
     state: Mutex<State>,
+    /// The shared-memory plane, or why there is none.
+    shm: std::result::Result<Arc<eeac_shm::LearnerPlane>, String>,
+    /// This host's [`eeac_shm::host_key`].
+    host_key: String,
+    /// The newest snapshot, for the final shm message.
+    last: Mutex<Option<PolicySnapshot>>,
 }
 
 impl Shared {
@@ -124,16 +154,27 @@ impl Shared {
         Status::invalid_argument(message)
     }
 
-    /// Edge validation of one chunk (see the module docs).
+    /// Edge validation of one gRPC chunk (see the module docs).
     fn admit(&self, m: v1::TrajectoryChunk) -> std::result::Result<TrajectoryChunk, Status> {
-        let actor = m.actor_id;
+        // Unknown senders are refused before their message is decoded.
+        self.registered_envs(m.actor_id)?;
+        let chunk = TrajectoryChunk::try_from(m).map_err(|e| self.reject(e.kind, e.to_string()))?;
+        self.admit_chunk(chunk)
+    }
+
+    /// The env count `actor` registered, or the refusal of an unknown one.
+    fn registered_envs(&self, actor: u32) -> std::result::Result<usize, Status> {
         // Take the value out first: the guard must be gone before `reject`
         // locks the state again.
         let envs = self.state().actors.get(&actor).map(|a| a.num_envs);
-        let Some(envs) = envs else {
-            return Err(self.reject("unknown_actor", format!("unknown actor id {actor}: register first")));
-        };
-        let chunk = TrajectoryChunk::try_from(m).map_err(|e| self.reject(e.kind, e.to_string()))?;
+        envs.ok_or_else(|| self.reject("unknown_actor", format!("unknown actor id {actor}: register first")))
+    }
+
+    /// The checks of a decoded chunk from any data plane, and the status
+    /// counters of an accepted one.
+    fn admit_chunk(&self, chunk: TrajectoryChunk) -> std::result::Result<TrajectoryChunk, Status> {
+        let actor = chunk.actor_id;
+        let envs = self.registered_envs(actor)?;
         if chunk.num_envs != envs {
             return Err(
                 self.reject("bad_shape", format!("chunk of {} envs; actor {actor} registered {envs}", chunk.num_envs))
@@ -155,6 +196,58 @@ impl Shared {
             a.participating = true;
         }
         Ok(chunk)
+    }
+
+    /// Marks shm actors whose node is no longer attached as disconnected
+    /// (see the module docs; a fresh registration has [`SHM_JOIN_GRACE`]
+    /// to appear).
+    fn note_shm_peers(&self, peers: &eeac_shm::Peers) {
+        let mut s = self.state();
+        let now = Instant::now();
+        for (id, a) in s.actors.iter_mut() {
+            if a.transport != v1::Transport::Shm as i32 || !a.connected {
+                continue;
+            }
+            if peers.alive.contains(id) {
+                a.shm_seen = true;
+            } else if a.shm_seen || now.duration_since(a.registered) > SHM_JOIN_GRACE {
+                a.connected = false;
+                let how = if peers.dead.contains(id) { "its process died" } else { "it left" };
+                tracing::info!("shm actor {id} is gone: {how}");
+            }
+        }
+    }
+}
+
+/// Receives shm chunks into the training queue and tends the plane until
+/// `stop` is set or the queue closes.
+fn shm_loop(shared: &Shared, plane: &eeac_shm::LearnerPlane, stop: &AtomicBool) {
+    let mut tended: Option<Instant> = None;
+    let mut closed = false;
+    while !stop.load(Ordering::SeqCst) && !closed {
+        if tended.is_none_or(|t| t.elapsed() >= TEND_EVERY) {
+            tended = Some(Instant::now());
+            match plane.tend() {
+                Ok(peers) => shared.note_shm_peers(&peers),
+                Err(e) => tracing::warn!("{e}"),
+            }
+        }
+        let received = plane.receive(TEND_EVERY, &mut |actor, decoded| {
+            if closed {
+                return;
+            }
+            let admitted = decoded
+                .map_err(|e| shared.reject(e.kind, format!("chunk from actor {actor}: {e}")))
+                .and_then(|c| shared.admit_chunk(c));
+            match admitted {
+                Ok(chunk) => closed = shared.inbound.send(Inbound::Chunk(Box::new(chunk))).is_err(),
+                Err(status) => tracing::warn!("refused a shared-memory chunk: {}", status.message()),
+            }
+        });
+        if let Err(e) = received {
+            tracing::warn!("{e}");
+            std::thread::sleep(TEND_EVERY);
+        }
     }
 }
 
@@ -195,11 +288,24 @@ impl LearnerRpc for Service {
     ) -> std::result::Result<Response<v1::Assignment>, Status> {
         let hello = request.into_inner();
         let transport = v1::Transport::try_from(hello.transport).unwrap_or(v1::Transport::Unspecified);
-        if transport == v1::Transport::Shm {
-            return Err(Status::failed_precondition(
-                "this learner has no shared-memory data plane; use --transport grpc",
-            ));
-        }
+        let shm = if transport == v1::Transport::Shm {
+            let plane = self.0.shm.as_ref().map_err(|why| {
+                Status::failed_precondition(format!(
+                    "this learner has no shared-memory data plane ({why}); use --transport grpc"
+                ))
+            })?;
+            if hello.host_key != self.0.host_key {
+                return Err(Status::failed_precondition(format!(
+                    "actor host `{}` ({}) is not the learner's host ({}): shared memory works only on the \
+                     learner's host; use --transport grpc",
+                    hello.host, hello.host_key, self.0.host_key
+                )));
+            }
+            let names = plane.names();
+            Some(v1::ShmServices { trajectories: names.trajectories.clone(), parameters: names.parameters.clone() })
+        } else {
+            None
+        };
         let num_envs = if hello.num_envs == 0 { self.0.config.run.envs_per_actor } else { hello.num_envs as usize };
         if num_envs > 1 << 16 {
             return Err(Status::invalid_argument(format!("num_envs {num_envs} is too large")));
@@ -216,16 +322,18 @@ impl LearnerRpc for Service {
             id,
             ActorEntry {
                 host: hello.host,
-                transport: v1::Transport::Grpc as i32,
+                transport: if shm.is_some() { v1::Transport::Shm } else { v1::Transport::Grpc } as i32,
                 num_envs,
                 steps: previous_steps,
                 lag: 0,
                 last_seen: Instant::now(),
                 connected: true,
                 participating: true,
+                registered: Instant::now(),
+                shm_seen: false,
             },
         );
-        tracing::info!("actor {id} registered ({num_envs} envs)");
+        tracing::info!("actor {id} registered ({num_envs} envs, {})", if shm.is_some() { "shm" } else { "grpc" });
         Ok(Response::new(v1::Assignment {
             actor_id: id,
             run_id: self.0.run_id.clone(),
@@ -233,6 +341,7 @@ impl LearnerRpc for Service {
             run_seed: self.0.config.run.seed,
             policy_version: s.version,
             num_envs: num_envs as u32,
+            shm,
         }))
     }
 
@@ -423,6 +532,12 @@ impl Transport for Grpc {
     fn publish(&mut self, snapshot: PolicySnapshot) {
         self.shared.state().version = snapshot.version;
         self.shared.params.send_replace(Published::Version(Arc::new(v1::PolicyParameters::from(&snapshot))));
+        if let Ok(plane) = &self.shared.shm
+            && let Err(e) = plane.publish(&snapshot, false)
+        {
+            tracing::error!("cannot publish version {} over shared memory: {e}", snapshot.version);
+        }
+        *self.shared.last.lock().expect("no panics while holding the snapshot") = Some(snapshot);
     }
 
     fn participants(&self) -> Vec<u32> {
@@ -470,6 +585,8 @@ struct Running {
     server: tokio::task::JoinHandle<std::io::Result<()>>,
     shutdown: tokio::sync::oneshot::Sender<()>,
     addr: SocketAddr,
+    /// The shm receiving thread and its stop flag.
+    shm_thread: Option<(std::thread::JoinHandle<()>, Arc<AtomicBool>)>,
 }
 
 impl Running {
@@ -488,6 +605,16 @@ impl Running {
         let addr = listener.local_addr().map_err(io("cannot listen for"))?;
         let (inbound_tx, inbound) = mpsc::sync_channel(config.run.actors.max(1) * 2 + 4);
         let (params, _) = tokio::sync::watch::channel(Published::NotYet);
+        let shm = if options.shm {
+            eeac_shm::LearnerPlane::create(&options.run_id).map(Arc::new).map_err(|e| e.to_string())
+        } else {
+            Err("disabled with --no-shm".to_owned())
+        };
+        if let Err(why) = &shm
+            && options.shm
+        {
+            tracing::warn!("serving gRPC actors only: {why}");
+        }
         let shared = Arc::new(Shared {
             config_toml: config.to_toml_string(),
             config: config.clone(),
@@ -511,7 +638,22 @@ impl Running {
                 latest_checkpoint: store::list(&options.out.join("checkpoints"))?.last().map_or(0, |(s, _)| *s),
                 lag: (0, 0.0, 0),
             }),
+            shm,
+            host_key: eeac_shm::host_key(),
+            last: Mutex::new(None),
         });
+        let shm_thread = match &shared.shm {
+            Ok(plane) => {
+                let (shared, plane, stop) = (shared.clone(), plane.clone(), Arc::new(AtomicBool::new(false)));
+                let flag = stop.clone();
+                let thread = std::thread::Builder::new()
+                    .name("eeac-shm".into())
+                    .spawn(move || shm_loop(&shared, &plane, &flag))
+                    .map_err(io("cannot start the shared-memory thread for"))?;
+                Some((thread, stop))
+            }
+            Err(_) => None,
+        };
         let (shutdown, shutdown_rx) = tokio::sync::oneshot::channel::<()>();
         let server = {
             let shared = shared.clone();
@@ -536,14 +678,24 @@ impl Running {
                     .map_err(std::io::Error::other)
             })
         };
-        Ok(Running { shared, inbound, runtime, server, shutdown, addr })
+        Ok(Running { shared, inbound, runtime, server, shutdown, addr, shm_thread })
     }
 
-    /// Ends watch streams, stops the server and its runtime.
+    /// Ends watch streams and tells shm actors training is over, stops the
+    /// server, its runtime and the shm thread.
     fn stop(self, phase: &'static str) {
         self.shared.state().phase = phase;
         self.shared.params.send_replace(Published::Finished);
+        if let (Ok(plane), Some(last)) = (&self.shared.shm, self.shared.last.lock().expect("no panics").as_ref())
+            && let Err(e) = plane.publish(last, true)
+        {
+            tracing::warn!("cannot tell shm actors that training is over: {e}");
+        }
         drop(self.inbound);
+        if let Some((thread, stop)) = self.shm_thread {
+            stop.store(true, Ordering::SeqCst);
+            let _ = thread.join();
+        }
         // Let watch streams close before the server goes.
         std::thread::sleep(Duration::from_millis(100));
         let _ = self.shutdown.send(());
@@ -576,7 +728,7 @@ pub fn serve(
         std::thread::sleep(Duration::from_millis(20));
     }
     shared.state().phase = "training";
-    let Running { shared: _, inbound, runtime, server, shutdown, addr } = running;
+    let Running { shared: _, inbound, runtime, server, shutdown, addr, shm_thread } = running;
     let mut transport = Grpc { shared: shared.clone(), rx: inbound };
     let run_id = options.run_id.clone();
     let result = driver::run(&config, learner, &mut transport, &options.out, &run_id, stop, &mut |r| {
@@ -601,58 +753,21 @@ pub fn serve(
     });
     let Grpc { rx: inbound, .. } = transport;
     let phase = if stop.load(Ordering::SeqCst) { "stopping" } else { "finished" };
-    Running { shared, inbound, runtime, server, shutdown, addr }.stop(phase);
+    Running { shared, inbound, runtime, server, shutdown, addr, shm_thread }.stop(phase);
     result
 }
 
-/// Ingest capacity: `actors` synthetic clients each stream `chunks` copies of
-/// a pre-built valid chunk to a service that only validates and queues
-/// (nothing trains); returns environment steps per second received.
+/// Ingest capacity over gRPC: `actors` synthetic clients each stream
+/// `chunks` copies of a pre-built valid chunk to a service that only
+/// validates and queues (nothing trains); returns environment steps per
+/// second received.
 pub fn measure_ingest(config: &Config, actors: usize, chunks: usize, chunk: &TrajectoryChunk) -> Result<f64> {
-    let out = std::env::temp_dir().join(format!("eeac-ingest-{}", std::process::id()));
-    let options = ServiceOptions {
-        listen: SocketAddr::from(([127, 0, 0, 1], 0)),
-        out: out.clone(),
-        run_id: "ingest".into(),
-        auth_token: None,
-    };
-    let mut config = config.clone();
-    config.run.actors = actors;
-    let running = Running::start(&config, (0, 0, 0), &options)?;
-    let url = format!("http://{}", running.addr);
+    let bench = IngestBench::start(config, actors, chunk, v1::Transport::Grpc)?;
     let wire = v1::TrajectoryChunk::from(chunk);
-    let steps = chunk.steps() as u64;
-    let client_rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .map_err(LearnerError::io("cannot start a runtime for", &out))?;
-    let clients = client_rt.block_on(async {
-        let mut ids = Vec::new();
-        for _ in 0..actors {
-            let mut c = v1::learner_client::LearnerClient::connect(url.clone())
-                .await
-                .map_err(|e| LearnerError::BadChunk { actor: 0, reason: e.to_string() })?
-                .max_encoding_message_size(MAX_MESSAGE_BYTES);
-            let hello = v1::ActorHello {
-                host: "bench".into(),
-                transport: v1::Transport::Grpc as i32,
-                num_envs: chunk.num_envs as u32,
-                requested_id: None,
-            };
-            let id = c
-                .register(hello)
-                .await
-                .map_err(|e| LearnerError::BadChunk { actor: 0, reason: e.to_string() })?
-                .into_inner()
-                .actor_id;
-            ids.push((c, id));
-        }
-        Ok::<_, LearnerError>(ids)
-    })?;
-    let total = actors * chunks;
+    let IngestBench { running, runtime, clients, out, .. } = bench;
     let start = Instant::now();
     let sender = std::thread::spawn(move || {
-        client_rt.block_on(async move {
+        runtime.block_on(async move {
             let mut tasks = Vec::new();
             for (mut c, id) in clients {
                 let mut m = wire.clone();
@@ -665,22 +780,156 @@ pub fn measure_ingest(config: &Config, actors: usize, chunks: usize, chunk: &Tra
             }
         })
     });
+    let received = drain_ingest(&running, actors * chunks, &mut |_| {});
+    let seconds = start.elapsed().as_secs_f64();
+    let _ = sender.join();
+    finish_ingest(running, &out, received, actors * chunks, chunk, seconds)
+}
+
+/// Ingest capacity over shared memory, as [`measure_ingest`] over gRPC:
+/// `actors` threads, each an [`eeac_shm::ActorPlane`] registered over gRPC
+/// like a real shm actor, send `chunks` chunks each (laid out anew for every
+/// send, as an actor does); the service's shm thread decodes, validates and
+/// queues them. Each sender keeps at most [`eeac_shm::CHUNK_BUFFER`] chunks
+/// in flight, the pace a real actor keeps by waiting for parameters, so
+/// nothing is overwritten.
+pub fn measure_shm_ingest(config: &Config, actors: usize, chunks: usize, chunk: &TrajectoryChunk) -> Result<f64> {
+    let bench = IngestBench::start(config, actors, chunk, v1::Transport::Shm)?;
+    let names = bench.names.clone().ok_or_else(|| bench_error("the learner created no shm plane".into()))?;
+    let ids: Vec<u32> = bench.clients.iter().map(|(_, id)| *id).collect();
+    let consumed: Arc<Vec<std::sync::atomic::AtomicUsize>> =
+        Arc::new(ids.iter().map(|_| std::sync::atomic::AtomicUsize::new(0)).collect());
+    let words = {
+        let mut w = Vec::new();
+        eeac_shm::layout::encode(chunk, &mut w);
+        w.len()
+    };
+    let planes = ids
+        .iter()
+        .map(|id| eeac_shm::ActorPlane::open(&names, *id, words).map_err(|e| bench_error(e.to_string())))
+        .collect::<Result<Vec<_>>>()?;
+    let start = Instant::now();
+    let senders: Vec<_> = planes
+        .into_iter()
+        .enumerate()
+        .map(|(slot, plane)| {
+            let mut chunk = chunk.clone();
+            chunk.actor_id = ids[slot];
+            let consumed = consumed.clone();
+            std::thread::spawn(move || -> std::result::Result<(), eeac_shm::ShmError> {
+                let mut scratch = Vec::new();
+                for sent in 0..chunks {
+                    while sent - consumed[slot].load(Ordering::Acquire) >= eeac_shm::CHUNK_BUFFER {
+                        std::thread::yield_now();
+                    }
+                    plane.send(&chunk, &mut scratch)?;
+                }
+                Ok(())
+            })
+        })
+        .collect();
+    let IngestBench { running, out, .. } = bench;
+    let received = drain_ingest(&running, actors * chunks, &mut |actor| {
+        if let Some(slot) = ids.iter().position(|id| *id == actor) {
+            consumed[slot].fetch_add(1, Ordering::Release);
+        }
+    });
+    let seconds = start.elapsed().as_secs_f64();
+    for s in senders {
+        if let Ok(Err(e)) = s.join() {
+            return Err(bench_error(e.to_string()));
+        }
+    }
+    finish_ingest(running, &out, received, actors * chunks, chunk, seconds)
+}
+
+fn bench_error(reason: String) -> LearnerError {
+    LearnerError::BadChunk { actor: 0, reason }
+}
+
+/// A service with `actors` registered synthetic actors, for the ingest
+/// benchmarks.
+struct IngestBench {
+    running: Running,
+    runtime: tokio::runtime::Runtime,
+    clients: Vec<(v1::learner_client::LearnerClient<tonic::transport::Channel>, u32)>,
+    names: Option<eeac_shm::ServiceNames>,
+    out: PathBuf,
+}
+
+impl IngestBench {
+    fn start(config: &Config, actors: usize, chunk: &TrajectoryChunk, transport: v1::Transport) -> Result<IngestBench> {
+        let out = std::env::temp_dir().join(format!("eeac-ingest-{}", std::process::id()));
+        let options = ServiceOptions {
+            listen: SocketAddr::from(([127, 0, 0, 1], 0)),
+            out: out.clone(),
+            run_id: "ingest".into(),
+            auth_token: None,
+            shm: transport == v1::Transport::Shm,
+        };
+        let mut config = config.clone();
+        config.run.actors = actors;
+        let running = Running::start(&config, (0, 0, 0), &options)?;
+        let url = format!("http://{}", running.addr);
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .map_err(LearnerError::io("cannot start a runtime for", &out))?;
+        let (clients, names) = runtime.block_on(async {
+            let mut ids = Vec::new();
+            let mut names = None;
+            for _ in 0..actors {
+                let mut c = v1::learner_client::LearnerClient::connect(url.clone())
+                    .await
+                    .map_err(|e| bench_error(e.to_string()))?
+                    .max_encoding_message_size(MAX_MESSAGE_BYTES);
+                let hello = v1::ActorHello {
+                    host: "bench".into(),
+                    transport: transport as i32,
+                    num_envs: chunk.num_envs as u32,
+                    requested_id: None,
+                    host_key: eeac_shm::host_key(),
+                };
+                let a = c.register(hello).await.map_err(|e| bench_error(e.to_string()))?.into_inner();
+                names =
+                    a.shm.map(|s| eeac_shm::ServiceNames { trajectories: s.trajectories, parameters: s.parameters });
+                ids.push((c, a.actor_id));
+            }
+            Ok::<_, LearnerError>((ids, names))
+        })?;
+        Ok(IngestBench { running, runtime, clients, names, out })
+    }
+}
+
+/// Takes `total` chunks off the service's queue (calling `took` with each
+/// sender); returns the environment steps received.
+fn drain_ingest(running: &Running, total: usize, took: &mut dyn FnMut(u32)) -> u64 {
     let mut received = 0u64;
     for _ in 0..total {
         match running.inbound.recv_timeout(Duration::from_secs(30)) {
-            Ok(Inbound::Chunk(c)) => received += c.steps() as u64,
+            Ok(Inbound::Chunk(c)) => {
+                received += c.steps() as u64;
+                took(c.actor_id);
+            }
             Ok(Inbound::Failed { .. }) | Err(_) => break,
         }
     }
-    let seconds = start.elapsed().as_secs_f64();
-    let _ = sender.join();
+    received
+}
+
+fn finish_ingest(
+    running: Running,
+    out: &std::path::Path,
+    received: u64,
+    total: usize,
+    chunk: &TrajectoryChunk,
+    seconds: f64,
+) -> Result<f64> {
     running.stop("finished");
-    let _ = std::fs::remove_dir_all(&out);
-    if received != total as u64 * steps {
-        return Err(LearnerError::BadChunk {
-            actor: 0,
-            reason: format!("received {received} of {} steps", total as u64 * steps),
-        });
+    let _ = std::fs::remove_dir_all(out);
+    let want = total as u64 * chunk.steps() as u64;
+    if received != want {
+        return Err(bench_error(format!("received {received} of {want} steps")));
     }
     Ok(received as f64 / seconds)
 }

@@ -36,6 +36,7 @@
 //! registers, and opening a service that this host cannot see fails with
 //! [`ShmError::Missing`] rather than waiting.
 
+pub mod bench;
 pub mod layout;
 
 use std::sync::atomic::{AtomicUsize, Ordering};

@@ -13,11 +13,11 @@ use eeac_proto::v1::learner_client::LearnerClient;
 use crate::{eeac, run, scratch, stderr, stdout};
 
 /// 1000 steps per update with two actors of two envs (250-step episodes).
-const SMALL: &str = "[ppo]\nnum_steps = 250\nreward_scale = 0.1\n[task]\nep_episode_s = 0.25\n\
+pub const SMALL: &str = "[ppo]\nnum_steps = 250\nreward_scale = 0.1\n[task]\nep_episode_s = 0.25\n\
 [run]\nactors = 2\nenvs_per_actor = 2\ncheckpoint_every_steps = 2000\nstraggler_deadline_s = 20.0\n";
 
-/// A learner process; killed on drop if still running.
-struct Proc(Child);
+/// A process; killed on drop if still running.
+pub struct Proc(pub Child);
 
 impl Drop for Proc {
     fn drop(&mut self) {
@@ -26,13 +26,13 @@ impl Drop for Proc {
     }
 }
 
-fn interrupt(child: &Child) {
+pub fn interrupt(child: &Child) {
     let ok = std::process::Command::new("kill").args(["-INT", &child.id().to_string()]).status().expect("kill runs");
     assert!(ok.success());
 }
 
 /// Starts `eeac learner` on a free port; returns it and its URL.
-fn start_learner(dir: &Path, steps: u64, extra: &[&str]) -> (Proc, String) {
+pub fn start_learner(dir: &Path, steps: u64, extra: &[&str]) -> (Proc, String) {
     let config = dir.join("small.toml");
     std::fs::write(&config, SMALL).expect("write config");
     let mut child = eeac()
@@ -53,9 +53,14 @@ fn start_learner(dir: &Path, steps: u64, extra: &[&str]) -> (Proc, String) {
 }
 
 fn start_actor(url: &str, id: u32) -> Proc {
+    start_actor_over(url, id, "grpc")
+}
+
+/// Starts `eeac actor` with data plane `transport`.
+pub fn start_actor_over(url: &str, id: u32, transport: &str) -> Proc {
     Proc(
         eeac()
-            .args(["actor", "--learner", url, "--transport", "grpc", "--id", &id.to_string()])
+            .args(["actor", "--learner", url, "--transport", transport, "--id", &id.to_string()])
             .stdout(Stdio::null())
             .stderr(Stdio::piped())
             .spawn()
@@ -63,13 +68,13 @@ fn start_actor(url: &str, id: u32) -> Proc {
     )
 }
 
-fn status(url: &str) -> serde_json::Value {
+pub fn status(url: &str) -> serde_json::Value {
     let out = run(&["status", "--learner", url, "--json"]);
     assert!(out.status.success(), "{}", stderr(&out));
     serde_json::from_str(stdout(&out).trim()).expect("status JSON")
 }
 
-fn wait_for(what: &str, mut ok: impl FnMut() -> bool) {
+pub fn wait_for(what: &str, mut ok: impl FnMut() -> bool) {
     let deadline = Instant::now() + Duration::from_secs(90);
     while !ok() {
         assert!(Instant::now() < deadline, "timed out waiting for {what}");
@@ -128,12 +133,12 @@ fn learner_and_two_actors_train_report_status_and_serve_checkpoints() {
 }
 
 #[test]
-fn grpc_runs_are_bit_identical_to_each_other_and_to_inproc() {
+fn sync_runs_are_bit_identical_over_grpc_shm_and_inproc() {
     let dir = scratch("grpc-repro");
     let config = dir.join("small.toml");
     std::fs::write(&config, SMALL).expect("write config");
     let mut tensors = Vec::new();
-    for (name, transport) in [("g1", "grpc"), ("g2", "grpc"), ("i1", "inproc")] {
+    for (name, transport) in [("g1", "grpc"), ("g2", "grpc"), ("i1", "inproc"), ("s1", "shm")] {
         let out = run(&[
             "train",
             "--quiet",
@@ -152,9 +157,10 @@ fn grpc_runs_are_bit_identical_to_each_other_and_to_inproc() {
     }
     assert_eq!(tensors[0], tensors[1], "two grpc runs differ");
     assert_eq!(tensors[0], tensors[2], "grpc differs from inproc");
+    assert_eq!(tensors[0], tensors[3], "shm differs from grpc and inproc");
 }
 
-async fn client(url: &str) -> LearnerClient<tonic::transport::Channel> {
+pub async fn client(url: &str) -> LearnerClient<tonic::transport::Channel> {
     LearnerClient::connect(url.to_owned()).await.expect("connects").max_encoding_message_size(80 << 20)
 }
 
@@ -196,6 +202,7 @@ fn bad_input_is_refused_counted_and_changes_nothing() {
             transport: v1::Transport::Grpc as i32,
             num_envs: 2,
             requested_id: None,
+            host_key: String::new(),
         };
         let id = c.register(hello).await.expect("registers").into_inner().actor_id;
         let pusher = c.clone();

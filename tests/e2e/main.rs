@@ -2,6 +2,7 @@
 
 mod eval;
 mod grpc;
+mod shm;
 mod train;
 
 use std::path::PathBuf;

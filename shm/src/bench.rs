@@ -1,0 +1,88 @@
+//! Parameter broadcast latency, for `eeac bench`.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use eeac_common::nn::POLICY_NUM_PARAMS;
+use eeac_common::obs_norm::ObsNormalizer;
+use eeac_common::rollout::PolicySnapshot;
+
+use crate::{ActorPlane, LearnerPlane, Params, Result};
+
+/// Publishes `versions` parameter versions to `subscribers` actor planes
+/// (each on its own thread, asleep on the event listener as an actor is
+/// between updates) and returns every delivery's latency: from just before
+/// the learner's send to the moment a subscriber holds the checked
+/// snapshot. The next version goes out once every subscriber has the last
+/// one, plus a 1 ms pause so that all of them are asleep again.
+pub fn broadcast_latency(subscribers: usize, versions: u64) -> Result<Vec<Duration>> {
+    let learner = LearnerPlane::create(&format!("bench-broadcast-{}", std::process::id()))?;
+    let planes =
+        (0..subscribers as u32).map(|id| ActorPlane::open(learner.names(), id, 64)).collect::<Result<Vec<_>>>()?;
+    learner.tend()?;
+    let sent: Arc<Mutex<Vec<Option<Instant>>>> = Arc::new(Mutex::new(vec![None; versions as usize + 1]));
+    let delivered = Arc::new(AtomicU64::new(0));
+    let stop = Arc::new(AtomicBool::new(false));
+    let threads: Vec<_> = planes
+        .into_iter()
+        .map(|plane| {
+            let (sent, delivered, stop) = (sent.clone(), delivered.clone(), stop.clone());
+            std::thread::spawn(move || -> Result<Vec<Duration>> {
+                let mut latencies = Vec::new();
+                while !stop.load(Ordering::SeqCst) {
+                    if let Some(Params::Version(s)) = plane.next_params(Duration::from_millis(100))? {
+                        let at = Instant::now();
+                        let t0 = sent.lock().expect("no panics while holding the send times")[s.version as usize];
+                        if let Some(t0) = t0 {
+                            latencies.push(at - t0);
+                        }
+                        delivered.fetch_add(1, Ordering::SeqCst);
+                    }
+                }
+                Ok(latencies)
+            })
+        })
+        .collect();
+    let mut snapshot = PolicySnapshot {
+        version: 0,
+        policy_params: (0..POLICY_NUM_PARAMS).map(|k| k as f32 * 1e-4).collect(),
+        obs_norm: ObsNormalizer::new(true),
+    };
+    let mut failure = None;
+    for v in 1..=versions {
+        std::thread::sleep(Duration::from_millis(1));
+        snapshot.version = v;
+        sent.lock().expect("no panics while holding the send times")[v as usize] = Some(Instant::now());
+        if let Err(e) = learner.publish(&snapshot, false) {
+            failure = Some(e);
+            break;
+        }
+        let want = v * subscribers as u64;
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while delivered.load(Ordering::SeqCst) < want && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_micros(50));
+        }
+    }
+    stop.store(true, Ordering::SeqCst);
+    let mut all = Vec::new();
+    for t in threads {
+        all.extend(t.join().expect("subscriber thread")?);
+    }
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    Ok(all)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_subscriber_gets_every_version_once() {
+        let latencies = broadcast_latency(3, 5).expect("broadcast");
+        assert_eq!(latencies.len(), 15);
+        assert!(latencies.iter().all(|d| *d < Duration::from_secs(5)));
+    }
+}
