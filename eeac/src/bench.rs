@@ -15,10 +15,21 @@
 //! * `grpc/ingest` — what the learner service accepts over loopback gRPC
 //!   from 4 synthetic actors streaming pre-built 5000-step chunks, edge
 //!   validation included, nothing trained: environment steps per second.
+//! * `shm/ingest` — the same over shared memory: 4 synthetic actors, each an
+//!   iceoryx2 publisher registered like a real shm actor, lay out and send
+//!   the chunk; the learner's shm thread decodes, validates and queues it.
+//! * `shm/broadcast8/p50`, `shm/broadcast8/p99` — parameter broadcast
+//!   latency to 8 subscriber threads asleep on the event listener, from the
+//!   learner's send to a subscriber holding the checked snapshot, over 200
+//!   versions per round: microseconds.
+//! * `os/wake8/p50`, `os/wake8/p99` — the operating system's floor for the
+//!   same: 8 threads asleep on bare Unix datagram sockets (what iceoryx2's
+//!   events use underneath), woken one by one, no payload.
 //! * `train/inproc` — end-to-end training with the paper's hyperparameters
 //!   (default configuration, 2 actor threads): environment steps per second.
-//! * `train/grpc` — the same run as a learner process and 2 actor processes
-//!   over loopback gRPC (process start-up included).
+//! * `train/shm`, `train/grpc` — the same run as a learner process and 2
+//!   actor processes over shared memory and over loopback gRPC (process
+//!   start-up included).
 
 use std::time::Instant;
 
@@ -48,42 +59,56 @@ struct Measurement {
     max: f64,
 }
 
-fn measure(
-    name: &'static str,
-    unit: &'static str,
-    rounds: usize,
-    mut round: impl FnMut() -> Result<f64>,
-) -> Result<Measurement> {
-    let mut v = (0..rounds).map(|_| round()).collect::<Result<Vec<f64>>>()?;
-    v.sort_by(f64::total_cmp);
-    Ok(Measurement { name, unit, median: v[v.len() / 2], min: v[0], max: v[v.len() - 1] })
+/// The selected benchmarks and their results.
+struct Bench<'a> {
+    args: &'a BenchArgs,
+    results: Vec<Measurement>,
+}
+
+impl Bench<'_> {
+    /// Whether `--only` selects `name` (everything without `--only`).
+    fn wanted(&self, name: &str) -> bool {
+        self.args.only.is_empty() || self.args.only.iter().any(|o| name.contains(o.as_str()))
+    }
+
+    /// Times `round` `--rounds` times if `name` is selected.
+    fn measure(
+        &mut self,
+        name: &'static str,
+        unit: &'static str,
+        mut round: impl FnMut() -> Result<f64>,
+    ) -> Result<()> {
+        if !self.wanted(name) {
+            return Ok(());
+        }
+        if !self.args.json {
+            eprintln!("measuring {name} ...");
+        }
+        let mut v = (0..self.args.rounds).map(|_| round()).collect::<Result<Vec<f64>>>()?;
+        v.sort_by(f64::total_cmp);
+        self.results.push(Measurement { name, unit, median: v[v.len() / 2], min: v[0], max: v[v.len() - 1] });
+        Ok(())
+    }
 }
 
 /// Runs `eeac bench`.
 pub fn run(args: BenchArgs) -> Result<()> {
-    let rounds = args.rounds as usize;
-    let mut results = Vec::new();
-    let progress = |name: &str| {
-        if !args.json {
-            eprintln!("measuring {name} ...");
-        }
-    };
+    let mut bench = Bench { args: &args, results: Vec::new() };
 
     for (name, noise) in [("env/vec256/physics", false), ("env/vec256/full", true)] {
-        progress(name);
         let mut config = Config::default();
         config.actuator_noise.enabled = noise;
         let seeds: Vec<u64> = (0..256).collect();
         let mut env = VecEnv::new(&config, &seeds);
         env.set_record_info(false);
         let actions: Vec<f32> = (0..256 * ACT_DIM).map(|k| 0.3 + 0.1 * (k % 5) as f32).collect();
-        results.push(measure(name, "env steps/s", rounds, || {
+        bench.measure(name, "env steps/s", || {
             let t = Instant::now();
             for _ in 0..400 {
                 env.step(&actions)?;
             }
             Ok(400.0 * 256.0 / t.elapsed().as_secs_f64())
-        })?);
+        })?;
     }
 
     let config = Config::default();
@@ -92,93 +117,89 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let mut actions = vec![0.0; 256 * ACT_DIM];
     let mut logprobs = vec![0.0; 256];
     let mut rng = seed::rng(0, &[]);
-    progress("policy/act256");
-    results.push(measure("policy/act256", "samples/s", rounds, || {
+    bench.measure("policy/act256", "samples/s", || {
         let t = Instant::now();
         for _ in 0..400 {
             policy.act_deterministic(&obs, &mut actions);
         }
         Ok(400.0 * 256.0 / t.elapsed().as_secs_f64())
-    })?);
-    progress("policy/sample256");
-    results.push(measure("policy/sample256", "samples/s", rounds, || {
+    })?;
+    bench.measure("policy/sample256", "samples/s", || {
         let t = Instant::now();
         for _ in 0..400 {
             policy.sample(&obs, &mut rng, &mut actions, &mut logprobs);
         }
         Ok(400.0 * 256.0 / t.elapsed().as_secs_f64())
-    })?);
+    })?;
 
     for (name, minibatch) in [("learner/mb32", 32usize), ("learner/mb512", 512)] {
-        progress(name);
         let mut config = Config::default();
         config.ppo.minibatch_size = minibatch;
         config.ppo.update_epochs = 1;
         let agent = Agent::new(&config);
         let mut worker = RolloutWorker::new(&config, 0, 10, 0, &agent.snapshot(0))?;
         let chunk = worker.collect()?;
-        results.push(measure(name, "samples/s/epoch", rounds, || {
+        bench.measure(name, "samples/s/epoch", || {
             let mut learner = Learner::new(&config);
             let t = Instant::now();
             learner.update(std::slice::from_ref(&chunk))?;
             Ok(chunk.steps() as f64 / t.elapsed().as_secs_f64())
-        })?);
+        })?;
     }
 
-    progress("grpc/ingest");
     {
         let config = Config::default();
         let agent = Agent::new(&config);
         let chunk = RolloutWorker::new(&config, 0, 10, 0, &agent.snapshot(0))?.collect()?;
-        results.push(measure("grpc/ingest", "env steps/s", rounds, || {
+        bench.measure("grpc/ingest", "env steps/s", || {
             Ok(eeac_learner::service::measure_ingest(&config, 4, 20, &chunk)?)
-        })?);
+        })?;
     }
 
-    progress("train/inproc");
+    {
+        let config = Config::default();
+        let agent = Agent::new(&config);
+        let chunk = RolloutWorker::new(&config, 0, 10, 0, &agent.snapshot(0))?.collect()?;
+        bench.measure("shm/ingest", "env steps/s", || {
+            Ok(eeac_learner::service::measure_shm_ingest(&config, 4, 100, &chunk)?)
+        })?;
+    }
+    let micros = |mut v: Vec<std::time::Duration>, q: f64| -> Result<f64> {
+        let d = eeac_shm::bench::quantile(&mut v, q).ok_or_else(|| anyhow::anyhow!("no deliveries"))?;
+        Ok(d.as_secs_f64() * 1e6)
+    };
+    for (name, q) in [("shm/broadcast8/p50", 0.5), ("shm/broadcast8/p99", 0.99)] {
+        bench.measure(name, "µs", || micros(eeac_shm::bench::broadcast_latency(8, 200)?, q))?;
+    }
+    for (name, q) in [("os/wake8/p50", 0.5), ("os/wake8/p99", 0.99)] {
+        bench.measure(name, "µs", || micros(eeac_shm::bench::os_wake_latency(8, 200)?, q))?;
+    }
+
     let mut config = Config::default();
     config.run.total_steps = args.train_steps;
-    results.push(measure("train/inproc", "env steps/s", rounds, || {
+    bench.measure("train/inproc", "env steps/s", || {
         let dir = std::env::temp_dir().join(format!("eeac-bench-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir)?;
         let sps = crate::train::measure_inproc(&config, &dir);
         let _ = std::fs::remove_dir_all(&dir);
         sps
-    })?);
+    })?;
 
-    progress("train/grpc");
-    results.push(measure("train/grpc", "env steps/s", rounds, || {
-        let dir = std::env::temp_dir().join(format!("eeac-bench-grpc-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        let run = crate::cli::RunArgs {
-            config: crate::cli::ConfigArgs { config: None },
-            preset: "eeac".into(),
-            steps: Some(args.train_steps),
-            seed: None,
-            actors: None,
-            envs: None,
-            out: Some(dir.clone()),
-            resume: false,
-            quiet: true,
-        };
-        let t = Instant::now();
-        crate::service::launch(run, false)?;
-        let sps = args.train_steps as f64 / t.elapsed().as_secs_f64();
-        let _ = std::fs::remove_dir_all(&dir);
-        Ok(sps)
-    })?);
+    for (name, shm) in [("train/shm", true), ("train/grpc", false)] {
+        bench.measure(name, "env steps/s", || launched(args.train_steps, shm))?;
+    }
 
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&results)?);
+        println!("{}", serde_json::to_string_pretty(&bench.results)?);
     } else {
         println!("{:<22} {:>14} {:>26}  unit", "benchmark", "median", "range over rounds");
-        for m in &results {
+        for m in &bench.results {
             println!(
                 "{:<22} {:>14} {:>26}  {}",
                 m.name,
-                human(m.median),
-                format!("{} .. {}", human(m.min), human(m.max)),
+                human(m.median, m.unit),
+                format!("{} .. {}", human(m.min, m.unit), human(m.max, m.unit)),
                 m.unit
             );
         }
@@ -186,7 +207,36 @@ pub fn run(args: BenchArgs) -> Result<()> {
     Ok(())
 }
 
-/// `12.3 M`, `456.7 k`.
-fn human(v: f64) -> String {
-    if v >= 1e6 { format!("{:.2} M", v / 1e6) } else { format!("{:.1} k", v / 1e3) }
+/// One `eeac train` run of `steps` through a learner process and actor
+/// processes: environment steps per second, start-up included.
+fn launched(steps: u64, shm: bool) -> Result<f64> {
+    let dir = std::env::temp_dir().join(format!("eeac-bench-launch-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let run = crate::cli::RunArgs {
+        config: crate::cli::ConfigArgs { config: None },
+        preset: "eeac".into(),
+        steps: Some(steps),
+        seed: None,
+        actors: None,
+        envs: None,
+        out: Some(dir.clone()),
+        resume: false,
+        quiet: true,
+    };
+    let t = Instant::now();
+    crate::service::launch(run, shm)?;
+    let sps = steps as f64 / t.elapsed().as_secs_f64();
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(sps)
+}
+
+/// `12.3 M`, `456.7 k`, `35.2` (for microseconds).
+fn human(v: f64, unit: &str) -> String {
+    if unit == "µs" {
+        format!("{v:.1}")
+    } else if v >= 1e6 {
+        format!("{:.2} M", v / 1e6)
+    } else {
+        format!("{:.1} k", v / 1e3)
+    }
 }

@@ -381,6 +381,10 @@ pub struct BenchArgs {
     /// Steps of each end-to-end training round.
     #[arg(long, default_value_t = 300_000)]
     pub train_steps: u64,
+    /// Run only the benchmarks whose name contains this (repeatable), e.g.
+    /// `--only shm/ --only train/`.
+    #[arg(long, value_name = "TEXT")]
+    pub only: Vec<String>,
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,

@@ -15,7 +15,8 @@ use crate::{ActorPlane, LearnerPlane, Params, Result};
 /// between updates) and returns every delivery's latency: from just before
 /// the learner's send to the moment a subscriber holds the checked
 /// snapshot. The next version goes out once every subscriber has the last
-/// one, plus a 1 ms pause so that all of them are asleep again.
+/// one (the publisher sleeps meanwhile), plus a 1 ms pause so that all of
+/// them are asleep again.
 pub fn broadcast_latency(subscribers: usize, versions: u64) -> Result<Vec<Duration>> {
     let learner = LearnerPlane::create(&format!("bench-broadcast-{}", std::process::id()))?;
     let planes =
@@ -60,8 +61,10 @@ pub fn broadcast_latency(subscribers: usize, versions: u64) -> Result<Vec<Durati
         }
         let want = v * subscribers as u64;
         let deadline = Instant::now() + Duration::from_secs(5);
+        // Sleep, not spin: a waking publisher would take CPU from the
+        // subscribers being measured.
         while delivered.load(Ordering::SeqCst) < want && Instant::now() < deadline {
-            std::thread::sleep(Duration::from_micros(50));
+            std::thread::sleep(Duration::from_millis(1));
         }
     }
     stop.store(true, Ordering::SeqCst);
@@ -75,6 +78,63 @@ pub fn broadcast_latency(subscribers: usize, versions: u64) -> Result<Vec<Durati
     Ok(all)
 }
 
+/// The operating system's own floor for [`broadcast_latency`]: the same
+/// protocol with a bare Unix datagram socket per subscriber (the kernel
+/// mechanism under iceoryx2's events) and no payload, so the difference
+/// between the two is what the shared-memory plane adds.
+pub fn os_wake_latency(subscribers: usize, versions: u64) -> std::io::Result<Vec<Duration>> {
+    use std::os::unix::net::UnixDatagram;
+    let sent: Arc<Mutex<Option<Instant>>> = Arc::new(Mutex::new(None));
+    let delivered = Arc::new(AtomicU64::new(0));
+    let mut senders = Vec::new();
+    let mut threads = Vec::new();
+    for _ in 0..subscribers {
+        let (tx, rx) = UnixDatagram::pair()?;
+        rx.set_read_timeout(Some(Duration::from_millis(100)))?;
+        senders.push(tx);
+        let (sent, delivered) = (sent.clone(), delivered.clone());
+        threads.push(std::thread::spawn(move || {
+            let mut latencies = Vec::new();
+            let mut byte = [0u8; 1];
+            loop {
+                match rx.recv(&mut byte) {
+                    Ok(_) if byte[0] == 0 => return latencies,
+                    Ok(_) => {
+                        let at = Instant::now();
+                        if let Some(t0) = *sent.lock().expect("no panics while holding the send time") {
+                            latencies.push(at - t0);
+                        }
+                        delivered.fetch_add(1, Ordering::SeqCst);
+                    }
+                    Err(_) => {}
+                }
+            }
+        }));
+    }
+    for v in 1..=versions {
+        std::thread::sleep(Duration::from_millis(1));
+        *sent.lock().expect("no panics while holding the send time") = Some(Instant::now());
+        for s in &senders {
+            s.send(&[1])?;
+        }
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while delivered.load(Ordering::SeqCst) < v * subscribers as u64 && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+    for s in &senders {
+        s.send(&[0])?;
+    }
+    Ok(threads.into_iter().flat_map(|t| t.join().expect("subscriber thread")).collect())
+}
+
+/// The `q` quantile (0 < q <= 1) of `values`, sorted in place.
+pub fn quantile(values: &mut [Duration], q: f64) -> Option<Duration> {
+    values.sort_unstable();
+    let n = values.len();
+    (n > 0).then(|| values[((n as f64 * q).ceil() as usize).clamp(1, n) - 1])
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -84,5 +144,15 @@ mod tests {
         let latencies = broadcast_latency(3, 5).expect("broadcast");
         assert_eq!(latencies.len(), 15);
         assert!(latencies.iter().all(|d| *d < Duration::from_secs(5)));
+        assert_eq!(os_wake_latency(3, 5).expect("sockets").len(), 15);
+    }
+
+    #[test]
+    fn quantiles_pick_the_nearest_rank() {
+        let mut v: Vec<Duration> = (1..=100).rev().map(Duration::from_micros).collect();
+        assert_eq!(quantile(&mut v, 0.5), Some(Duration::from_micros(50)));
+        assert_eq!(quantile(&mut v, 0.99), Some(Duration::from_micros(99)));
+        assert_eq!(quantile(&mut v, 1.0), Some(Duration::from_micros(100)));
+        assert_eq!(quantile(&mut [], 0.5), None);
     }
 }

@@ -239,7 +239,13 @@ fn bench_reports_every_benchmark() {
             "learner/mb32",
             "learner/mb512",
             "grpc/ingest",
+            "shm/ingest",
+            "shm/broadcast8/p50",
+            "shm/broadcast8/p99",
+            "os/wake8/p50",
+            "os/wake8/p99",
             "train/inproc",
+            "train/shm",
             "train/grpc"
         ]
     );
