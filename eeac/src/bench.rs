@@ -59,6 +59,13 @@ struct Measurement {
     max: f64,
 }
 
+impl Measurement {
+    fn of(name: &'static str, unit: &'static str, mut v: Vec<f64>) -> Measurement {
+        v.sort_by(f64::total_cmp);
+        Measurement { name, unit, median: v[v.len() / 2], min: v[0], max: v[v.len() - 1] }
+    }
+}
+
 /// The selected benchmarks and their results.
 struct Bench<'a> {
     args: &'a BenchArgs,
@@ -84,9 +91,32 @@ impl Bench<'_> {
         if !self.args.json {
             eprintln!("measuring {name} ...");
         }
-        let mut v = (0..self.args.rounds).map(|_| round()).collect::<Result<Vec<f64>>>()?;
-        v.sort_by(f64::total_cmp);
-        self.results.push(Measurement { name, unit, median: v[v.len() / 2], min: v[0], max: v[v.len() - 1] });
+        let v = (0..self.args.rounds).map(|_| round()).collect::<Result<Vec<f64>>>()?;
+        self.results.push(Measurement::of(name, unit, v));
+        Ok(())
+    }
+
+    /// Times the selected ones of `names` in turns: each round runs each
+    /// once, in order.
+    fn measure_together(
+        &mut self,
+        names: &[&'static str],
+        unit: &'static str,
+        mut round: impl FnMut(&str) -> Result<f64>,
+    ) -> Result<()> {
+        let names: Vec<&'static str> = names.iter().copied().filter(|n| self.wanted(n)).collect();
+        if !self.args.json && !names.is_empty() {
+            eprintln!("measuring {} in turns ...", names.join(", "));
+        }
+        let mut values = vec![Vec::new(); names.len()];
+        for _ in 0..self.args.rounds {
+            for (i, name) in names.iter().enumerate() {
+                values[i].push(round(name)?);
+            }
+        }
+        for (name, v) in names.into_iter().zip(values) {
+            self.results.push(Measurement::of(name, unit, v));
+        }
         Ok(())
     }
 }
@@ -177,18 +207,21 @@ pub fn run(args: BenchArgs) -> Result<()> {
 
     let mut config = Config::default();
     config.run.total_steps = args.train_steps;
-    bench.measure("train/inproc", "env steps/s", || {
-        let dir = std::env::temp_dir().join(format!("eeac-bench-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir)?;
-        let sps = crate::train::measure_inproc(&config, &dir);
-        let _ = std::fs::remove_dir_all(&dir);
-        sps
+    // The three transports take turns within each round, so a machine that
+    // gets busier or quieter during the run biases none of them.
+    let steps = args.train_steps;
+    bench.measure_together(&["train/inproc", "train/shm", "train/grpc"], "env steps/s", |name| match name {
+        "train/inproc" => {
+            let dir = std::env::temp_dir().join(format!("eeac-bench-{}", std::process::id()));
+            let _ = std::fs::remove_dir_all(&dir);
+            std::fs::create_dir_all(&dir)?;
+            let sps = crate::train::measure_inproc(&config, &dir);
+            let _ = std::fs::remove_dir_all(&dir);
+            sps
+        }
+        "train/shm" => launched(steps, true),
+        _ => launched(steps, false),
     })?;
-
-    for (name, shm) in [("train/shm", true), ("train/grpc", false)] {
-        bench.measure(name, "env steps/s", || launched(args.train_steps, shm))?;
-    }
 
     if args.json {
         println!("{}", serde_json::to_string_pretty(&bench.results)?);

@@ -409,7 +409,8 @@ pub fn launch(args: RunArgs, shm: bool) -> Result<()> {
     }
     if let Some((_, checkpoint)) = store::latest_valid(&out.join("checkpoints"))? {
         let (agent, cfg) = eeac_common::agent::Agent::from_checkpoint(&checkpoint)?;
-        eprintln!("trained to step {} over gRPC with {} actor processes", checkpoint.meta.step, config.run.actors);
+        let plane = if shm { "shared memory" } else { "gRPC" };
+        eprintln!("trained to step {} over {plane} with {} actor processes", checkpoint.meta.step, config.run.actors);
         report_final(&cfg, &agent)?;
     }
     Ok(())
