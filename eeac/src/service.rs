@@ -354,6 +354,7 @@ pub fn launch(args: RunArgs, shm: bool) -> Result<()> {
     let rt = runtime()?;
     let mut status_client = rt.block_on(client(&url, None)).ok();
     let mut forwarded = false;
+    let mut failed = vec![false; actors.len()];
     let learner_status = loop {
         if let Some(status) = learner.try_wait()? {
             break status;
@@ -366,12 +367,23 @@ pub fn launch(args: RunArgs, shm: bool) -> Result<()> {
             forwarded = true;
         }
         for (i, a) in actors.iter_mut().enumerate() {
-            if let Some(s) = a.try_wait()?
+            if !failed[i]
+                && let Some(s) = a.try_wait()?
                 && !s.success()
                 && !forwarded
             {
+                failed[i] = true;
                 bar.suspend(|| eprintln!("actor process {i} exited with {s}"));
             }
+        }
+        if !forwarded && failed.iter().all(|f| *f) {
+            // Nobody is left to train with (for example shm refused by the
+            // learner): stop instead of waiting for actors forever.
+            bar.finish_and_clear();
+            interrupt(&learner);
+            let _ = learner.wait();
+            let hint = if shm { "; --transport grpc avoids shared memory" } else { "" };
+            bail!("every actor process failed (their messages are above){hint}");
         }
         if let Some(c) = status_client.as_mut()
             && let Ok(s) = rt.block_on(c.get_status(v1::StatusRequest {}))
