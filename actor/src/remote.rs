@@ -52,6 +52,11 @@ pub enum ActorError {
     /// The shared-memory plane failed.
     #[error(transparent)]
     Shm(#[from] eeac_shm::ShmError),
+    /// The learner's shared-memory services cannot be opened from here
+    /// (another host, an unshared `/dev/shm`, permissions, limits): a retry
+    /// would fail the same way.
+    #[error("cannot use the learner's shared memory: {0}")]
+    ShmOpen(eeac_shm::ShmError),
     /// The learner's shm node went away without finishing.
     #[error("the learner's shared-memory node is gone")]
     LearnerGone,
@@ -109,11 +114,16 @@ pub fn run(options: &RemoteOptions, stop: Arc<AtomicBool>) -> Result<(), ActorEr
         }
         match session(&runtime, options, &mut worker, &stop) {
             Ok(SessionEnd::Finished) | Ok(SessionEnd::Stopped) => return Ok(()),
-            Err(e @ ActorError::Shm(eeac_shm::ShmError::Missing { .. })) => return Err(e),
+            // Registration after the end of training.
+            Err(ActorError::Rpc(s)) if s.code() == tonic::Code::OutOfRange => return Ok(()),
+            Err(e @ ActorError::ShmOpen(_)) => return Err(e),
             Err(ActorError::Rpc(s))
                 if matches!(
                     s.code(),
-                    tonic::Code::InvalidArgument | tonic::Code::Unauthenticated | tonic::Code::FailedPrecondition
+                    tonic::Code::InvalidArgument
+                        | tonic::Code::Unauthenticated
+                        | tonic::Code::FailedPrecondition
+                        | tonic::Code::ResourceExhausted
                 ) =>
             {
                 // The learner refused us: retrying would be refused again.
@@ -208,7 +218,7 @@ fn session(
             } as i32,
             num_envs: options.num_envs.unwrap_or(0) as u32,
             requested_id: options.requested_id.or(worker.as_ref().map(|w| w.1)),
-            host_key: eeac_shm::host_key(),
+            host_key: eeac_shm::host_key().unwrap_or_default(),
         };
         let assignment = client.register(hello).await?.into_inner();
         Ok::<_, ActorError>((client, assignment))
@@ -237,7 +247,7 @@ fn shm_session(
     // Room for one truncation and one finished episode per environment.
     let words = eeac_shm::layout::payload_words(rollout.num_envs, steps, rollout.num_envs, rollout.num_envs)
         .ok_or_else(|| ActorError::Invalid("the chunk size overflows".into()))?;
-    let plane = Arc::new(eeac_shm::ActorPlane::open(&names, rollout.id, words)?);
+    let plane = Arc::new(eeac_shm::ActorPlane::open(&names, rollout.id, words).map_err(ActorError::ShmOpen)?);
     let board = Arc::new(SnapshotBoard::default());
     let thread = {
         let (plane, board, stop) = (plane.clone(), board.clone(), stop.clone());
@@ -253,6 +263,9 @@ fn shm_session(
             .map_err(|e| ActorError::Invalid(format!("cannot start the rollout thread: {e}")))?
     };
     let mut checked = Instant::now();
+    // Consecutive listings that showed the learner gone: one could be a
+    // listing taken while its node was being replaced.
+    let mut misses = 0;
     let outcome = loop {
         if stop.load(Ordering::SeqCst) {
             break Ok(SessionEnd::Stopped);
@@ -269,7 +282,18 @@ fn shm_session(
         }
         if checked.elapsed() >= LIVENESS_EVERY {
             checked = Instant::now();
-            if !plane.learner_alive() {
+            misses = match plane.learner_alive() {
+                eeac_shm::Liveness::Alive => 0,
+                eeac_shm::Liveness::Gone => misses + 1,
+                // Proves nothing either way.
+                eeac_shm::Liveness::Unknown => misses,
+            };
+            if misses >= 2 {
+                // A learner that finished and left may have sent its last
+                // message since the previous check.
+                if let Ok(Some(eeac_shm::Params::Finished)) = plane.next_params(Duration::ZERO) {
+                    break Ok(SessionEnd::Finished);
+                }
                 break Err(ActorError::LearnerGone);
             }
         }

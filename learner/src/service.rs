@@ -139,7 +139,7 @@ struct Shared {
     /// The shared-memory plane, or why there is none.
     shm: std::result::Result<Arc<eeac_shm::LearnerPlane>, String>,
     /// This host's [`eeac_shm::host_key`].
-    host_key: String,
+    host_key: Option<String>,
     /// The newest snapshot, for the final shm message.
     last: Mutex<Option<PolicySnapshot>>,
 }
@@ -192,10 +192,40 @@ impl Shared {
             a.steps += chunk.steps() as u64;
             a.lag = current - chunk.policy_version;
             a.last_seen = Instant::now();
-            a.connected = true;
+            // An shm actor's connection is its node, which only the node
+            // list can tell: a chunk left in the buffer by a killed actor
+            // must not bring it back.
+            if a.transport != v1::Transport::Shm as i32 {
+                a.connected = true;
+            }
             a.participating = true;
         }
         Ok(chunk)
+    }
+
+    /// The checks of an shm chunk's header, before its payload is copied:
+    /// an actor registered for shm, its env count, the run's step count and
+    /// the message size limit.
+    fn admit_shm_header(&self, h: &eeac_shm::ChunkHeader) -> std::result::Result<(), Status> {
+        let actor = h.actor_id;
+        let entry = self.state().actors.get(&actor).map(|a| (a.transport, a.num_envs));
+        match entry {
+            Some((t, _)) if t != v1::Transport::Shm as i32 => {
+                Err(self.reject("unknown_actor", format!("actor {actor} is not registered for shared memory")))
+            }
+            None => Err(self.reject("unknown_actor", format!("unknown actor id {actor}: register first"))),
+            Some((_, envs)) if h.num_envs as usize != envs => {
+                Err(self.reject("bad_shape", format!("chunk of {} envs; actor {actor} registered {envs}", h.num_envs)))
+            }
+            Some(_) if h.num_steps as usize != self.config.ppo.num_steps => Err(self.reject(
+                "bad_shape",
+                format!("chunk of {} steps; the run has {}", h.num_steps, self.config.ppo.num_steps),
+            )),
+            Some(_) if h.payload_words().is_none_or(|w| w.saturating_mul(4) > MAX_MESSAGE_BYTES) => {
+                Err(self.reject("oversized", format!("chunk from actor {actor} exceeds {MAX_MESSAGE_BYTES} bytes")))
+            }
+            Some(_) => Ok(()),
+        }
     }
 
     /// Marks shm actors whose node is no longer attached as disconnected
@@ -210,12 +240,30 @@ impl Shared {
             }
             if peers.alive.contains(id) {
                 a.shm_seen = true;
-            } else if a.shm_seen || now.duration_since(a.registered) > SHM_JOIN_GRACE {
+                continue;
+            }
+            // Listed dead only counts for this registration once its node
+            // was seen alive (a killed predecessor with the same id shows as
+            // dead too); absent counts only if every node was identified.
+            let dead = a.shm_seen && peers.dead.contains(id);
+            let absent = peers.complete && (a.shm_seen || now.duration_since(a.registered) > SHM_JOIN_GRACE);
+            if dead || absent {
                 a.connected = false;
                 let how = if peers.dead.contains(id) { "its process died" } else { "it left" };
                 tracing::info!("shm actor {id} is gone: {how}");
             }
         }
+    }
+}
+
+/// [`shm_loop`], and if it ends by a panic while training goes on, a
+/// failure for the training loop (which would otherwise wait for shm chunks
+/// forever).
+fn shm_thread(shared: &Shared, plane: &eeac_shm::LearnerPlane, stop: &AtomicBool) {
+    let ran = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| shm_loop(shared, plane, stop)));
+    if ran.is_err() && !stop.load(Ordering::SeqCst) {
+        let error = "the shared-memory receiving thread panicked".to_owned();
+        let _ = shared.inbound.send(Inbound::Failed { actor: u32::MAX, error });
     }
 }
 
@@ -232,21 +280,33 @@ fn shm_loop(shared: &Shared, plane: &eeac_shm::LearnerPlane, stop: &AtomicBool) 
                 Err(e) => tracing::warn!("{e}"),
             }
         }
-        let received = plane.receive(TEND_EVERY, &mut |actor, decoded| {
+        let received = plane.receive(TEND_EVERY, &mut |header, words| {
             if closed {
                 return;
             }
-            let admitted = decoded
-                .map_err(|e| shared.reject(e.kind, format!("chunk from actor {actor}: {e}")))
+            let actor = header.actor_id;
+            let admitted = shared
+                .admit_shm_header(header)
+                .and_then(|()| {
+                    eeac_shm::layout::decode(header, words)
+                        .map_err(|e| shared.reject(e.kind, format!("chunk from actor {actor}: {e}")))
+                })
                 .and_then(|c| shared.admit_chunk(c));
             match admitted {
                 Ok(chunk) => closed = shared.inbound.send(Inbound::Chunk(Box::new(chunk))).is_err(),
                 Err(status) => tracing::warn!("refused a shared-memory chunk: {}", status.message()),
             }
         });
-        if let Err(e) = received {
-            tracing::warn!("{e}");
-            std::thread::sleep(TEND_EVERY);
+        match received {
+            Ok(r) if r.lost > 0 => {
+                shared.state().dropped += r.lost;
+                tracing::debug!("{} shm chunks were overwritten before the learner read them", r.lost);
+            }
+            Ok(_) => {}
+            Err(e) => {
+                tracing::warn!("{e}");
+                std::thread::sleep(TEND_EVERY);
+            }
         }
     }
 }
@@ -287,6 +347,9 @@ impl LearnerRpc for Service {
         request: Request<v1::ActorHello>,
     ) -> std::result::Result<Response<v1::Assignment>, Status> {
         let hello = request.into_inner();
+        if matches!(self.0.state().phase, "stopping" | "finished") {
+            return Err(Status::out_of_range("training has finished"));
+        }
         let transport = v1::Transport::try_from(hello.transport).unwrap_or(v1::Transport::Unspecified);
         let shm = if transport == v1::Transport::Shm {
             let plane = self.0.shm.as_ref().map_err(|why| {
@@ -294,11 +357,28 @@ impl LearnerRpc for Service {
                     "this learner has no shared-memory data plane ({why}); use --transport grpc"
                 ))
             })?;
-            if hello.host_key != self.0.host_key {
+            let ours = self.0.host_key.as_deref().unwrap_or("no host identity");
+            if self.0.host_key.as_deref() != Some(hello.host_key.as_str()) || hello.host_key.is_empty() {
                 return Err(Status::failed_precondition(format!(
-                    "actor host `{}` ({}) is not the learner's host ({}): shared memory works only on the \
+                    "actor host `{}` ({}) is not the learner's host ({ours}): shared memory works only on the \
                      learner's host; use --transport grpc",
-                    hello.host, hello.host_key, self.0.host_key
+                    hello.host,
+                    if hello.host_key.is_empty() { "no host identity" } else { &hello.host_key },
+                )));
+            }
+            let shm_actors = self
+                .0
+                .state()
+                .actors
+                .iter()
+                .filter(|(id, a)| {
+                    a.connected && a.transport == v1::Transport::Shm as i32 && Some(**id) != hello.requested_id
+                })
+                .count();
+            if shm_actors >= eeac_shm::MAX_ACTORS {
+                return Err(Status::resource_exhausted(format!(
+                    "this learner serves at most {} shm actors; use --transport grpc for more",
+                    eeac_shm::MAX_ACTORS
                 )));
             }
             let names = plane.names();
@@ -535,7 +615,14 @@ impl Transport for Grpc {
         if let Ok(plane) = &self.shared.shm
             && let Err(e) = plane.publish(&snapshot, false)
         {
+            // Its shm actors will not see this version: stop waiting for
+            // them rather than hang the sync update.
             tracing::error!("cannot publish version {} over shared memory: {e}", snapshot.version);
+            for a in self.shared.state().actors.values_mut() {
+                if a.transport == v1::Transport::Shm as i32 {
+                    a.connected = false;
+                }
+            }
         }
         *self.shared.last.lock().expect("no panics while holding the snapshot") = Some(snapshot);
     }
@@ -648,7 +735,7 @@ impl Running {
                 let flag = stop.clone();
                 let thread = std::thread::Builder::new()
                     .name("eeac-shm".into())
-                    .spawn(move || shm_loop(&shared, &plane, &flag))
+                    .spawn(move || shm_thread(&shared, &plane, &flag))
                     .map_err(io("cannot start the shared-memory thread for"))?;
                 Some((thread, stop))
             }
@@ -686,10 +773,25 @@ impl Running {
     fn stop(self, phase: &'static str) {
         self.shared.state().phase = phase;
         self.shared.params.send_replace(Published::Finished);
-        if let (Ok(plane), Some(last)) = (&self.shared.shm, self.shared.last.lock().expect("no panics").as_ref())
-            && let Err(e) = plane.publish(last, true)
-        {
-            tracing::warn!("cannot tell shm actors that training is over: {e}");
+        if let (Ok(plane), Some(last)) = (&self.shared.shm, self.shared.last.lock().expect("no panics").as_ref()) {
+            if let Err(e) = plane.publish(last, true) {
+                tracing::warn!("cannot tell shm actors that training is over: {e}");
+            }
+            // An actor that registered just before the end may subscribe
+            // after that message went out; iceoryx2 hands it the message
+            // (history 1) when the publisher next updates its connections,
+            // so keep doing that until every shm actor is subscribed, for at
+            // most a second.
+            let shm_actors = || {
+                let s = self.shared.state();
+                s.actors.values().filter(|a| a.connected && a.transport == v1::Transport::Shm as i32).count()
+            };
+            let deadline = Instant::now() + Duration::from_secs(1);
+            while plane.parameter_subscribers() < shm_actors() && Instant::now() < deadline {
+                std::thread::sleep(Duration::from_millis(20));
+                let _ = plane.tend();
+            }
+            let _ = plane.tend();
         }
         drop(self.inbound);
         if let Some((thread, stop)) = self.shm_thread {
@@ -791,23 +893,34 @@ pub fn measure_ingest(config: &Config, actors: usize, chunks: usize, chunk: &Tra
 /// like a real shm actor, send `chunks` chunks each (laid out anew for every
 /// send, as an actor does); the service's shm thread decodes, validates and
 /// queues them. Each sender keeps at most [`eeac_shm::CHUNK_BUFFER`] chunks
-/// in flight, the pace a real actor keeps by waiting for parameters, so
-/// nothing is overwritten.
+/// in flight, sleeping meanwhile, so nothing is overwritten and the
+/// measurement is of the learner's side (a sync-mode actor sends one chunk
+/// per version, far less).
 pub fn measure_shm_ingest(config: &Config, actors: usize, chunks: usize, chunk: &TrajectoryChunk) -> Result<f64> {
     let bench = IngestBench::start(config, actors, chunk, v1::Transport::Shm)?;
-    let names = bench.names.clone().ok_or_else(|| bench_error("the learner created no shm plane".into()))?;
-    let ids: Vec<u32> = bench.clients.iter().map(|(_, id)| *id).collect();
-    let consumed: Arc<Vec<std::sync::atomic::AtomicUsize>> =
-        Arc::new(ids.iter().map(|_| std::sync::atomic::AtomicUsize::new(0)).collect());
+    let IngestBench { running, out, names, clients, .. } = bench;
+    let ids: Vec<u32> = clients.iter().map(|(_, id)| *id).collect();
     let words = {
         let mut w = Vec::new();
         eeac_shm::layout::encode(chunk, &mut w);
         w.len()
     };
-    let planes = ids
-        .iter()
-        .map(|id| eeac_shm::ActorPlane::open(&names, *id, words).map_err(|e| bench_error(e.to_string())))
-        .collect::<Result<Vec<_>>>()?;
+    let planes = names.ok_or_else(|| bench_error("the learner created no shm plane".into())).and_then(|names| {
+        ids.iter()
+            .map(|id| eeac_shm::ActorPlane::open(&names, *id, words).map_err(|e| bench_error(e.to_string())))
+            .collect::<Result<Vec<_>>>()
+    });
+    let planes = match planes {
+        Ok(p) => p,
+        Err(e) => {
+            running.stop("finished");
+            return Err(e);
+        }
+    };
+    // Chunks taken off the queue per sender, and the end of the measurement:
+    // senders sleep on the condition variable while they have
+    // `CHUNK_BUFFER` chunks in flight.
+    let pace = Arc::new((Mutex::new((vec![0usize; ids.len()], false)), std::sync::Condvar::new()));
     let start = Instant::now();
     let senders: Vec<_> = planes
         .into_iter()
@@ -815,32 +928,42 @@ pub fn measure_shm_ingest(config: &Config, actors: usize, chunks: usize, chunk: 
         .map(|(slot, plane)| {
             let mut chunk = chunk.clone();
             chunk.actor_id = ids[slot];
-            let consumed = consumed.clone();
+            let pace = pace.clone();
             std::thread::spawn(move || -> std::result::Result<(), eeac_shm::ShmError> {
                 let mut scratch = Vec::new();
+                let (lock, woken) = &*pace;
                 for sent in 0..chunks {
-                    while sent - consumed[slot].load(Ordering::Acquire) >= eeac_shm::CHUNK_BUFFER {
-                        std::thread::yield_now();
+                    let mut p = lock.lock().expect("no panics while pacing");
+                    while sent - p.0[slot] >= eeac_shm::CHUNK_BUFFER && !p.1 {
+                        p = woken.wait(p).expect("no panics while pacing");
                     }
+                    if p.1 {
+                        break;
+                    }
+                    drop(p);
                     plane.send(&chunk, &mut scratch)?;
                 }
                 Ok(())
             })
         })
         .collect();
-    let IngestBench { running, out, .. } = bench;
     let received = drain_ingest(&running, actors * chunks, &mut |actor| {
         if let Some(slot) = ids.iter().position(|id| *id == actor) {
-            consumed[slot].fetch_add(1, Ordering::Release);
+            pace.0.lock().expect("no panics while pacing").0[slot] += 1;
+            pace.1.notify_all();
         }
     });
     let seconds = start.elapsed().as_secs_f64();
-    for s in senders {
-        if let Ok(Err(e)) = s.join() {
+    pace.0.lock().expect("no panics while pacing").1 = true;
+    pace.1.notify_all();
+    let sent = senders.into_iter().map(|s| s.join()).collect::<Vec<_>>();
+    let outcome = finish_ingest(running, &out, received, actors * chunks, chunk, seconds);
+    for s in sent {
+        if let Ok(Err(e)) = s {
             return Err(bench_error(e.to_string()));
         }
     }
-    finish_ingest(running, &out, received, actors * chunks, chunk, seconds)
+    outcome
 }
 
 fn bench_error(reason: String) -> LearnerError {
@@ -888,7 +1011,7 @@ impl IngestBench {
                     transport: transport as i32,
                     num_envs: chunk.num_envs as u32,
                     requested_id: None,
-                    host_key: eeac_shm::host_key(),
+                    host_key: eeac_shm::host_key().unwrap_or_default(),
                 };
                 let a = c.register(hello).await.map_err(|e| bench_error(e.to_string()))?.into_inner();
                 names =

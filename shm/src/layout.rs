@@ -52,6 +52,9 @@ pub struct ChunkHeader {
     pub actor_id: u32,
     /// Policy version that chose the actions.
     pub policy_version: u64,
+    /// The sender's count of chunks sent before this one (gaps are chunks
+    /// that were overwritten unread).
+    pub seq: u64,
     /// Environments per step.
     pub num_envs: u32,
     /// Steps per environment.
@@ -74,6 +77,7 @@ impl Default for ChunkHeader {
             layout_version: LAYOUT_VERSION,
             actor_id: 0,
             policy_version: 0,
+            seq: 0,
             num_envs: 0,
             num_steps: 0,
             num_final: 0,
@@ -230,6 +234,7 @@ pub fn encode(chunk: &TrajectoryChunk, out: &mut Vec<f32>) -> ChunkHeader {
         layout_version: LAYOUT_VERSION,
         actor_id: chunk.actor_id,
         policy_version: chunk.policy_version,
+        seq: 0,
         num_envs: chunk.num_envs as u32,
         num_steps: chunk.num_steps as u32,
         num_final: chunk.final_obs.len() as u32,
@@ -259,6 +264,9 @@ pub fn decode(header: &ChunkHeader, words: &[f32]) -> Result<TrajectoryChunk, Wi
     }
     let n = envs * steps;
     let (k, m) = (header.num_final as usize, header.num_episodes as usize);
+    if k > n || m > n {
+        return Err(WireError::shape("header", format!("{k} final observations and {m} episodes in {n} steps")));
+    }
     let mut rest = words;
     let mut take = |len: usize| {
         let (head, tail) = rest.split_at(len);
@@ -387,13 +395,22 @@ pub(crate) mod tests {
             ("long payload", header, [words.clone(), vec![0.0]].concat(), "bad_shape"),
             ("wrong layout", ChunkHeader { layout_version: 2, ..header }, words.clone(), "bad_shape"),
             ("no envs", ChunkHeader { num_envs: 0, ..header }, words.clone(), "bad_shape"),
+            ("more finals than steps", ChunkHeader { num_final: 13, ..header }, words.clone(), "bad_shape"),
             (
-                "overflowing counts",
-                ChunkHeader { num_final: u32::MAX, num_steps: u32::MAX, ..header },
-                words.clone(),
+                "a third final observation where two steps were truncated",
+                ChunkHeader { num_final: 3, num_episodes: 0, ..header },
+                {
+                    // A consistent length: one more index and observation,
+                    // no episode words.
+                    let finals_end = flags_at + n + c.num_envs * OBS_DIM + 2 * (1 + OBS_DIM);
+                    let mut w = words[..flags_at + n + c.num_envs * OBS_DIM + 2].to_vec();
+                    w.push(f32::from_bits(11));
+                    w.extend_from_slice(&words[flags_at + n + c.num_envs * OBS_DIM + 2..finals_end]);
+                    w.extend_from_slice(&[0.5; OBS_DIM]);
+                    w
+                },
                 "bad_shape",
             ),
-            ("more finals than the payload", ChunkHeader { num_final: 3, ..header }, words.clone(), "bad_shape"),
             (
                 "NaN observation",
                 header,
@@ -446,6 +463,10 @@ pub(crate) mod tests {
             let err = decode(&h, &w).expect_err(what);
             assert_eq!(err.kind, kind, "{what}: {err}");
         }
+        let huge = ChunkHeader { num_envs: u32::MAX, num_steps: u32::MAX, ..header };
+        assert_eq!(huge.payload_words(), None, "(2^32 - 1)^2 steps of 14 words overflow");
+        let err = decode(&huge, &words).expect_err("overflow");
+        assert!(err.to_string().contains("overflow"), "{err}");
     }
 
     #[test]

@@ -24,11 +24,26 @@
 //! of stalling the publisher, so a subscriber killed with `kill -9` never
 //! freezes anyone. Parameters are "latest wins" anyway, and an actor sends
 //! one chunk per version in sync mode, far below the buffer of
-//! [`CHUNK_BUFFER`]. Dead nodes are found through each service's node list:
-//! the learner's [`LearnerPlane::tend`] reports which actors' nodes are
-//! alive, and removes the stale resources of dead ones (an actor's node is
-//! named after its id); an actor's [`ActorPlane::learner_alive`] does the
-//! same for the learner. Creating a node also removes dead nodes' resources.
+//! [`CHUNK_BUFFER`]. In async mode an actor never waits, so while the
+//! learner is busy an actor's oldest unread chunks may be overwritten; every
+//! chunk carries a per-publisher sequence number, and
+//! [`LearnerPlane::receive`] counts the ones that never arrived (the
+//! learner reports them as dropped; they would mostly be stale anyway).
+//!
+//! Dead nodes are found through each service's node list: the learner's
+//! [`LearnerPlane::tend`] reports which actors' nodes are alive and which
+//! are dead, and removes the stale resources of dead ones (an actor's node
+//! is named after its id); an actor's [`ActorPlane::learner_alive`] does the
+//! same for the learner. A listing that fails, or a node this process
+//! cannot read, proves nothing: only a node listed dead, or missing from a
+//! complete listing, counts as gone. Creating a node also removes dead
+//! nodes' resources.
+//!
+//! **Trust.** iceoryx2 segments are readable and writable by the user that
+//! runs the learner (mode 0600), so the plane trusts that user's processes
+//! as the gRPC plane trusts a holder of the auth token; the learner still
+//! checks every chunk as on the gRPC edge (registration, shapes, finite
+//! values, size) before it is used.
 //!
 //! **Same host only.** Shared memory reaches only processes that share
 //! `/dev/shm` (and iceoryx2's `/tmp/iceoryx2`). An actor proves it is on
@@ -39,11 +54,14 @@
 pub mod bench;
 pub mod layout;
 
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::collections::HashMap;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use eeac_common::rollout::{PolicySnapshot, TrajectoryChunk};
 use eeac_proto::convert::WireError;
+use iceoryx2::identifiers::UniquePublisherId;
 use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -68,6 +86,9 @@ pub const MAX_ACTORS: usize = 128;
 pub const MAX_PARAM_SUBSCRIBERS: usize = MAX_ACTORS + 16;
 /// Chunks buffered per actor before the oldest is overwritten.
 pub const CHUNK_BUFFER: usize = 4;
+/// Most chunks one [`LearnerPlane::receive`] call hands over, so that the
+/// caller's housekeeping keeps its schedule when chunks keep coming.
+pub const MAX_RECEIVE: usize = 64;
 /// Name of the learner's node.
 pub const LEARNER_NODE: &str = "eeac-learner";
 
@@ -106,13 +127,13 @@ fn failed<E: std::fmt::Debug>(action: impl Into<String>) -> impl FnOnce(E) -> Sh
 /// This host's identity for the same-host check: the kernel's boot id
 /// (`/proc/sys/kernel/random/boot_id`), shared by every process and
 /// container under one kernel and different on every other machine; the
-/// host name where there is no boot id.
-pub fn host_key() -> String {
+/// host name where there is no boot id; `None` where there is neither (such
+/// a host cannot prove it is the learner's, so it cannot use shm).
+pub fn host_key() -> Option<String> {
     let read = |p: &str| std::fs::read_to_string(p).ok().map(|s| s.trim().to_owned()).filter(|s| !s.is_empty());
     read("/proc/sys/kernel/random/boot_id")
         .map(|b| format!("boot:{b}"))
         .or_else(|| read("/proc/sys/kernel/hostname").map(|h| format!("host:{h}")))
-        .unwrap_or_else(|| "unknown".into())
 }
 
 /// A fresh random instance id (16 hex digits) for a learner's services.
@@ -256,28 +277,56 @@ impl Services {
     }
 }
 
-/// Nodes attached to a service, by name, alive or dead; dead ones have
-/// their stale resources removed on the way.
-fn sweep(service: &impl PortFactory<Service = Ipc>) -> (Vec<String>, Vec<String>) {
-    let (mut alive, mut dead) = (Vec::new(), Vec::new());
+/// Waits on `listener` for at most `timeout`. A zero timeout only takes what
+/// is pending: iceoryx2 turns the timeout into the socket's receive
+/// timeout, where zero means "wait forever".
+fn wait(
+    listener: &Listener<Ipc>,
+    timeout: Duration,
+) -> std::result::Result<u64, iceoryx2::port::listener::ListenerWaitError> {
+    if timeout.is_zero() { listener.try_wait(|_| {}) } else { listener.timed_wait(|_| {}, timeout) }
+}
+
+/// The nodes attached to a service.
+#[derive(Debug, Default)]
+struct Sweep {
+    /// Names of live nodes.
+    alive: Vec<String>,
+    /// Names of dead nodes (their stale resources were removed, or will be
+    /// on a later sweep).
+    dead: Vec<String>,
+    /// Nodes this process could not read (no permission, inconsistent, no
+    /// readable details): they may be anything.
+    unknown: usize,
+}
+
+/// Lists the nodes attached to a service and removes dead ones' stale
+/// resources on the way.
+fn sweep(service: &impl PortFactory<Service = Ipc>) -> Result<Sweep> {
+    let mut s = Sweep::default();
     let name_of = |d: &Option<iceoryx2::node::NodeDetails>| d.as_ref().map(|d| d.name().as_str().to_owned());
-    let listed = service.nodes(|state| {
-        match state {
-            NodeState::Alive(view) => alive.extend(name_of(view.details())),
-            NodeState::Dead(view) => {
-                dead.extend(name_of(view.details()));
-                if let Err(e) = view.try_remove_stale_resources() {
-                    tracing::debug!("stale resources of a dead node stay for now: {e:?}");
+    service
+        .nodes(|state| {
+            match state {
+                NodeState::Alive(view) => match name_of(view.details()) {
+                    Some(n) => s.alive.push(n),
+                    None => s.unknown += 1,
+                },
+                NodeState::Dead(view) => {
+                    match name_of(view.details()) {
+                        Some(n) => s.dead.push(n),
+                        None => s.unknown += 1,
+                    }
+                    if let Err(e) = view.try_remove_stale_resources() {
+                        tracing::debug!("stale resources of a dead node stay for now: {e:?}");
+                    }
                 }
+                NodeState::Inaccessible(_) | NodeState::Undefined(_) => s.unknown += 1,
             }
-            NodeState::Inaccessible(_) | NodeState::Undefined(_) => {}
-        }
-        CallbackProgression::Continue
-    });
-    if let Err(e) = listed {
-        tracing::debug!("cannot list the nodes of a service: {e:?}");
-    }
-    (alive, dead)
+            CallbackProgression::Continue
+        })
+        .map_err(failed("list the nodes of a service"))?;
+    Ok(s)
 }
 
 /// Which actors' nodes are attached to the trajectory service.
@@ -287,6 +336,9 @@ pub struct Peers {
     pub alive: Vec<u32>,
     /// Actors whose process died (their resources were removed).
     pub dead: Vec<u32>,
+    /// Whether every attached node could be identified: only then is an
+    /// actor missing from `alive` known to be gone.
+    pub complete: bool,
 }
 
 fn actor_ids(names: Vec<String>) -> Vec<u32> {
@@ -306,6 +358,8 @@ pub struct LearnerPlane {
     params_ready: Notifier<Ipc>,
     /// Parameter subscribers at the last [`LearnerPlane::tend`].
     subscribers: AtomicUsize,
+    /// The last sequence number seen from each publisher.
+    last_seq: Mutex<HashMap<UniquePublisherId, u64>>,
     // Declared last: ports are dropped before their node.
     _node: Node<Ipc>,
 }
@@ -333,6 +387,7 @@ impl LearnerPlane {
             params,
             params_ready,
             subscribers: AtomicUsize::new(0),
+            last_seq: Mutex::new(HashMap::new()),
             _node: node,
         })
     }
@@ -351,29 +406,39 @@ impl LearnerPlane {
         Ok(())
     }
 
-    /// Waits at most `timeout` for chunks and hands each one that arrived to
-    /// `take`, decoded and checked (or the reason it is unusable, with the
-    /// sender the header names). Returns how many were handed over.
-    pub fn receive(
-        &self,
-        timeout: Duration,
-        take: &mut dyn FnMut(u32, std::result::Result<TrajectoryChunk, WireError>),
-    ) -> Result<usize> {
-        let mut drain = || -> Result<usize> {
-            let mut n = 0;
-            while let Some(sample) = self.chunks.receive().map_err(failed("receive a chunk"))? {
-                let header = sample.user_header();
-                take(header.actor_id, layout::decode(header, sample.payload()));
-                n += 1;
+    /// Waits at most `timeout` for chunks and hands at most [`MAX_RECEIVE`]
+    /// that arrived to `take`: a copy of the header (read once, so a sender
+    /// that keeps writing cannot make it inconsistent) and the payload
+    /// words, for the caller to check and [`layout::decode`]. Returns how
+    /// many were handed over and how many earlier chunks of their senders
+    /// never arrived (overwritten in a full buffer).
+    pub fn receive(&self, timeout: Duration, take: &mut dyn FnMut(&ChunkHeader, &[f32])) -> Result<Received> {
+        let mut drain = || -> Result<Received> {
+            let mut r = Received::default();
+            while r.chunks < MAX_RECEIVE {
+                let Some(sample) = self.chunks.receive().map_err(failed("receive a chunk"))? else { break };
+                let header = *sample.user_header();
+                let mut seqs = self.last_seq.lock().expect("no panics while holding the sequence numbers");
+                let last = seqs.insert(sample.origin(), header.seq);
+                drop(seqs);
+                let expected = last.map_or(0, |l| l.saturating_add(1));
+                r.lost += header.seq.saturating_sub(expected);
+                take(&header, sample.payload());
+                r.chunks += 1;
             }
-            Ok(n)
+            Ok(r)
         };
-        let n = drain()?;
-        if n > 0 {
-            return Ok(n);
+        let r = drain()?;
+        if r.chunks > 0 {
+            return Ok(r);
         }
-        self.chunks_ready.timed_wait(|_| {}, timeout).map_err(failed("wait for chunks"))?;
+        wait(&self.chunks_ready, timeout).map_err(failed("wait for chunks"))?;
         drain()
+    }
+
+    /// Parameter subscribers attached now (actors, benchmarks, tools).
+    pub fn parameter_subscribers(&self) -> usize {
+        self.services.parameters.dynamic_config().number_of_subscribers()
     }
 
     /// Housekeeping, to call every few hundred milliseconds: hands the
@@ -381,14 +446,23 @@ impl LearnerPlane {
     /// (iceoryx2 delivers history when the publisher updates its
     /// connections) and wakes them, removes dead nodes' resources, and
     /// reports which actors are attached, alive or dead.
+    ///
+    /// The node list is read even when delivering to new subscribers fails
+    /// (that failure is logged); an error here means the list could not be
+    /// read, and then nothing is known about the actors.
     pub fn tend(&self) -> Result<Peers> {
-        self.params.update_connections().map_err(failed("connect new parameter subscribers"))?;
+        let delivered = self.params.update_connections().map_err(failed("connect new parameter subscribers"));
         let subscribers = self.services.parameters.dynamic_config().number_of_subscribers();
-        if subscribers != self.subscribers.swap(subscribers, Ordering::Relaxed) {
-            self.params_ready.notify().map_err(failed("notify actors"))?;
+        let woken = if subscribers != self.subscribers.swap(subscribers, Ordering::Relaxed) {
+            self.params_ready.notify().map(|_| ()).map_err(failed("notify actors"))
+        } else {
+            Ok(())
+        };
+        if let Err(e) = delivered.and(woken) {
+            tracing::warn!("{e}");
         }
-        let (alive, dead) = sweep(&self.services.trajectories);
-        Ok(Peers { alive: actor_ids(alive), dead: actor_ids(dead) })
+        let s = sweep(&self.services.trajectories)?;
+        Ok(Peers { alive: actor_ids(s.alive), dead: actor_ids(s.dead), complete: s.unknown == 0 })
     }
 }
 
@@ -399,6 +473,8 @@ pub struct ActorPlane {
     chunks_ready: Notifier<Ipc>,
     params: Subscriber<Ipc, ParamsMessage, ()>,
     params_ready: Listener<Ipc>,
+    /// Sequence number of the next chunk.
+    seq: AtomicU64,
     // Declared last: ports are dropped before their node.
     _node: Node<Ipc>,
 }
@@ -407,6 +483,26 @@ impl std::fmt::Debug for ActorPlane {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("ActorPlane").field("services", &self.services).finish_non_exhaustive()
     }
+}
+
+/// What one [`LearnerPlane::receive`] call got.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Received {
+    /// Chunks handed over.
+    pub chunks: usize,
+    /// Earlier chunks of their senders that were overwritten unread.
+    pub lost: u64,
+}
+
+/// Whether the learner's node is there, as far as a node listing can tell.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Liveness {
+    /// Listed alive.
+    Alive,
+    /// Listed dead, or missing from a complete listing.
+    Gone,
+    /// The listing failed or holds nodes this process cannot read.
+    Unknown,
 }
 
 /// What [`ActorPlane::next_params`] found.
@@ -442,14 +538,15 @@ impl ActorPlane {
             .map_err(failed("subscribe to parameters"))?;
         let params_ready =
             services.parameters_ready.listener_builder().create().map_err(failed("listen for parameters"))?;
-        Ok(ActorPlane { services, chunks, chunks_ready, params, params_ready, _node: node })
+        Ok(ActorPlane { services, chunks, chunks_ready, params, params_ready, seq: AtomicU64::new(0), _node: node })
     }
 
     /// Sends `chunk` (laid out in `scratch`, reused between calls) and wakes
     /// the learner. Never blocks: if the learner has not taken the last
     /// [`CHUNK_BUFFER`] chunks, the oldest is lost.
     pub fn send(&self, chunk: &TrajectoryChunk, scratch: &mut Vec<f32>) -> Result<()> {
-        let header = layout::encode(chunk, scratch);
+        let mut header = layout::encode(chunk, scratch);
+        header.seq = self.seq.fetch_add(1, Ordering::Relaxed);
         let mut sample = self.chunks.loan_slice_uninit(scratch.len()).map_err(failed("loan a chunk sample"))?;
         *sample.user_header_mut() = header;
         sample.write_from_slice(scratch).send().map_err(failed("send a chunk"))?;
@@ -474,15 +571,22 @@ impl ActorPlane {
         if let Some(p) = drain()? {
             return Ok(Some(p));
         }
-        self.params_ready.timed_wait(|_| {}, timeout).map_err(failed("wait for parameters"))?;
+        wait(&self.params_ready, timeout).map_err(failed("wait for parameters"))?;
         drain()
     }
 
     /// Whether the learner's node is alive (a dead one's resources are
     /// removed on the way).
-    pub fn learner_alive(&self) -> bool {
-        let (alive, _) = sweep(&self.services.parameters);
-        alive.iter().any(|n| n == LEARNER_NODE)
+    pub fn learner_alive(&self) -> Liveness {
+        match sweep(&self.services.parameters) {
+            Ok(s) if s.alive.iter().any(|n| n == LEARNER_NODE) => Liveness::Alive,
+            Ok(s) if s.unknown == 0 || s.dead.iter().any(|n| n == LEARNER_NODE) => Liveness::Gone,
+            Ok(_) => Liveness::Unknown,
+            Err(e) => {
+                tracing::debug!("{e}");
+                Liveness::Unknown
+            }
+        }
     }
 }
 

@@ -22,7 +22,10 @@ fn receive_all(plane: &LearnerPlane, want: usize) -> Vec<(u32, std::result::Resu
     let mut got = Vec::new();
     let deadline = Instant::now() + Duration::from_secs(10);
     while got.len() < want && Instant::now() < deadline {
-        plane.receive(Duration::from_millis(200), &mut |id, c| got.push((id, c))).expect("receive");
+        let r = plane
+            .receive(Duration::from_millis(200), &mut |h, w| got.push((h.actor_id, layout::decode(h, w))))
+            .expect("receive");
+        assert_eq!(r.lost, 0, "nothing overwritten");
     }
     got
 }
@@ -62,7 +65,7 @@ fn chunks_from_two_actors_reach_the_learner_intact() {
     seen.sort_unstable();
     assert_eq!(seen, vec![(0, 0), (0, 1), (0, 2), (1, 0), (1, 1), (1, 2)]);
     let peers = learner.tend().expect("tend");
-    assert_eq!(peers, Peers { alive: vec![0, 1], dead: vec![] });
+    assert_eq!(peers, Peers { alive: vec![0, 1], dead: vec![], complete: true });
     drop(actors);
     assert_eq!(learner.tend().expect("tend").alive, Vec::<u32>::new(), "closed actors leave the service");
 }
@@ -118,9 +121,39 @@ fn parameters_reach_every_actor_and_a_late_joiner_gets_only_the_latest() {
     }
     learner.publish(&snapshot(4), true).expect("publish");
     assert_eq!(early.next_params(Duration::from_secs(5)).expect("receive"), Some(Params::Finished));
-    assert!(early.learner_alive());
+    assert_eq!(early.learner_alive(), Liveness::Alive);
+    let probe = ActorPlane::open(learner.names(), 2, 64).expect("actor plane");
+    let _ = probe.next_params(Duration::from_secs(1)).expect("receive the history");
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let _ = tx.send(probe.next_params(Duration::ZERO).expect("receive"));
+    });
+    let got = rx.recv_timeout(Duration::from_secs(5)).expect("a zero timeout takes what is there and returns");
+    assert_eq!(got, None);
     drop(learner);
-    assert!(!early.learner_alive(), "a closed learner is gone");
+    assert_eq!(early.learner_alive(), Liveness::Gone, "a closed learner is gone");
+}
+
+#[test]
+fn chunks_overwritten_in_a_full_buffer_are_counted_as_lost() {
+    let learner = LearnerPlane::create("test-overflow").expect("learner plane");
+    let base = layout::tests::chunk();
+    let actor = ActorPlane::open(learner.names(), 0, words(&base)).expect("actor plane");
+    let mut scratch = Vec::new();
+    let sent = CHUNK_BUFFER + 2;
+    for v in 0..sent as u64 {
+        actor.send(&TrajectoryChunk { policy_version: v, ..base.clone() }, &mut scratch).expect("never blocks");
+    }
+    let mut versions = Vec::new();
+    let r = learner
+        .receive(Duration::from_secs(5), &mut |h, w| versions.push(layout::decode(h, w).expect("valid").policy_version))
+        .expect("receive");
+    assert_eq!(r, Received { chunks: CHUNK_BUFFER, lost: 2 });
+    assert_eq!(versions, (2..sent as u64).collect::<Vec<_>>(), "the oldest were overwritten");
+    // The next one follows on without a gap.
+    actor.send(&base, &mut scratch).expect("send");
+    let r = learner.receive(Duration::from_secs(5), &mut |_, _| {}).expect("receive");
+    assert_eq!(r, Received { chunks: 1, lost: 0 });
 }
 
 #[test]
@@ -164,6 +197,6 @@ fn names_are_sanitised_and_hosts_have_a_key() {
     let long = ServiceNames::new(&"x".repeat(500), "1");
     assert!(long.trajectories.len() < ServiceName::max_len());
     assert_eq!(host_key(), host_key());
-    assert_ne!(host_key(), "unknown");
+    assert!(host_key().is_some(), "Linux has a boot id");
     assert_ne!(new_instance(), new_instance());
 }

@@ -11,7 +11,7 @@ use eeac_proto::v1;
 use iceoryx2::prelude::*;
 
 use crate::grpc::{Proc, SMALL, client, interrupt, start_actor_over, start_learner, status, wait_for};
-use crate::{eeac, run, scratch, stderr};
+use crate::{eeac, scratch};
 
 fn actor_rows(s: &serde_json::Value) -> Vec<(u64, String, bool, u64)> {
     s["actors"]
@@ -29,31 +29,59 @@ fn actor_rows(s: &serde_json::Value) -> Vec<(u64, String, bool, u64)> {
         .collect()
 }
 
-/// Waits for `child` to exit and returns whether it succeeded.
+/// Waits for `child` to exit and returns whether it succeeded; fails the
+/// test with the child's standard error if it is still running after
+/// `seconds`.
 fn exits_within(child: &mut Proc, seconds: u64) -> bool {
     let deadline = Instant::now() + Duration::from_secs(seconds);
     loop {
         if let Some(s) = child.0.try_wait().expect("wait") {
             return s.success();
         }
-        assert!(Instant::now() < deadline, "process {} did not exit within {seconds} s", child.0.id());
+        if Instant::now() >= deadline {
+            let _ = child.0.kill();
+            let _ = child.0.wait();
+            let mut err = String::new();
+            if let Some(mut e) = child.0.stderr.take() {
+                let _ = std::io::Read::read_to_string(&mut e, &mut err);
+            }
+            panic!("process {} did not exit within {seconds} s; its stderr:\n{err}", child.0.id());
+        }
         std::thread::sleep(Duration::from_millis(50));
     }
 }
 
-/// iceoryx2 nodes of process `pid` that are dead and still hold resources.
-fn dead_nodes_of(pid: u32) -> usize {
-    let mut n = 0;
+type NodeId = iceoryx2::identifiers::UniqueNodeId;
+
+/// Every iceoryx2 node on this host, with the process that made it (when
+/// its details are readable).
+fn all_nodes() -> Vec<(NodeId, Option<u32>)> {
+    let mut nodes = Vec::new();
     Node::<iceoryx2::service::ipc_threadsafe::Service>::list(Config::global_config(), |state| {
-        if let NodeState::Dead(view) = state
-            && iceoryx2::node::NodeView::details(&view).as_ref().is_some_and(|d| d.process_id().value() as u32 == pid)
-        {
-            n += 1;
-        }
+        let pid = match &state {
+            NodeState::Alive(v) => iceoryx2::node::NodeView::details(v).as_ref().map(|d| d.process_id().value() as u32),
+            NodeState::Dead(v) => iceoryx2::node::NodeView::details(v).as_ref().map(|d| d.process_id().value() as u32),
+            _ => None,
+        };
+        nodes.push((*state.node_id(), pid));
         CallbackProgression::Continue
     })
     .expect("node list");
-    n
+    nodes
+}
+
+/// The nodes of process `pid` (it has at least one).
+fn nodes_of(pid: u32) -> Vec<NodeId> {
+    let ids: Vec<NodeId> = all_nodes().into_iter().filter(|(_, p)| *p == Some(pid)).map(|(id, _)| id).collect();
+    assert!(!ids.is_empty(), "process {pid} has no iceoryx2 node");
+    ids
+}
+
+/// Whether none of `ids` is listed any more, in any state: their
+/// resources are gone.
+fn all_removed(ids: &[NodeId]) -> bool {
+    let now = all_nodes();
+    ids.iter().all(|id| !now.iter().any(|(n, _)| n == id))
 }
 
 #[test]
@@ -117,11 +145,20 @@ fn shm_is_refused_clearly_off_the_learners_host_or_when_disabled() {
     });
 
     let (_plain, plain_url) = start_learner(&scratch("shm-disabled"), 1_000_000, &["--no-shm"]);
-    let start = Instant::now();
-    let out = run(&["actor", "--learner", &plain_url, "--transport", "shm"]);
-    assert!(!out.status.success());
-    assert!(stderr(&out).contains("no shared-memory data plane"), "{}", stderr(&out));
-    assert!(start.elapsed() < Duration::from_secs(20), "refused at once, not after retries");
+    let mut actor = Proc(
+        eeac()
+            .args(["actor", "--learner", &plain_url, "--transport", "shm"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("actor starts"),
+    );
+    // A retry after the first refusal would come 0.2 s later and keep the
+    // process alive: it must be gone well before the retries would end.
+    assert!(!exits_within(&mut actor, 5), "refused, so it fails");
+    let mut message = String::new();
+    std::io::Read::read_to_string(&mut actor.0.stderr.take().expect("stderr"), &mut message).expect("stderr");
+    assert!(message.contains("no shared-memory data plane"), "{message}");
 }
 
 #[test]
@@ -134,13 +171,13 @@ fn a_killed_shm_actor_blocks_nobody_is_cleaned_up_and_rejoins() {
     // kill -9 a parameter subscriber: the learner's publisher must not
     // stall, and the node list shows the actor gone within about a second
     // (long before the 30 s quiet timeout), so sync updates stop waiting.
-    let pid = a1.0.id();
+    let nodes = nodes_of(a1.0.id());
     a1.0.kill().expect("kill -9");
     let _ = a1.0.wait();
     let killed = Instant::now();
     wait_for("actor 1 marked disconnected", || actor_rows(&status(&url)).iter().any(|r| r.0 == 1 && !r.2));
     assert!(killed.elapsed() < Duration::from_secs(15), "noticed after {:?}", killed.elapsed());
-    wait_for("the dead node's resources removed", || dead_nodes_of(pid) == 0);
+    wait_for("the dead node's resources removed", || all_removed(&nodes));
     let steps = status(&url)["env_steps"].as_u64().expect("steps");
     wait_for("training to continue without actor 1", || {
         status(&url)["env_steps"].as_u64().unwrap_or(0) >= steps + 2000
@@ -178,17 +215,24 @@ fn a_killed_learner_hangs_no_shm_actor_and_they_rejoin_the_resumed_run() {
     wait_for("the first checkpoint", || ckpt.exists());
     // kill -9 the chunk subscriber: the actors must notice and wait for a
     // learner, not hang in a send.
-    let pid = learner.0.id();
+    let nodes = nodes_of(learner.0.id());
     learner.0.kill().expect("kill -9");
     let _ = learner.0.wait();
     std::thread::sleep(Duration::from_secs(2));
     assert!(a0.0.try_wait().expect("wait").is_none() && a1.0.try_wait().expect("wait").is_none(), "actors wait");
     // The same run, resumed on the same port, with a new instance's
-    // services; the actors re-register and the run finishes.
-    let mut resumed = learner_on(port, &dir, &["--resume", "--steps", "8000"]);
+    // services; the actors re-register and the run finishes 4000 steps
+    // later than its newest checkpoint.
+    let newest = std::fs::read_dir(dir.join("run/checkpoints"))
+        .expect("checkpoints")
+        .filter_map(|e| e.ok()?.file_name().to_str()?.strip_prefix("step-")?.strip_suffix(".safetensors")?.parse().ok())
+        .max()
+        .unwrap_or(0u64);
+    let end = newest + 4000;
+    let mut resumed = learner_on(port, &dir, &["--resume", "--steps", &end.to_string()]);
     assert!(exits_within(&mut resumed, 120), "the resumed learner failed");
-    assert!(dir.join("run/checkpoints/step-000008000.safetensors").exists());
+    assert!(dir.join(format!("run/checkpoints/step-{end:09}.safetensors")).exists());
     assert!(exits_within(&mut a0, 30), "actor 0 failed");
     assert!(exits_within(&mut a1, 30), "actor 1 failed");
-    assert_eq!(dead_nodes_of(pid), 0, "the killed learner's resources were removed");
+    assert!(all_removed(&nodes), "the killed learner's resources were removed");
 }
