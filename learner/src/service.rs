@@ -917,10 +917,11 @@ pub fn measure_shm_ingest(config: &Config, actors: usize, chunks: usize, chunk: 
             return Err(e);
         }
     };
-    // Chunks taken off the queue per sender, and the end of the measurement:
-    // senders sleep on the condition variable while they have
+    // Per sender: chunks taken off the queue (and whether the measurement
+    // is over), and a condition variable it sleeps on while it has
     // `CHUNK_BUFFER` chunks in flight.
-    let pace = Arc::new((Mutex::new((vec![0usize; ids.len()], false)), std::sync::Condvar::new()));
+    let pace: Arc<Vec<Pace>> =
+        Arc::new(ids.iter().map(|_| (Mutex::new((0, false)), std::sync::Condvar::new())).collect());
     let start = Instant::now();
     let senders: Vec<_> = planes
         .into_iter()
@@ -931,10 +932,10 @@ pub fn measure_shm_ingest(config: &Config, actors: usize, chunks: usize, chunk: 
             let pace = pace.clone();
             std::thread::spawn(move || -> std::result::Result<(), eeac_shm::ShmError> {
                 let mut scratch = Vec::new();
-                let (lock, woken) = &*pace;
+                let (lock, woken) = &pace[slot];
                 for sent in 0..chunks {
                     let mut p = lock.lock().expect("no panics while pacing");
-                    while sent - p.0[slot] >= eeac_shm::CHUNK_BUFFER && !p.1 {
+                    while sent - p.0 >= eeac_shm::CHUNK_BUFFER && !p.1 {
                         p = woken.wait(p).expect("no panics while pacing");
                     }
                     if p.1 {
@@ -949,13 +950,15 @@ pub fn measure_shm_ingest(config: &Config, actors: usize, chunks: usize, chunk: 
         .collect();
     let received = drain_ingest(&running, actors * chunks, &mut |actor| {
         if let Some(slot) = ids.iter().position(|id| *id == actor) {
-            pace.0.lock().expect("no panics while pacing").0[slot] += 1;
-            pace.1.notify_all();
+            pace[slot].0.lock().expect("no panics while pacing").0 += 1;
+            pace[slot].1.notify_one();
         }
     });
     let seconds = start.elapsed().as_secs_f64();
-    pace.0.lock().expect("no panics while pacing").1 = true;
-    pace.1.notify_all();
+    for (lock, woken) in pace.iter() {
+        lock.lock().expect("no panics while pacing").1 = true;
+        woken.notify_one();
+    }
     let sent = senders.into_iter().map(|s| s.join()).collect::<Vec<_>>();
     let outcome = finish_ingest(running, &out, received, actors * chunks, chunk, seconds);
     for s in sent {
@@ -965,6 +968,10 @@ pub fn measure_shm_ingest(config: &Config, actors: usize, chunks: usize, chunk: 
     }
     outcome
 }
+
+/// One benchmark sender's pacing: (chunks consumed, measurement over) and
+/// the condition variable it sleeps on.
+type Pace = (Mutex<(usize, bool)>, std::sync::Condvar);
 
 fn bench_error(reason: String) -> LearnerError {
     LearnerError::BadChunk { actor: 0, reason }
