@@ -192,12 +192,11 @@ impl Shared {
             a.steps += chunk.steps() as u64;
             a.lag = current - chunk.policy_version;
             a.last_seen = Instant::now();
-            // An shm actor's connection is its node, which only the node
-            // list can tell: a chunk left in the buffer by a killed actor
-            // must not bring it back.
-            if a.transport != v1::Transport::Shm as i32 {
-                a.connected = true;
-            }
+            // Connected is not set here: a gRPC actor is connected while its
+            // parameter stream is open, an shm actor while its node is
+            // attached. A chunk still in flight from a killed actor must not
+            // bring it back (and keep its restarted successor from taking
+            // its id).
             a.participating = true;
         }
         Ok(chunk)
@@ -228,18 +227,24 @@ impl Shared {
         }
     }
 
-    /// Marks shm actors whose node is no longer attached as disconnected
-    /// (see the module docs; a fresh registration has [`SHM_JOIN_GRACE`]
-    /// to appear).
+    /// Marks shm actors connected while their node is attached and
+    /// disconnected once it is gone (see the module docs; a fresh
+    /// registration has [`SHM_JOIN_GRACE`] to appear).
     fn note_shm_peers(&self, peers: &eeac_shm::Peers) {
         let mut s = self.state();
         let now = Instant::now();
         for (id, a) in s.actors.iter_mut() {
-            if a.transport != v1::Transport::Shm as i32 || !a.connected {
+            if a.transport != v1::Transport::Shm as i32 {
                 continue;
             }
             if peers.alive.contains(id) {
+                // Its node is there, so it is connected (again, if a partial
+                // listing or a slow start had counted it out).
                 a.shm_seen = true;
+                a.connected = true;
+                continue;
+            }
+            if !a.connected {
                 continue;
             }
             // Listed dead only counts for this registration once its node
@@ -322,6 +327,10 @@ struct Tracked {
     inner: BoxStream<v1::PolicyParameters>,
     shared: Arc<Shared>,
     actor: u32,
+    /// When the registration this stream belongs to was made: a stream of
+    /// an earlier session that closes late must not disconnect the actor's
+    /// new registration.
+    registered: Option<Instant>,
 }
 
 impl Stream for Tracked {
@@ -334,7 +343,9 @@ impl Stream for Tracked {
 
 impl Drop for Tracked {
     fn drop(&mut self) {
-        if let Some(a) = self.shared.state().actors.get_mut(&self.actor) {
+        if let Some(a) = self.shared.state().actors.get_mut(&self.actor)
+            && Some(a.registered) == self.registered
+        {
             a.connected = false;
         }
     }
@@ -462,6 +473,7 @@ impl LearnerRpc for Service {
         request: Request<v1::WatchRequest>,
     ) -> std::result::Result<Response<Self::WatchParametersStream>, Status> {
         let actor = request.into_inner().actor_id;
+        let registered = self.0.state().actors.get(&actor).map(|a| a.registered);
         let rx = self.0.params.subscribe();
         let inner = tokio_stream::wrappers::WatchStream::new(rx)
             .take_while(|p| !matches!(p, Published::Finished))
@@ -469,7 +481,7 @@ impl LearnerRpc for Service {
                 Published::Version(v) => Some(Ok((*v).clone())),
                 _ => None,
             });
-        Ok(Response::new(Tracked { inner: Box::pin(inner), shared: self.0.clone(), actor }))
+        Ok(Response::new(Tracked { inner: Box::pin(inner), shared: self.0.clone(), actor, registered }))
     }
 
     async fn get_status(
