@@ -264,7 +264,7 @@ pub struct LearnerArgs {
     #[arg(long, env = "EEAC_AUTH_TOKEN", hide_env_values = true)]
     pub auth_token: Option<String>,
     /// Do not offer the shared-memory data plane (shm actors are refused).
-    #[arg(long)]
+    #[arg(long, env = "EEAC_NO_SHM", value_parser = clap::builder::FalseyValueParser::new())]
     pub no_shm: bool,
 }
 

@@ -188,6 +188,27 @@ fn interrupt_writes_a_final_checkpoint_and_exits_cleanly() {
     Checkpoint::from_bytes(&std::fs::read(final_ckpt).expect("read")).expect("final checkpoint verifies");
 }
 
+#[test]
+fn train_stops_with_an_error_when_every_actor_fails() {
+    // A learner without the shm plane refuses both shm actors: `eeac train`
+    // must say so and exit, not wait for actors forever.
+    let dir = scratch("train-actors-fail");
+    let config = tiny_config(&dir);
+    let start = Instant::now();
+    let out = eeac()
+        .args(["train", "--quiet", "--steps", "4000", "--config"])
+        .arg(&config)
+        .arg("--out")
+        .arg(dir.join("run"))
+        .env("EEAC_NO_SHM", "1")
+        .output()
+        .expect("eeac runs");
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert!(err.contains("every actor process failed") && err.contains("no shared-memory data plane"), "{err}");
+    assert!(start.elapsed() < Duration::from_secs(60), "took {:?}", start.elapsed());
+}
+
 fn progress_len(run: &Path) -> usize {
     std::fs::read_to_string(run.join("progress.csv")).map_or(0, |t| t.lines().count().saturating_sub(1))
 }
