@@ -205,8 +205,10 @@ impl Services {
     /// `names`. This is the one place their quality of service is set, so
     /// the creator's settings and every opener's requirements agree.
     pub fn build(node: &Node<Ipc>, names: &ServiceNames, create: bool) -> Result<Services> {
+        use iceoryx2::service::builder::event::EventOpenError;
+        use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
         let name = |n: &str| ServiceName::new(n).map_err(failed(format!("name the service {n}")));
-        let missing = |n: &str| ShmError::Missing { service: n.to_owned() };
+        let pubsub_missing = |e: &PublishSubscribeOpenError| matches!(e, PublishSubscribeOpenError::DoesNotExist);
         let nodes = MAX_PARAM_SUBSCRIBERS + 2;
 
         let t = name(&names.trajectories)?;
@@ -224,12 +226,7 @@ impl Services {
         let trajectories = if create {
             b.create().map_err(failed(format!("create {t}")))?
         } else {
-            b.open().map_err(|e| match e {
-                iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError::DoesNotExist => {
-                    missing(&names.trajectories)
-                }
-                e => failed(format!("open {t}"))(e),
-            })?
+            opened(b.open(), pubsub_missing, &names.trajectories)?
         };
 
         let p = name(&names.parameters)?;
@@ -246,12 +243,7 @@ impl Services {
         let parameters = if create {
             b.create().map_err(failed(format!("create {p}")))?
         } else {
-            b.open().map_err(|e| match e {
-                iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError::DoesNotExist => {
-                    missing(&names.parameters)
-                }
-                e => failed(format!("open {p}"))(e),
-            })?
+            opened(b.open(), pubsub_missing, &names.parameters)?
         };
 
         let event = |n: &str, notifiers: usize, listeners: usize| -> Result<EventService<Ipc>> {
@@ -260,10 +252,7 @@ impl Services {
             if create {
                 b.create().map_err(failed(format!("create {e}")))
             } else {
-                b.open().map_err(|err| match err {
-                    iceoryx2::service::builder::event::EventOpenError::DoesNotExist => missing(n),
-                    err => failed(format!("open {e}"))(err),
-                })
+                opened(b.open(), |err| matches!(err, EventOpenError::DoesNotExist), n)
             }
         };
         let trajectories_ready = event(&ready(&names.trajectories), MAX_ACTORS, 1)?;
@@ -277,14 +266,40 @@ impl Services {
     }
 }
 
-/// Waits on `listener` for at most `timeout`. A zero timeout only takes what
-/// is pending: iceoryx2 turns the timeout into the socket's receive
-/// timeout, where zero means "wait forever".
-fn wait(
+/// Runs `drain`; if it `found` nothing, waits on `listener` for at most
+/// `timeout` and drains again. A zero timeout only takes what is pending:
+/// iceoryx2 turns the timeout into the socket's receive timeout, where zero
+/// means "wait forever".
+fn drain_or_wait<T>(
     listener: &Listener<Ipc>,
     timeout: Duration,
-) -> std::result::Result<u64, iceoryx2::port::listener::ListenerWaitError> {
-    if timeout.is_zero() { listener.try_wait(|_| {}) } else { listener.timed_wait(|_| {}, timeout) }
+    what: &str,
+    mut drain: impl FnMut() -> Result<T>,
+    found: impl Fn(&T) -> bool,
+) -> Result<T> {
+    let first = drain()?;
+    if found(&first) {
+        return Ok(first);
+    }
+    let waited = if timeout.is_zero() { listener.try_wait(|_| {}) } else { listener.timed_wait(|_| {}, timeout) };
+    waited.map_err(failed(what))?;
+    drain()
+}
+
+/// The result of opening `service`, with "it does not exist" (`missing`
+/// says which error means that) reported as [`ShmError::Missing`].
+fn opened<T, E: std::fmt::Debug>(
+    result: std::result::Result<T, E>,
+    missing: impl FnOnce(&E) -> bool,
+    service: &str,
+) -> Result<T> {
+    result.map_err(|e| {
+        if missing(&e) {
+            ShmError::Missing { service: service.to_owned() }
+        } else {
+            failed(format!("open {service}"))(e)
+        }
+    })
 }
 
 /// The nodes attached to a service.
@@ -413,7 +428,7 @@ impl LearnerPlane {
     /// many were handed over and how many earlier chunks of their senders
     /// never arrived (overwritten in a full buffer).
     pub fn receive(&self, timeout: Duration, take: &mut dyn FnMut(&ChunkHeader, &[f32])) -> Result<Received> {
-        let mut drain = || -> Result<Received> {
+        let drain = || -> Result<Received> {
             let mut r = Received::default();
             while r.chunks < MAX_RECEIVE {
                 let Some(sample) = self.chunks.receive().map_err(failed("receive a chunk"))? else { break };
@@ -428,12 +443,7 @@ impl LearnerPlane {
             }
             Ok(r)
         };
-        let r = drain()?;
-        if r.chunks > 0 {
-            return Ok(r);
-        }
-        wait(&self.chunks_ready, timeout).map_err(failed("wait for chunks"))?;
-        drain()
+        drain_or_wait(&self.chunks_ready, timeout, "wait for chunks", drain, |r| r.chunks > 0)
     }
 
     /// Parameter subscribers attached now (actors, benchmarks, tools).
@@ -568,11 +578,7 @@ impl ActorPlane {
                 Some(m) => Ok(Some(Params::Version(m.snapshot()?))),
             }
         };
-        if let Some(p) = drain()? {
-            return Ok(Some(p));
-        }
-        wait(&self.params_ready, timeout).map_err(failed("wait for parameters"))?;
-        drain()
+        drain_or_wait(&self.params_ready, timeout, "wait for parameters", drain, Option::is_some)
     }
 
     /// Whether the learner's node is alive (a dead one's resources are
