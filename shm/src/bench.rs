@@ -50,32 +50,40 @@ pub fn broadcast_latency(subscribers: usize, versions: u64) -> Result<Vec<Durati
         policy_params: (0..POLICY_NUM_PARAMS).map(|k| k as f32 * 1e-4).collect(),
         obs_norm: ObsNormalizer::new(true),
     };
-    let mut failure = None;
-    for v in 1..=versions {
-        std::thread::sleep(Duration::from_millis(1));
+    let outcome = rounds(versions, subscribers, &delivered, |v| {
         snapshot.version = v;
         sent.lock().expect("no panics while holding the send times")[v as usize] = Some(Instant::now());
-        if let Err(e) = learner.publish(&snapshot, false) {
-            failure = Some(e);
-            break;
-        }
-        let want = v * subscribers as u64;
-        let deadline = Instant::now() + Duration::from_secs(5);
-        // Sleep, not spin: a waking publisher would take CPU from the
-        // subscribers being measured.
-        while delivered.load(Ordering::SeqCst) < want && Instant::now() < deadline {
-            std::thread::sleep(Duration::from_millis(1));
-        }
-    }
+        learner.publish(&snapshot, false)
+    });
     stop.store(true, Ordering::SeqCst);
     let mut all = Vec::new();
     for t in threads {
         all.extend(t.join().expect("subscriber thread")?);
     }
-    if let Some(e) = failure {
-        return Err(e);
-    }
+    outcome?;
     Ok(all)
+}
+
+/// The publisher's side of both measurements: version after version, a
+/// 1 ms pause so every subscriber is asleep, `send`, then a wait (at most
+/// 5 s) until `delivered` counts every subscriber's copy.
+fn rounds<E>(
+    versions: u64,
+    subscribers: usize,
+    delivered: &AtomicU64,
+    mut send: impl FnMut(u64) -> std::result::Result<(), E>,
+) -> std::result::Result<(), E> {
+    for v in 1..=versions {
+        std::thread::sleep(Duration::from_millis(1));
+        send(v)?;
+        let deadline = Instant::now() + Duration::from_secs(5);
+        // Sleep, not spin: a waking publisher would take CPU from the
+        // subscribers being measured.
+        while delivered.load(Ordering::SeqCst) < v * subscribers as u64 && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+    Ok(())
 }
 
 /// The operating system's own floor for [`broadcast_latency`]: the same
@@ -111,21 +119,16 @@ pub fn os_wake_latency(subscribers: usize, versions: u64) -> std::io::Result<Vec
             }
         }));
     }
-    for v in 1..=versions {
-        std::thread::sleep(Duration::from_millis(1));
+    let outcome = rounds(versions, subscribers, &delivered, |_| {
         *sent.lock().expect("no panics while holding the send time") = Some(Instant::now());
-        for s in &senders {
-            s.send(&[1])?;
-        }
-        let deadline = Instant::now() + Duration::from_secs(5);
-        while delivered.load(Ordering::SeqCst) < v * subscribers as u64 && Instant::now() < deadline {
-            std::thread::sleep(Duration::from_millis(1));
-        }
-    }
+        senders.iter().try_for_each(|s| s.send(&[1]).map(|_| ()))
+    });
     for s in &senders {
         s.send(&[0])?;
     }
-    Ok(threads.into_iter().flat_map(|t| t.join().expect("subscriber thread")).collect())
+    let latencies = threads.into_iter().flat_map(|t| t.join().expect("subscriber thread")).collect();
+    outcome?;
+    Ok(latencies)
 }
 
 /// The `q` quantile (0 < q <= 1) of `values`, sorted in place.
