@@ -108,6 +108,13 @@ struct ActorEntry {
     shm_seen: bool,
 }
 
+impl ActorEntry {
+    /// Whether it moves its data over shared memory.
+    fn is_shm(&self) -> bool {
+        self.transport == v1::Transport::Shm as i32
+    }
+}
+
 /// Everything `GetStatus` reports.
 #[derive(Debug)]
 struct State {
@@ -124,6 +131,13 @@ struct State {
     recent_rate_error: f64,
     latest_checkpoint: u64,
     lag: (u64, f64, u64),
+}
+
+impl State {
+    /// Connected shm actors, not counting `except`.
+    fn connected_shm_actors(&self, except: Option<u32>) -> usize {
+        self.actors.iter().filter(|(id, a)| a.connected && a.is_shm() && Some(**id) != except).count()
+    }
 }
 
 /// State shared by the handlers and the training loop.
@@ -207,9 +221,9 @@ impl Shared {
     /// the message size limit.
     fn admit_shm_header(&self, h: &eeac_shm::ChunkHeader) -> std::result::Result<(), Status> {
         let actor = h.actor_id;
-        let entry = self.state().actors.get(&actor).map(|a| (a.transport, a.num_envs));
+        let entry = self.state().actors.get(&actor).map(|a| (a.is_shm(), a.num_envs));
         match entry {
-            Some((t, _)) if t != v1::Transport::Shm as i32 => {
+            Some((false, _)) => {
                 Err(self.reject("unknown_actor", format!("actor {actor} is not registered for shared memory")))
             }
             None => Err(self.reject("unknown_actor", format!("unknown actor id {actor}: register first"))),
@@ -234,7 +248,7 @@ impl Shared {
         let mut s = self.state();
         let now = Instant::now();
         for (id, a) in s.actors.iter_mut() {
-            if a.transport != v1::Transport::Shm as i32 {
+            if !a.is_shm() {
                 continue;
             }
             if peers.alive.contains(id) {
@@ -377,16 +391,8 @@ impl LearnerRpc for Service {
                     if hello.host_key.is_empty() { "no host identity" } else { &hello.host_key },
                 )));
             }
-            let shm_actors = self
-                .0
-                .state()
-                .actors
-                .iter()
-                .filter(|(id, a)| {
-                    a.connected && a.transport == v1::Transport::Shm as i32 && Some(**id) != hello.requested_id
-                })
-                .count();
-            if shm_actors >= eeac_shm::MAX_ACTORS {
+            // The actor taking its id back does not count against the limit.
+            if self.0.state().connected_shm_actors(hello.requested_id) >= eeac_shm::MAX_ACTORS {
                 return Err(Status::resource_exhausted(format!(
                     "this learner serves at most {} shm actors; use --transport grpc for more",
                     eeac_shm::MAX_ACTORS
@@ -630,10 +636,8 @@ impl Transport for Grpc {
             // Its shm actors will not see this version: stop waiting for
             // them rather than hang the sync update.
             tracing::error!("cannot publish version {} over shared memory: {e}", snapshot.version);
-            for a in self.shared.state().actors.values_mut() {
-                if a.transport == v1::Transport::Shm as i32 {
-                    a.connected = false;
-                }
+            for a in self.shared.state().actors.values_mut().filter(|a| a.is_shm()) {
+                a.connected = false;
             }
         }
         *self.shared.last.lock().expect("no panics while holding the snapshot") = Some(snapshot);
@@ -794,12 +798,10 @@ impl Running {
             // (history 1) when the publisher next updates its connections,
             // so keep doing that until every shm actor is subscribed, for at
             // most a second.
-            let shm_actors = || {
-                let s = self.shared.state();
-                s.actors.values().filter(|a| a.connected && a.transport == v1::Transport::Shm as i32).count()
-            };
             let deadline = Instant::now() + Duration::from_secs(1);
-            while plane.parameter_subscribers() < shm_actors() && Instant::now() < deadline {
+            while plane.parameter_subscribers() < self.shared.state().connected_shm_actors(None)
+                && Instant::now() < deadline
+            {
                 std::thread::sleep(Duration::from_millis(20));
                 let _ = plane.tend();
             }
@@ -909,14 +911,12 @@ pub fn measure_ingest(config: &Config, actors: usize, chunks: usize, chunk: &Tra
 /// measurement is of the learner's side (a sync-mode actor sends one chunk
 /// per version, far less).
 pub fn measure_shm_ingest(config: &Config, actors: usize, chunks: usize, chunk: &TrajectoryChunk) -> Result<f64> {
+    let words =
+        eeac_shm::layout::payload_words(chunk.num_envs, chunk.num_steps, chunk.final_obs.len(), chunk.episodes.len())
+            .ok_or_else(|| bench_error("the chunk size overflows".into()))?;
     let bench = IngestBench::start(config, actors, chunk, v1::Transport::Shm)?;
     let IngestBench { running, out, names, clients, .. } = bench;
     let ids: Vec<u32> = clients.iter().map(|(_, id)| *id).collect();
-    let words = {
-        let mut w = Vec::new();
-        eeac_shm::layout::encode(chunk, &mut w);
-        w.len()
-    };
     let planes = names.ok_or_else(|| bench_error("the learner created no shm plane".into())).and_then(|names| {
         ids.iter()
             .map(|id| eeac_shm::ActorPlane::open(&names, *id, words).map_err(|e| bench_error(e.to_string())))
