@@ -74,6 +74,28 @@ pub fn status(url: &str) -> serde_json::Value {
     serde_json::from_str(stdout(&out).trim()).expect("status JSON")
 }
 
+/// Waits for `child` to exit and returns whether it succeeded; fails the
+/// test with the child's standard error if it is still running after
+/// `seconds`.
+pub fn exits_within(child: &mut Proc, seconds: u64) -> bool {
+    let deadline = Instant::now() + Duration::from_secs(seconds);
+    loop {
+        if let Some(s) = child.0.try_wait().expect("wait") {
+            return s.success();
+        }
+        if Instant::now() >= deadline {
+            let _ = child.0.kill();
+            let _ = child.0.wait();
+            let mut err = String::new();
+            if let Some(mut e) = child.0.stderr.take() {
+                let _ = std::io::Read::read_to_string(&mut e, &mut err);
+            }
+            panic!("process {} did not exit within {seconds} s; its stderr:\n{err}", child.0.id());
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 pub fn wait_for(what: &str, mut ok: impl FnMut() -> bool) {
     let deadline = Instant::now() + Duration::from_secs(90);
     while !ok() {
@@ -271,25 +293,20 @@ fn an_actor_started_before_the_learner_connects_when_it_comes() {
     std::thread::sleep(Duration::from_millis(700));
     let config = dir.join("small.toml");
     std::fs::write(&config, SMALL).expect("write config");
-    let mut learner = eeac()
-        .args(["learner", "--listen", &format!("127.0.0.1:{port}"), "--quiet", "--steps", "3000", "--actors", "1"])
-        .arg("--config")
-        .arg(&config)
-        .arg("--out")
-        .arg(dir.join("run"))
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("learner starts");
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let status = loop {
-        if let Some(s) = learner.try_wait().expect("wait") {
-            break s;
-        }
-        assert!(Instant::now() < deadline, "the late learner never finished: the actor did not reconnect");
-        std::thread::sleep(Duration::from_millis(100));
-    };
-    assert!(status.success(), "{status}");
+    let mut learner = Proc(
+        eeac()
+            .args(["learner", "--listen", &format!("127.0.0.1:{port}"), "--quiet", "--steps", "3000", "--actors", "1"])
+            .arg("--config")
+            .arg(&config)
+            .arg("--out")
+            .arg(dir.join("run"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("learner starts"),
+    );
+    // It finishes only if the actor reconnected.
+    assert!(exits_within(&mut learner, 60), "the late learner failed");
     assert!(dir.join("run/checkpoints/step-000003000.safetensors").exists());
 }
 

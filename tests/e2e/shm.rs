@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use eeac_proto::v1;
 use iceoryx2::prelude::*;
 
-use crate::grpc::{Proc, SMALL, client, interrupt, start_actor_over, start_learner, status, wait_for};
+use crate::grpc::{Proc, SMALL, client, exits_within, interrupt, start_actor_over, start_learner, status, wait_for};
 use crate::{eeac, scratch};
 
 fn actor_rows(s: &serde_json::Value) -> Vec<(u64, String, bool, u64)> {
@@ -27,28 +27,6 @@ fn actor_rows(s: &serde_json::Value) -> Vec<(u64, String, bool, u64)> {
             )
         })
         .collect()
-}
-
-/// Waits for `child` to exit and returns whether it succeeded; fails the
-/// test with the child's standard error if it is still running after
-/// `seconds`.
-fn exits_within(child: &mut Proc, seconds: u64) -> bool {
-    let deadline = Instant::now() + Duration::from_secs(seconds);
-    loop {
-        if let Some(s) = child.0.try_wait().expect("wait") {
-            return s.success();
-        }
-        if Instant::now() >= deadline {
-            let _ = child.0.kill();
-            let _ = child.0.wait();
-            let mut err = String::new();
-            if let Some(mut e) = child.0.stderr.take() {
-                let _ = std::io::Read::read_to_string(&mut e, &mut err);
-            }
-            panic!("process {} did not exit within {seconds} s; its stderr:\n{err}", child.0.id());
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
 }
 
 type NodeId = iceoryx2::identifiers::UniqueNodeId;
