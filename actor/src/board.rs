@@ -65,7 +65,7 @@ mod tests {
     use eeac_common::obs_norm::ObsNormalizer;
 
     fn snap(version: u64) -> PolicySnapshot {
-        PolicySnapshot { version, policy_params: Vec::new(), obs_norm: ObsNormalizer::new(false) }
+        PolicySnapshot { version, policy_params: Vec::new(), obs_norm: ObsNormalizer::new(false, 0) }
     }
 
     #[test]

@@ -245,7 +245,8 @@ fn shm_session(
     let rollout = Rollout::new(assignment, worker)?;
     let steps = rollout.config.ppo.num_steps;
     // Room for one truncation and one finished episode per environment.
-    let words = eeac_shm::layout::payload_words(rollout.num_envs, steps, rollout.num_envs, rollout.num_envs)
+    let obs_dim = rollout.config.obs.dim();
+    let words = eeac_shm::layout::payload_words(obs_dim, rollout.num_envs, steps, rollout.num_envs, rollout.num_envs)
         .ok_or_else(|| ActorError::Invalid("the chunk size overflows".into()))?;
     let plane = Arc::new(eeac_shm::ActorPlane::open(&names, rollout.id, words).map_err(ActorError::ShmOpen)?);
     let board = Arc::new(SnapshotBoard::default());

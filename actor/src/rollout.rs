@@ -11,7 +11,7 @@
 //! plain paths above.
 
 use eeac_common::Config;
-use eeac_common::env::{ACT_DIM, OBS_DIM, VecEnv};
+use eeac_common::env::{ACT_DIM, VecEnv};
 use eeac_common::error::Result;
 use eeac_common::nn::Policy;
 use eeac_common::obs_norm::{ObsStats, apply_with};
@@ -46,7 +46,9 @@ pub struct RolloutWorker {
     /// Its version.
     policy_version: u64,
     /// Normaliser coefficients of the snapshot: mean and 1/std per component.
-    norm: ([f32; OBS_DIM], [f32; OBS_DIM]),
+    norm: (Vec<f32>, Vec<f32>),
+    /// Values per observation.
+    obs_dim: usize,
     /// Whether observations are normalised at all.
     normalise: bool,
     /// Action-sampling generator.
@@ -85,7 +87,8 @@ impl RolloutWorker {
         let seeds: Vec<u64> = (0..num_envs as u64).map(|e| seed::derive(s, &path(&[ENV_STREAM, a, e]))).collect();
         let mut env = VecEnv::new(config, &seeds);
         env.set_record_info(false);
-        let policy = Policy::from_params(config.ppo.head, snapshot.policy_params.clone())
+        let obs_dim = env.obs_dim();
+        let policy = Policy::from_params(config.ppo.head, obs_dim, snapshot.policy_params.clone())
             .map_err(|e| eeac_common::Error::InvalidChunk { what: "policy".into(), detail: e.to_string() })?;
         let mut worker = RolloutWorker {
             actor_id,
@@ -93,10 +96,11 @@ impl RolloutWorker {
             policy,
             policy_version: snapshot.version,
             norm: snapshot.obs_norm.coefficients(),
+            obs_dim,
             normalise: snapshot.obs_norm.enabled,
             rng: seed::rng(s, &path(&[SAMPLE_STREAM, a])),
             num_steps: config.ppo.num_steps,
-            norm_obs: vec![0.0; num_envs * OBS_DIM],
+            norm_obs: vec![0.0; num_envs * obs_dim],
             actions: vec![0.0; num_envs * ACT_DIM],
             logprobs: vec![0.0; num_envs],
             episodes: vec![EpisodeAcc::default(); num_envs],
@@ -105,8 +109,19 @@ impl RolloutWorker {
         Ok(worker)
     }
 
-    /// Adopts a new policy version.
+    /// Adopts a new policy version; refuses one for another observation
+    /// width.
     pub fn set_policy(&mut self, snapshot: &PolicySnapshot) -> Result<()> {
+        if snapshot.obs_norm.stats.dim() != self.obs_dim {
+            return Err(eeac_common::Error::InvalidChunk {
+                what: "obs_norm".into(),
+                detail: format!(
+                    "statistics of {} values for observations of {}",
+                    snapshot.obs_norm.stats.dim(),
+                    self.obs_dim
+                ),
+            });
+        }
         self.policy
             .set_params(&snapshot.policy_params)
             .map_err(|e| eeac_common::Error::InvalidChunk { what: "policy".into(), detail: e.to_string() })?;
@@ -142,21 +157,22 @@ impl RolloutWorker {
             policy_version: self.policy_version,
             num_envs: n,
             num_steps: t_max,
-            obs: Vec::with_capacity(n * t_max * OBS_DIM),
+            obs_dim: self.obs_dim,
+            obs: Vec::with_capacity(n * t_max * self.obs_dim),
             actions: Vec::with_capacity(n * t_max * ACT_DIM),
             logprobs: Vec::with_capacity(n * t_max),
             rewards: Vec::with_capacity(n * t_max),
             terminated: Vec::with_capacity(n * t_max),
             truncated: Vec::with_capacity(n * t_max),
-            next_obs: vec![0.0; n * OBS_DIM],
+            next_obs: vec![0.0; n * self.obs_dim],
             final_obs: Vec::new(),
-            obs_stats: ObsStats::default(),
+            obs_stats: ObsStats::new(self.obs_dim),
             episodes: Vec::new(),
         };
         let mut norm_obs = std::mem::take(&mut self.norm_obs);
         for t in 0..t_max {
             let raw = self.env.obs();
-            for (e, o) in raw.chunks_exact(OBS_DIM).enumerate() {
+            for (e, o) in raw.chunks_exact(self.obs_dim).enumerate() {
                 chunk.obs_stats.push(o);
                 let acc = &mut self.episodes[e];
                 acc.abs_error += f64::from(o[0].abs() + o[1].abs() + o[2].abs()) / 3.0;
@@ -173,8 +189,9 @@ impl RolloutWorker {
             for e in 0..n {
                 let (term, trunc) = (self.env.terminated()[e], self.env.truncated()[e]);
                 if trunc {
-                    let mut fin = [0.0f32; OBS_DIM];
-                    self.normalise_into(&self.env.final_obs()[e * OBS_DIM..(e + 1) * OBS_DIM], &mut fin);
+                    let d = self.obs_dim;
+                    let mut fin = vec![0.0f32; d];
+                    self.normalise_into(&self.env.final_obs()[e * d..(e + 1) * d], &mut fin);
                     chunk.final_obs.push(((t * n + e) as u32, fin));
                 }
                 let acc = &mut self.episodes[e];

@@ -15,8 +15,9 @@
 use std::hint::black_box;
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
-use eeac_common::env::{ACT_DIM, OBS_DIM};
+use eeac_common::env::ACT_DIM;
 use eeac_common::nn::{Adam, Head, Minibatch, Policy, PpoCoefs, PpoLoss, Real, Value, clip_grad_norm};
+use eeac_common::observation::BASE_OBS_DIM as OBS_DIM;
 use eeac_common::seed::{self, Rng};
 
 /// The spec's coefficients (Table I and CleanRL defaults).
@@ -37,8 +38,8 @@ fn ppo_step(c: &mut Criterion) {
     let mut group = c.benchmark_group("nn/ppo_step");
     for batch in [32usize, 64, 512] {
         let mut rng = seed::rng(1, &[batch as u64]);
-        let mut policy = Policy::<f32>::new(Head::Sigmoid, -1.6, &mut rng);
-        let mut value = Value::<f32>::new(&mut rng);
+        let mut policy = Policy::<f32>::new(Head::Sigmoid, OBS_DIM, -1.6, &mut rng);
+        let mut value = Value::<f32>::new(OBS_DIM, &mut rng);
         // A minibatch as a rollout would produce it.
         let b_obs = normal(batch * OBS_DIM, 0.5, &mut rng);
         let mut b_actions = vec![0.0; batch * ACT_DIM];
@@ -80,7 +81,7 @@ fn ppo_step(c: &mut Criterion) {
 fn act_deterministic(c: &mut Criterion) {
     let batch = 256;
     let mut rng = seed::rng(2, &[]);
-    let mut policy = Policy::<f32>::new(Head::Sigmoid, -1.6, &mut rng);
+    let mut policy = Policy::<f32>::new(Head::Sigmoid, OBS_DIM, -1.6, &mut rng);
     let obs = normal(batch * OBS_DIM, 0.5, &mut rng);
     let mut actions = vec![0.0; batch * ACT_DIM];
     let mut group = c.benchmark_group("nn/act_deterministic");

@@ -31,10 +31,10 @@ use std::collections::BTreeMap;
 
 use crate::checkpoint::{Checkpoint, CheckpointMeta, Tensor};
 use crate::config::Config;
-use crate::env::{ACT_DIM, OBS_DIM};
+use crate::env::ACT_DIM;
 use crate::error::{Error, Result};
 use crate::eval::Controller;
-use crate::nn::{Adam, Head, Mlp, POLICY_NUM_PARAMS, Policy, VALUE_NUM_PARAMS, Value};
+use crate::nn::{Adam, Head, Mlp, Policy, Value, policy_num_params, value_num_params};
 use crate::obs_norm::{ObsNormalizer, ObsStats};
 use crate::rollout::PolicySnapshot;
 use crate::seed;
@@ -62,14 +62,15 @@ impl Agent {
     /// initialisation stream.
     pub fn new(config: &Config) -> Agent {
         let mut rng = seed::rng(config.run.seed, &[INIT_STREAM]);
-        let policy = Policy::new(config.ppo.head, config.ppo.log_std_init, &mut rng);
-        let value = Value::new(&mut rng);
+        let obs_dim = config.obs.dim();
+        let policy = Policy::new(config.ppo.head, obs_dim, config.ppo.log_std_init, &mut rng);
+        let value = Value::new(obs_dim, &mut rng);
         Agent {
             adam_policy: Adam::new(policy.params().len()),
             adam_value: Adam::new(value.params().len()),
             policy,
             value,
-            obs_norm: ObsNormalizer::new(config.ppo.obs_norm),
+            obs_norm: ObsNormalizer::new(config.ppo.obs_norm, obs_dim),
         }
     }
 
@@ -85,10 +86,11 @@ impl Agent {
         t.insert("policy.log_std".into(), Tensor::f32(&[ACT_DIM], self.policy.log_std().to_vec()));
         put_mlp(&mut t, "value", self.value.mlp(), self.value.params());
         let s = &self.obs_norm.stats;
-        t.insert("obs_norm.mean".into(), Tensor::f64(&[OBS_DIM], s.mean.to_vec()));
-        t.insert("obs_norm.var".into(), Tensor::f64(&[OBS_DIM], s.var().to_vec()));
+        let dim = s.dim();
+        t.insert("obs_norm.mean".into(), Tensor::f64(&[dim], s.mean.clone()));
+        t.insert("obs_norm.var".into(), Tensor::f64(&[dim], s.var()));
         t.insert("obs_norm.count".into(), Tensor::f64(&[1], vec![s.count]));
-        t.insert("obs_norm.m2".into(), Tensor::f64(&[OBS_DIM], s.m2.to_vec()));
+        t.insert("obs_norm.m2".into(), Tensor::f64(&[dim], s.m2.clone()));
         for (name, adam) in [("policy", &self.adam_policy), ("value", &self.adam_value)] {
             t.insert(format!("adam.{name}.m"), Tensor::f32(&[adam.m.len()], adam.m.clone()));
             t.insert(format!("adam.{name}.v"), Tensor::f32(&[adam.v.len()], adam.v.clone()));
@@ -108,14 +110,16 @@ impl Agent {
         let config = Config::from_toml_str(&checkpoint.meta.config_toml)
             .map_err(|e| Error::InvalidCheckpoint(format!("its configuration does not load: {e}")))?;
         let shape = |e: crate::nn::ShapeError| Error::InvalidCheckpoint(e.to_string());
-        let policy_mlp = Policy::<f32>::from_params(config.ppo.head, vec![0.0; POLICY_NUM_PARAMS]).map_err(shape)?;
+        let obs_dim = config.obs.dim();
+        let (n_policy, n_value) = (policy_num_params(obs_dim), value_num_params(obs_dim));
+        let policy_mlp = Policy::<f32>::from_params(config.ppo.head, obs_dim, vec![0.0; n_policy]).map_err(shape)?;
         let mut policy_params = take_mlp(checkpoint, "policy", policy_mlp.mlp())?;
         policy_params.extend_from_slice(checkpoint.f32("policy.log_std", &[ACT_DIM])?);
-        let policy = Policy::from_params(config.ppo.head, policy_params).map_err(shape)?;
-        let value_mlp = Value::<f32>::from_params(vec![0.0; VALUE_NUM_PARAMS]).map_err(shape)?;
-        let value = Value::from_params(take_mlp(checkpoint, "value", value_mlp.mlp())?).map_err(shape)?;
-        let mean: [f64; OBS_DIM] = checkpoint.f64("obs_norm.mean", &[OBS_DIM])?.try_into().expect("shape checked");
-        let m2: [f64; OBS_DIM] = checkpoint.f64("obs_norm.m2", &[OBS_DIM])?.try_into().expect("shape checked");
+        let policy = Policy::from_params(config.ppo.head, obs_dim, policy_params).map_err(shape)?;
+        let value_mlp = Value::<f32>::from_params(obs_dim, vec![0.0; n_value]).map_err(shape)?;
+        let value = Value::from_params(obs_dim, take_mlp(checkpoint, "value", value_mlp.mlp())?).map_err(shape)?;
+        let mean = checkpoint.f64("obs_norm.mean", &[obs_dim])?.to_vec();
+        let m2 = checkpoint.f64("obs_norm.m2", &[obs_dim])?.to_vec();
         let count = checkpoint.f64("obs_norm.count", &[1])?[0];
         let obs_norm = ObsNormalizer { enabled: config.ppo.obs_norm, stats: ObsStats { count, mean, m2 } };
         let adam = |name: &str, len: usize| -> Result<Adam<f32>> {
@@ -133,8 +137,8 @@ impl Agent {
             )));
         }
         let agent = Agent {
-            adam_policy: adam("policy", POLICY_NUM_PARAMS)?,
-            adam_value: adam("value", VALUE_NUM_PARAMS)?,
+            adam_policy: adam("policy", n_policy)?,
+            adam_value: adam("value", n_value)?,
             policy,
             value,
             obs_norm,
@@ -176,7 +180,7 @@ pub struct PolicyController {
     /// The policy.
     policy: Policy<f32>,
     /// Normaliser coefficients `(mean, 1/std)`, or `None` when off.
-    norm: Option<([f32; OBS_DIM], [f32; OBS_DIM])>,
+    norm: Option<(Vec<f32>, Vec<f32>)>,
 }
 
 impl PolicyController {
@@ -209,7 +213,7 @@ impl PolicyController {
 impl Controller for PolicyController {
     fn reset(&mut self) {}
 
-    fn act(&mut self, obs: &[f32; OBS_DIM], _target_rad_s: [f64; 3]) -> [f32; ACT_DIM] {
+    fn act(&mut self, obs: &[f32], _target_rad_s: [f64; 3]) -> [f32; ACT_DIM] {
         let mut out = [0.0; ACT_DIM];
         self.act_batch(obs, &mut out);
         out
@@ -233,10 +237,27 @@ mod tests {
 
     #[test]
     fn checkpoint_round_trip_gives_identical_outputs() {
-        let config = Config::default();
+        let extended = Config {
+            obs: crate::observation::ObsConfig {
+                error_integral: true,
+                previous_action: true,
+                history: 1,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        for config in [Config::default(), extended] {
+            round_trip(&config);
+        }
+    }
+
+    fn round_trip(config: &Config) {
+        let config = config.clone();
+        let dim = config.obs.dim();
         let mut agent = Agent::new(&config);
+        assert_eq!(agent.policy.obs_dim(), dim);
         for i in 0..50 {
-            let o: [f32; OBS_DIM] = std::array::from_fn(|k| (i * 7 + k) as f32 * 0.1 - 2.0);
+            let o: Vec<f32> = (0..dim).map(|k| (i * 7 + k) as f32 * 0.1 - 2.0).collect();
             agent.obs_norm.stats.push(&o);
         }
         agent.adam_policy.step = 17;
@@ -250,7 +271,7 @@ mod tests {
         assert_eq!(back.obs_norm, agent.obs_norm);
         assert_eq!(back.adam_policy, agent.adam_policy);
         assert_eq!(back.adam_value, agent.adam_value);
-        let obs: Vec<f32> = (0..5 * OBS_DIM).map(|k| (k as f32 * 0.37).sin() * 3.0).collect();
+        let obs: Vec<f32> = (0..5 * dim).map(|k| (k as f32 * 0.37).sin() * 3.0).collect();
         let (mut a, mut b) = (vec![0.0; 5 * ACT_DIM], vec![0.0; 5 * ACT_DIM]);
         PolicyController::new(&agent).act_batch(&obs, &mut a);
         PolicyController::new(&back).act_batch(&obs, &mut b);

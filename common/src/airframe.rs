@@ -7,8 +7,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{Preset, Validate, check_finite, check_non_negative, check_positive};
 use crate::error::{Error, Result};
+use crate::validate::{Preset, Validate, check_finite, check_non_negative, check_positive};
 
 /// Spin direction of a rotor seen from above (looking down the body +z axis).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]

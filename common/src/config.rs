@@ -17,19 +17,18 @@
 //! The defaults are written out in `configs/default.toml`; a test keeps that
 //! file and [`Config::default`] identical.
 
-use std::marker::PhantomData;
-
-use serde::de::{self, Deserializer, MapAccess, Visitor};
 use serde::{Deserialize, Serialize};
 
 use crate::dynamics::SimConfig;
 use crate::error::{Error, Result};
 use crate::metrics::MetricsConfig;
 use crate::noise::ActuatorNoiseConfig;
+use crate::observation::ObsConfig;
 use crate::pid::PidGains;
 use crate::reward::RewardConfig;
-use crate::task::TaskConfig;
+use crate::task::{Schedule, Suite, TaskConfig};
 use crate::train::{PpoConfig, RunConfig};
+use crate::validate::{Validate, preset_or_table};
 
 /// The configuration root: everything that defines the simulated task and
 /// how it is scored. Each component is handed only its own section.
@@ -40,6 +39,8 @@ pub struct Config {
     pub sim: SimConfig,
     /// Episodes, targets and termination.
     pub task: TaskConfig,
+    /// What the policy observes beyond the paper's 7 values.
+    pub obs: ObsConfig,
     /// Which reward the environment returns, and its weights.
     pub reward: RewardConfig,
     /// Ornstein–Uhlenbeck noise added to the agent's actions.
@@ -85,6 +86,7 @@ impl Validate for Config {
     fn validate(&self, _key: &str) -> Result<()> {
         self.sim.validate("sim")?;
         self.task.validate("task")?;
+        self.obs.validate("obs")?;
         self.reward.validate("reward")?;
         self.actuator_noise.validate("actuator_noise")?;
         self.pid.validate("pid")?;
@@ -93,21 +95,22 @@ impl Validate for Config {
         self.run.validate("run")?;
         // Change times are checked in seconds by the task; at this step size
         // they must also land on distinct steps inside the episode.
-        let mut step_task = self.task.clone();
-        step_task.suite = crate::task::Suite::Step;
-        let schedule = crate::task::Schedule::new(&step_task, self.sim.dt_s);
-        let mut last = 0;
-        for (i, s) in schedule.change_steps.iter().enumerate() {
-            if *s <= last || *s >= schedule.episode_steps {
-                return Err(Error::ConfigInvalid {
-                    key: format!("task.step_change_times_s[{i}]"),
-                    reason: format!(
-                        "falls on step {s} at sim.dt_s = {}, which is not after the previous change and inside the episode",
-                        self.sim.dt_s
-                    ),
-                });
+        for (suite, key) in [(Suite::Step, "task.step_change_times_s"), (Suite::Hold, "task.hold_change_times_s")] {
+            let task = TaskConfig { suite, ..self.task.clone() };
+            let schedule = Schedule::new(&task, self.sim.dt_s);
+            let mut last = 0;
+            for (i, s) in schedule.change_steps.iter().enumerate() {
+                if *s <= last || *s >= schedule.episode_steps {
+                    return Err(Error::ConfigInvalid {
+                        key: format!("{key}[{i}]"),
+                        reason: format!(
+                            "falls on step {s} at sim.dt_s = {}, which is not after the previous change and inside the episode",
+                            self.sim.dt_s
+                        ),
+                    });
+                }
+                last = *s;
             }
-            last = *s;
         }
         if self.ppo.minibatch_size > self.ppo.num_steps * self.run.total_envs() {
             return Err(Error::ConfigInvalid {
@@ -126,93 +129,6 @@ impl Validate for Config {
 /// `(name, TOML)` of the shipped run presets.
 pub const PRESETS: &[(&str, &str)] =
     &[("eeac", include_str!("../../configs/eeac.toml")), ("gymfc-ppo", include_str!("../../configs/gymfc-ppo.toml"))];
-
-/// A configuration section that checks its own values.
-pub trait Validate {
-    /// Returns the first invalid value, named by its dotted path below `key`.
-    fn validate(&self, key: &str) -> Result<()>;
-}
-
-/// A configuration type with named, shipped presets.
-pub trait Preset: Sized {
-    /// What the presets are of, for error messages.
-    const KIND: &'static str;
-    /// Names of the shipped presets.
-    fn names() -> Vec<&'static str>;
-    /// The preset called `name`.
-    fn preset(name: &str) -> Result<Self>;
-}
-
-/// Deserialises either a preset name (a string) or a full table.
-pub fn preset_or_table<'de, D, T>(deserializer: D) -> std::result::Result<T, D::Error>
-where
-    D: Deserializer<'de>,
-    T: Preset + Deserialize<'de>,
-{
-    struct NameOrTable<T>(PhantomData<T>);
-
-    impl<'de, T: Preset + Deserialize<'de>> Visitor<'de> for NameOrTable<T> {
-        type Value = T;
-
-        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
-            write!(f, "a {} preset name ({}) or a table", T::KIND, T::names().join(", "))
-        }
-
-        fn visit_str<E: de::Error>(self, name: &str) -> std::result::Result<T, E> {
-            T::preset(name).map_err(E::custom)
-        }
-
-        fn visit_map<A: MapAccess<'de>>(self, map: A) -> std::result::Result<T, A::Error> {
-            T::deserialize(de::value::MapAccessDeserializer::new(map))
-        }
-    }
-
-    deserializer.deserialize_any(NameOrTable(PhantomData))
-}
-
-/// Joins a section path and a key into a dotted path.
-pub(crate) fn join(section: &str, key: &str) -> String {
-    if section.is_empty() { key.to_owned() } else { format!("{section}.{key}") }
-}
-
-/// Fails unless `value` is a finite number.
-pub fn check_finite(key: &str, value: f64) -> Result<()> {
-    if value.is_finite() {
-        Ok(())
-    } else {
-        Err(Error::ConfigInvalid { key: key.to_owned(), reason: format!("must be a finite number, got {value}") })
-    }
-}
-
-/// Fails unless `value` is finite and strictly positive.
-pub fn check_positive(key: &str, value: f64) -> Result<()> {
-    check_finite(key, value)?;
-    if value > 0.0 {
-        Ok(())
-    } else {
-        Err(Error::ConfigInvalid { key: key.to_owned(), reason: format!("must be > 0, got {value}") })
-    }
-}
-
-/// Fails unless `value` is finite and not negative.
-pub fn check_non_negative(key: &str, value: f64) -> Result<()> {
-    check_finite(key, value)?;
-    if value >= 0.0 {
-        Ok(())
-    } else {
-        Err(Error::ConfigInvalid { key: key.to_owned(), reason: format!("must be >= 0, got {value}") })
-    }
-}
-
-/// Fails unless `lo <= value <= hi`.
-pub fn check_range(key: &str, value: f64, lo: f64, hi: f64) -> Result<()> {
-    check_finite(key, value)?;
-    if (lo..=hi).contains(&value) {
-        Ok(())
-    } else {
-        Err(Error::ConfigInvalid { key: key.to_owned(), reason: format!("must lie in [{lo}, {hi}], got {value}") })
-    }
-}
 
 #[cfg(test)]
 mod tests {

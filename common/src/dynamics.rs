@@ -32,9 +32,9 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::airframe::Airframe;
-use crate::config::{Validate, check_positive, join, preset_or_table};
 use crate::error::Result;
 use crate::noise::GyroNoise;
+use crate::validate::{Validate, check_positive, join, preset_or_table};
 
 /// Standard gravity, m/s² (ISO 80000-3).
 pub const STANDARD_GRAVITY_M_S2: f64 = 9.80665;
@@ -98,7 +98,7 @@ impl Validate for SimConfig {
         }
         self.airframe.validate(&join(key, "airframe"))?;
         self.gyro.validate(&join(key, "gyro"))?;
-        crate::config::check_non_negative(&join(key, "gravity_m_s2"), self.gravity_m_s2)
+        crate::validate::check_non_negative(&join(key, "gravity_m_s2"), self.gravity_m_s2)
     }
 }
 

@@ -15,7 +15,9 @@
 //!    free mode);
 //! 4. reward from the true rates and the rotor speeds before and after;
 //! 5. the gyro reads the rates; the observation is
-//!    `(Ω* − Ω_gyro, ω/ω_max)` as f32 (GymFC's `AttFC_GyroErr-MotorVel_M4`);
+//!    `(Ω* − Ω_gyro, ω/ω_max)` as f32 (GymFC's `AttFC_GyroErr-MotorVel_M4`),
+//!    followed by the optional extensions of [`crate::observation`] (error
+//!    integral, previous action, history);
 //! 6. an episode at its length is *truncated*; one whose rates exceed the
 //!    optional limit (or went non-finite) is *terminated*. Either way the
 //!    last observation goes to `final_obs` (for the truncation bootstrap)
@@ -33,12 +35,11 @@ use crate::config::Config;
 use crate::dynamics::{RigKernel, RigidBodyModel, RigidBodyState, SimMode, rotate_attitude};
 use crate::error::{Error, Result};
 use crate::noise::{ActuatorNoiseConfig, GyroDiscrete};
+use crate::observation::{BASE_OBS_DIM, ObsConfig};
 use crate::reward::{self, RewardConfig, RewardKind};
 use crate::seed::Rng;
 use crate::task::Schedule;
 
-/// Observation length: rate error (3, rad/s) and rotor speeds / ω_max (4).
-pub const OBS_DIM: usize = 7;
 /// Action length: one PWM duty per motor.
 pub const ACT_DIM: usize = 4;
 /// Quadcopters per physics block of the vectorised step.
@@ -91,6 +92,14 @@ struct Params {
     initial_rotor_rad_s: f64,
     /// Termination threshold on any body rate, rad/s.
     terminate_above_rad_s: Option<f64>,
+    /// `cont` suite: probability of a start from rest, and the bound of
+    /// random initial rates (rad/s); `None` for suites that always start
+    /// from rest.
+    random_start: Option<(f64, f64)>,
+    /// What the observation holds beyond the paper's 7 values.
+    obs: ObsConfig,
+    /// Length of one observation.
+    obs_dim: usize,
     /// Step, s.
     dt: f64,
 }
@@ -112,6 +121,10 @@ impl Params {
             gyro: (!sim.gyro.is_silent()).then(|| sim.gyro.discrete(sim.dt_s)),
             initial_rotor_rad_s: config.task.initial_rotor_speed_fraction * omega_max,
             terminate_above_rad_s: config.task.terminate_above_rate_rad_s,
+            random_start: (config.task.suite == crate::task::Suite::Cont)
+                .then_some((config.task.cont_rest_probability, config.task.cont_initial_rate_limit_rad_s)),
+            obs: config.obs.clone(),
+            obs_dim: config.obs.dim(),
             dt: sim.dt_s,
         }
     }
@@ -140,6 +153,14 @@ pub struct VecEnv {
     segment: Vec<u32>,
     /// Steps taken in the current episode, per environment.
     step_count: Vec<u32>,
+    /// `cont` suite: step of the episode at which the target is next redrawn.
+    next_change: Vec<u32>,
+    /// Integral of the measured rate error `[axis][env]`, rad, clamped.
+    integral: [Vec<f64>; 3],
+    /// Duty the policy asked for at the previous step, clipped, `[motor][env]`.
+    prev_action: [Vec<f32>; 4],
+    /// Past base observations `[env][frame][BASE_OBS_DIM]`, newest first.
+    history: Vec<f32>,
     /// OU noise state `[motor][env]`.
     ou: [Vec<f64>; 4],
     /// Gyro bias `[axis][env]`, rad/s.
@@ -155,7 +176,7 @@ pub struct VecEnv {
     record_info: bool,
     /// Per-environment record of the last step.
     info: Vec<StepInfo>,
-    /// Observations `[env * OBS_DIM + k]` (after any auto-reset).
+    /// Observations `[env * obs_dim + k]` (after any auto-reset).
     obs: Vec<f32>,
     /// Last observation of episodes that ended in the last step.
     final_obs: Vec<f32>,
@@ -184,6 +205,10 @@ impl VecEnv {
             targets: vec![[0.0; 3]; n * segments],
             segment: vec![0; n],
             step_count: vec![0; n],
+            next_change: vec![0; n],
+            integral: std::array::from_fn(|_| zeros()),
+            prev_action: std::array::from_fn(|_| vec![0.0; n]),
+            history: vec![0.0; n * p.obs.history * BASE_OBS_DIM],
             ou: std::array::from_fn(|_| zeros()),
             gyro_bias: std::array::from_fn(|_| zeros()),
             gyro_turn_on: std::array::from_fn(|_| zeros()),
@@ -191,8 +216,8 @@ impl VecEnv {
             rotor_prev: std::array::from_fn(|_| zeros()),
             record_info: true,
             info: vec![StepInfo::default(); n],
-            obs: vec![0.0; n * OBS_DIM],
-            final_obs: vec![0.0; n * OBS_DIM],
+            obs: vec![0.0; n * p.obs_dim],
+            final_obs: vec![0.0; n * p.obs_dim],
             reward: vec![0.0; n],
             terminated: vec![false; n],
             truncated: vec![false; n],
@@ -224,13 +249,18 @@ impl VecEnv {
         self.p.dt
     }
 
+    /// Length of one observation (7 plus the configured extensions).
+    pub fn obs_dim(&self) -> usize {
+        self.p.obs_dim
+    }
+
     /// Turns the per-step [`StepInfo`] record on or off (actors that need
     /// only observations and rewards save the stores).
     pub fn set_record_info(&mut self, on: bool) {
         self.record_info = on;
     }
 
-    /// Current observations, `[env * OBS_DIM + k]`.
+    /// Current observations, `[env * obs_dim + k]`.
     pub fn obs(&self) -> &[f32] {
         &self.obs
     }
@@ -288,7 +318,8 @@ impl VecEnv {
     }
 
     /// Starts a new episode in environment `e`, drawing from its generator:
-    /// targets first (one per segment), then the gyro turn-on bias, then the
+    /// targets first (one per segment), then (`cont` only) the first hold's
+    /// length and the initial state, then the gyro turn-on bias, then the
     /// first gyro sample.
     pub fn reset_one(&mut self, e: usize) {
         let segments = self.p.schedule.segments();
@@ -297,13 +328,27 @@ impl VecEnv {
         }
         self.segment[e] = 0;
         self.step_count[e] = 0;
+        self.next_change[e] = self.p.schedule.draw_hold_steps(&mut self.rngs[e]).unwrap_or(0);
         for a in 0..3 {
             self.omega[a][e] = 0.0;
             self.gyro_bias[a][e] = 0.0;
+            self.integral[a][e] = 0.0;
         }
         for i in 0..4 {
             self.rotor[i][e] = self.p.initial_rotor_rad_s;
             self.ou[i][e] = self.p.ou.as_ref().map_or(0.0, |ou| ou.mu);
+            self.prev_action[i][e] = 0.0;
+        }
+        if let Some((rest_probability, rate_limit)) = self.p.random_start {
+            let rng = &mut self.rngs[e];
+            if rng.random::<f64>() >= rest_probability {
+                for i in 0..4 {
+                    self.rotor[i][e] = rng.random::<f64>() * self.p.omega_max;
+                }
+                for a in 0..3 {
+                    self.omega[a][e] = if rate_limit > 0.0 { rng.random_range(-rate_limit..=rate_limit) } else { 0.0 };
+                }
+            }
         }
         self.attitude[0][e] = 1.0;
         for k in 1..4 {
@@ -311,6 +356,8 @@ impl VecEnv {
         }
         if let Some(s) = self.free_state.get_mut(e) {
             *s = RigidBodyState::at_rest(self.p.initial_rotor_rad_s);
+            s.omega_rad_s = nalgebra::Vector3::new(self.omega[0][e], self.omega[1][e], self.omega[2][e]);
+            s.rotor_rad_s = std::array::from_fn(|i| self.rotor[i][e]);
         }
         if let Some(g) = self.p.gyro {
             for a in 0..3 {
@@ -320,6 +367,19 @@ impl VecEnv {
         }
         let gyro = self.read_gyro(e);
         self.write_obs(e, gyro);
+        // The history starts as copies of the first observation.
+        let h = self.p.obs.history;
+        if h > 0 {
+            let dim = self.p.obs_dim;
+            let (base, hist) = (e * dim, e * h * BASE_OBS_DIM);
+            for f in 0..h {
+                let at = hist + f * BASE_OBS_DIM;
+                for k in 0..BASE_OBS_DIM {
+                    self.history[at + k] = self.obs[base + k];
+                }
+            }
+            self.write_extensions(e);
+        }
     }
 
     /// Resets every environment.
@@ -355,6 +415,13 @@ impl VecEnv {
     /// Action + OU noise, clipped, to rotor references.
     fn apply_actions(&mut self, actions: &[f32]) {
         let omega_max = self.p.omega_max;
+        if self.p.obs.previous_action {
+            for e in 0..self.n {
+                for i in 0..ACT_DIM {
+                    self.prev_action[i][e] = actions[e * ACT_DIM + i].clamp(0.0, 1.0);
+                }
+            }
+        }
         match &self.p.ou {
             None => {
                 for e in 0..self.n {
@@ -459,15 +526,66 @@ impl VecEnv {
         out
     }
 
+    /// Writes the observation of environment `e` from its state and the
+    /// gyro reading `gyro`: the paper's 7 values, then the extensions.
     #[inline]
     fn write_obs(&mut self, e: usize, gyro: [f64; 3]) {
         let target = self.target_rad_s(e);
-        let o = &mut self.obs[e * OBS_DIM..(e + 1) * OBS_DIM];
+        let dim = self.p.obs_dim;
+        let o = &mut self.obs[e * dim..e * dim + BASE_OBS_DIM];
         for a in 0..3 {
             o[a] = (target[a] - gyro[a]) as f32;
         }
         for i in 0..4 {
             o[3 + i] = (self.rotor[i][e] / self.p.omega_max) as f32;
+        }
+        if dim > BASE_OBS_DIM {
+            self.write_extensions(e);
+        }
+    }
+
+    /// Writes the optional parts of environment `e`'s observation from its
+    /// state (integral, previous action, history).
+    #[inline]
+    fn write_extensions(&mut self, e: usize) {
+        let dim = self.p.obs_dim;
+        let o = &mut self.obs[e * dim..(e + 1) * dim];
+        if let Some(at) = self.p.obs.integral_at() {
+            for a in 0..3 {
+                o[at + a] = self.integral[a][e] as f32;
+            }
+        }
+        if let Some(at) = self.p.obs.previous_action_at() {
+            for i in 0..4 {
+                o[at + i] = self.prev_action[i][e];
+            }
+        }
+        let h = self.p.obs.history;
+        if h > 0 {
+            let at = self.p.obs.history_at();
+            let hist = e * h * BASE_OBS_DIM;
+            o[at..].copy_from_slice(&self.history[hist..hist + h * BASE_OBS_DIM]);
+        }
+    }
+
+    /// Before a new observation is written: pushes environment `e`'s
+    /// current base observation onto its history and integrates the
+    /// measured error `error_rad_s` over the step.
+    #[inline]
+    fn advance_memory(&mut self, e: usize, error_rad_s: [f64; 3]) {
+        if self.p.obs.error_integral {
+            let limit = self.p.obs.integral_limit_rad;
+            for a in 0..3 {
+                self.integral[a][e] = (self.integral[a][e] + error_rad_s[a] * self.p.dt).clamp(-limit, limit);
+            }
+        }
+        let h = self.p.obs.history;
+        if h > 0 {
+            let hist = e * h * BASE_OBS_DIM;
+            self.history.copy_within(hist..hist + (h - 1) * BASE_OBS_DIM, hist + BASE_OBS_DIM);
+            let base = e * self.p.obs_dim;
+            let (history, obs) = (&mut self.history, &self.obs);
+            history[hist..hist + BASE_OBS_DIM].copy_from_slice(&obs[base..base + BASE_OBS_DIM]);
         }
     }
 
@@ -515,9 +633,19 @@ impl VecEnv {
         if self.p.schedule.change_steps.get(seg) == Some(&steps) {
             self.segment[e] += 1;
         }
+        if self.next_change[e] == steps && !(terminated || truncated) {
+            let segments = self.p.schedule.segments();
+            self.targets[e * segments] = self.p.schedule.draw_target(&mut self.rngs[e]);
+            let hold = self.p.schedule.draw_hold_steps(&mut self.rngs[e]).unwrap_or(0);
+            self.next_change[e] = steps + hold;
+        }
+        if self.p.obs_dim > BASE_OBS_DIM {
+            let target = self.target_rad_s(e);
+            self.advance_memory(e, std::array::from_fn(|a| target[a] - gyro[a]));
+        }
         self.write_obs(e, gyro);
         if terminated || truncated {
-            let (done, fresh) = (e * OBS_DIM, (e + 1) * OBS_DIM);
+            let (done, fresh) = (e * self.p.obs_dim, (e + 1) * self.p.obs_dim);
             self.final_obs[done..fresh].copy_from_slice(&self.obs[done..fresh]);
             self.reset_one(e);
         }
@@ -525,10 +653,10 @@ impl VecEnv {
 }
 
 /// One step of a single environment, as returned by [`Env::step`].
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct Step {
     /// Observation after the step (the episode's last one when it ended).
-    pub obs: [f32; OBS_DIM],
+    pub obs: Vec<f32>,
     /// Reward of the configured kind.
     pub reward: f32,
     /// The episode ended by termination.
@@ -556,14 +684,19 @@ impl Env {
 
     /// Starts a new episode (drawing from the environment's generator) and
     /// returns its first observation.
-    pub fn reset(&mut self) -> [f32; OBS_DIM] {
+    pub fn reset(&mut self) -> Vec<f32> {
         self.inner.reset_one(0);
-        self.observation()
+        self.observation().to_vec()
     }
 
     /// The current observation.
-    pub fn observation(&self) -> [f32; OBS_DIM] {
-        self.inner.obs.as_slice().try_into().expect("one environment has OBS_DIM observations")
+    pub fn observation(&self) -> &[f32] {
+        &self.inner.obs
+    }
+
+    /// Length of one observation.
+    pub fn obs_dim(&self) -> usize {
+        self.inner.obs_dim()
     }
 
     /// Steps with `action` (PWM duty per motor).
@@ -572,7 +705,7 @@ impl Env {
         let done = self.inner.terminated[0] || self.inner.truncated[0];
         let obs = if done { &self.inner.final_obs } else { &self.inner.obs };
         Ok(Step {
-            obs: obs.as_slice().try_into().expect("one environment has OBS_DIM observations"),
+            obs: obs.clone(),
             reward: self.inner.reward[0],
             terminated: self.inner.terminated[0],
             truncated: self.inner.truncated[0],

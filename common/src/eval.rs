@@ -7,7 +7,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::config::Config;
-use crate::env::{ACT_DIM, Env, OBS_DIM};
+use crate::env::{ACT_DIM, Env};
 use crate::error::Result;
 use crate::metrics::{EpisodeMetrics, EpisodeRecorder, Summary};
 use crate::pid::{PidController, PidGains};
@@ -22,9 +22,11 @@ pub const EVAL_STREAM: u64 = 0xE7A1;
 pub trait Controller {
     /// Forgets everything about the previous episode.
     fn reset(&mut self);
-    /// Duties for observation `obs`. Classical controllers also get the
-    /// target in force (rad/s); a learned policy sees only `obs`.
-    fn act(&mut self, obs: &[f32; OBS_DIM], target_rad_s: [f64; 3]) -> [f32; ACT_DIM];
+    /// Duties for observation `obs` (the paper's 7 values, then the
+    /// configured extensions of [`crate::observation`]). Classical
+    /// controllers also get the target in force (rad/s); a learned policy
+    /// sees only `obs`.
+    fn act(&mut self, obs: &[f32], target_rad_s: [f64; 3]) -> [f32; ACT_DIM];
 }
 
 impl Controller for PidController {
@@ -32,7 +34,7 @@ impl Controller for PidController {
         PidController::reset(self);
     }
 
-    fn act(&mut self, obs: &[f32; OBS_DIM], target_rad_s: [f64; 3]) -> [f32; ACT_DIM] {
+    fn act(&mut self, obs: &[f32], target_rad_s: [f64; 3]) -> [f32; ACT_DIM] {
         let error = [f64::from(obs[0]), f64::from(obs[1]), f64::from(obs[2])];
         let measured = std::array::from_fn(|a| target_rad_s[a] - error[a]);
         self.update(error, measured).map(|d| d as f32)
@@ -50,7 +52,7 @@ pub struct ConstantController {
 impl Controller for ConstantController {
     fn reset(&mut self) {}
 
-    fn act(&mut self, _obs: &[f32; OBS_DIM], _target_rad_s: [f64; 3]) -> [f32; ACT_DIM] {
+    fn act(&mut self, _obs: &[f32], _target_rad_s: [f64; 3]) -> [f32; ACT_DIM] {
         [self.duty; ACT_DIM]
     }
 }
@@ -109,7 +111,7 @@ pub fn evaluate(
         let mut env = Env::new(config, seed::derive(seed, &[EVAL_STREAM, i as u64]));
         controller.reset();
         let mut recorder = EpisodeRecorder::new(&config.metrics, k_t, env.dt_s(), is_eeac);
-        let mut obs = env.observation();
+        let mut obs = env.observation().to_vec();
         for _ in 0..env.episode_steps() {
             let target = env.target_rad_s();
             let action = controller.act(&obs, target);

@@ -23,6 +23,7 @@ pub mod metrics;
 pub mod nn;
 pub mod noise;
 pub mod obs_norm;
+pub mod observation;
 pub mod pid;
 pub mod reward;
 pub mod rollout;
@@ -30,6 +31,7 @@ pub mod seed;
 pub mod task;
 pub mod train;
 pub mod units;
+pub mod validate;
 
 pub use config::Config;
 pub use error::{Error, Result};

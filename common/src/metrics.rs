@@ -25,10 +25,10 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{Validate, check_positive, join};
 use crate::env::StepInfo;
 use crate::error::Result;
 use crate::units::{rad_s_to_rev_s, rad_s_to_rpm};
+use crate::validate::{Validate, check_positive, join};
 
 /// Target changes smaller than this (rad/s) are not scored as step responses.
 pub const MIN_STEP_RAD_S: f64 = 0.5;

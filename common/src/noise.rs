@@ -7,9 +7,9 @@ use rand::RngExt;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
-use crate::config::{Preset, Validate, check_finite, check_non_negative, check_positive, join};
 use crate::error::{Error, Result};
 use crate::seed::Rng;
+use crate::validate::{Preset, Validate, check_finite, check_non_negative, check_positive, join};
 
 /// The `[actuator_noise]` section: Ornstein–Uhlenbeck noise added to each
 /// motor's action, then clipped to [0, 1] (the paper's algorithm 1, line 7).

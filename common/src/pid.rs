@@ -29,9 +29,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{Preset, Validate, check_non_negative, check_positive, check_range, join};
 use crate::error::{Error, Result};
 use crate::units::rad_s_to_deg_s;
+use crate::validate::{Preset, Validate, check_non_negative, check_positive, check_range, join};
 
 /// Mixer: duty change of each motor per unit command on each axis.
 pub const MIXER: [[f64; 3]; 4] = [[1.0, 1.0, 1.0], [-1.0, 1.0, -1.0], [-1.0, -1.0, 1.0], [1.0, -1.0, -1.0]];

@@ -18,8 +18,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{Validate, check_non_negative, join};
 use crate::error::Result;
+use crate::validate::{Validate, check_non_negative, join};
 
 /// Which reward the environment returns.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]

@@ -4,7 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::env::{ACT_DIM, OBS_DIM};
+use crate::env::ACT_DIM;
 use crate::error::{Error, Result};
 use crate::obs_norm::{ObsNormalizer, ObsStats};
 
@@ -36,7 +36,9 @@ pub struct TrajectoryChunk {
     pub num_envs: usize,
     /// Steps per environment.
     pub num_steps: usize,
-    /// Observation before each step, normalised, `[t][e][OBS_DIM]`.
+    /// Values per observation (7 plus the run's `[obs]` extensions).
+    pub obs_dim: usize,
+    /// Observation before each step, normalised, `[t][e][obs_dim]`.
     pub obs: Vec<f32>,
     /// Sampled (unclipped) actions, `[t][e][ACT_DIM]`.
     pub actions: Vec<f32>,
@@ -48,11 +50,11 @@ pub struct TrajectoryChunk {
     pub terminated: Vec<bool>,
     /// The step ended its episode at the time limit, `[t][e]`.
     pub truncated: Vec<bool>,
-    /// Normalised observation after the last step, `[e][OBS_DIM]`.
+    /// Normalised observation after the last step, `[e][obs_dim]`.
     pub next_obs: Vec<f32>,
     /// Normalised last observation of every truncated step: `(t * num_envs
     /// + e, obs)`, for the bootstrap value.
-    pub final_obs: Vec<(u32, [f32; OBS_DIM])>,
+    pub final_obs: Vec<(u32, Vec<f32>)>,
     /// Summary of the raw observations of the chunk.
     pub obs_stats: ObsStats,
     /// Episodes that ended inside the chunk.
@@ -69,23 +71,33 @@ impl TrajectoryChunk {
     /// array has its length, every number is finite, no step is both
     /// terminated and truncated, final observations cover exactly the
     /// truncated steps (in increasing order), and the observation statistics
-    /// are finite, non-negative and count exactly the chunk's steps.
+    /// are finite, non-negative and count exactly the chunk's steps. A
+    /// chunk whose `obs_dim` is not the run's is refused by the learner;
+    /// here it need only be positive and no larger than any configuration
+    /// allows.
     pub fn validate(&self) -> Result<()> {
         let bad = |what: &str, detail: String| Error::InvalidChunk { what: what.to_owned(), detail };
         if self.num_envs == 0 || self.num_steps == 0 {
             return Err(bad("num_envs", format!("{} envs x {} steps is empty", self.num_envs, self.num_steps)));
         }
+        let dim = self.obs_dim;
+        if dim == 0 || dim > crate::observation::MAX_OBS_DIM {
+            return Err(bad(
+                "obs_dim",
+                format!("{dim} is not an observation width (1 to {})", crate::observation::MAX_OBS_DIM),
+            ));
+        }
         let n = self.steps();
         let expect = |what: &str, got: usize, want: usize| {
             if got == want { Ok(()) } else { Err(bad(what, format!("length {got}, expected {want}"))) }
         };
-        expect("obs", self.obs.len(), n * OBS_DIM)?;
+        expect("obs", self.obs.len(), n * dim)?;
         expect("actions", self.actions.len(), n * ACT_DIM)?;
         expect("logprobs", self.logprobs.len(), n)?;
         expect("rewards", self.rewards.len(), n)?;
         expect("terminated", self.terminated.len(), n)?;
         expect("truncated", self.truncated.len(), n)?;
-        expect("next_obs", self.next_obs.len(), self.num_envs * OBS_DIM)?;
+        expect("next_obs", self.next_obs.len(), self.num_envs * dim)?;
         for (what, values) in [
             ("obs", &self.obs),
             ("actions", &self.actions),
@@ -108,10 +120,16 @@ impl TrajectoryChunk {
                 format!("indices {indices:?} do not match the truncated steps {truncated:?} one to one, in order"),
             ));
         }
+        if let Some((i, o)) = self.final_obs.iter().find(|(_, o)| o.len() != dim) {
+            return Err(bad("final_obs", format!("observation at index {i} has {} values, expected {dim}", o.len())));
+        }
         if let Some((i, _)) = self.final_obs.iter().find(|(_, o)| o.iter().any(|v| !v.is_finite())) {
             return Err(bad("final_obs", format!("observation at index {i} is not finite")));
         }
         let s = &self.obs_stats;
+        if s.dim() != dim || s.m2.len() != dim {
+            return Err(bad("obs_stats", format!("{} means and {} M2 values, expected {dim}", s.dim(), s.m2.len())));
+        }
         let stats_ok = s.count == n as f64
             && s.mean.iter().all(|v| v.is_finite())
             && s.m2.iter().all(|v| v.is_finite() && *v >= 0.0);
@@ -145,9 +163,11 @@ pub struct PolicySnapshot {
 mod tests {
     use super::*;
 
+    const OBS_DIM: usize = crate::observation::BASE_OBS_DIM;
+
     fn valid() -> TrajectoryChunk {
         let (n, t) = (2, 3);
-        let mut obs_stats = ObsStats::default();
+        let mut obs_stats = ObsStats::new(OBS_DIM);
         for _ in 0..n * t {
             obs_stats.push(&[0.5; OBS_DIM]);
         }
@@ -156,6 +176,7 @@ mod tests {
             policy_version: 0,
             num_envs: n,
             num_steps: t,
+            obs_dim: OBS_DIM,
             obs: vec![0.1; n * t * OBS_DIM],
             actions: vec![0.5; n * t * ACT_DIM],
             logprobs: vec![1.0; n * t],
@@ -163,7 +184,7 @@ mod tests {
             terminated: vec![false; n * t],
             truncated: vec![false, true, false, false, true, false],
             next_obs: vec![0.0; n * OBS_DIM],
-            final_obs: vec![(1, [0.2; OBS_DIM]), (4, [0.3; OBS_DIM])],
+            final_obs: vec![(1, vec![0.2; OBS_DIM]), (4, vec![0.3; OBS_DIM])],
             obs_stats,
             episodes: vec![EpisodeStat { episode_return: -1.0, length: 2, mean_abs_rate_error_rad_s: 0.5 }],
         }
@@ -192,6 +213,14 @@ mod tests {
             ),
             ("final obs of a live step", Box::new(|c| c.final_obs[0].0 = 0)),
             ("NaN final obs", Box::new(|c| c.final_obs[0].1[2] = f32::INFINITY)),
+            (
+                "short final obs",
+                Box::new(|c| {
+                    c.final_obs[1].1.pop();
+                }),
+            ),
+            ("wider obs than its arrays", Box::new(|c| c.obs_dim = 8)),
+            ("zero obs width", Box::new(|c| c.obs_dim = 0)),
             ("NaN stats", Box::new(|c| c.obs_stats.mean[0] = f64::NAN)),
             ("negative M2", Box::new(|c| c.obs_stats.m2[0] = -1.0)),
             ("wrong count", Box::new(|c| c.obs_stats.count = 5.0)),

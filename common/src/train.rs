@@ -10,9 +10,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{Validate, check_non_negative, check_positive, check_range, join};
 use crate::error::{Error, Result};
 use crate::nn::Head;
+use crate::validate::{Validate, check_non_negative, check_positive, check_range, join};
 
 /// The `[ppo]` section.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

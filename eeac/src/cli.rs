@@ -97,13 +97,30 @@ impl std::str::FromStr for ControllerKind {
     }
 }
 
-/// Target suites.
+/// Target suites (`common::task` documents them).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum SuiteArg {
     /// One random target per 1 s episode.
     Ep,
     /// 5 s episodes whose targets change at 0.75 s and 3.75 s.
     Step,
+    /// 8 s episodes whose targets change at 1.3 s, 4.1 s and 6.2 s.
+    Hold,
+    /// 5 s episodes, targets changing after random holds, random starts.
+    Cont,
+}
+
+impl SuiteArg {
+    /// The suite this flag names.
+    pub fn suite(self) -> eeac_common::task::Suite {
+        use eeac_common::task::Suite;
+        match self {
+            SuiteArg::Ep => Suite::Ep,
+            SuiteArg::Step => Suite::Step,
+            SuiteArg::Hold => Suite::Hold,
+            SuiteArg::Cont => Suite::Cont,
+        }
+    }
 }
 
 /// On or off.

@@ -6,15 +6,14 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use eeac_common::Config;
 use eeac_common::agent::{Agent, PolicyController};
-use eeac_common::config::Preset;
 use eeac_common::eval::{self, ConstantController, Controller, TRACE_HEADER, TraceRow};
 use eeac_common::metrics::Summary;
 use eeac_common::pid::{PidController, PidGains};
-use eeac_common::task::Suite;
+use eeac_common::validate::Preset;
 use eeac_learner::store;
 use serde::Serialize;
 
-use crate::cli::{ConfigArgs, ControllerKind, EvalArgs, SuiteArg, Switch, TuneArgs};
+use crate::cli::{ConfigArgs, ControllerKind, EvalArgs, Switch, TuneArgs};
 use crate::{plot, table};
 
 /// Reads the configuration file, or the embedded defaults.
@@ -59,10 +58,8 @@ pub fn run(args: EvalArgs) -> Result<()> {
         (Some((_, c)), None) => Agent::from_checkpoint(c)?.1,
         _ => load_config(&args.config)?,
     };
-    match args.suite {
-        Some(SuiteArg::Ep) => config.task.suite = Suite::Ep,
-        Some(SuiteArg::Step) => config.task.suite = Suite::Step,
-        None => {}
+    if let Some(suite) = args.suite {
+        config.task.suite = suite.suite();
     }
     if let Some(switch) = args.actuator_noise {
         config.actuator_noise.enabled = switch == Switch::On;

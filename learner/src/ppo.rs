@@ -13,7 +13,7 @@
 use eeac_common::Config;
 use eeac_common::agent::Agent;
 use eeac_common::checkpoint::{Checkpoint, CheckpointMeta};
-use eeac_common::env::{ACT_DIM, OBS_DIM};
+use eeac_common::env::ACT_DIM;
 use eeac_common::nn::{Minibatch, PpoCoefs, PpoLoss, clip_grad_norm};
 use eeac_common::rollout::{PolicySnapshot, TrajectoryChunk};
 use eeac_common::seed;
@@ -68,6 +68,13 @@ pub enum Misfit {
         /// The run's.
         want: usize,
     },
+    /// Observations of another width than the run's (`[obs]` section).
+    ObsDim {
+        /// Values per observation in the chunk.
+        got: usize,
+        /// The run's.
+        want: usize,
+    },
     /// Made by a policy version the learner has not published yet.
     FutureVersion {
         /// The chunk's version.
@@ -81,6 +88,7 @@ impl std::fmt::Display for Misfit {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Misfit::Steps { got, want } => write!(f, "{got} steps per env, the run uses {want}"),
+            Misfit::ObsDim { got, want } => write!(f, "observations of {got} values, the run's have {want}"),
             Misfit::FutureVersion { got, current } => {
                 write!(f, "policy version {got} is from the future (current {current})")
             }
@@ -88,12 +96,15 @@ impl std::fmt::Display for Misfit {
     }
 }
 
-/// Whether a (validated) chunk fits a run of `num_steps` steps per rollout
-/// whose current policy version is `version`: the one rule the learner and
-/// the gRPC edge both apply.
-pub fn misfit(chunk: &TrajectoryChunk, num_steps: usize, version: u64) -> Option<Misfit> {
+/// Whether a (validated) chunk fits the run of `config` whose current
+/// policy version is `version`: the one rule the learner and the gRPC edge
+/// both apply.
+pub fn misfit(chunk: &TrajectoryChunk, config: &Config, version: u64) -> Option<Misfit> {
+    let (num_steps, obs_dim) = (config.ppo.num_steps, config.obs.dim());
     if chunk.num_steps != num_steps {
         Some(Misfit::Steps { got: chunk.num_steps, want: num_steps })
+    } else if chunk.obs_dim != obs_dim {
+        Some(Misfit::ObsDim { got: chunk.obs_dim, want: obs_dim })
     } else if chunk.policy_version > version {
         Some(Misfit::FutureVersion { got: chunk.policy_version, current: version })
     } else {
@@ -214,7 +225,7 @@ impl Learner {
     /// Checks that a chunk can be trained on now.
     pub fn check_chunk(&self, chunk: &TrajectoryChunk) -> Result<()> {
         chunk.validate()?;
-        match misfit(chunk, self.config.ppo.num_steps, self.version) {
+        match misfit(chunk, &self.config, self.version) {
             Some(m) => Err(LearnerError::BadChunk { actor: chunk.actor_id, reason: m.to_string() }),
             None => Ok(()),
         }
@@ -411,8 +422,9 @@ impl Learner {
         b.mb_advantages.clear();
         b.mb_returns.clear();
         b.mb_values.clear();
+        let d = self.agent.policy.obs_dim();
         for &i in mb_inds {
-            b.mb_obs.extend_from_slice(&b.b_obs[i * OBS_DIM..(i + 1) * OBS_DIM]);
+            b.mb_obs.extend_from_slice(&b.b_obs[i * d..(i + 1) * d]);
             b.mb_actions.extend_from_slice(&b.b_actions[i * ACT_DIM..(i + 1) * ACT_DIM]);
             b.mb_logprobs.push(b.b_logprobs[i]);
             b.mb_advantages.push(b.b_advantages[i]);
@@ -439,7 +451,22 @@ pub fn explained_variance(values: &[f32], returns: &[f32]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
     use eeac_common::obs_norm::ObsStats;
+
+    /// The paper's observation width.
+    const OBS_DIM: usize = eeac_common::observation::BASE_OBS_DIM;
+
+    #[test]
+    fn a_chunk_of_another_observation_width_is_refused() {
+        let learner = Learner::new(&config());
+        let good = chunk(&learner, 0, 0);
+        learner.check_chunk(&good).expect("the run's width");
+        let mut wide = config();
+        wide.obs.error_integral = true;
+        let err = learner.check_chunk(&chunk(&Learner::new(&wide), 0, 0)).expect_err("10 values, the run uses 7");
+        assert!(err.to_string().contains("observations of 10 values, the run's have 7"), "{err}");
+    }
 
     fn config() -> Config {
         let mut c = Config::default();
@@ -453,30 +480,32 @@ mod tests {
     /// log-probabilities the current policy gives them, and rewards that
     /// prefer small first action components.
     fn chunk(learner: &Learner, actor: u32, version: u64) -> TrajectoryChunk {
+        let obs_dim = learner.config().obs.dim();
         let (n, t) = (4, learner.config().ppo.num_steps);
         let obs: Vec<f32> =
-            (0..n * t * OBS_DIM).map(|k| ((k * 37 + actor as usize) % 101) as f32 / 50.0 - 1.0).collect();
+            (0..n * t * obs_dim).map(|k| ((k * 37 + actor as usize) % 101) as f32 / 50.0 - 1.0).collect();
         let actions: Vec<f32> = (0..n * t * ACT_DIM).map(|k| ((k * 13) % 17) as f32 / 16.0).collect();
         let mut policy = learner.agent().policy.clone();
         let mut logprobs = vec![0.0; n * t];
         policy.log_prob(&obs, &actions, &mut logprobs);
         let rewards = (0..n * t).map(|i| -actions[i * ACT_DIM]).collect();
         let truncated: Vec<bool> = (0..n * t).map(|i| i == n * (t - 1)).collect();
-        let mut obs_stats = ObsStats::default();
-        obs.chunks_exact(OBS_DIM).for_each(|o| obs_stats.push(o));
+        let mut obs_stats = ObsStats::new(obs_dim);
+        obs.chunks_exact(obs_dim).for_each(|o| obs_stats.push(o));
         TrajectoryChunk {
             actor_id: actor,
             policy_version: version,
             num_envs: n,
             num_steps: t,
+            obs_dim,
             obs,
             actions,
             logprobs,
             rewards,
             terminated: vec![false; n * t],
             truncated,
-            next_obs: vec![0.1; n * OBS_DIM],
-            final_obs: vec![((n * (t - 1)) as u32, [0.2; OBS_DIM])],
+            next_obs: vec![0.1; n * obs_dim],
+            final_obs: vec![((n * (t - 1)) as u32, vec![0.2; obs_dim])],
             obs_stats,
             episodes: Vec::new(),
         }
@@ -596,10 +625,10 @@ mod tests {
         config.ppo.minibatch_size = 2;
         let mut learner = Learner::new(&config);
         let obs: Vec<f32> = (0..4 * OBS_DIM).map(|k| (k as f32 * 0.37).sin()).collect();
-        let fin1 = [0.7f32; OBS_DIM];
-        let fin3 = [-0.4f32; OBS_DIM];
+        let fin1 = vec![0.7f32; OBS_DIM];
+        let fin3 = vec![-0.4f32; OBS_DIM];
         let next = [0.9f32; OBS_DIM];
-        let mut obs_stats = ObsStats::default();
+        let mut obs_stats = ObsStats::new(OBS_DIM);
         obs.chunks_exact(OBS_DIM).for_each(|o| obs_stats.push(o));
         let rewards = vec![-0.5f32, -0.25, -1.0, -0.125];
         let mk = |truncated_last: bool| TrajectoryChunk {
@@ -607,6 +636,7 @@ mod tests {
             policy_version: 0,
             num_envs: 1,
             num_steps: 4,
+            obs_dim: OBS_DIM,
             obs: obs.clone(),
             actions: vec![0.5; 4 * ACT_DIM],
             logprobs: vec![0.0; 4],
@@ -614,8 +644,12 @@ mod tests {
             terminated: vec![false; 4],
             truncated: vec![false, true, false, truncated_last],
             next_obs: next.to_vec(),
-            final_obs: if truncated_last { vec![(1, fin1), (3, fin3)] } else { vec![(1, fin1)] },
-            obs_stats,
+            final_obs: if truncated_last {
+                vec![(1, fin1.to_vec()), (3, fin3.to_vec())]
+            } else {
+                vec![(1, fin1.to_vec())]
+            },
+            obs_stats: obs_stats.clone(),
             episodes: Vec::new(),
         };
         for truncated_last in [true, false] {

@@ -195,8 +195,10 @@ impl Shared {
             );
         }
         let current = self.state().version;
-        match misfit(&chunk, self.config.ppo.num_steps, current) {
-            Some(m @ Misfit::Steps { .. }) => return Err(self.reject("bad_shape", m.to_string())),
+        match misfit(&chunk, &self.config, current) {
+            Some(m @ (Misfit::Steps { .. } | Misfit::ObsDim { .. })) => {
+                return Err(self.reject("bad_shape", m.to_string()));
+            }
             Some(m @ Misfit::FutureVersion { .. }) => return Err(self.reject("future_version", m.to_string())),
             None => {}
         }
@@ -911,9 +913,14 @@ pub fn measure_ingest(config: &Config, actors: usize, chunks: usize, chunk: &Tra
 /// measurement is of the learner's side (a sync-mode actor sends one chunk
 /// per version, far less).
 pub fn measure_shm_ingest(config: &Config, actors: usize, chunks: usize, chunk: &TrajectoryChunk) -> Result<f64> {
-    let words =
-        eeac_shm::layout::payload_words(chunk.num_envs, chunk.num_steps, chunk.final_obs.len(), chunk.episodes.len())
-            .ok_or_else(|| bench_error("the chunk size overflows".into()))?;
+    let words = eeac_shm::layout::payload_words(
+        chunk.obs_dim,
+        chunk.num_envs,
+        chunk.num_steps,
+        chunk.final_obs.len(),
+        chunk.episodes.len(),
+    )
+    .ok_or_else(|| bench_error("the chunk size overflows".into()))?;
     let bench = IngestBench::start(config, actors, chunk, v1::Transport::Shm)?;
     let IngestBench { running, out, names, clients, .. } = bench;
     let ids: Vec<u32> = clients.iter().map(|(_, id)| *id).collect();

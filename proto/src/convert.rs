@@ -2,8 +2,9 @@
 //! conversion from the wire checks sizes and shapes; the domain types'
 //! own validation (finite values, consistency) runs after it.
 
-use eeac_common::env::{ACT_DIM, OBS_DIM};
+use eeac_common::env::ACT_DIM;
 use eeac_common::obs_norm::{ObsNormalizer, ObsStats};
+use eeac_common::observation::MAX_OBS_DIM;
 use eeac_common::rollout::{EpisodeStat, PolicySnapshot, TrajectoryChunk};
 
 use crate::v1;
@@ -93,12 +94,15 @@ impl From<&ObsStats> for v1::ObsStats {
     }
 }
 
-fn obs_stats(field: &str, s: Option<&v1::ObsStats>) -> Result<ObsStats, WireError> {
+/// Statistics of observations of `obs_dim` values.
+fn obs_stats(field: &str, s: Option<&v1::ObsStats>, obs_dim: usize) -> Result<ObsStats, WireError> {
     let s = s.ok_or_else(|| WireError::shape(field, "missing".into()))?;
-    let arr = |name: &str, v: &[f64]| -> Result<[f64; OBS_DIM], WireError> {
-        v.try_into().map_err(|_| {
-            WireError::shape(&format!("{field}.{name}"), format!("{} values, expected {OBS_DIM}", v.len()))
-        })
+    let arr = |name: &str, v: &[f64]| -> Result<Vec<f64>, WireError> {
+        if v.len() == obs_dim {
+            Ok(v.to_vec())
+        } else {
+            Err(WireError::shape(&format!("{field}.{name}"), format!("{} values, expected {obs_dim}", v.len())))
+        }
     };
     let stats = ObsStats { count: s.count, mean: arr("mean", &s.mean)?, m2: arr("m2", &s.m2)? };
     let finite = stats.count.is_finite()
@@ -124,15 +128,15 @@ impl From<&TrajectoryChunk> for v1::TrajectoryChunk {
             policy_version: c.policy_version,
             num_envs: c.num_envs as u32,
             num_steps: c.num_steps as u32,
-            obs: Some(tensor(&c.obs, &[n, OBS_DIM])),
+            obs: Some(tensor(&c.obs, &[n, c.obs_dim])),
             actions: Some(tensor(&c.actions, &[n, ACT_DIM])),
             logprobs: Some(tensor(&c.logprobs, &[n])),
             rewards: Some(tensor(&c.rewards, &[n])),
             terminated: c.terminated.iter().map(|b| u8::from(*b)).collect(),
             truncated: c.truncated.iter().map(|b| u8::from(*b)).collect(),
-            next_obs: Some(tensor(&c.next_obs, &[c.num_envs, OBS_DIM])),
+            next_obs: Some(tensor(&c.next_obs, &[c.num_envs, c.obs_dim])),
             final_obs_index: c.final_obs.iter().map(|(i, _)| *i).collect(),
-            final_obs: Some(tensor(&finals, &[c.final_obs.len(), OBS_DIM])),
+            final_obs: Some(tensor(&finals, &[c.final_obs.len(), c.obs_dim])),
             obs_stats: Some((&c.obs_stats).into()),
             episodes: c
                 .episodes
@@ -156,27 +160,34 @@ impl TryFrom<v1::TrajectoryChunk> for TrajectoryChunk {
             return Err(WireError::shape("num_envs/num_steps", format!("{envs} x {steps} is empty")));
         }
         let n = envs.checked_mul(steps).ok_or_else(|| WireError::shape("num_envs", "overflow".into()))?;
+        // The observation width is the `obs` tensor's inner dimension; the
+        // learner checks that it is the run's.
+        let obs_dim = m.obs.as_ref().and_then(|t| t.shape.get(1)).map_or(0, |d| *d as usize);
+        if obs_dim == 0 || obs_dim > MAX_OBS_DIM {
+            return Err(WireError::shape("obs", format!("observation width {obs_dim}, expected 1 to {MAX_OBS_DIM}")));
+        }
         let finals = m.final_obs_index.len();
-        let final_values = values("final_obs", m.final_obs.as_ref(), &[finals, OBS_DIM])?;
+        let final_values = values("final_obs", m.final_obs.as_ref(), &[finals, obs_dim])?;
         let chunk = TrajectoryChunk {
             actor_id: m.actor_id,
             policy_version: m.policy_version,
             num_envs: envs,
             num_steps: steps,
-            obs: values("obs", m.obs.as_ref(), &[n, OBS_DIM])?,
+            obs_dim,
+            obs: values("obs", m.obs.as_ref(), &[n, obs_dim])?,
             actions: values("actions", m.actions.as_ref(), &[n, ACT_DIM])?,
             logprobs: values("logprobs", m.logprobs.as_ref(), &[n])?,
             rewards: values("rewards", m.rewards.as_ref(), &[n])?,
             terminated: flags("terminated", &m.terminated, n)?,
             truncated: flags("truncated", &m.truncated, n)?,
-            next_obs: values("next_obs", m.next_obs.as_ref(), &[envs, OBS_DIM])?,
+            next_obs: values("next_obs", m.next_obs.as_ref(), &[envs, obs_dim])?,
             final_obs: m
                 .final_obs_index
                 .iter()
-                .zip(final_values.chunks_exact(OBS_DIM))
-                .map(|(i, o)| (*i, o.try_into().expect("chunks of OBS_DIM")))
+                .zip(final_values.chunks_exact(obs_dim))
+                .map(|(i, o)| (*i, o.to_vec()))
                 .collect(),
-            obs_stats: obs_stats("obs_stats", m.obs_stats.as_ref())?,
+            obs_stats: obs_stats("obs_stats", m.obs_stats.as_ref(), obs_dim)?,
             episodes: m
                 .episodes
                 .iter()
@@ -205,7 +216,12 @@ impl TryFrom<&v1::PolicyParameters> for PolicySnapshot {
     type Error = WireError;
 
     fn try_from(m: &v1::PolicyParameters) -> Result<Self, WireError> {
-        let n = eeac_common::nn::POLICY_NUM_PARAMS;
+        // Any observation width a configuration allows; the actor checks the
+        // length against its own policy when it installs the parameters.
+        let n = m.policy.as_ref().and_then(|t| t.shape.first()).map_or(0, |d| *d as usize);
+        let obs_dim = eeac_common::nn::obs_dim_of_policy(n).ok_or_else(|| {
+            WireError::shape("policy", format!("{n} parameters fit no policy of 1 to {MAX_OBS_DIM} inputs"))
+        })?;
         let policy_params = values("policy", m.policy.as_ref(), &[n])?;
         if policy_params.iter().any(|v| !v.is_finite()) {
             return Err(WireError::non_finite("policy", "non-finite parameter".into()));
@@ -214,7 +230,10 @@ impl TryFrom<&v1::PolicyParameters> for PolicySnapshot {
         Ok(PolicySnapshot {
             version: m.version,
             policy_params,
-            obs_norm: ObsNormalizer { enabled: norm.enabled, stats: obs_stats("obs_norm.stats", norm.stats.as_ref())? },
+            obs_norm: ObsNormalizer {
+                enabled: norm.enabled,
+                stats: obs_stats("obs_norm.stats", norm.stats.as_ref(), obs_dim)?,
+            },
         })
     }
 }
@@ -223,9 +242,11 @@ impl TryFrom<&v1::PolicyParameters> for PolicySnapshot {
 mod tests {
     use super::*;
 
+    const OBS_DIM: usize = eeac_common::observation::BASE_OBS_DIM;
+
     fn chunk() -> TrajectoryChunk {
         let (n, t) = (2, 3);
-        let mut stats = ObsStats::default();
+        let mut stats = ObsStats::new(OBS_DIM);
         for _ in 0..n * t {
             stats.push(&[0.5; OBS_DIM]);
         }
@@ -234,6 +255,7 @@ mod tests {
             policy_version: 7,
             num_envs: n,
             num_steps: t,
+            obs_dim: OBS_DIM,
             obs: (0..n * t * OBS_DIM).map(|k| k as f32 * 0.1).collect(),
             actions: (0..n * t * ACT_DIM).map(|k| k as f32 * 0.01).collect(),
             logprobs: vec![-1.5; n * t],
@@ -241,7 +263,7 @@ mod tests {
             terminated: vec![false; n * t],
             truncated: vec![false, false, false, false, true, false],
             next_obs: vec![0.3; n * OBS_DIM],
-            final_obs: vec![(4, [0.9; OBS_DIM])],
+            final_obs: vec![(4, vec![0.9; OBS_DIM])],
             obs_stats: stats,
             episodes: vec![EpisodeStat { episode_return: -3.0, length: 3, mean_abs_rate_error_rad_s: 0.4 }],
         }

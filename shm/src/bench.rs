@@ -48,7 +48,7 @@ pub fn broadcast_latency(subscribers: usize, versions: u64) -> Result<Vec<Durati
     let mut snapshot = PolicySnapshot {
         version: 0,
         policy_params: (0..POLICY_NUM_PARAMS).map(|k| k as f32 * 1e-4).collect(),
-        obs_norm: ObsNormalizer::new(true),
+        obs_norm: ObsNormalizer::new(true, eeac_common::observation::BASE_OBS_DIM),
     };
     let outcome = rounds(versions, subscribers, &delivered, |v| {
         snapshot.version = v;

@@ -7,21 +7,23 @@
 //!
 //! | section | words | content |
 //! |---|---|---|
-//! | obs | `n * 7` | normalised observations, time-major |
+//! | obs | `n * d` | normalised observations, time-major (`d = obs_dim`: 7 plus the run's `[obs]` extensions) |
 //! | actions | `n * 4` | sampled actions |
 //! | logprobs | `n` | |
 //! | rewards | `n` | |
 //! | flags | `n` | `0.0` running, `1.0` terminated, `2.0` truncated |
-//! | next_obs | `num_envs * 7` | |
+//! | next_obs | `num_envs * d` | |
 //! | final index | `k` | `u32` step indices, stored as the word's bits |
-//! | final obs | `k * 7` | |
+//! | final obs | `k * d` | |
 //! | episodes | `m * 5` | return (f64: low word, high word), length (u32 bits), rate error (f64: low, high) |
 //!
 //! Integers and `f64`s are carried bit for bit (`f32::from_bits`), so a
 //! round trip is exact. The big arrays are plain `f32` runs: writing them is
 //! a `memcpy`, and so is reading them out.
 //!
-//! **Policy parameters**: one fixed-size [`ParamsMessage`].
+//! **Policy parameters**: one fixed-size [`ParamsMessage`], sized for the
+//! widest observation a configuration allows ([`MAX_OBS_DIM`]); its
+//! `obs_dim` says how much of each array is in use.
 //!
 //! Decoding trusts nothing: every length is computed from the header and
 //! must match the slice exactly, flags must be one of the three values,
@@ -29,15 +31,16 @@
 //! match the truncated steps, statistics) runs last. Errors are
 //! [`WireError`]s with the same categories as on the gRPC edge.
 
-use eeac_common::env::{ACT_DIM, OBS_DIM};
-use eeac_common::nn::POLICY_NUM_PARAMS;
+use eeac_common::env::ACT_DIM;
+use eeac_common::nn::{MAX_POLICY_NUM_PARAMS, policy_num_params};
 use eeac_common::obs_norm::{ObsNormalizer, ObsStats};
+use eeac_common::observation::MAX_OBS_DIM;
 use eeac_common::rollout::{EpisodeStat, PolicySnapshot, TrajectoryChunk};
 use eeac_proto::convert::{WireError, validated};
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Layout revision, first field of both headers; a reader refuses any other.
-pub const LAYOUT_VERSION: u32 = 1;
+pub const LAYOUT_VERSION: u32 = 2;
 /// Words per finished episode.
 const EPISODE_WORDS: usize = 5;
 
@@ -63,12 +66,17 @@ pub struct ChunkHeader {
     pub num_final: u32,
     /// Episodes that ended in the chunk.
     pub num_episodes: u32,
+    /// Values per observation (the first `obs_dim` of `obs_mean`/`obs_m2`
+    /// are in use, the rest are zero).
+    pub obs_dim: u32,
+    /// Explicit padding (kept zero).
+    pub reserved: u32,
     /// Observation statistics: count.
     pub obs_count: f64,
     /// Observation statistics: mean per component.
-    pub obs_mean: [f64; OBS_DIM],
+    pub obs_mean: [f64; MAX_OBS_DIM],
     /// Observation statistics: M2 per component.
-    pub obs_m2: [f64; OBS_DIM],
+    pub obs_m2: [f64; MAX_OBS_DIM],
 }
 
 impl Default for ChunkHeader {
@@ -82,9 +90,11 @@ impl Default for ChunkHeader {
             num_steps: 0,
             num_final: 0,
             num_episodes: 0,
+            obs_dim: 0,
+            reserved: 0,
             obs_count: 0.0,
-            obs_mean: [0.0; OBS_DIM],
-            obs_m2: [0.0; OBS_DIM],
+            obs_mean: [0.0; MAX_OBS_DIM],
+            obs_m2: [0.0; MAX_OBS_DIM],
         }
     }
 }
@@ -94,6 +104,7 @@ impl ChunkHeader {
     /// counts overflow).
     pub fn payload_words(&self) -> Option<usize> {
         payload_words(
+            self.obs_dim as usize,
             self.num_envs as usize,
             self.num_steps as usize,
             self.num_final as usize,
@@ -102,14 +113,38 @@ impl ChunkHeader {
     }
 }
 
-/// Payload words of a chunk with these counts.
-pub fn payload_words(num_envs: usize, num_steps: usize, num_final: usize, num_episodes: usize) -> Option<usize> {
+/// Payload words of a chunk with these counts, for observations of
+/// `obs_dim` values.
+pub fn payload_words(
+    obs_dim: usize,
+    num_envs: usize,
+    num_steps: usize,
+    num_final: usize,
+    num_episodes: usize,
+) -> Option<usize> {
     let n = num_envs.checked_mul(num_steps)?;
-    let per_step = OBS_DIM + ACT_DIM + 3;
+    let per_step = obs_dim + ACT_DIM + 3;
     n.checked_mul(per_step)?
-        .checked_add(num_envs.checked_mul(OBS_DIM)?)?
-        .checked_add(num_final.checked_mul(1 + OBS_DIM)?)?
+        .checked_add(num_envs.checked_mul(obs_dim)?)?
+        .checked_add(num_final.checked_mul(1 + obs_dim)?)?
         .checked_add(num_episodes.checked_mul(EPISODE_WORDS)?)
+}
+
+/// The first `dim` values of `stats`' arrays as a fixed-size header array.
+fn padded(values: &[f64]) -> [f64; MAX_OBS_DIM] {
+    let mut out = [0.0; MAX_OBS_DIM];
+    let n = values.len().min(MAX_OBS_DIM);
+    out[..n].copy_from_slice(&values[..n]);
+    out
+}
+
+/// Checks an observation width read from shared memory.
+fn obs_dim(field: &str, dim: u32) -> Result<usize, WireError> {
+    let dim = dim as usize;
+    if dim == 0 || dim > MAX_OBS_DIM {
+        return Err(WireError::shape(field, format!("observation width {dim}, expected 1 to {MAX_OBS_DIM}")));
+    }
+    Ok(dim)
 }
 
 /// The policy parameters and normaliser of one version (fixed size).
@@ -126,23 +161,24 @@ pub struct ParamsMessage {
     pub version: u64,
     /// 1 when observations are normalised.
     pub norm_enabled: u32,
-    /// Explicit padding (kept zero).
-    pub reserved: u32,
+    /// Values per observation: the first `obs_dim` normaliser values and
+    /// the first `policy_num_params(obs_dim)` policy values are in use.
+    pub obs_dim: u32,
     /// Normaliser statistics: count.
     pub norm_count: f64,
     /// Normaliser statistics: mean.
-    pub norm_mean: [f64; OBS_DIM],
+    pub norm_mean: [f64; MAX_OBS_DIM],
     /// Normaliser statistics: M2.
-    pub norm_m2: [f64; OBS_DIM],
-    /// Flat policy parameters (layout of `eeac_common::nn`).
-    pub policy: [f32; POLICY_NUM_PARAMS],
+    pub norm_m2: [f64; MAX_OBS_DIM],
+    /// Flat policy parameters (layout of `eeac_common::nn`), zero-padded.
+    pub policy: [f32; MAX_POLICY_NUM_PARAMS],
 }
 
 impl ParamsMessage {
     /// The message for `snapshot`.
     pub fn new(snapshot: &PolicySnapshot, finished: bool) -> ParamsMessage {
-        let mut policy = [0.0; POLICY_NUM_PARAMS];
-        let n = snapshot.policy_params.len().min(POLICY_NUM_PARAMS);
+        let mut policy = [0.0; MAX_POLICY_NUM_PARAMS];
+        let n = snapshot.policy_params.len().min(MAX_POLICY_NUM_PARAMS);
         policy[..n].copy_from_slice(&snapshot.policy_params[..n]);
         let stats = &snapshot.obs_norm.stats;
         ParamsMessage {
@@ -150,10 +186,10 @@ impl ParamsMessage {
             finished: u32::from(finished),
             version: snapshot.version,
             norm_enabled: u32::from(snapshot.obs_norm.enabled),
-            reserved: 0,
+            obs_dim: stats.dim() as u32,
             norm_count: stats.count,
-            norm_mean: stats.mean,
-            norm_m2: stats.m2,
+            norm_mean: padded(&stats.mean),
+            norm_m2: padded(&stats.m2),
             policy,
         }
     }
@@ -170,10 +206,13 @@ impl ParamsMessage {
         if self.norm_enabled > 1 || self.finished > 1 {
             return Err(WireError::shape("flags", format!("{} / {}", self.norm_enabled, self.finished)));
         }
-        if self.policy.iter().any(|v| !v.is_finite()) {
+        let dim = obs_dim("obs_dim", self.obs_dim)?;
+        let policy = &self.policy[..policy_num_params(dim)];
+        if policy.iter().any(|v| !v.is_finite()) {
             return Err(WireError::non_finite("policy", "non-finite parameter".into()));
         }
-        let stats = ObsStats { count: self.norm_count, mean: self.norm_mean, m2: self.norm_m2 };
+        let stats =
+            ObsStats { count: self.norm_count, mean: self.norm_mean[..dim].to_vec(), m2: self.norm_m2[..dim].to_vec() };
         let finite = stats.count.is_finite()
             && stats.count >= 0.0
             && stats.mean.iter().all(|v| v.is_finite())
@@ -183,7 +222,7 @@ impl ParamsMessage {
         }
         Ok(PolicySnapshot {
             version: self.version,
-            policy_params: self.policy.to_vec(),
+            policy_params: policy.to_vec(),
             obs_norm: ObsNormalizer { enabled: self.norm_enabled == 1, stats },
         })
     }
@@ -239,9 +278,11 @@ pub fn encode(chunk: &TrajectoryChunk, out: &mut Vec<f32>) -> ChunkHeader {
         num_steps: chunk.num_steps as u32,
         num_final: chunk.final_obs.len() as u32,
         num_episodes: chunk.episodes.len() as u32,
+        obs_dim: chunk.obs_dim as u32,
+        reserved: 0,
         obs_count: chunk.obs_stats.count,
-        obs_mean: chunk.obs_stats.mean,
-        obs_m2: chunk.obs_stats.m2,
+        obs_mean: padded(&chunk.obs_stats.mean),
+        obs_m2: padded(&chunk.obs_stats.m2),
     }
 }
 
@@ -254,6 +295,7 @@ pub fn decode(header: &ChunkHeader, words: &[f32]) -> Result<TrajectoryChunk, Wi
             format!("{}, this build reads {LAYOUT_VERSION}", header.layout_version),
         ));
     }
+    let dim = obs_dim("obs_dim", header.obs_dim)?;
     let (envs, steps) = (header.num_envs as usize, header.num_steps as usize);
     if envs == 0 || steps == 0 {
         return Err(WireError::shape("num_envs/num_steps", format!("{envs} x {steps} is empty")));
@@ -273,7 +315,7 @@ pub fn decode(header: &ChunkHeader, words: &[f32]) -> Result<TrajectoryChunk, Wi
         rest = tail;
         head
     };
-    let obs = take(n * OBS_DIM).to_vec();
+    let obs = take(n * dim).to_vec();
     let actions = take(n * ACT_DIM).to_vec();
     let logprobs = take(n).to_vec();
     let rewards = take(n).to_vec();
@@ -281,14 +323,10 @@ pub fn decode(header: &ChunkHeader, words: &[f32]) -> Result<TrajectoryChunk, Wi
     if let Some(i) = flags.iter().position(|f| ![RUNNING, TERMINATED, TRUNCATED].contains(f)) {
         return Err(WireError::shape("flags", format!("word {} at step {i} is not 0, 1 or 2", flags[i])));
     }
-    let next_obs = take(envs * OBS_DIM).to_vec();
+    let next_obs = take(envs * dim).to_vec();
     let index = take(k);
-    let final_values = take(k * OBS_DIM);
-    let final_obs = index
-        .iter()
-        .zip(final_values.chunks_exact(OBS_DIM))
-        .map(|(i, o)| (i.to_bits(), o.try_into().expect("chunks of OBS_DIM")))
-        .collect();
+    let final_values = take(k * dim);
+    let final_obs = index.iter().zip(final_values.chunks_exact(dim)).map(|(i, o)| (i.to_bits(), o.to_vec())).collect();
     let episodes = take(m * EPISODE_WORDS)
         .chunks_exact(EPISODE_WORDS)
         .map(|w| EpisodeStat {
@@ -302,6 +340,7 @@ pub fn decode(header: &ChunkHeader, words: &[f32]) -> Result<TrajectoryChunk, Wi
         policy_version: header.policy_version,
         num_envs: envs,
         num_steps: steps,
+        obs_dim: dim,
         obs,
         actions,
         logprobs,
@@ -310,7 +349,11 @@ pub fn decode(header: &ChunkHeader, words: &[f32]) -> Result<TrajectoryChunk, Wi
         truncated: flags.iter().map(|f| *f == TRUNCATED).collect(),
         next_obs,
         final_obs,
-        obs_stats: ObsStats { count: header.obs_count, mean: header.obs_mean, m2: header.obs_m2 },
+        obs_stats: ObsStats {
+            count: header.obs_count,
+            mean: header.obs_mean[..dim].to_vec(),
+            m2: header.obs_m2[..dim].to_vec(),
+        },
         episodes,
     })
 }
@@ -318,13 +361,17 @@ pub fn decode(header: &ChunkHeader, words: &[f32]) -> Result<TrajectoryChunk, Wi
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
+    use eeac_common::nn::POLICY_NUM_PARAMS;
+
+    /// The paper's observation width.
+    const OBS_DIM: usize = eeac_common::observation::BASE_OBS_DIM;
 
     /// A valid chunk with truncations, a termination and two episodes, and
     /// values whose bits matter (negative zero, tiny and large numbers).
     pub(crate) fn chunk() -> TrajectoryChunk {
         let (e, t) = (3, 4);
         let n = e * t;
-        let mut stats = ObsStats::default();
+        let mut stats = ObsStats::new(OBS_DIM);
         for k in 0..n {
             stats.push(&[k as f32 * 0.25; OBS_DIM]);
         }
@@ -338,6 +385,7 @@ pub(crate) mod tests {
             policy_version: 9,
             num_envs: e,
             num_steps: t,
+            obs_dim: OBS_DIM,
             obs: (0..n * OBS_DIM).map(|k| (k as f32 - 20.0) * 0.37).collect(),
             actions: (0..n * ACT_DIM).map(|k| if k == 3 { -0.0 } else { k as f32 * 1e-30 }).collect(),
             logprobs: (0..n).map(|k| -(k as f32) * 1.5).collect(),
@@ -345,7 +393,7 @@ pub(crate) mod tests {
             terminated,
             truncated,
             next_obs: (0..e * OBS_DIM).map(|k| k as f32 * 0.5).collect(),
-            final_obs: vec![(4, [1.25; OBS_DIM]), (10, [-2.5; OBS_DIM])],
+            final_obs: vec![(4, vec![1.25; OBS_DIM]), (10, vec![-2.5; OBS_DIM])],
             obs_stats: stats,
             episodes: vec![
                 EpisodeStat { episode_return: -123.456_789_012_345, length: 1000, mean_abs_rate_error_rad_s: 0.1 },
@@ -393,7 +441,10 @@ pub(crate) mod tests {
         let cases: Vec<(&str, ChunkHeader, Vec<f32>, &str)> = vec![
             ("short payload", header, words[..words.len() - 1].to_vec(), "bad_shape"),
             ("long payload", header, [words.clone(), vec![0.0]].concat(), "bad_shape"),
-            ("wrong layout", ChunkHeader { layout_version: 2, ..header }, words.clone(), "bad_shape"),
+            ("wrong layout", ChunkHeader { layout_version: 1, ..header }, words.clone(), "bad_shape"),
+            ("no observation width", ChunkHeader { obs_dim: 0, ..header }, words.clone(), "bad_shape"),
+            ("too wide an observation", ChunkHeader { obs_dim: 43, ..header }, words.clone(), "bad_shape"),
+            ("another observation width", ChunkHeader { obs_dim: 8, ..header }, words.clone(), "bad_shape"),
             ("no envs", ChunkHeader { num_envs: 0, ..header }, words.clone(), "bad_shape"),
             ("more finals than steps", ChunkHeader { num_final: 13, ..header }, words.clone(), "bad_shape"),
             (
@@ -454,7 +505,7 @@ pub(crate) mod tests {
             ("statistics over the wrong count", ChunkHeader { obs_count: 3.0, ..header }, words.clone(), "non_finite"),
             (
                 "NaN in the statistics",
-                ChunkHeader { obs_mean: [f64::NAN; OBS_DIM], ..header },
+                ChunkHeader { obs_mean: [f64::NAN; MAX_OBS_DIM], ..header },
                 words.clone(),
                 "non_finite",
             ),
@@ -471,7 +522,7 @@ pub(crate) mod tests {
 
     #[test]
     fn parameters_survive_the_round_trip_and_bad_ones_are_refused() {
-        let mut stats = ObsStats::default();
+        let mut stats = ObsStats::new(OBS_DIM);
         stats.push(&[0.5; OBS_DIM]);
         stats.push(&[1.5; OBS_DIM]);
         let snapshot = PolicySnapshot {
@@ -495,5 +546,32 @@ pub(crate) mod tests {
         let mut layout = m;
         layout.layout_version = 0;
         assert_eq!(layout.snapshot().expect_err("old layout").kind, "bad_shape");
+        let mut wide = m;
+        wide.obs_dim = MAX_OBS_DIM as u32 + 1;
+        assert_eq!(wide.snapshot().expect_err("too wide").kind, "bad_shape");
+    }
+
+    #[test]
+    fn an_extended_observation_round_trips_through_both_payloads() {
+        let dim = 14;
+        let mut c = chunk();
+        c.obs_dim = dim;
+        c.obs = (0..c.steps() * dim).map(|k| k as f32 * 0.01).collect();
+        c.next_obs = vec![0.5; c.num_envs * dim];
+        c.final_obs = vec![(4, vec![1.25; dim]), (10, vec![-2.5; dim])];
+        c.obs_stats = ObsStats::new(dim);
+        for k in 0..c.steps() {
+            c.obs_stats.push(&vec![k as f32; dim]);
+        }
+        let mut words = Vec::new();
+        let header = encode(&c, &mut words);
+        assert_eq!(words.len(), c.steps() * (dim + 7) + 3 * dim + 2 * (dim + 1) + 2 * 5);
+        assert_eq!(decode(&header, &words).expect("valid"), c);
+        let snapshot = PolicySnapshot {
+            version: 3,
+            policy_params: (0..policy_num_params(dim)).map(|k| k as f32 * 1e-3).collect(),
+            obs_norm: ObsNormalizer { enabled: true, stats: c.obs_stats.clone() },
+        };
+        assert_eq!(ParamsMessage::new(&snapshot, false).snapshot().expect("valid"), snapshot);
     }
 }

@@ -14,7 +14,7 @@ fn snapshot(version: u64) -> PolicySnapshot {
     PolicySnapshot {
         version,
         policy_params: (0..POLICY_NUM_PARAMS).map(|k| (k as f32 + version as f32) * 1e-3).collect(),
-        obs_norm: ObsNormalizer::new(true),
+        obs_norm: ObsNormalizer::new(true, eeac_common::observation::BASE_OBS_DIM),
     }
 }
 

@@ -189,7 +189,7 @@ pub async fn client(url: &str) -> LearnerClient<tonic::transport::Channel> {
 fn chunk_for(actor: u32, envs: usize, version: u64) -> v1::TrajectoryChunk {
     let steps = 250;
     let n = envs * steps;
-    let mut stats = eeac_common::obs_norm::ObsStats::default();
+    let mut stats = eeac_common::obs_norm::ObsStats::new(7);
     for _ in 0..n {
         stats.push(&[0.0; 7]);
     }
@@ -198,6 +198,7 @@ fn chunk_for(actor: u32, envs: usize, version: u64) -> v1::TrajectoryChunk {
         policy_version: version,
         num_envs: envs,
         num_steps: steps,
+        obs_dim: 7,
         obs: vec![0.1; n * 7],
         actions: vec![0.5; n * 4],
         logprobs: vec![1.0; n],

@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use eeac_common::agent::{Agent, PolicyController};
 use eeac_common::checkpoint::Checkpoint;
-use eeac_common::env::OBS_DIM;
+use eeac_common::observation::BASE_OBS_DIM as OBS_DIM;
 
 use crate::{eeac, run, scratch, stderr};
 

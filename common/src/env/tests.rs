@@ -3,7 +3,11 @@
 
 use super::*;
 use crate::config::Config;
+use crate::observation::{BASE_OBS_DIM, ObsConfig};
 use crate::task::Suite;
+
+/// Observation width of the paper's configuration.
+const OBS_DIM: usize = BASE_OBS_DIM;
 
 fn quiet_config() -> Config {
     let mut c = Config::default();
@@ -77,7 +81,7 @@ fn vectorised_batch_equals_single_environments() {
             let a: [f32; 4] = actions[e * 4..e * 4 + 4].try_into().expect("four actions");
             let step = env.step(a).expect("step");
             assert_eq!(step.reward.to_bits(), batch.rewards()[e].to_bits());
-            assert_eq!(&env.observation()[..], &batch.obs()[e * OBS_DIM..(e + 1) * OBS_DIM]);
+            assert_eq!(env.observation(), &batch.obs()[e * OBS_DIM..(e + 1) * OBS_DIM]);
             assert_eq!(step.truncated, batch.truncated()[e]);
         }
     }
@@ -233,4 +237,177 @@ fn idle_start_option_spins_rotors_at_reset() {
     let env = Env::new(&config, 1);
     assert_eq!(env.rotor_rad_s(), [275.0; 4]);
     assert_eq!(env.observation()[3], 0.25);
+}
+
+fn suite_config(suite: Suite) -> Config {
+    let mut c = quiet_config();
+    c.task.suite = suite;
+    c
+}
+
+fn extended_config(obs: ObsConfig) -> Config {
+    let mut c = quiet_config();
+    c.obs = obs;
+    c
+}
+
+#[test]
+fn hold_suite_changes_at_its_own_times() {
+    let config = suite_config(Suite::Hold);
+    let schedule = Schedule::new(&config.task, config.sim.dt_s);
+    assert_eq!((schedule.episode_steps, schedule.change_steps.clone()), (8000, vec![1300, 4100, 6200]));
+    let mut env = Env::new(&config, 4);
+    let mut changes = Vec::new();
+    let mut last = env.target_rad_s();
+    for k in 1..=8000u32 {
+        env.step([0.5; 4]).expect("step");
+        if env.target_rad_s() != last && k < 8000 {
+            changes.push(k);
+            last = env.target_rad_s();
+        }
+    }
+    assert_eq!(changes, vec![1300, 4100, 6200]);
+}
+
+/// Steps of one `cont` episode after which the target changed.
+fn cont_change_steps(seed: u64) -> (Vec<u32>, Vec<[f64; 3]>) {
+    let config = suite_config(Suite::Cont);
+    let mut env = VecEnv::new(&config, &[seed]);
+    assert_eq!(env.episode_steps(), 5000);
+    let (mut changes, mut targets) = (Vec::new(), vec![env.target_rad_s(0)]);
+    for k in 1..5000u32 {
+        env.step(&[0.5; 4]).expect("step");
+        assert_eq!(env.info()[0].target_rad_s, *targets.last().expect("one target"), "step {k} scored the old target");
+        if env.target_rad_s(0) != *targets.last().expect("one target") {
+            changes.push(k);
+            targets.push(env.target_rad_s(0));
+        }
+    }
+    (changes, targets)
+}
+
+#[test]
+fn cont_suite_redraws_targets_after_holds_inside_their_bounds() {
+    let mut holds = Vec::new();
+    for seed in 0..20 {
+        let (changes, targets) = cont_change_steps(seed);
+        // Holds of 100 to 1000 steps: at least four changes in 5000 steps.
+        assert!(changes.len() >= 4, "seed {seed}: {changes:?}");
+        let mut last = 0;
+        for c in &changes {
+            holds.push(c - last);
+            last = *c;
+        }
+        for t in targets {
+            assert!(t.iter().all(|v| v.abs() <= std::f64::consts::TAU), "{t:?}");
+        }
+    }
+    assert!(holds.iter().all(|h| (100..=1000).contains(h)), "{holds:?}");
+    // Uniform in [100, 1000]: the mean is near 550 and both ends are met.
+    let mean = holds.iter().sum::<u32>() as f64 / holds.len() as f64;
+    assert!((450.0..650.0).contains(&mean), "mean hold {mean} over {}", holds.len());
+    assert!(holds.iter().any(|h| *h < 250) && holds.iter().any(|h| *h > 850), "{holds:?}");
+    // The same seed gives the same draws; another seed others.
+    assert_eq!(cont_change_steps(3), cont_change_steps(3));
+    assert_ne!(cont_change_steps(3).0, cont_change_steps(4).0);
+}
+
+#[test]
+fn cont_suite_starts_from_rest_or_from_random_rotor_speeds_and_rates() {
+    let config = suite_config(Suite::Cont);
+    let omega_max = config.sim.airframe.max_rotor_speed_rad_s;
+    let env = VecEnv::new(&config, &(0..400).collect::<Vec<u64>>());
+    let mut from_rest = 0;
+    for e in 0..env.len() {
+        let (rotor, omega) = (env.rotor_rad_s(e), env.omega_rad_s(e));
+        if rotor == [0.0; 4] && omega == [0.0; 3] {
+            from_rest += 1;
+        } else {
+            assert!(rotor.iter().all(|w| (0.0..=omega_max).contains(w)), "{rotor:?}");
+            assert!(omega.iter().all(|w| w.abs() <= 3.0), "{omega:?}");
+            assert!(rotor.iter().any(|w| *w > 0.0) && omega.iter().any(|w| *w != 0.0));
+        }
+        // The first observation shows the start state.
+        assert_eq!(env.obs()[e * OBS_DIM + 3], (rotor[0] / omega_max) as f32);
+    }
+    // Probability 1/2 of 400: within five standard deviations (10).
+    assert!((150..=250).contains(&from_rest), "{from_rest} of 400 from rest");
+    // Other suites always start from rest.
+    let ep = VecEnv::new(&quiet_config(), &(0..50).collect::<Vec<u64>>());
+    assert!((0..50).all(|e| ep.rotor_rad_s(e) == [0.0; 4] && ep.omega_rad_s(e) == [0.0; 3]));
+}
+
+#[test]
+fn error_integral_is_the_clamped_sum_of_measured_errors() {
+    let limit = 0.05;
+    let config = extended_config(ObsConfig { error_integral: true, integral_limit_rad: limit, ..Default::default() });
+    let mut env = Env::new(&config, 9);
+    assert_eq!(env.obs_dim(), 10);
+    assert_eq!(&env.observation()[7..10], &[0.0; 3]);
+    let mut reference = [0.0f64; 3];
+    let mut clamped = false;
+    for k in 0..999 {
+        let step = env.step(some_actions(1, k).try_into().expect("four actions")).expect("step");
+        for a in 0..3 {
+            let error = step.info.target_rad_s[a] - step.info.gyro_rad_s[a];
+            reference[a] = (reference[a] + error * 0.001).clamp(-limit, limit);
+            clamped |= reference[a].abs() == limit;
+            assert_eq!(step.obs[7 + a], reference[a] as f32, "step {k} axis {a}");
+            assert_eq!(step.obs[a], error as f32);
+        }
+    }
+    assert!(clamped, "the anti-windup clamp was never reached");
+    // The integral starts again at zero with the next episode.
+    env.step([0.5; 4]).expect("last step");
+    assert_eq!(&env.observation()[7..10], &[0.0; 3]);
+}
+
+#[test]
+fn previous_action_is_the_clipped_command_and_history_the_past_frames() {
+    let config = extended_config(ObsConfig { previous_action: true, history: 2, ..Default::default() });
+    let mut env = Env::new(&config, 5);
+    assert_eq!(env.obs_dim(), 7 + 4 + 14);
+    let first = env.observation().to_vec();
+    // At reset: no previous command; the history repeats the first frame.
+    assert_eq!(&first[7..11], &[0.0; 4]);
+    assert_eq!(&first[11..18], &first[..7]);
+    assert_eq!(&first[18..25], &first[..7]);
+    let mut frames = vec![first[..7].to_vec(), first[..7].to_vec()];
+    for k in 0..50 {
+        let action = [1.5, -0.2, 0.25 + 0.01 * k as f32, 0.7];
+        let before = env.observation()[..7].to_vec();
+        let step = env.step(action).expect("step");
+        assert_eq!(&step.obs[7..11], &[1.0, 0.0, action[2], 0.7]);
+        frames.insert(0, before);
+        assert_eq!(&step.obs[11..18], &frames[0][..], "newest past frame at step {k}");
+        assert_eq!(&step.obs[18..25], &frames[1][..], "older past frame at step {k}");
+    }
+}
+
+#[test]
+fn extended_observations_and_cont_suite_agree_between_batch_and_single_envs() {
+    let mut config =
+        extended_config(ObsConfig { error_integral: true, previous_action: true, history: 1, ..Default::default() });
+    config.task.suite = Suite::Cont;
+    config.task.cont_episode_s = 0.6;
+    config.actuator_noise.enabled = true;
+    let dim = config.obs.dim();
+    let seeds: Vec<u64> = (20..27).collect();
+    let mut batch = VecEnv::new(&config, &seeds);
+    let mut singles: Vec<Env> = seeds.iter().map(|s| Env::new(&config, *s)).collect();
+    let mut ended = 0;
+    for k in 0..1300 {
+        let actions = some_actions(seeds.len(), k);
+        batch.step(&actions).expect("step");
+        for (e, env) in singles.iter_mut().enumerate() {
+            let step = env.step(actions[e * 4..e * 4 + 4].try_into().expect("four actions")).expect("step");
+            assert_eq!(step.reward.to_bits(), batch.rewards()[e].to_bits());
+            assert_eq!(env.observation(), &batch.obs()[e * dim..(e + 1) * dim]);
+            if step.truncated {
+                ended += 1;
+                assert_eq!(&step.obs[..], &batch.final_obs()[e * dim..(e + 1) * dim]);
+            }
+        }
+    }
+    assert_eq!(ended, 2 * seeds.len());
 }

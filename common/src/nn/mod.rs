@@ -17,10 +17,12 @@
 //!   stores its layers in order from the input; each layer is its weights
 //!   row-major `[out][in]` (`W[j][i]` at `weights.start + j * n_in + i`)
 //!   followed by its bias `[out]` ([`Mlp::layer_ranges`]).
-//! - The [`Policy`]'s flat parameters are its MLP's (7 → 32 → 32 → 4,
-//!   1444 values) followed by `log_std` (4 values, [`Policy::log_std_range`]),
-//!   1448 in all ([`POLICY_NUM_PARAMS`]). The [`Value`] net is 7 → 32 → 32 → 1,
-//!   1345 values ([`VALUE_NUM_PARAMS`]). Gradients use the same layouts.
+//! - The [`Policy`]'s flat parameters are its MLP's (`obs_dim` → 32 → 32 →
+//!   4; with the paper's 7 inputs, 1444 values) followed by `log_std` (4
+//!   values, [`Policy::log_std_range`]), 1448 in all ([`POLICY_NUM_PARAMS`];
+//!   [`policy_num_params`] for other widths). The [`Value`] net is `obs_dim`
+//!   → 32 → 32 → 1, 1345 values with 7 inputs ([`VALUE_NUM_PARAMS`]).
+//!   Gradients use the same layouts.
 //!
 //! # Precision
 //!
@@ -38,8 +40,8 @@
 //! use eeac_common::seed;
 //!
 //! let mut rng = seed::rng(1, &[0]);
-//! let mut policy = Policy::<f32>::new(Head::Sigmoid, -1.6, &mut rng);
-//! let mut value = Value::<f32>::new(&mut rng);
+//! let mut policy = Policy::<f32>::new(Head::Sigmoid, 7, -1.6, &mut rng);
+//! let mut value = Value::<f32>::new(7, &mut rng);
 //! let (mut adam_pi, mut adam_v) = (Adam::new(policy.params().len()), Adam::new(value.params().len()));
 //! let mut grad_pi = vec![0.0; policy.params().len()];
 //! let mut grad_v = vec![0.0; value.params().len()];
@@ -75,13 +77,13 @@ mod value;
 pub use adam::{ADAM_BETA1, ADAM_BETA2, ADAM_EPS, Adam};
 pub use mlp::{Mlp, MlpCache};
 pub use policy::{
-    HIDDEN, Head, POLICY_INIT_GAINS, POLICY_NUM_PARAMS, Policy, SIGMOID_PREACT_LIMIT, gaussian_entropy,
-    gaussian_log_prob,
+    HIDDEN, Head, MAX_POLICY_NUM_PARAMS, POLICY_INIT_GAINS, POLICY_NUM_PARAMS, Policy, SIGMOID_PREACT_LIMIT,
+    gaussian_entropy, gaussian_log_prob, obs_dim_of_policy, policy_num_params,
 };
 pub use ppo::{Minibatch, PpoCoefs, PpoLoss, PpoLossStats, clip_grad_norm};
 pub use real::Real;
 pub use tanh::{FAST_TANH_CLAMP, fast_tanh};
-pub use value::{VALUE_INIT_GAINS, VALUE_NUM_PARAMS, Value};
+pub use value::{VALUE_INIT_GAINS, VALUE_NUM_PARAMS, Value, value_num_params};
 
 /// A flat parameter (or optimiser state) slice of the wrong length, for
 /// example a checkpoint written for another architecture.

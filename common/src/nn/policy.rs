@@ -9,21 +9,47 @@ use serde::{Deserialize, Serialize};
 use super::mlp::{Mlp, MlpCache};
 use super::real::Real;
 use super::{ShapeError, check_len};
-use crate::env::{ACT_DIM, OBS_DIM};
+use crate::env::ACT_DIM;
+use crate::observation::{BASE_OBS_DIM, MAX_OBS_DIM};
 use crate::seed::Rng;
 
 /// Width of both hidden layers of the policy and value nets (the paper's
 /// section V-A: two hidden layers of 32 units).
 pub const HIDDEN: usize = 32;
 
-/// Layer widths of the policy MLP: 7 → 32 → 32 → 4.
-const POLICY_SIZES: [usize; 4] = [OBS_DIM, HIDDEN, HIDDEN, ACT_DIM];
+/// Layer widths of the policy MLP for `obs_dim` inputs: 7 → 32 → 32 → 4
+/// with the paper's observation.
+fn policy_sizes(obs_dim: usize) -> [usize; 4] {
+    [obs_dim, HIDDEN, HIDDEN, ACT_DIM]
+}
 
-/// Parameters of the policy MLP alone: 256 + 1056 + 132.
-const POLICY_MLP_NUM_PARAMS: usize = (OBS_DIM + 1) * HIDDEN + (HIDDEN + 1) * HIDDEN + (HIDDEN + 1) * ACT_DIM;
+/// Parameters of the policy MLP alone: 256 + 1056 + 132 with the paper's
+/// 7 inputs.
+const fn policy_mlp_num_params(obs_dim: usize) -> usize {
+    (obs_dim + 1) * HIDDEN + (HIDDEN + 1) * HIDDEN + (HIDDEN + 1) * ACT_DIM
+}
 
-/// Length of the policy's flat parameters: the MLP's 1444, then `log_std`'s 4.
-pub const POLICY_NUM_PARAMS: usize = POLICY_MLP_NUM_PARAMS + ACT_DIM;
+/// Length of the policy's flat parameters for `obs_dim` inputs: the MLP's,
+/// then `log_std`'s 4 (1444 + 4 with the paper's observation).
+pub const fn policy_num_params(obs_dim: usize) -> usize {
+    policy_mlp_num_params(obs_dim) + ACT_DIM
+}
+
+/// The observation width of a policy with `num_params` flat parameters, if
+/// there is one between 1 and [`MAX_OBS_DIM`].
+pub fn obs_dim_of_policy(num_params: usize) -> Option<usize> {
+    let fixed = policy_num_params(0);
+    let extra = num_params.checked_sub(fixed)?;
+    let dim = extra / HIDDEN;
+    (extra % HIDDEN == 0 && (1..=MAX_OBS_DIM).contains(&dim)).then_some(dim)
+}
+
+/// Length of the policy's flat parameters with the paper's 7 inputs: 1448.
+pub const POLICY_NUM_PARAMS: usize = policy_num_params(BASE_OBS_DIM);
+
+/// Longest flat policy any configuration can have (the largest
+/// observation of [`crate::observation`]).
+pub const MAX_POLICY_NUM_PARAMS: usize = policy_num_params(MAX_OBS_DIM);
 
 /// Orthogonal-init gains of the policy's layers: √2 for the tanh layers and
 /// 0.01 for the output, so the initial mean barely depends on the
@@ -140,18 +166,24 @@ impl<T: Real> Policy<T> {
     /// `log_std_init` is the learner's choice (spec/PPO.md asks for a std
     /// that is a modest fraction of the [0, 1] action range, not baselines'
     /// std of 1); for example −1.6 gives σ ≈ 0.2.
-    pub fn new(head: Head, log_std_init: f64, rng: &mut Rng) -> Self {
-        let mlp = Mlp::new(&POLICY_SIZES);
+    pub fn new(head: Head, obs_dim: usize, log_std_init: f64, rng: &mut Rng) -> Self {
+        let mlp = Mlp::new(&policy_sizes(obs_dim));
         let mut params = mlp.init_orthogonal(&POLICY_INIT_GAINS, rng);
-        params.resize(POLICY_NUM_PARAMS, T::from_f64(log_std_init));
+        params.resize(policy_num_params(obs_dim), T::from_f64(log_std_init));
         Policy { head, mlp, params, cache: MlpCache::new() }
     }
 
-    /// A policy with the given flat parameters (for example from a checkpoint
-    /// or from the learner), which must be [`POLICY_NUM_PARAMS`] long.
-    pub fn from_params(head: Head, params: Vec<T>) -> Result<Self, ShapeError> {
-        check_len("policy parameters", POLICY_NUM_PARAMS, params.len())?;
-        Ok(Policy { head, mlp: Mlp::new(&POLICY_SIZES), params, cache: MlpCache::new() })
+    /// A policy for `obs_dim` inputs with the given flat parameters (for
+    /// example from a checkpoint or from the learner), which must be
+    /// [`policy_num_params`]`(obs_dim)` long.
+    pub fn from_params(head: Head, obs_dim: usize, params: Vec<T>) -> Result<Self, ShapeError> {
+        check_len("policy parameters", policy_num_params(obs_dim), params.len())?;
+        Ok(Policy { head, mlp: Mlp::new(&policy_sizes(obs_dim)), params, cache: MlpCache::new() })
+    }
+
+    /// Observation values the policy takes.
+    pub fn obs_dim(&self) -> usize {
+        self.mlp.input_dim()
     }
 
     /// The head.
@@ -176,33 +208,35 @@ impl<T: Real> Policy<T> {
     }
 
     /// Replaces the flat parameters (for example with a new policy version
-    /// received by an actor), which must be [`POLICY_NUM_PARAMS`] long.
+    /// received by an actor), which must be as long as the current ones.
     pub fn set_params(&mut self, params: &[T]) -> Result<(), ShapeError> {
-        check_len("policy parameters", POLICY_NUM_PARAMS, params.len())?;
+        check_len("policy parameters", self.params.len(), params.len())?;
         self.params.copy_from_slice(params);
         Ok(())
     }
 
     /// Where `log_std` lives in the flat parameters (and gradients): the
-    /// last [`ACT_DIM`] values, `1444..1448`.
-    pub fn log_std_range() -> Range<usize> {
-        POLICY_MLP_NUM_PARAMS..POLICY_NUM_PARAMS
+    /// last [`ACT_DIM`] values (`1444..1448` with the paper's observation).
+    pub fn log_std_range(&self) -> Range<usize> {
+        self.params.len() - ACT_DIM..self.params.len()
     }
 
     /// The learned log standard deviation, one per motor.
     pub fn log_std(&self) -> &[T] {
-        &self.params[Self::log_std_range()]
+        &self.params[self.log_std_range()]
     }
 
-    /// Runs the MLP on `obs` (`B × OBS_DIM`) and returns its output `z`
+    /// Runs the MLP on `obs` (`B × obs_dim`) and returns its output `z`
     /// (`B × ACT_DIM`, before the head), keeping the activations.
     pub(super) fn forward_z(&mut self, obs: &[T]) -> &[T] {
-        assert_eq!(obs.len() % OBS_DIM, 0, "observation length {} is not a multiple of {OBS_DIM}", obs.len());
-        self.mlp.forward(&self.params[..POLICY_MLP_NUM_PARAMS], obs, &mut self.cache)
+        let dim = self.obs_dim();
+        assert_eq!(obs.len() % dim, 0, "observation length {} is not a multiple of {dim}", obs.len());
+        let mlp_params = self.params.len() - ACT_DIM;
+        self.mlp.forward(&self.params[..mlp_params], obs, &mut self.cache)
     }
 
     /// The deterministic action, which is the mean, for a batch of
-    /// observations (`obs`: `B × OBS_DIM`, `actions`: `B × ACT_DIM`). Makes no
+    /// observations (`obs`: `B × obs_dim`, `actions`: `B × ACT_DIM`). Makes no
     /// allocation once the buffers have seen a batch this large.
     ///
     /// # Panics
@@ -210,7 +244,7 @@ impl<T: Real> Policy<T> {
     pub fn act_deterministic(&mut self, obs: &[T], actions: &mut [T]) {
         let head = self.head;
         let z = self.forward_z(obs);
-        assert_eq!(actions.len(), z.len(), "action buffer length for {} observations", obs.len() / OBS_DIM);
+        assert_eq!(actions.len(), z.len(), "action buffer length for {} observations", z.len() / ACT_DIM);
         for (a, &z) in actions.iter_mut().zip(z) {
             *a = head.mean_and_slope(z).0;
         }
@@ -240,7 +274,7 @@ impl<T: Real> Policy<T> {
     }
 
     /// Log-probabilities (`B`) of given actions (`B × ACT_DIM`) at the given
-    /// observations (`B × OBS_DIM`).
+    /// observations (`B × obs_dim`).
     ///
     /// # Panics
     /// If the lengths do not describe the same batch.
@@ -248,7 +282,7 @@ impl<T: Real> Policy<T> {
         let head = self.head;
         let log_std: [T; ACT_DIM] = self.log_std().try_into().expect("log_std has ACT_DIM values");
         let z = self.forward_z(obs);
-        assert_eq!(actions.len(), z.len(), "action length for {} observations", obs.len() / OBS_DIM);
+        assert_eq!(actions.len(), z.len(), "action length for {} observations", z.len() / ACT_DIM);
         assert_eq!(logprobs.len() * ACT_DIM, z.len(), "log-prob buffer length");
         for ((z, a), lp) in z.chunks_exact(ACT_DIM).zip(actions.chunks_exact(ACT_DIM)).zip(logprobs.iter_mut()) {
             let mean: [T; ACT_DIM] = std::array::from_fn(|d| head.mean_and_slope(z[d]).0);
@@ -268,16 +302,28 @@ mod tests {
     use super::*;
     use crate::seed;
 
+    const OBS_DIM: usize = BASE_OBS_DIM;
+
     fn obs_batch(batch: usize, scale: f32, rng: &mut Rng) -> Vec<f32> {
         (0..batch * OBS_DIM).map(|_| scale * f32::sample_standard_normal(rng)).collect()
     }
 
     #[test]
     fn parameter_count_and_log_std_placement() {
-        let policy = Policy::<f32>::new(Head::Sigmoid, -1.6, &mut seed::rng(1, &[]));
+        let policy = Policy::<f32>::new(Head::Sigmoid, OBS_DIM, -1.6, &mut seed::rng(1, &[]));
         assert_eq!(policy.params().len(), 1448);
         assert_eq!(policy.mlp().num_params(), 1444);
-        assert_eq!(Policy::<f32>::log_std_range(), 1444..1448);
+        assert_eq!(policy.log_std_range(), 1444..1448);
+        let wider = Policy::<f32>::new(Head::Sigmoid, 14, -1.6, &mut seed::rng(1, &[]));
+        assert_eq!(wider.params().len(), policy_num_params(14));
+        assert_eq!(wider.params().len(), 1448 + 7 * HIDDEN);
+        assert_eq!((wider.obs_dim(), wider.log_std()), (14, &[-1.6f32; 4][..]));
+        for dim in [1, 7, 14, MAX_OBS_DIM] {
+            assert_eq!(obs_dim_of_policy(policy_num_params(dim)), Some(dim));
+        }
+        for n in [0, 10, policy_num_params(7) + 1, policy_num_params(MAX_OBS_DIM + 1), policy_num_params(0)] {
+            assert_eq!(obs_dim_of_policy(n), None, "{n}");
+        }
         assert_eq!(policy.log_std(), &[-1.6f32; 4]);
         assert_eq!(policy.entropy(), gaussian_entropy(&[-1.6f32; 4]));
     }
@@ -290,7 +336,7 @@ mod tests {
         }
         // Blow up the output layer so the pre-activations are huge.
         let mut rng = seed::rng(2, &[]);
-        let mut policy = Policy::<f32>::new(Head::Sigmoid, -1.6, &mut rng);
+        let mut policy = Policy::<f32>::new(Head::Sigmoid, OBS_DIM, -1.6, &mut rng);
         let (weights, _) = policy.mlp().layer_ranges(2);
         for w in &mut policy.params_mut()[weights] {
             *w *= 1e6;
@@ -320,7 +366,7 @@ mod tests {
     fn deterministic_action_is_the_mean_of_the_sampled_distribution() {
         let mut rng = seed::rng(3, &[]);
         for head in [Head::Sigmoid, Head::Linear] {
-            let mut policy = Policy::<f32>::new(head, -1.0, &mut rng);
+            let mut policy = Policy::<f32>::new(head, OBS_DIM, -1.0, &mut rng);
             let obs = obs_batch(5, 1.0, &mut rng);
             let mut mean = vec![0.0; 5 * ACT_DIM];
             policy.act_deterministic(&obs, &mut mean);
@@ -330,8 +376,8 @@ mod tests {
                 assert_eq!(*m, head.mean_and_slope(*z).0);
             }
             // With a vanishing std, samples collapse onto the deterministic action.
-            let mut narrow = Policy::from_params(head, policy.params().to_vec()).expect("same length");
-            let range = Policy::<f32>::log_std_range();
+            let mut narrow = Policy::from_params(head, OBS_DIM, policy.params().to_vec()).expect("same length");
+            let range = narrow.log_std_range();
             narrow.params_mut()[range].fill(-30.0);
             let (mut actions, mut logprobs) = (vec![0.0; 5 * ACT_DIM], vec![0.0; 5]);
             narrow.sample(&obs, &mut rng, &mut actions, &mut logprobs);
@@ -342,9 +388,10 @@ mod tests {
     #[test]
     fn sampling_has_the_right_moments_and_log_probs() {
         let mut rng = seed::rng(4, &[]);
-        let mut policy = Policy::<f64>::new(Head::Sigmoid, 0.0, &mut rng);
+        let mut policy = Policy::<f64>::new(Head::Sigmoid, OBS_DIM, 0.0, &mut rng);
         let log_std = [-1.0, -2.0, 0.5, -0.3];
-        policy.params_mut()[Policy::<f64>::log_std_range()].copy_from_slice(&log_std);
+        let range = policy.log_std_range();
+        policy.params_mut()[range].copy_from_slice(&log_std);
         let n = 20_000;
         let obs = vec![0.25; n * OBS_DIM];
         let (mut actions, mut logprobs) = (vec![0.0; n * ACT_DIM], vec![0.0; n]);
@@ -387,8 +434,9 @@ mod tests {
         let closed = 0.5 * ((2.0 * std::f64::consts::PI * std::f64::consts::E).powi(4) * det).ln();
         assert!((gaussian_entropy(&log_std) - closed).abs() < 1e-12);
         // Policy::log_prob uses the head's mean and the learned log_std.
-        let mut policy = Policy::<f64>::new(Head::Linear, 0.0, &mut seed::rng(5, &[]));
-        policy.params_mut()[Policy::<f64>::log_std_range()].copy_from_slice(&log_std);
+        let mut policy = Policy::<f64>::new(Head::Linear, OBS_DIM, 0.0, &mut seed::rng(5, &[]));
+        let range = policy.log_std_range();
+        policy.params_mut()[range].copy_from_slice(&log_std);
         let obs = [0.1, 0.2, -0.3, 0.4, 0.5, 0.6, 0.7];
         let mut m = [0.0; ACT_DIM];
         policy.act_deterministic(&obs, &mut m);
@@ -400,9 +448,9 @@ mod tests {
 
     #[test]
     fn wrong_parameter_length_is_an_error() {
-        let err = Policy::<f32>::from_params(Head::Sigmoid, vec![0.0; 10]).expect_err("too short");
+        let err = Policy::<f32>::from_params(Head::Sigmoid, OBS_DIM, vec![0.0; 10]).expect_err("too short");
         assert_eq!(err, ShapeError { what: "policy parameters", expected: 1448, got: 10 });
-        let mut policy = Policy::<f32>::new(Head::Linear, -1.0, &mut seed::rng(6, &[]));
+        let mut policy = Policy::<f32>::new(Head::Linear, OBS_DIM, -1.0, &mut seed::rng(6, &[]));
         assert!(policy.set_params(&[0.0; 1449]).is_err());
         assert!(policy.set_params(&vec![0.5; 1448]).is_ok());
         assert_eq!(policy.log_std(), &[0.5; 4]);

@@ -12,7 +12,7 @@
 use super::policy::{Policy, clamp, gaussian_entropy};
 use super::real::Real;
 use super::value::Value;
-use crate::env::{ACT_DIM, OBS_DIM};
+use crate::env::ACT_DIM;
 
 /// The loss's coefficients, named as CleanRL's arguments.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -35,7 +35,7 @@ pub struct PpoCoefs {
 /// contiguous slices. `B` samples; all slices sample-major.
 #[derive(Clone, Copy, Debug)]
 pub struct Minibatch<'a, T = f32> {
-    /// Observations, `B × OBS_DIM`.
+    /// Observations, `B × obs_dim`.
     pub b_obs: &'a [T],
     /// The actions taken, unclipped as sampled, `B × ACT_DIM`.
     pub b_actions: &'a [T],
@@ -115,7 +115,8 @@ impl<T: Real> PpoLoss<T> {
     ) -> PpoLossStats {
         let batch = mb.b_logprobs.len();
         assert!(batch > 0, "empty minibatch");
-        assert_eq!(mb.b_obs.len(), batch * OBS_DIM, "b_obs length");
+        assert_eq!(mb.b_obs.len(), batch * policy.obs_dim(), "b_obs length");
+        assert_eq!(value.mlp.input_dim(), policy.obs_dim(), "value and policy observation widths");
         assert_eq!(mb.b_actions.len(), batch * ACT_DIM, "b_actions length");
         assert_eq!(mb.b_advantages.len(), batch, "b_advantages length");
         assert_eq!(mb.b_returns.len(), batch, "b_returns length");

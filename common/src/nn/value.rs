@@ -7,14 +7,22 @@ use super::mlp::{Mlp, MlpCache};
 use super::policy::HIDDEN;
 use super::real::Real;
 use super::{ShapeError, check_len};
-use crate::env::OBS_DIM;
+use crate::observation::BASE_OBS_DIM;
 use crate::seed::Rng;
 
-/// Layer widths of the value MLP.
-const VALUE_SIZES: [usize; 4] = [OBS_DIM, HIDDEN, HIDDEN, 1];
+/// Layer widths of the value MLP for `obs_dim` inputs.
+fn value_sizes(obs_dim: usize) -> [usize; 4] {
+    [obs_dim, HIDDEN, HIDDEN, 1]
+}
 
-/// Length of the value net's flat parameters: 256 + 1056 + 33.
-pub const VALUE_NUM_PARAMS: usize = (OBS_DIM + 1) * HIDDEN + (HIDDEN + 1) * HIDDEN + (HIDDEN + 1);
+/// Length of the value net's flat parameters for `obs_dim` inputs
+/// (256 + 1056 + 33 with the paper's 7).
+pub const fn value_num_params(obs_dim: usize) -> usize {
+    (obs_dim + 1) * HIDDEN + (HIDDEN + 1) * HIDDEN + (HIDDEN + 1)
+}
+
+/// Length of the value net's flat parameters with the paper's 7 inputs: 1345.
+pub const VALUE_NUM_PARAMS: usize = value_num_params(BASE_OBS_DIM);
 
 /// Orthogonal-init gains of the value net's layers: √2 for the tanh layers,
 /// 1 for the output (CleanRL `layer_init(nn.Linear(64, 1), std=1.0)`,
@@ -39,17 +47,17 @@ pub struct Value<T: Real = f32> {
 impl<T: Real> Value<T> {
     /// A freshly initialised value net: orthogonal weights with
     /// [`VALUE_INIT_GAINS`] drawn from `rng`, zero biases.
-    pub fn new(rng: &mut Rng) -> Self {
-        let mlp = Mlp::new(&VALUE_SIZES);
+    pub fn new(obs_dim: usize, rng: &mut Rng) -> Self {
+        let mlp = Mlp::new(&value_sizes(obs_dim));
         let params = mlp.init_orthogonal(&VALUE_INIT_GAINS, rng);
         Value { mlp, params, cache: MlpCache::new() }
     }
 
-    /// A value net with the given flat parameters, which must be
-    /// [`VALUE_NUM_PARAMS`] long.
-    pub fn from_params(params: Vec<T>) -> Result<Self, ShapeError> {
-        check_len("value parameters", VALUE_NUM_PARAMS, params.len())?;
-        Ok(Value { mlp: Mlp::new(&VALUE_SIZES), params, cache: MlpCache::new() })
+    /// A value net for `obs_dim` inputs with the given flat parameters,
+    /// which must be [`value_num_params`]`(obs_dim)` long.
+    pub fn from_params(obs_dim: usize, params: Vec<T>) -> Result<Self, ShapeError> {
+        check_len("value parameters", value_num_params(obs_dim), params.len())?;
+        Ok(Value { mlp: Mlp::new(&value_sizes(obs_dim)), params, cache: MlpCache::new() })
     }
 
     /// The MLP's shape, whose [`Mlp::layer_ranges`] index into
@@ -68,14 +76,15 @@ impl<T: Real> Value<T> {
         &mut self.params
     }
 
-    /// Replaces the flat parameters, which must be [`VALUE_NUM_PARAMS`] long.
+    /// Replaces the flat parameters, which must be as long as the current
+    /// ones.
     pub fn set_params(&mut self, params: &[T]) -> Result<(), ShapeError> {
-        check_len("value parameters", VALUE_NUM_PARAMS, params.len())?;
+        check_len("value parameters", self.params.len(), params.len())?;
         self.params.copy_from_slice(params);
         Ok(())
     }
 
-    /// Value estimates (`B`) for a batch of observations (`B × OBS_DIM`).
+    /// Value estimates (`B`) for a batch of observations (`B × obs_dim`).
     /// Makes no allocation once the buffers have seen a batch this large.
     ///
     /// # Panics
@@ -87,7 +96,8 @@ impl<T: Real> Value<T> {
     /// Runs the net on `obs` and returns the values (`B`), keeping the
     /// activations for the loss's backward pass.
     pub(super) fn forward_cached(&mut self, obs: &[T]) -> &[T] {
-        assert_eq!(obs.len() % OBS_DIM, 0, "observation length {} is not a multiple of {OBS_DIM}", obs.len());
+        let dim = self.mlp.input_dim();
+        assert_eq!(obs.len() % dim, 0, "observation length {} is not a multiple of {dim}", obs.len());
         self.mlp.forward(&self.params, obs, &mut self.cache)
     }
 }
@@ -97,9 +107,11 @@ mod tests {
     use super::*;
     use crate::seed;
 
+    const OBS_DIM: usize = BASE_OBS_DIM;
+
     #[test]
     fn value_net_shape_init_and_batching() {
-        let mut value = Value::<f32>::new(&mut seed::rng(1, &[]));
+        let mut value = Value::<f32>::new(OBS_DIM, &mut seed::rng(1, &[]));
         assert_eq!(value.params().len(), 1345);
         assert_eq!(value.mlp().sizes(), &[7, 32, 32, 1]);
         let (_, output_bias) = value.mlp().layer_ranges(2);
@@ -113,6 +125,6 @@ mod tests {
             assert_eq!(one[0], batched[b]);
         }
         assert!(batched.iter().all(|v| v.is_finite() && *v != 0.0));
-        assert!(Value::<f32>::from_params(vec![0.0; 1344]).is_err());
+        assert!(Value::<f32>::from_params(OBS_DIM, vec![0.0; 1344]).is_err());
     }
 }

@@ -6,7 +6,11 @@ use rand::RngExt;
 
 use super::*;
 use crate::nn::{Head, Policy, Value};
+use crate::observation::BASE_OBS_DIM;
 use crate::seed::{self, Rng};
+
+/// Observation width of the tests that do not vary it: the paper's.
+const OBS_DIM: usize = BASE_OBS_DIM;
 
 /// Coefficients of the checks: the spec's ε and CleanRL's `vf_coef`, and a
 /// non-zero entropy coefficient so that its gradient term is exercised.
@@ -50,12 +54,16 @@ impl<T: Real> Batch<T> {
 /// Networks with every parameter drawn from N(0, 0.4²) (an orthogonal init's
 /// 0.01 output gain would leave the policy's hidden-layer gradients tiny) and
 /// distinct `log_std`s.
-fn random_nets(head: Head, rng: &mut Rng) -> (Policy<f64>, Value<f64>) {
+fn random_nets(head: Head, obs_dim: usize, rng: &mut Rng) -> (Policy<f64>, Value<f64>) {
     let mut normal = |n: usize| -> Vec<f64> { (0..n).map(|_| 0.4 * f64::sample_standard_normal(rng)).collect() };
-    let mut pi = normal(crate::nn::POLICY_NUM_PARAMS);
-    pi[Policy::<f64>::log_std_range()].copy_from_slice(&[-1.2, -0.7, -1.6, -0.3]);
-    let v = normal(crate::nn::VALUE_NUM_PARAMS);
-    (Policy::from_params(head, pi).expect("policy length"), Value::from_params(v).expect("value length"))
+    let mut pi = normal(crate::nn::policy_num_params(obs_dim));
+    let log_std_at = pi.len() - ACT_DIM;
+    pi[log_std_at..].copy_from_slice(&[-1.2, -0.7, -1.6, -0.3]);
+    let v = normal(crate::nn::value_num_params(obs_dim));
+    (
+        Policy::from_params(head, obs_dim, pi).expect("policy length"),
+        Value::from_params(obs_dim, v).expect("value length"),
+    )
 }
 
 /// A minibatch of `batch` samples in which about half the ratios lie inside
@@ -63,7 +71,7 @@ fn random_nets(head: Head, rng: &mut Rng) -> (Policy<f64>, Value<f64>) {
 /// against `b_values ± ε`, every one at least 0.02 in log space away from a
 /// kink so that a finite-difference step never crosses one.
 fn random_batch(policy: &mut Policy<f64>, value: &mut Value<f64>, batch: usize, rng: &mut Rng) -> Batch<f64> {
-    let obs: Vec<f64> = (0..batch * OBS_DIM).map(|_| f64::sample_standard_normal(rng)).collect();
+    let obs: Vec<f64> = (0..batch * policy.obs_dim()).map(|_| f64::sample_standard_normal(rng)).collect();
     let mut actions = vec![0.0; batch * ACT_DIM];
     let mut logprobs = vec![0.0; batch];
     policy.sample(&obs, rng, &mut actions, &mut logprobs);
@@ -97,8 +105,14 @@ fn loss_only(policy: &mut Policy<f64>, value: &mut Value<f64>, batch: &Batch<f64
 /// (`log_std` included) and every value parameter, compared with the
 /// analytic gradient.
 fn check_gradient_by_finite_differences(head: Head, clip_vloss: bool, seed: u64) {
+    check_gradient_by_finite_differences_at(head, clip_vloss, BASE_OBS_DIM, seed);
+}
+
+/// [`check_gradient_by_finite_differences`] for networks of `obs_dim`
+/// inputs.
+fn check_gradient_by_finite_differences_at(head: Head, clip_vloss: bool, obs_dim: usize, seed: u64) {
     let mut rng = seed::rng(seed, &[]);
-    let (mut policy, mut value) = random_nets(head, &mut rng);
+    let (mut policy, mut value) = random_nets(head, obs_dim, &mut rng);
     let batch = random_batch(&mut policy, &mut value, 24, &mut rng);
     let coefs = PpoCoefs { clip_vloss, ..COEFS };
 
@@ -144,7 +158,13 @@ fn check_gradient_by_finite_differences(head: Head, clip_vloss: bool, seed: u64)
     assert!(max_rel < 1e-5, "max relative error {max_rel:e}");
     // Nearly every parameter carries gradient, so the check is not vacuous.
     assert!(nonzero > 9 * (grad_pi.len() + grad_v.len()) / 10, "only {nonzero} non-zero gradients");
-    assert!(grad_pi[Policy::<f64>::log_std_range()].iter().all(|g| g.abs() > 1e-4));
+    assert!(grad_pi[policy.log_std_range()].iter().all(|g| g.abs() > 1e-4));
+}
+
+#[test]
+fn gradient_matches_finite_differences_with_extended_observation() {
+    // Error integral + previous action + one history frame: 7 + 3 + 4 + 7.
+    check_gradient_by_finite_differences_at(Head::Sigmoid, true, 21, 17);
 }
 
 #[test]
@@ -225,7 +245,7 @@ fn reference_stats(policy: &mut Policy<f64>, value: &mut Value<f64>, b: &Batch<f
 fn loss_components_match_cleanrl_formulas() {
     let mut rng = seed::rng(21, &[]);
     for head in [Head::Sigmoid, Head::Linear] {
-        let (mut policy, mut value) = random_nets(head, &mut rng);
+        let (mut policy, mut value) = random_nets(head, OBS_DIM, &mut rng);
         let batch = random_batch(&mut policy, &mut value, 40, &mut rng);
         for norm_adv in [false, true] {
             for clip_vloss in [false, true] {
@@ -255,8 +275,8 @@ fn loss_components_match_cleanrl_formulas() {
 #[test]
 fn fresh_samples_have_unit_ratio_and_the_gradient_step_lowers_the_loss() {
     let mut rng = seed::rng(22, &[]);
-    let mut policy = Policy::<f32>::new(Head::Sigmoid, -1.6, &mut rng);
-    let mut value = Value::<f32>::new(&mut rng);
+    let mut policy = Policy::<f32>::new(Head::Sigmoid, OBS_DIM, -1.6, &mut rng);
+    let mut value = Value::<f32>::new(OBS_DIM, &mut rng);
     let n = 64;
     let obs: Vec<f32> = (0..n * OBS_DIM).map(|_| f32::sample_standard_normal(&mut rng)).collect();
     let (mut actions, mut logprobs) = (vec![0.0; n * ACT_DIM], vec![0.0; n]);
@@ -288,11 +308,11 @@ fn fresh_samples_have_unit_ratio_and_the_gradient_step_lowers_the_loss() {
 #[test]
 fn f32_and_f64_paths_agree() {
     let mut rng = seed::rng(23, &[]);
-    let (mut policy64, mut value64) = random_nets(Head::Sigmoid, &mut rng);
+    let (mut policy64, mut value64) = random_nets(Head::Sigmoid, OBS_DIM, &mut rng);
     let batch64 = random_batch(&mut policy64, &mut value64, 32, &mut rng);
     let cast = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
-    let mut policy32 = Policy::from_params(Head::Sigmoid, cast(policy64.params())).expect("policy length");
-    let mut value32 = Value::from_params(cast(value64.params())).expect("value length");
+    let mut policy32 = Policy::from_params(Head::Sigmoid, OBS_DIM, cast(policy64.params())).expect("policy length");
+    let mut value32 = Value::from_params(OBS_DIM, cast(value64.params())).expect("value length");
     let batch32: Batch<f32> = batch64.cast();
 
     let (mut gp64, mut gv64) = (vec![0.0; policy64.params().len()], vec![0.0; value64.params().len()]);
@@ -309,7 +329,7 @@ fn f32_and_f64_paths_agree() {
 #[test]
 fn single_sample_minibatch_with_norm_adv_stays_finite() {
     let mut rng = seed::rng(24, &[]);
-    let (mut policy, mut value) = random_nets(Head::Linear, &mut rng);
+    let (mut policy, mut value) = random_nets(Head::Linear, OBS_DIM, &mut rng);
     let batch = random_batch(&mut policy, &mut value, 1, &mut rng);
     let mut gp = vec![0.0; policy.params().len()];
     let mut gv = vec![0.0; value.params().len()];

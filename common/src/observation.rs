@@ -1,0 +1,130 @@
+//! The `[obs]` section: what the policy sees, and the layout of the
+//! observation vector.
+//!
+//! The paper's observation (GymFC's `AttFC_GyroErr-MotorVel_M4`) is the
+//! measured rate error (3 values, rad/s) and the rotor speeds divided by
+//! ω_max (4 values). Three optional extensions may follow it, each off by
+//! default (and off in the `paper` preset), in this order:
+//!
+//! | slice | present when | values |
+//! |---|---|---|
+//! | `0..3` | always | rate error `Ω* − Ω_gyro`, rad/s |
+//! | `3..7` | always | rotor speed / ω_max |
+//! | next 3 | `error_integral` | `∫(Ω* − Ω_gyro) dt` per axis, rad, clamped to ±`integral_limit_rad` |
+//! | next 4 | `previous_action` | the duty the policy asked for at the previous step, clipped to [0, 1] (0 at reset) |
+//! | next `7·history` | `history > 0` | the paper's 7 values of the `history` previous steps, newest first (copies of the first observation at reset) |
+//!
+//! The integral is the one piece of state a PID has and a memoryless policy
+//! lacks: the paper's Ornstein–Uhlenbeck actuator noise is a slow bias on
+//! every motor (time constant ≈ 0.67 s), which only an integral, or a
+//! record of what was commanded against what the rotors did, lets a
+//! controller see and reject. Its anti-windup is a clamp: the integral of
+//! each axis stays inside ±`integral_limit_rad` (as the PID's integrator
+//! clamp does), so a long saturated transient cannot wind it up beyond what
+//! the policy has learned to read.
+//!
+//! Everything here is what a flight controller itself has (gyro, its own
+//! ESC commands, its own memory); none of it reveals the actuator noise
+//! directly. A caller that runs an exported policy keeps the same state: the
+//! integral, the last command and the last `history` frames.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::validate::{Validate, check_positive, join};
+
+/// Values of the paper's observation: rate error (3) and rotor speeds (4).
+pub const BASE_OBS_DIM: usize = 7;
+
+/// Most past frames `history` may ask for.
+pub const MAX_HISTORY: usize = 4;
+
+/// Longest observation any configuration can give:
+/// 7 + 3 (integral) + 4 (previous action) + 7 · [`MAX_HISTORY`].
+pub const MAX_OBS_DIM: usize = BASE_OBS_DIM + 3 + 4 + BASE_OBS_DIM * MAX_HISTORY;
+
+/// The `[obs]` section.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ObsConfig {
+    /// Append the integral of the measured rate error (3 values, rad).
+    pub error_integral: bool,
+    /// Anti-windup: each axis of the integral is clamped to ± this, rad.
+    pub integral_limit_rad: f64,
+    /// Append the previous commanded duty (4 values).
+    pub previous_action: bool,
+    /// Append the paper's 7 values of this many previous steps.
+    pub history: usize,
+}
+
+impl Default for ObsConfig {
+    fn default() -> Self {
+        ObsConfig { error_integral: false, integral_limit_rad: 0.5, previous_action: false, history: 0 }
+    }
+}
+
+impl ObsConfig {
+    /// Length of the observation vector.
+    pub fn dim(&self) -> usize {
+        BASE_OBS_DIM
+            + if self.error_integral { 3 } else { 0 }
+            + if self.previous_action { 4 } else { 0 }
+            + BASE_OBS_DIM * self.history
+    }
+
+    /// Offset of the integral in the vector, if present.
+    pub fn integral_at(&self) -> Option<usize> {
+        self.error_integral.then_some(BASE_OBS_DIM)
+    }
+
+    /// Offset of the previous action in the vector, if present.
+    pub fn previous_action_at(&self) -> Option<usize> {
+        self.previous_action.then_some(BASE_OBS_DIM + if self.error_integral { 3 } else { 0 })
+    }
+
+    /// Offset of the history frames in the vector (meaningful when
+    /// `history > 0`).
+    pub fn history_at(&self) -> usize {
+        self.dim() - BASE_OBS_DIM * self.history
+    }
+}
+
+impl Validate for ObsConfig {
+    fn validate(&self, key: &str) -> Result<()> {
+        check_positive(&join(key, "integral_limit_rad"), self.integral_limit_rad)?;
+        if self.history > MAX_HISTORY {
+            return Err(Error::ConfigInvalid {
+                key: join(key, "history"),
+                reason: format!("at most {MAX_HISTORY} past steps, got {}", self.history),
+            });
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn layout_offsets_follow_the_documented_order() {
+        let paper = ObsConfig::default();
+        assert_eq!((paper.dim(), paper.integral_at(), paper.previous_action_at()), (7, None, None));
+        let all = ObsConfig { error_integral: true, previous_action: true, history: 2, ..Default::default() };
+        assert_eq!(all.dim(), 7 + 3 + 4 + 14);
+        assert_eq!((all.integral_at(), all.previous_action_at(), all.history_at()), (Some(7), Some(10), 14));
+        let prev_only = ObsConfig { previous_action: true, ..Default::default() };
+        assert_eq!((prev_only.dim(), prev_only.previous_action_at()), (11, Some(7)));
+        let most =
+            ObsConfig { error_integral: true, previous_action: true, history: MAX_HISTORY, ..Default::default() };
+        assert_eq!(most.dim(), MAX_OBS_DIM);
+    }
+
+    #[test]
+    fn bad_values_are_named() {
+        let err = ObsConfig { history: 9, ..Default::default() }.validate("obs").unwrap_err().to_string();
+        assert!(err.contains("obs.history"), "{err}");
+        let err = ObsConfig { integral_limit_rad: 0.0, ..Default::default() }.validate("obs").unwrap_err().to_string();
+        assert!(err.contains("obs.integral_limit_rad"), "{err}");
+    }
+}
