@@ -57,6 +57,14 @@ pub enum Command {
     #[command(after_help = "Example:\n  \
         eeac report --run runs/eeac-s1 --run runs/gymfc-ppo-s1 --out reports/paper --actuator-noise on")]
     Report(ReportArgs),
+    /// Train every point of a hyperparameter grid with several seeds,
+    /// evaluate each run beside the PID on every suite, and tabulate and plot
+    /// the results.
+    #[command(after_help = "Examples:\n  \
+        eeac sweep --grid grid.toml --seeds 3 --out sweeps/alpha            # run (or resume) the whole sweep\n  \
+        eeac sweep --grid grid.toml --seeds 3 --out sweeps/alpha --point 4  # one point, e.g. one cluster job\n  \
+        eeac sweep --out sweeps/alpha --collect                             # rebuild summary.md and the figure")]
+    Sweep(SweepArgs),
     /// Measure the throughput of the simulator, the networks, the learner
     /// and end-to-end training.
     #[command(after_help = "Examples:\n  eeac bench\n  eeac bench --rounds 9 --json")]
@@ -388,4 +396,62 @@ pub struct BenchArgs {
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
+}
+
+/// How `eeac sweep` picks the checkpoint of a run to evaluate.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Select {
+    /// The newest valid checkpoint.
+    Final,
+    /// Of the last 10 checkpoints, the one with the lowest MAE on validation
+    /// episodes of the run's own suite and actuator noise.
+    Best,
+}
+
+impl Select {
+    /// The name used on the command line and in `results.csv`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Select::Final => "final",
+            Select::Best => "best",
+        }
+    }
+}
+
+/// `eeac sweep` flags.
+#[derive(Debug, Args)]
+pub struct SweepArgs {
+    /// Grid file (TOML: `base`, `steps`, `[set]`, `[axes]`, `[[point]]`).
+    #[arg(long, value_name = "FILE", required_unless_present = "collect")]
+    pub grid: Option<PathBuf>,
+    /// Seeds per point: runs with `run.seed` = 1..=N.
+    #[arg(long, value_name = "N", required_unless_present = "collect",
+          value_parser = clap::value_parser!(u64).range(1..=crate::sweep::MAX_SEEDS))]
+    pub seeds: Option<u64>,
+    /// Output directory of the sweep (also where a sweep resumes from).
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// Runs trained or evaluated at once (default: the number of CPUs).
+    #[arg(long, value_name = "N", value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
+    pub jobs: Option<usize>,
+    /// Episodes per evaluation (and per validation of `--select best`).
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    pub episodes: u32,
+    /// Which checkpoint of a run to evaluate.
+    #[arg(long, value_enum, default_value = "final")]
+    pub select: Select,
+    /// Run only this point (all its seeds, or `--seed`) and append its rows,
+    /// e.g. one point per cluster job; build the summary with `--collect`.
+    #[arg(long, value_name = "INDEX")]
+    pub point: Option<usize>,
+    /// Run only this seed.
+    #[arg(long, value_name = "S")]
+    pub seed: Option<u64>,
+    /// Train nothing: only rebuild `summary.md` and the figure from
+    /// `results.csv`.
+    #[arg(long, conflicts_with_all = ["point", "seed", "seeds", "jobs"])]
+    pub collect: bool,
+    /// Print failures only.
+    #[arg(long)]
+    pub quiet: bool,
 }

@@ -8,6 +8,7 @@ mod eval;
 mod plot;
 mod report;
 mod service;
+mod sweep;
 mod table;
 mod train;
 
@@ -34,6 +35,7 @@ fn main() -> ExitCode {
         cli::Command::TunePid(args) => eval::tune(args),
         cli::Command::Train(args) => train::run(args),
         cli::Command::Report(args) => report::run(args),
+        cli::Command::Sweep(args) => sweep::run(args),
         cli::Command::Bench(args) => bench::run(args),
         cli::Command::Learner(args) => service::learner(args),
         cli::Command::Actor(args) => service::actor(args),

@@ -17,7 +17,8 @@ static FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
 pub const RUN_COLOURS: [RGBColor; 6] =
     [BLUE, RGBColor(0, 150, 0), MAGENTA, RGBColor(230, 140, 0), CYAN, RGBColor(120, 70, 20)];
 
-fn register_font() -> Result<()> {
+/// Registers the embedded font as `sans-serif` (once per process).
+pub(crate) fn register_font() -> Result<()> {
     static ONCE: Once = Once::new();
     let mut result = Ok(());
     ONCE.call_once(|| {
@@ -154,7 +155,7 @@ pub fn trace(png: &Path, rows: &[TraceRow], title: &str) -> Result<()> {
 
 /// A padded value range that is never empty (`pad` as a fraction of the
 /// span).
-fn bounds(values: impl Iterator<Item = f64>, pad: f64) -> (f64, f64) {
+pub(crate) fn bounds(values: impl Iterator<Item = f64>, pad: f64) -> (f64, f64) {
     let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
     if !lo.is_finite() || !hi.is_finite() {
         return (-1.0, 1.0);
