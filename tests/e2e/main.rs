@@ -3,6 +3,7 @@
 mod eval;
 mod grpc;
 mod shm;
+mod sweep;
 mod train;
 
 use std::path::PathBuf;
