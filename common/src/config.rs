@@ -65,7 +65,8 @@ impl Config {
         Ok(config)
     }
 
-    /// A shipped preset (`configs/<name>.toml`): `eeac` or `gymfc-ppo`.
+    /// A shipped preset (`configs/<name>.toml`): `eeac`, `paper` or
+    /// `gymfc-ppo`.
     pub fn preset(name: &str) -> Result<Config> {
         let text = PRESETS.iter().find(|(n, _)| *n == name).map(|(_, t)| *t).ok_or_else(|| Error::UnknownPreset {
             kind: "run",
@@ -127,8 +128,11 @@ impl Validate for Config {
 }
 
 /// `(name, TOML)` of the shipped run presets.
-pub const PRESETS: &[(&str, &str)] =
-    &[("eeac", include_str!("../../configs/eeac.toml")), ("gymfc-ppo", include_str!("../../configs/gymfc-ppo.toml"))];
+pub const PRESETS: &[(&str, &str)] = &[
+    ("eeac", include_str!("../../configs/eeac.toml")),
+    ("paper", include_str!("../../configs/paper.toml")),
+    ("gymfc-ppo", include_str!("../../configs/gymfc-ppo.toml")),
+];
 
 #[cfg(test)]
 mod tests {

@@ -163,6 +163,9 @@ pub struct VecEnv {
     history: Vec<f32>,
     /// OU noise state `[motor][env]`.
     ou: [Vec<f64>; 4],
+    /// Whether the current episode has actuator noise, per environment
+    /// (all true unless `actuator_noise.episode_probability` < 1).
+    ou_on: Vec<bool>,
     /// Gyro bias `[axis][env]`, rad/s.
     gyro_bias: [Vec<f64>; 3],
     /// Gyro turn-on bias `[axis][env]`, rad/s, drawn at reset.
@@ -210,6 +213,7 @@ impl VecEnv {
             prev_action: std::array::from_fn(|_| vec![0.0; n]),
             history: vec![0.0; n * p.obs.history * BASE_OBS_DIM],
             ou: std::array::from_fn(|_| zeros()),
+            ou_on: vec![true; n],
             gyro_bias: std::array::from_fn(|_| zeros()),
             gyro_turn_on: std::array::from_fn(|_| zeros()),
             rotor_ref: std::array::from_fn(|_| zeros()),
@@ -319,8 +323,10 @@ impl VecEnv {
 
     /// Starts a new episode in environment `e`, drawing from its generator:
     /// targets first (one per segment), then (`cont` only) the first hold's
-    /// length and the initial state, then the gyro turn-on bias, then the
-    /// first gyro sample.
+    /// length and the initial state, then (only when
+    /// `actuator_noise.episode_probability` < 1) whether the episode has
+    /// actuator noise, then the gyro turn-on bias, then the first gyro
+    /// sample.
     pub fn reset_one(&mut self, e: usize) {
         let segments = self.p.schedule.segments();
         for s in 0..segments {
@@ -349,6 +355,9 @@ impl VecEnv {
                     self.omega[a][e] = if rate_limit > 0.0 { rng.random_range(-rate_limit..=rate_limit) } else { 0.0 };
                 }
             }
+        }
+        if let Some(ou) = self.p.ou.as_ref().filter(|ou| ou.episode_probability < 1.0) {
+            self.ou_on[e] = self.rngs[e].random::<f64>() < ou.episode_probability;
         }
         self.attitude[0][e] = 1.0;
         for k in 1..4 {
@@ -433,6 +442,13 @@ impl VecEnv {
             }
             Some(ou) => {
                 for e in 0..self.n {
+                    if !self.ou_on[e] {
+                        for i in 0..ACT_DIM {
+                            let u = f64::from(actions[e * ACT_DIM + i]).clamp(0.0, 1.0);
+                            self.rotor_ref[i][e] = u * omega_max;
+                        }
+                        continue;
+                    }
                     for i in 0..ACT_DIM {
                         let n: f64 = self.rngs[e].sample(StandardNormal);
                         let x = ou.advance(self.ou[i][e], n);

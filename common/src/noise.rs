@@ -34,11 +34,17 @@ pub struct ActuatorNoiseConfig {
     pub sigma: f64,
     /// Time step of the discretisation (baselines: 0.01; not the physics step).
     pub dt: f64,
+    /// Probability that an episode has the noise at all (1, the paper: every
+    /// episode). Below 1, each episode draws at reset whether its motors get
+    /// the process (unchanged θ, σ) or none, so a policy also meets the
+    /// noise-free plant it is evaluated on; a deviation from the paper where
+    /// a preset uses it.
+    pub episode_probability: f64,
 }
 
 impl Default for ActuatorNoiseConfig {
     fn default() -> Self {
-        ActuatorNoiseConfig { enabled: true, mu: 0.0, theta: 0.15, sigma: 0.3, dt: 0.01 }
+        ActuatorNoiseConfig { enabled: true, mu: 0.0, theta: 0.15, sigma: 0.3, dt: 0.01, episode_probability: 1.0 }
     }
 }
 
@@ -48,6 +54,7 @@ impl Validate for ActuatorNoiseConfig {
         check_non_negative(&join(key, "theta"), self.theta)?;
         check_non_negative(&join(key, "sigma"), self.sigma)?;
         check_positive(&join(key, "dt"), self.dt)?;
+        crate::validate::check_range(&join(key, "episode_probability"), self.episode_probability, 0.0, 1.0)?;
         if self.theta * self.dt >= 1.0 {
             return Err(Error::ConfigInvalid {
                 key: join(key, "theta"),

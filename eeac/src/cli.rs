@@ -234,7 +234,8 @@ pub struct RunArgs {
     /// Configuration file (replaces the preset).
     #[command(flatten)]
     pub config: ConfigArgs,
-    /// Shipped preset (`configs/<name>.toml`): `eeac` or `gymfc-ppo`.
+    /// Shipped preset (`configs/<name>.toml`): `eeac` (the best controller found with the
+    /// paper's method), `paper` (the paper as literally as it runs) or `gymfc-ppo`.
     #[arg(long, default_value = "eeac")]
     pub preset: String,
     /// Environment steps to train (`run.total_steps`).

@@ -411,3 +411,25 @@ fn extended_observations_and_cont_suite_agree_between_batch_and_single_envs() {
     }
     assert_eq!(ended, 2 * seeds.len());
 }
+
+#[test]
+fn actuator_noise_can_be_drawn_per_episode() {
+    let mut config = Config::default();
+    config.actuator_noise.episode_probability = 0.5;
+    let seeds: Vec<u64> = (0..200).collect();
+    let mut env = VecEnv::new(&config, &seeds);
+    env.step(&vec![0.5; seeds.len() * ACT_DIM]).expect("step");
+    let noisy = (0..seeds.len()).filter(|&e| env.info()[e].applied_action != [0.5; 4]).count();
+    // Binomial(200, 1/2): within five standard deviations (7.1) of 100.
+    assert!((65..=135).contains(&noisy), "{noisy} of 200 episodes noisy");
+    // Probability 1 (the paper) draws nothing extra: the same numbers as before.
+    let mut always = Config::default();
+    always.actuator_noise.episode_probability = 1.0;
+    let (mut a, mut b) = (VecEnv::new(&always, &[7]), VecEnv::new(&Config::default(), &[7]));
+    for _ in 0..100 {
+        a.step(&[0.4; 4]).expect("step");
+        b.step(&[0.4; 4]).expect("step");
+        assert_eq!(a.info()[0], b.info()[0]);
+    }
+    assert_ne!(a.info()[0].applied_action, [0.4; 4]);
+}
