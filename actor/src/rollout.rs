@@ -88,6 +88,12 @@ impl RolloutWorker {
         let mut env = VecEnv::new(config, &seeds);
         env.set_record_info(false);
         let obs_dim = env.obs_dim();
+        if snapshot.obs_norm.stats.dim() != obs_dim {
+            return Err(eeac_common::Error::InvalidChunk {
+                what: "obs_norm".into(),
+                detail: format!("statistics of {} values for observations of {obs_dim}", snapshot.obs_norm.stats.dim()),
+            });
+        }
         let policy = Policy::from_params(config.ppo.head, obs_dim, snapshot.policy_params.clone())
             .map_err(|e| eeac_common::Error::InvalidChunk { what: "policy".into(), detail: e.to_string() })?;
         let mut worker = RolloutWorker {

@@ -36,6 +36,7 @@ use crate::error::{Error, Result};
 use crate::eval::Controller;
 use crate::nn::{Adam, Head, Mlp, Policy, Value, policy_num_params, value_num_params};
 use crate::obs_norm::{ObsNormalizer, ObsStats};
+use crate::observation::ObsConfig;
 use crate::rollout::PolicySnapshot;
 use crate::seed;
 
@@ -63,7 +64,10 @@ impl Agent {
     pub fn new(config: &Config) -> Agent {
         let mut rng = seed::rng(config.run.seed, &[INIT_STREAM]);
         let obs_dim = config.obs.dim();
-        let policy = Policy::new(config.ppo.head, obs_dim, config.ppo.log_std_init, &mut rng);
+        let mut policy = Policy::new(config.ppo.head, obs_dim, config.ppo.log_std_init, &mut rng);
+        if let Some(duty) = config.ppo.initial_mean_duty {
+            policy.set_initial_mean(duty);
+        }
         let value = Value::new(obs_dim, &mut rng);
         Agent {
             adam_policy: Adam::new(policy.params().len()),
@@ -181,6 +185,8 @@ pub struct PolicyController {
     policy: Policy<f32>,
     /// Normaliser coefficients `(mean, 1/std)`, or `None` when off.
     norm: Option<(Vec<f32>, Vec<f32>)>,
+    /// The observation layout the policy was trained with, when known.
+    obs: Option<ObsConfig>,
 }
 
 impl PolicyController {
@@ -189,7 +195,15 @@ impl PolicyController {
         PolicyController {
             policy: agent.policy.clone(),
             norm: agent.obs_norm.enabled.then(|| agent.obs_norm.coefficients()),
+            obs: None,
         }
+    }
+
+    /// The controller of a checkpoint with the configuration it was trained
+    /// with: it then observes that run's `[obs]` layout wherever it is
+    /// evaluated.
+    pub fn trained_with(agent: &Agent, config: &Config) -> PolicyController {
+        PolicyController { obs: Some(config.obs.clone()), ..PolicyController::new(agent) }
     }
 
     /// Deterministic actions for a batch of raw observations.
@@ -217,6 +231,14 @@ impl Controller for PolicyController {
         let mut out = [0.0; ACT_DIM];
         self.act_batch(obs, &mut out);
         out
+    }
+
+    fn observation(&self) -> Option<&ObsConfig> {
+        self.obs.as_ref()
+    }
+
+    fn obs_dim(&self) -> Option<usize> {
+        Some(self.policy.obs_dim())
     }
 }
 

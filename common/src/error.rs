@@ -61,6 +61,15 @@ pub enum Error {
     /// format, or missing a tensor.
     #[error("invalid checkpoint: {0}")]
     InvalidCheckpoint(String),
+    /// A controller that reads observations of another width than the
+    /// environment writes (a checkpoint evaluated with another `[obs]`).
+    #[error("the controller reads observations of {controller} values, the environment writes {env}")]
+    ObservationWidth {
+        /// Values the controller reads.
+        controller: usize,
+        /// Values the environment writes.
+        env: usize,
+    },
     /// A seed slice whose length does not match the number of environments.
     #[error("expected {expected} seeds, got {got}")]
     SeedCount {

@@ -8,8 +8,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::Config;
 use crate::env::{ACT_DIM, Env};
+use crate::error::Error;
 use crate::error::Result;
 use crate::metrics::{EpisodeMetrics, EpisodeRecorder, Summary};
+use crate::observation::ObsConfig;
 use crate::pid::{PidController, PidGains};
 use crate::reward::RewardKind;
 use crate::seed;
@@ -27,6 +29,16 @@ pub trait Controller {
     /// controllers also get the target in force (rad/s); a learned policy
     /// sees only `obs`.
     fn act(&mut self, obs: &[f32], target_rad_s: [f64; 3]) -> [f32; ACT_DIM];
+    /// What the controller observes, if it decides that itself (a learned
+    /// policy reads the `[obs]` layout it was trained with); `None`: it
+    /// takes whatever the configuration gives.
+    fn observation(&self) -> Option<&ObsConfig> {
+        None
+    }
+    /// Observation values the controller reads, if it needs a fixed number.
+    fn obs_dim(&self) -> Option<usize> {
+        None
+    }
 }
 
 impl Controller for PidController {
@@ -97,6 +109,12 @@ impl TraceRow {
 
 /// Runs `controller` for `episodes` episodes and returns each episode's
 /// metrics. If `trace` is given, the first episode's steps are appended.
+///
+/// A controller that names its own observation layout
+/// ([`Controller::observation`]) gets it in place of `config.obs` (what a
+/// policy observes draws nothing from the episode's generator, so every
+/// controller still meets the same targets and noise); one whose width
+/// differs from the environment's is refused before anything runs.
 pub fn evaluate(
     config: &Config,
     controller: &mut dyn Controller,
@@ -104,6 +122,17 @@ pub fn evaluate(
     seed: u64,
     mut trace: Option<&mut Vec<TraceRow>>,
 ) -> Result<Vec<EpisodeMetrics>> {
+    let own;
+    let config = match controller.observation() {
+        Some(obs) if *obs != config.obs => {
+            own = Config { obs: obs.clone(), ..config.clone() };
+            &own
+        }
+        _ => config,
+    };
+    if let Some(dim) = controller.obs_dim().filter(|d| *d != config.obs.dim()) {
+        return Err(Error::ObservationWidth { controller: dim, env: config.obs.dim() });
+    }
     let k_t = config.sim.airframe.thrust_coefficient_n_s2_per_rad2;
     let is_eeac = config.reward.kind == RewardKind::Eeac;
     let mut out = Vec::with_capacity(episodes);
@@ -214,6 +243,7 @@ pub fn tune_pid(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::agent::{Agent, PolicyController};
 
     fn step_suite() -> Config {
         let mut c = Config::default();
@@ -269,5 +299,22 @@ mod tests {
         assert_eq!(a, b);
         assert_eq!(a.len(), 1000);
         assert!((a[999].t_s - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_policy_observes_its_own_layout_and_a_wrong_width_is_refused() {
+        let trained = Config {
+            obs: ObsConfig { error_integral: true, previous_action: true, ..Default::default() },
+            ..Config::default()
+        };
+        let agent = Agent::new(&trained);
+        // Evaluated in a configuration of the paper's 7 values: its own 14 are used.
+        let mut own = PolicyController::trained_with(&agent, &trained);
+        let with_own = evaluate(&Config::default(), &mut own, 1, 3, None).expect("its own layout");
+        let mut same = PolicyController::trained_with(&agent, &trained);
+        assert_eq!(evaluate(&trained, &mut same, 1, 3, None).expect("same layout"), with_own);
+        // Without its layout, the width mismatch is an error, not a panic.
+        let err = evaluate(&Config::default(), &mut PolicyController::new(&agent), 1, 3, None).expect_err("7 vs 14");
+        assert!(err.to_string().contains("14 values, the environment writes 7"), "{err}");
     }
 }

@@ -66,6 +66,14 @@ impl Validate for ActuatorNoiseConfig {
 }
 
 impl ActuatorNoiseConfig {
+    /// Switches the noise on or off for an evaluation: on means the process
+    /// in every episode (`episode_probability` 1), whatever share of
+    /// training episodes had it, so every controller meets the same noise.
+    pub fn set_for_evaluation(&mut self, on: bool) {
+        self.enabled = on;
+        self.episode_probability = 1.0;
+    }
+
     /// One OU update of `x` with a standard normal draw `n`.
     #[inline]
     pub fn advance(&self, x: f64, n: f64) -> f64 {

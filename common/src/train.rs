@@ -56,6 +56,27 @@ pub struct PpoConfig {
     pub clip_vloss: bool,
     /// Stop an update's epochs early when the approximate KL exceeds this.
     pub target_kl: Option<f64>,
+    /// Mean duty of the freshly initialised policy: the output layer's bias
+    /// is set so that the head gives this for a zero MLP output (its
+    /// weights start at gain 0.01, so every observation gives nearly this).
+    /// Absent (the default): a zero bias, as CleanRL, which is duty 0.5 with
+    /// the sigmoid head and 0 with the linear one.
+    ///
+    /// In rig mode the common speed of the four rotors produces no torque,
+    /// so the reward barely constrains it; a policy tends to stay near the
+    /// base speed it starts from, and shaft power grows with its cube. This
+    /// key is how a run chooses that starting point.
+    pub initial_mean_duty: Option<f64>,
+    /// Floor of every `log_std`: after each optimiser step the learned log
+    /// standard deviations are raised to at least this (a projected
+    /// gradient step). Absent (the default): no floor.
+    ///
+    /// The `eeac` reward charges the rotor changes that exploration itself
+    /// causes, so PPO shrinks the policy's standard deviation as it learns
+    /// (from 0.5 to 0.15 within 3 M steps at α = 10); at 1 kHz the motors'
+    /// lag filters most of a white exploration noise away, and the little
+    /// left drowns in the OU actuator noise. A floor keeps exploring.
+    pub log_std_min: Option<f64>,
     /// Rewards are multiplied by this before learning.
     ///
     /// Default 0.1, not the paper's implicit 1: with the `eeac` reward an
@@ -88,6 +109,8 @@ impl Default for PpoConfig {
             norm_adv: true,
             clip_vloss: true,
             target_kl: None,
+            initial_mean_duty: None,
+            log_std_min: None,
             reward_scale: 0.1,
         }
     }
@@ -108,6 +131,31 @@ impl Validate for PpoConfig {
         check_positive(&join(key, "max_grad_norm"), self.max_grad_norm)?;
         if let Some(kl) = self.target_kl {
             check_positive(&join(key, "target_kl"), kl)?;
+        }
+        if let Some(floor) = self.log_std_min {
+            let k = join(key, "log_std_min");
+            check_range(&k, floor, -10.0, 2.0)?;
+            if floor > self.log_std_init {
+                return Err(Error::ConfigInvalid {
+                    key: k,
+                    reason: format!("{floor} is above ppo.log_std_init = {}", self.log_std_init),
+                });
+            }
+        }
+        if let Some(duty) = self.initial_mean_duty {
+            let k = join(key, "initial_mean_duty");
+            check_range(&k, duty, 0.0, 1.0)?;
+            // The sigmoid head's pre-activation is clamped at ±15, where its
+            // slope is 0: a start beyond it could never learn.
+            let logit = (duty / (1.0 - duty)).ln();
+            if self.head == Head::Sigmoid && !(logit.abs() < crate::nn::SIGMOID_PREACT_LIMIT) {
+                return Err(Error::ConfigInvalid {
+                    key: k,
+                    reason: format!(
+                        "the sigmoid head learns only for duties inside (sigmoid(-15), sigmoid(15)), got {duty}"
+                    ),
+                });
+            }
         }
         check_positive(&join(key, "reward_scale"), self.reward_scale)
     }

@@ -62,7 +62,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         config.task.suite = suite.suite();
     }
     if let Some(switch) = args.actuator_noise {
-        config.actuator_noise.enabled = switch == Switch::On;
+        config.actuator_noise.set_for_evaluation(switch == Switch::On);
     }
     if let Some(name) = &args.pid {
         config.pid = PidGains::preset(name)?;
@@ -79,10 +79,10 @@ pub fn run(args: EvalArgs) -> Result<()> {
         }
         ControllerKind::Checkpoint(_) | ControllerKind::Latest => {
             let (path, c) = checkpoint.as_ref().expect("a checkpoint was loaded for this controller");
-            let (agent, _) = Agent::from_checkpoint(c)?;
+            let (agent, trained) = Agent::from_checkpoint(c)?;
             let name =
                 path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned());
-            (format!("policy:{name}"), Box::new(PolicyController::new(&agent)))
+            (format!("policy:{name}"), Box::new(PolicyController::trained_with(&agent, &trained)))
         }
     };
     let want_trace = args.trace.is_some() || args.plot.is_some();

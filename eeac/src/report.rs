@@ -87,7 +87,7 @@ pub fn run(args: ReportArgs) -> Result<()> {
     };
     config.task.suite = Suite::Ep;
     if let Some(s) = args.actuator_noise {
-        config.actuator_noise.enabled = s == Switch::On;
+        config.actuator_noise.set_for_evaluation(s == Switch::On);
     }
     fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
 
@@ -131,8 +131,8 @@ pub fn run(args: ReportArgs) -> Result<()> {
                     continue;
                 }
             };
-            let (agent, _) = Agent::from_checkpoint(&checkpoint)?;
-            let mut controller = PolicyController::new(&agent);
+            let (agent, trained) = Agent::from_checkpoint(&checkpoint)?;
+            let mut controller = PolicyController::trained_with(&agent, &trained);
             rows.push((step, Summary::of(&eval::evaluate(&config, &mut controller, episodes, args.seed, None)?)));
             last = Some(controller);
             bar.inc(1);

@@ -1143,7 +1143,7 @@ fn evaluate_run(shared: &Shared, point: &Point, seed: u64, run_dir: &Path) -> Re
         for noise in [false, true] {
             let mut on = config.clone();
             on.task.suite = suite;
-            on.actuator_noise.enabled = noise;
+            on.actuator_noise.set_for_evaluation(noise);
             let mut pid = PidController::new(on.pid.clone(), on.sim.dt_s);
             let controllers: [&mut dyn Controller; 2] = [&mut policy, &mut pid];
             for (name, controller) in CONTROLLERS.iter().zip(controllers) {
@@ -1704,7 +1704,7 @@ mod tests {
             format!("{:#}", Grid::parse("base = 'eeac'\n[set]\n'reward.alpha' = -1.0\n", Path::new(".")).unwrap_err());
         assert!(err.contains("reward.alpha") && err.contains("point 0 (base)"), "{err}");
         let err = format!("{:#}", Grid::parse("base = 'nope'\n", Path::new(".")).unwrap_err());
-        assert!(err.contains("eeac, gymfc-ppo"), "{err}");
+        assert!(err.contains("eeac, paper, gymfc-ppo"), "{err}");
     }
 
     #[test]

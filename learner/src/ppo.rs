@@ -341,6 +341,14 @@ impl Learner {
                     return Err(LearnerError::Diverged { epoch, minibatch: m, what: "the gradient norm" });
                 }
                 self.agent.adam_policy.step(self.agent.policy.params_mut(), &self.grad_pi, lr);
+                if let Some(floor) = ppo.log_std_min {
+                    // Projected step: `log_std` never falls below the floor.
+                    let range = self.agent.policy.log_std_range();
+                    let floor = floor as f32;
+                    for s in &mut self.agent.policy.params_mut()[range] {
+                        *s = s.max(floor);
+                    }
+                }
                 self.agent.adam_value.step(self.agent.value.params_mut(), &self.grad_v, lr);
                 stats.value_loss += s.v_loss;
                 stats.policy_loss += s.pg_loss;
@@ -526,6 +534,29 @@ mod tests {
         assert_eq!(a.agent().value.params(), b.agent().value.params());
         assert_eq!(a.version(), 3);
         assert_eq!(a.global_step(), 3 * 2 * 4 * 64);
+    }
+
+    #[test]
+    fn the_log_std_floor_holds_through_updates() {
+        let log_std = |l: &Learner| l.agent().policy.log_std().to_vec();
+        let run = |floor: Option<f64>| {
+            let mut config = config();
+            config.ppo.learning_rate = 3e-3;
+            config.ppo.log_std_min = floor;
+            let mut learner = Learner::new(&config);
+            for _ in 0..5 {
+                let chunks = [chunk(&learner, 0, learner.version()), chunk(&learner, 1, learner.version())];
+                learner.update(&chunks).expect("update");
+            }
+            log_std(&learner)
+        };
+        let init = config().ppo.log_std_init as f32;
+        let free = run(None);
+        // The synthetic rewards pull some log_std down: the floor is not vacuous.
+        assert!(free.iter().any(|s| *s < init), "{free:?}");
+        let floored = run(Some(f64::from(init)));
+        assert!(floored.iter().all(|s| *s >= init), "{floored:?}");
+        assert!(floored.contains(&init), "a clamped log_std sits on the floor: {floored:?}");
     }
 
     #[test]

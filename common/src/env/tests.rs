@@ -433,3 +433,26 @@ fn actuator_noise_can_be_drawn_per_episode() {
     }
     assert_ne!(a.info()[0].applied_action, [0.4; 4]);
 }
+
+#[test]
+fn extensions_start_afresh_after_an_auto_reset() {
+    let mut config =
+        extended_config(ObsConfig { error_integral: true, previous_action: true, history: 1, ..Default::default() });
+    config.task.ep_episode_s = 0.05;
+    let mut env = VecEnv::new(&config, &[11]);
+    let dim = env.obs_dim();
+    for _ in 0..49 {
+        env.step(&[0.9, 0.1, 0.8, 0.2]).expect("step");
+    }
+    env.step(&[0.9, 0.1, 0.8, 0.2]).expect("last step");
+    assert!(env.truncated()[0]);
+    // The ended episode's last observation keeps its memory ...
+    let last = &env.final_obs()[..dim];
+    assert!(last[7..10].iter().any(|v| *v != 0.0), "{last:?}");
+    assert_eq!(&last[10..14], &[0.9, 0.1, 0.8, 0.2]);
+    assert_ne!(&last[14..21], &last[..7]);
+    // ... and the fresh one starts from none.
+    let fresh = &env.obs()[..dim];
+    assert_eq!(&fresh[7..14], &[0.0; 7]);
+    assert_eq!(&fresh[14..21], &fresh[..7]);
+}

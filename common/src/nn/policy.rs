@@ -186,6 +186,19 @@ impl<T: Real> Policy<T> {
         self.mlp.input_dim()
     }
 
+    /// Sets the output layer's bias so that a zero MLP output gives the
+    /// mean `duty` through the head (the logit for the sigmoid head, `duty`
+    /// itself for the linear one). `duty` must lie inside (0, 1) for the
+    /// sigmoid head.
+    pub fn set_initial_mean(&mut self, duty: f64) {
+        let z = match self.head {
+            Head::Sigmoid => (duty / (1.0 - duty)).ln(),
+            Head::Linear => duty,
+        };
+        let (_, bias) = self.mlp.layer_ranges(self.mlp.num_layers() - 1);
+        self.params[bias].fill(T::from_f64(z));
+    }
+
     /// The head.
     pub fn head(&self) -> Head {
         self.head
@@ -326,6 +339,22 @@ mod tests {
         }
         assert_eq!(policy.log_std(), &[-1.6f32; 4]);
         assert_eq!(policy.entropy(), gaussian_entropy(&[-1.6f32; 4]));
+    }
+
+    #[test]
+    fn initial_mean_sets_the_output_bias_through_the_head() {
+        let mut rng = seed::rng(9, &[]);
+        for head in [Head::Sigmoid, Head::Linear] {
+            let mut policy = Policy::<f64>::new(head, OBS_DIM, -1.6, &mut rng);
+            policy.set_initial_mean(0.4);
+            // Zero observations meet zero hidden biases: the output is the bias alone.
+            let mut mean = vec![0.0; ACT_DIM];
+            policy.act_deterministic(&[0.0; OBS_DIM], &mut mean);
+            assert!(mean.iter().all(|m| (m - 0.4).abs() < 1e-12), "{head:?}: {mean:?}");
+            let (_, bias) = policy.mlp().layer_ranges(2);
+            let z = policy.params()[bias][0];
+            assert!((head.mean_and_slope(z).0 - 0.4).abs() < 1e-12);
+        }
     }
 
     #[test]
