@@ -148,7 +148,7 @@ impl Validate for PpoConfig {
             // The sigmoid head's pre-activation is clamped at ±15, where its
             // slope is 0: a start beyond it could never learn.
             let logit = (duty / (1.0 - duty)).ln();
-            if self.head == Head::Sigmoid && !(logit.abs() < crate::nn::SIGMOID_PREACT_LIMIT) {
+            if self.head == Head::Sigmoid && logit.abs() >= crate::nn::SIGMOID_PREACT_LIMIT {
                 return Err(Error::ConfigInvalid {
                     key: k,
                     reason: format!(
