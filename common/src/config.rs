@@ -148,16 +148,30 @@ mod tests {
 
     #[test]
     fn presets_load_and_differ_where_documented() {
+        let paper = Config::preset("paper").expect("paper preset");
         let eeac = Config::preset("eeac").expect("eeac preset");
         let gymfc = Config::preset("gymfc-ppo").expect("gymfc-ppo preset");
+        // `paper` is the code's defaults: the paper's method and Table I.
+        assert_eq!(paper, Config::default());
+        assert_eq!((paper.ppo.learning_rate, paper.reward.alpha), (1e-4, 10.0));
+        // `eeac` keeps the paper's method and changes three PPO/reward settings.
         assert_eq!(eeac.ppo.head, crate::nn::Head::Sigmoid);
+        assert!(eeac.actuator_noise.enabled && eeac.actuator_noise.episode_probability == 1.0);
+        assert_eq!((eeac.actuator_noise.theta, eeac.actuator_noise.sigma), (0.15, 0.3));
+        assert_eq!(eeac.reward.kind, crate::reward::RewardKind::Eeac);
+        assert_eq!((eeac.ppo.learning_rate, eeac.reward.alpha), (3e-4, 3.0));
+        assert!((eeac.ppo.log_std_init - 0.25f64.ln()).abs() < 1e-12);
+        assert_eq!((eeac.task.clone(), eeac.obs.clone()), (paper.task.clone(), paper.obs.clone()));
+        // `gymfc-ppo`: GymFC's head, reward and no noise, on the same task.
         assert_eq!(gymfc.ppo.head, crate::nn::Head::Linear);
-        assert!(eeac.actuator_noise.enabled && !gymfc.actuator_noise.enabled);
+        assert!(!gymfc.actuator_noise.enabled);
         assert_eq!(gymfc.reward.kind, crate::reward::RewardKind::Gymfc);
-        // Table I holds in both.
-        for c in [&eeac, &gymfc] {
+        assert_eq!((gymfc.task.clone(), gymfc.obs.clone()), (eeac.task.clone(), eeac.obs.clone()));
+        // Table I's horizon, epochs, minibatch, discounting and length hold in all.
+        for c in [&paper, &eeac, &gymfc] {
             assert_eq!((c.ppo.num_steps, c.ppo.update_epochs, c.ppo.minibatch_size), (500, 5, 32));
-            assert_eq!((c.ppo.gamma, c.ppo.gae_lambda, c.ppo.learning_rate), (0.99, 0.95, 1e-4));
+            assert_eq!((c.ppo.gamma, c.ppo.gae_lambda), (0.99, 0.95));
+            assert!(c.ppo.anneal_lr);
             assert_eq!((c.run.total_steps, c.run.checkpoint_every_steps), (10_000_000, 100_000));
         }
         assert!(Config::preset("fast").expect_err("unknown").to_string().contains("gymfc-ppo"));

@@ -1587,15 +1587,7 @@ where
         .map_err(err)?
         .label("PID, same episodes")
         .legend(|(x, y)| Cross::new((x + 10, y), 6, RED.stroke_width(3)));
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 14))
-        .draw()
-        .map_err(err)?;
-    Ok(())
+    crate::plot::draw_legend(&mut chart)
 }
 
 #[cfg(test)]
