@@ -37,9 +37,11 @@ use crate::{RolloutWorker, SnapshotBoard};
 /// What can end an actor.
 #[derive(Debug, thiserror::Error)]
 pub enum ActorError {
-    /// The learner refused or failed a call.
+    /// The learner refused or failed a call. The status is part of the
+    /// message and deliberately not a `source`, so a printed chain names it
+    /// once.
     #[error("learner: {0}")]
-    Rpc(#[from] tonic::Status),
+    Rpc(tonic::Status),
     /// The connection could not be made.
     #[error(transparent)]
     Connect(#[from] eeac_proto::client::ConnectError),
@@ -60,6 +62,12 @@ pub enum ActorError {
     /// The learner's shm node went away without finishing.
     #[error("the learner's shared-memory node is gone")]
     LearnerGone,
+}
+
+impl From<tonic::Status> for ActorError {
+    fn from(status: tonic::Status) -> Self {
+        ActorError::Rpc(status)
+    }
 }
 
 /// How often an shm actor checks that the learner's node is alive.

@@ -28,15 +28,17 @@ pub enum LearnerError {
         /// Why it cannot be used.
         reason: String,
     },
-    /// A filesystem operation on the run directory failed.
-    #[error("{action} {path}: {source}")]
+    /// A filesystem operation on the run directory failed. The OS error is
+    /// part of the message and deliberately not a `source`, so a printed
+    /// error chain names it once.
+    #[error("{action} {path}: {error}")]
     Io {
         /// What was being done.
         action: &'static str,
         /// The path involved.
         path: PathBuf,
         /// The OS error.
-        source: std::io::Error,
+        error: std::io::Error,
     },
 }
 
@@ -45,7 +47,7 @@ impl LearnerError {
     /// `path` into [`LearnerError::Io`].
     pub fn io(action: &'static str, path: &std::path::Path) -> impl FnOnce(std::io::Error) -> LearnerError {
         let path = path.to_path_buf();
-        move |source| LearnerError::Io { action, path, source }
+        move |error| LearnerError::Io { action, path, error }
     }
 }
 

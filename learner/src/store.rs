@@ -72,8 +72,15 @@ pub fn list(dir: &Path) -> Result<Vec<(u64, PathBuf)>> {
 /// Reads and verifies one checkpoint file.
 pub fn load(path: &Path) -> Result<Checkpoint> {
     let bytes = fs::read(path).map_err(LearnerError::io("cannot read", path))?;
-    Checkpoint::from_bytes(&bytes)
-        .map_err(|e| LearnerError::Common(eeac_common::Error::InvalidCheckpoint(format!("{}: {e}", path.display()))))
+    Checkpoint::from_bytes(&bytes).map_err(|e| {
+        // Name the file once and keep the reason without a second
+        // "invalid checkpoint:" prefix.
+        let reason = match e {
+            eeac_common::Error::InvalidCheckpoint(reason) => reason,
+            other => other.to_string(),
+        };
+        LearnerError::Common(eeac_common::Error::InvalidCheckpoint(format!("{}: {reason}", path.display())))
+    })
 }
 
 /// The newest checkpoint in `dir` that verifies; corrupt ones are reported

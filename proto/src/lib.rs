@@ -74,16 +74,35 @@ pub mod client {
             reason: String,
         },
         /// Nothing answered, or the connection failed.
-        #[error("cannot reach the learner at {url}: {source}")]
+        #[error("cannot reach the learner at {url}: {reason}")]
         Unreachable {
             /// The URL given.
             url: String,
-            /// The transport error.
-            source: tonic::transport::Error,
+            /// The transport error and its causes, each named once (see
+            /// [`cause_chain`]).
+            reason: String,
         },
         /// The token cannot go in a header.
         #[error("{0}")]
         BadToken(String),
+    }
+
+    /// The messages of `error` and its sources joined by `: `, each message
+    /// once: tonic and hyper wrap an error in a type that prints the inner
+    /// message and also returns the inner error as its source, which would
+    /// otherwise print as `transport error: transport error: tcp connect
+    /// error: tcp connect error: ...`.
+    pub fn cause_chain(error: &(dyn std::error::Error + 'static)) -> String {
+        let mut parts: Vec<String> = Vec::new();
+        let mut next = Some(error);
+        while let Some(e) = next {
+            let message = e.to_string();
+            if parts.last() != Some(&message) {
+                parts.push(message);
+            }
+            next = e.source();
+        }
+        parts.join(": ")
     }
 
     /// Connects to the learner at `url` (3 s timeout, no Nagle delay).
@@ -94,7 +113,7 @@ pub mod client {
             .tcp_nodelay(true)
             .connect()
             .await
-            .map_err(|source| ConnectError::Unreachable { url: url.to_owned(), source })?;
+            .map_err(|error| ConnectError::Unreachable { url: url.to_owned(), reason: cause_chain(&error) })?;
         let bearer = Bearer::new(token).map_err(ConnectError::BadToken)?;
         Ok(LearnerClient::with_interceptor(channel, bearer)
             .max_decoding_message_size(MAX_MESSAGE_BYTES)

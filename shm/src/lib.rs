@@ -112,9 +112,16 @@ pub enum ShmError {
         /// The service name.
         service: String,
     },
-    /// A message did not decode.
+    /// A message did not decode. The decoding error is part of the message
+    /// and deliberately not a `source`, so a printed chain names it once.
     #[error("bad shared-memory message: {0}")]
-    Wire(#[from] WireError),
+    Wire(WireError),
+}
+
+impl From<WireError> for ShmError {
+    fn from(error: WireError) -> Self {
+        ShmError::Wire(error)
+    }
 }
 
 type Result<T> = std::result::Result<T, ShmError>;
