@@ -7,6 +7,7 @@ mod cli;
 mod eval;
 mod plot;
 mod report;
+mod run;
 mod service;
 mod sweep;
 mod table;

@@ -15,14 +15,12 @@ use eeac_proto::v1;
 use serde::Serialize;
 
 use crate::cli::{ActorArgs, CheckpointsCommand, LearnerArgs, RunArgs, StatusArgs};
-use crate::train::{prepare, progress_bar, report_final, stop_flag, stop_on_interrupt};
+use crate::run::{Cadence, Progress, create_run_dir, prepare, report_final, stop_flag, stop_on_interrupt};
 
 /// Runs `eeac learner`.
 pub fn learner(args: LearnerArgs) -> Result<()> {
     let (config, out, resumed) = prepare(&args.run)?;
-    std::fs::create_dir_all(out.join("checkpoints")).with_context(|| format!("cannot create {}", out.display()))?;
-    store::write_bytes_atomic(&out.join("config.toml"), config.to_toml_string().as_bytes())?;
-    let run_id = out.file_name().map_or_else(|| "run".to_owned(), |n| n.to_string_lossy().into_owned());
+    let run_id = create_run_dir(&config, &out)?;
     let stop = stop_on_interrupt("finishing this update and writing a final checkpoint")?;
     let mut learner = resumed.unwrap_or_else(|| Learner::new(&config));
     let options = ServiceOptions {
@@ -33,7 +31,7 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
         shm: !args.no_shm,
     };
     let quiet = args.run.quiet;
-    let mut last = Instant::now();
+    let mut cadence = Cadence::new();
     let outcome = serve(
         &mut learner,
         &options,
@@ -46,12 +44,11 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
             }
         },
         &mut |r| {
-            if !quiet && last.elapsed() > Duration::from_secs(10) {
+            if !quiet && cadence.due() {
                 eprintln!(
                     "step {:>10} / {}  {:>7.0} steps/s  version {}",
                     r.stats.global_step, config.run.total_steps, r.steps_per_s, r.stats.policy_version
                 );
-                last = Instant::now();
             }
         },
     );
@@ -350,7 +347,7 @@ pub fn launch(args: RunArgs, shm: bool) -> Result<()> {
         }
     }
     let stop = stop_flag("stopping the learner and the actors")?;
-    let bar = progress_bar(config.run.total_steps, 0, args.quiet);
+    let mut progress = Progress::new(config.run.total_steps, 0, args.quiet);
     let rt = runtime()?;
     let mut status_client = rt.block_on(client(&url, None)).ok();
     let mut forwarded = false;
@@ -373,13 +370,13 @@ pub fn launch(args: RunArgs, shm: bool) -> Result<()> {
                 && !forwarded
             {
                 failed[i] = true;
-                bar.suspend(|| eprintln!("actor process {i} exited with {s}"));
+                progress.println(&format!("actor process {i} exited with {s}"));
             }
         }
         if !forwarded && failed.iter().all(|f| *f) {
             // Nobody is left to train with (for example shm refused by the
             // learner): stop instead of waiting for actors forever.
-            bar.finish_and_clear();
+            progress.finish();
             interrupt(&learner);
             let _ = learner.wait();
             let hint = if shm { "; --transport grpc avoids shared memory" } else { "" };
@@ -389,18 +386,18 @@ pub fn launch(args: RunArgs, shm: bool) -> Result<()> {
             && let Ok(s) = rt.block_on(c.get_status(v1::StatusRequest {}))
         {
             let s = s.into_inner();
-            bar.set_position(s.env_steps);
-            bar.set_message(format!(
+            let message = format!(
                 "{}  {} actors  return {:.2}  rate error {:.3} rad/s",
                 s.phase,
                 s.actors.iter().filter(|a| a.connected).count(),
                 s.recent_episode_return,
                 s.recent_rate_error_rad_s
-            ));
+            );
+            progress.update(s.env_steps, s.trained_steps_per_s, &message);
         }
         std::thread::sleep(Duration::from_millis(200));
     };
-    bar.finish_and_clear();
+    progress.finish();
     // The actors exit when the learner's parameter stream ends; give them a
     // moment, then make sure.
     let deadline = Instant::now() + Duration::from_secs(5);

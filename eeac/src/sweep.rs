@@ -810,7 +810,7 @@ pub fn run(args: SweepArgs) -> Result<()> {
     }
     progress.to_run = queue.len();
 
-    let stop = crate::train::stop_flag("stopping the sweep: finished results are kept")?;
+    let stop = crate::run::stop_flag("stopping the sweep: finished results are kept")?;
     let jobs = args.jobs.unwrap_or_else(|| thread::available_parallelism().map_or(1, |n| n.get())).max(1);
     let shared = Shared {
         out,

@@ -1,9 +1,10 @@
-//! `eeac train`: a whole training run on one box. With `--transport shm`
-//! (the default) or `grpc` it launches a learner process and actor
-//! processes ([`crate::service::launch`]); with `inproc` it runs in one
-//! process: actor threads step their environments and send chunks over
+//! `eeac train`: a whole training run on one box. This module only
+//! dispatches: with `--transport shm` (the default) or `grpc` to the process
+//! launcher ([`crate::service::launch`]), with `inproc` to the in-process
+//! loop here: actor threads step their environments and send chunks over
 //! channels; this thread runs the learner, writes `progress.csv` and the
-//! checkpoints, and shows progress. All three train bit-identically in sync
+//! checkpoints, and shows progress. The plumbing both share (the run
+//! directory, progress, Ctrl-C, the final report) is in [`crate::run`]. All three train bit-identically in sync
 //! mode.
 //!
 //! Run directory (`--out`, default `runs/<preset>-s<seed>`):
@@ -21,118 +22,23 @@
 //! update in progress, writes a final checkpoint and exits 0; a second
 //! Ctrl-C exits at once.
 
-use std::fs;
-use std::io::IsTerminal;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
 use std::sync::mpsc;
 use std::thread;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use eeac_actor::{RolloutWorker, SnapshotBoard};
 use eeac_common::Config;
-use eeac_common::agent::{Agent, PolicyController};
-use eeac_common::eval;
-use eeac_common::metrics::Summary;
-use eeac_common::pid::PidController;
 use eeac_common::rollout::{PolicySnapshot, TrajectoryChunk};
 use eeac_common::train::SyncMode;
-use eeac_common::validate::Validate;
 use eeac_learner::driver::{self, Inbound, LoopSummary, RecvError, Transport};
 use eeac_learner::{Learner, store};
-use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::cli::{RunArgs, TrainArgs, Transport as TransportArg};
-
-/// Resolves flags and files into the run's configuration and directory.
-pub fn prepare(args: &RunArgs) -> Result<(Config, PathBuf, Option<Learner>)> {
-    if args.resume
-        && (args.seed.is_some() || args.actors.is_some() || args.envs.is_some() || args.config.config.is_some())
-    {
-        bail!(
-            "--resume keeps the run's own configuration: only --steps may change (drop --seed/--actors/--envs/--config)"
-        );
-    }
-    let mut config = match &args.config.config {
-        Some(path) => crate::eval::load_config(&args.config).with_context(|| format!("loading {}", path.display()))?,
-        None => Config::preset(&args.preset)?,
-    };
-    if let Some(s) = args.seed {
-        config.run.seed = s;
-    }
-    if let Some(s) = args.steps {
-        config.run.total_steps = s;
-    }
-    if let Some(a) = args.actors {
-        config.run.actors = a;
-    }
-    if let Some(e) = args.envs {
-        config.run.envs_per_actor = e;
-    }
-    config.validate("").context("invalid run configuration")?;
-    // Default run directory: named after the preset, or the config file.
-    let name = match &args.config.config {
-        Some(path) => path.file_stem().map_or_else(|| "run".to_owned(), |s| s.to_string_lossy().into_owned()),
-        None => args.preset.clone(),
-    };
-    let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/{name}-s{}", config.run.seed)));
-    let ckpt_dir = out.join("checkpoints");
-    let existing = store::list(&ckpt_dir)?;
-    let learner = if args.resume {
-        let (path, checkpoint) = store::latest_valid(&ckpt_dir)?
-            .with_context(|| format!("--resume: no valid checkpoint in {}", ckpt_dir.display()))?;
-        let mut learner = Learner::from_checkpoint(&checkpoint)?;
-        eprintln!("resuming from {} (step {})", path.display(), checkpoint.meta.step);
-        // The run keeps its own configuration; only its length may change.
-        config = learner.config().clone();
-        if let Some(s) = args.steps {
-            config.run.total_steps = s;
-            learner = Learner::from_checkpoint(&{
-                let mut c = checkpoint.clone();
-                c.meta.config_toml = config.to_toml_string();
-                c
-            })?;
-        }
-        Some(learner)
-    } else {
-        if !existing.is_empty() {
-            bail!(
-                "{} already holds checkpoints: pass --resume to continue that run, or choose another --out",
-                out.display()
-            );
-        }
-        None
-    };
-    Ok((config, out, learner))
-}
-
-/// A stop flag wired to Ctrl-C once per process: later callers (a benchmark
-/// launching several runs) share the first handler's flag.
-pub fn stop_flag(what: &'static str) -> Result<Arc<AtomicBool>> {
-    static FLAG: std::sync::OnceLock<Arc<AtomicBool>> = std::sync::OnceLock::new();
-    if let Some(f) = FLAG.get() {
-        return Ok(f.clone());
-    }
-    let f = stop_on_interrupt(what)?;
-    Ok(FLAG.get_or_init(|| f).clone())
-}
-
-/// A flag set by the first Ctrl-C (or SIGTERM); the second exits at once.
-pub fn stop_on_interrupt(what: &'static str) -> Result<Arc<AtomicBool>> {
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = stop.clone();
-    ctrlc::set_handler(move || {
-        if flag.swap(true, Ordering::SeqCst) {
-            eprintln!("\nsecond interrupt: exiting now");
-            std::process::exit(130);
-        }
-        eprintln!("\ninterrupted: {what} (Ctrl-C again to abort)");
-    })
-    .context("cannot install the Ctrl-C handler")?;
-    Ok(stop)
-}
+use crate::cli::{TrainArgs, Transport as TransportArg};
+use crate::run::{self, Progress};
 
 /// Runs `eeac train`.
 pub fn run(args: TrainArgs) -> Result<()> {
@@ -142,12 +48,10 @@ pub fn run(args: TrainArgs) -> Result<()> {
         TransportArg::Inproc => {}
     }
     let args = args.run;
-    let (config, out, resumed) = prepare(&args)?;
-    fs::create_dir_all(out.join("checkpoints")).with_context(|| format!("cannot create {}", out.display()))?;
-    store::write_bytes_atomic(&out.join("config.toml"), config.to_toml_string().as_bytes())?;
-    let run_id = out.file_name().map_or_else(|| "run".to_owned(), |n| n.to_string_lossy().into_owned());
+    let (config, out, resumed) = run::prepare(&args)?;
+    let run_id = run::create_run_dir(&config, &out)?;
 
-    let stop = stop_on_interrupt("finishing this update and writing a final checkpoint")?;
+    let stop = run::stop_on_interrupt("finishing this update and writing a final checkpoint")?;
 
     let mut learner = resumed.unwrap_or_else(|| Learner::new(&config));
     let outcome = train_inproc(&config, &mut learner, &out, &run_id, &stop, args.quiet);
@@ -162,7 +66,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         learner.version(),
         final_path.display()
     );
-    report_final(&config, learner.agent())?;
+    run::report_final(&config, learner.agent())?;
     Ok(())
 }
 
@@ -249,64 +153,18 @@ fn train_inproc(
     }
     drop(chunk_tx);
 
-    let bar = progress_bar(run.total_steps, learner.global_step(), quiet);
-    let mut last_line = Instant::now();
+    let mut progress = Progress::new(run.total_steps, learner.global_step(), quiet);
     let mut transport = Inproc { rx: chunk_rx, board: board.clone(), actors: run.actors as u32 };
-    let total = run.total_steps;
     let result = driver::run(config, learner, &mut transport, out, run_id, stop, &mut |r| {
-        bar.set_position(r.stats.global_step);
         let ret = r.episodic_return.map_or_else(|| "-".to_owned(), |v| format!("{v:.2}"));
         let err = r.rate_error_rad_s.map_or_else(|| "-".to_owned(), |v| format!("{v:.3}"));
-        bar.set_message(format!("return {ret}  rate error {err} rad/s"));
-        if bar.is_hidden() && !quiet && last_line.elapsed() > Duration::from_secs(10) {
-            eprintln!(
-                "step {:>10} / {total}  {:>7.0} steps/s  return {ret}  rate error {err} rad/s",
-                r.stats.global_step, r.steps_per_s
-            );
-            last_line = Instant::now();
-        }
+        progress.update(r.stats.global_step, r.steps_per_s, &format!("return {ret}  rate error {err} rad/s"));
     });
-    bar.finish_and_clear();
+    progress.finish();
     board.close();
     drop(transport);
     for a in actors {
         let _ = a.join();
     }
     Ok(result?)
-}
-
-pub fn progress_bar(total: u64, at: u64, quiet: bool) -> ProgressBar {
-    if quiet || !std::io::stderr().is_terminal() {
-        return ProgressBar::hidden();
-    }
-    let bar = ProgressBar::new(total);
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{elapsed_precise} [{wide_bar}] {human_pos}/{human_len} steps  {per_sec}  ETA {eta}  {msg}",
-        )
-        .expect("the template is valid")
-        .progress_chars("=> "),
-    );
-    bar.set_position(at);
-    bar
-}
-
-/// Evaluates the final policy beside the PID on the same episodes.
-pub fn report_final(config: &Config, agent: &Agent) -> Result<()> {
-    let episodes = 20;
-    let seed = 12345;
-    let mut policy = PolicyController::new(agent);
-    let trained = Summary::of(&eval::evaluate(config, &mut policy, episodes, seed, None)?);
-    let mut pid = PidController::new(config.pid.clone(), config.sim.dt_s);
-    let baseline = Summary::of(&eval::evaluate(config, &mut pid, episodes, seed, None)?);
-    eprintln!(
-        "final policy on {episodes} ep-suite episodes (actuator noise {}): MAE {:.3} rad/s, motor change {:.2} RPM/step; \
-         PID on the same episodes: MAE {:.3} rad/s, motor change {:.2} RPM/step",
-        if config.actuator_noise.enabled { "on" } else { "off" },
-        trained.mae_rad_s,
-        trained.mean_motor_delta_rpm,
-        baseline.mae_rad_s,
-        baseline.mean_motor_delta_rpm
-    );
-    Ok(())
 }

@@ -3,6 +3,7 @@
 mod errors;
 mod eval;
 mod grpc;
+mod progress;
 mod shm;
 mod sweep;
 mod train;

@@ -1,0 +1,77 @@
+//! Progress without a terminal: with stderr going to a file (as under CI,
+//! `nohup` or `kubectl logs`), the process launchers print a progress line
+//! at the cadence `EEAC_PROGRESS_INTERVAL_S` sets, during the run and not
+//! only at its end.
+
+use std::fs::File;
+use std::path::Path;
+use std::process::Stdio;
+
+use crate::{eeac, scratch};
+
+/// The tiny configuration of `train.rs`: 1000 steps per update.
+const TINY: &str = "[ppo]\nnum_steps = 250\nlearning_rate = 0.001\nanneal_lr = false\nreward_scale = 0.1\n\
+[reward]\nkind = \"gymfc\"\n[task]\nep_episode_s = 0.25\n[actuator_noise]\nenabled = false\n\
+[run]\nactors = 2\nenvs_per_actor = 2\ncheckpoint_every_steps = 100000\n";
+
+/// Steps of the run: a few seconds of training in a debug build.
+const STEPS: u64 = 60_000;
+
+/// Trains over `transport` with stderr in a file and returns that file's
+/// text.
+fn train_to_file(dir: &Path, transport: &str) -> String {
+    let config = dir.join("tiny.toml");
+    std::fs::write(&config, TINY).expect("write config");
+    let log = dir.join("stderr.txt");
+    let status = eeac()
+        .args(["train", "--transport", transport, "--steps", &STEPS.to_string(), "--config"])
+        .arg(&config)
+        .arg("--out")
+        .arg(dir.join("run"))
+        .env("EEAC_PROGRESS_INTERVAL_S", "0.3")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(File::create(&log).expect("log file"))
+        .status()
+        .expect("eeac runs");
+    let text = std::fs::read_to_string(&log).expect("log written");
+    assert!(status.success(), "{text}");
+    text
+}
+
+/// The step counts of the progress lines (`step <n> / <total> ...`).
+fn progress_steps(log: &str) -> Vec<u64> {
+    log.lines()
+        .filter_map(|l| l.strip_prefix("step "))
+        .filter_map(|rest| rest.split_whitespace().next()?.parse().ok())
+        .collect()
+}
+
+fn assert_progress_during_the_run(log: &str) {
+    let steps = progress_steps(log);
+    assert!(steps.len() >= 2, "fewer than two progress lines: {log}");
+    assert!(steps.windows(2).all(|w| w[0] <= w[1]), "steps go backwards: {steps:?}");
+    let during: Vec<u64> = steps.iter().copied().filter(|s| *s > 0 && *s < STEPS).collect();
+    assert!(
+        during.len() >= 2 && during.first() < during.last(),
+        "want two lines with increasing step counts before the end: {steps:?}\n{log}"
+    );
+}
+
+#[test]
+fn train_over_shm_prints_progress_lines_without_a_terminal() {
+    let dir = scratch("progress-shm");
+    assert_progress_during_the_run(&train_to_file(&dir, "shm"));
+}
+
+#[test]
+fn train_over_grpc_prints_progress_lines_without_a_terminal() {
+    let dir = scratch("progress-grpc");
+    assert_progress_during_the_run(&train_to_file(&dir, "grpc"));
+}
+
+#[test]
+fn train_inproc_prints_progress_lines_without_a_terminal() {
+    let dir = scratch("progress-inproc");
+    assert_progress_during_the_run(&train_to_file(&dir, "inproc"));
+}
