@@ -23,7 +23,7 @@
 //! cannot see) end the actor with the learner's reason.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use eeac_common::Config;
@@ -97,6 +97,18 @@ pub struct RemoteOptions {
     pub auth_token: Option<String>,
     /// Data plane.
     pub plane: Plane,
+    /// What this actor has sent so far, for the caller's progress lines.
+    pub sent: Arc<SentCounters>,
+}
+
+/// Counts of the chunks an actor has handed to its data plane, across
+/// sessions; the caller reads them to show progress.
+#[derive(Debug, Default)]
+pub struct SentCounters {
+    /// Chunks sent.
+    pub chunks: AtomicU64,
+    /// Environment steps in those chunks.
+    pub env_steps: AtomicU64,
 }
 
 /// How a session ended.
@@ -160,10 +172,12 @@ struct Rollout {
     generation: u64,
     /// The previous session's worker, if it is of the same run and id.
     reuse: Option<RolloutWorker>,
+    /// Where sent chunks are counted.
+    sent: Arc<SentCounters>,
 }
 
 impl Rollout {
-    fn new(assignment: &v1::Assignment, worker: &mut Kept) -> Result<Rollout, ActorError> {
+    fn new(assignment: &v1::Assignment, worker: &mut Kept, sent: &Arc<SentCounters>) -> Result<Rollout, ActorError> {
         let config = Config::from_toml_str(&assignment.config_toml)
             .map_err(|e| ActorError::Invalid(format!("the learner's configuration does not load: {e}")))?;
         let id = assignment.actor_id;
@@ -175,6 +189,7 @@ impl Rollout {
             num_envs: assignment.num_envs as usize,
             generation: assignment.policy_version,
             reuse,
+            sent: sent.clone(),
         })
     }
 
@@ -202,9 +217,12 @@ impl Rollout {
                     worker.insert(RolloutWorker::new(&self.config, self.id, self.num_envs, self.generation, &snapshot)?)
                 }
             };
-            if !send(&w.collect()?)? {
+            let chunk = w.collect()?;
+            if !send(&chunk)? {
                 break;
             }
+            self.sent.chunks.fetch_add(1, Ordering::Relaxed);
+            self.sent.env_steps.fetch_add(chunk.steps() as u64, Ordering::Relaxed);
         }
         Ok(worker.map(|w| (self.toml, self.id, w)))
     }
@@ -233,8 +251,8 @@ fn session(
     })?;
     tracing::info!("registered as actor {} of run {}", assignment.actor_id, assignment.run_id);
     match options.plane {
-        Plane::Grpc => runtime.block_on(grpc_session(client, &assignment, worker, stop)),
-        Plane::Shm => shm_session(&assignment, worker, stop),
+        Plane::Grpc => runtime.block_on(grpc_session(client, &assignment, worker, stop, &options.sent)),
+        Plane::Shm => shm_session(&assignment, worker, stop, &options.sent),
     }
 }
 
@@ -244,13 +262,14 @@ fn shm_session(
     assignment: &v1::Assignment,
     worker: &mut Kept,
     stop: &Arc<AtomicBool>,
+    sent: &Arc<SentCounters>,
 ) -> Result<SessionEnd, ActorError> {
     let names = assignment
         .shm
         .as_ref()
         .map(|s| eeac_shm::ServiceNames { trajectories: s.trajectories.clone(), parameters: s.parameters.clone() })
         .ok_or_else(|| ActorError::Invalid("the learner named no shared-memory services".into()))?;
-    let rollout = Rollout::new(assignment, worker)?;
+    let rollout = Rollout::new(assignment, worker, sent)?;
     let steps = rollout.config.ppo.num_steps;
     // Room for one truncation and one finished episode per environment.
     let obs_dim = rollout.config.obs.dim();
@@ -319,9 +338,10 @@ async fn grpc_session(
     assignment: &v1::Assignment,
     worker: &mut Kept,
     stop: &Arc<AtomicBool>,
+    sent: &Arc<SentCounters>,
 ) -> Result<SessionEnd, ActorError> {
     let id = assignment.actor_id;
-    let rollout = Rollout::new(assignment, worker)?;
+    let rollout = Rollout::new(assignment, worker, sent)?;
     let mut watch = client.watch_parameters(v1::WatchRequest { actor_id: id }).await?.into_inner();
     let slot = Arc::new(SnapshotBoard::default());
     let (tx, rx) = tokio::sync::mpsc::channel::<v1::TrajectoryChunk>(2);

@@ -294,6 +294,11 @@ pub struct LearnerArgs {
     pub no_shm: bool,
 }
 
+/// Largest `--seeds` of `eeac sweep`: run seeds stay far below the sweep's
+/// evaluation seed (`EVAL_SEED` in `sweep`). It lives here, with the flag it
+/// bounds, so that `cli` imports no command module.
+pub const MAX_SEEDS: u64 = 1000;
+
 /// `eeac actor` flags.
 #[derive(Debug, Args)]
 pub struct ActorArgs {
@@ -312,6 +317,10 @@ pub struct ActorArgs {
     /// Token for the learner (`authorization: Bearer <token>`).
     #[arg(long, env = "EEAC_AUTH_TOKEN", hide_env_values = true)]
     pub auth_token: Option<String>,
+    /// No progress lines (the chunks and steps sent, every
+    /// `EEAC_PROGRESS_INTERVAL_S`, default 10 s).
+    #[arg(long)]
+    pub quiet: bool,
 }
 
 /// Data planes an actor process can use.
@@ -444,7 +453,7 @@ pub struct SweepArgs {
     pub grid: Option<PathBuf>,
     /// Seeds per point: runs with `run.seed` = 1..=N.
     #[arg(long, value_name = "N", required_unless_present = "collect",
-          value_parser = clap::value_parser!(u64).range(1..=crate::sweep::MAX_SEEDS))]
+          value_parser = clap::value_parser!(u64).range(1..=MAX_SEEDS))]
     pub seeds: Option<u64>,
     /// Output directory of the sweep (also where a sweep resumes from).
     #[arg(long, value_name = "DIR")]

@@ -113,6 +113,13 @@ pub fn run(args: ReportArgs) -> Result<()> {
             .expect("the template is valid"),
     );
 
+    // Without a terminal the bar is hidden: a line per progress interval
+    // shows the evaluation moving instead.
+    let mut cadence = crate::run::Cadence::new();
+    if bar.is_hidden() {
+        eprintln!("evaluating {total} checkpoints of {} runs", plan.len());
+    }
+
     let episodes = args.episodes as usize;
     let mut pid = PidController::new(config.pid.clone(), config.sim.dt_s);
     let pid_summary = Summary::of(&eval::evaluate(&config, &mut pid, episodes, args.seed, None)?);
@@ -136,6 +143,9 @@ pub fn run(args: ReportArgs) -> Result<()> {
             rows.push((step, Summary::of(&eval::evaluate(&config, &mut controller, episodes, args.seed, None)?)));
             last = Some(controller);
             bar.inc(1);
+            if bar.is_hidden() && cadence.due() {
+                eprintln!("evaluated {} / {total} checkpoints (last: {name} step {step})", bar.position());
+            }
         }
         let progress = read_progress(&dir.join("progress.csv")).unwrap_or_default();
         reports.push(RunReport { name, checkpoints: rows, progress, last });

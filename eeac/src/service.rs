@@ -4,11 +4,12 @@
 
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
-use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use eeac_actor::remote::{self, RemoteOptions};
+use eeac_actor::remote::{self, RemoteOptions, SentCounters};
 use eeac_learner::service::{ServiceOptions, serve, sha256_hex};
 use eeac_learner::{Learner, store};
 use eeac_proto::v1;
@@ -66,11 +67,14 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
     Ok(())
 }
 
-/// Runs `eeac actor`.
+/// Runs `eeac actor`. Unless `--quiet`, a line per
+/// [`crate::run::progress_interval`] says how many chunks and steps the
+/// actor has sent, so its log shows it working.
 pub fn actor(args: ActorArgs) -> Result<()> {
     let stop = stop_on_interrupt("stopping after this chunk")?;
     let host =
         std::fs::read_to_string("/etc/hostname").map(|h| h.trim().to_owned()).unwrap_or_else(|_| "unknown".into());
+    let sent = Arc::new(SentCounters::default());
     let options = RemoteOptions {
         learner: args.learner,
         num_envs: args.envs,
@@ -81,8 +85,33 @@ pub fn actor(args: ActorArgs) -> Result<()> {
             crate::cli::ActorTransport::Grpc => remote::Plane::Grpc,
             crate::cli::ActorTransport::Shm => remote::Plane::Shm,
         },
+        sent: sent.clone(),
     };
-    remote::run(&options, stop)?;
+    let done = Arc::new(AtomicBool::new(false));
+    let reporter = (!args.quiet).then(|| {
+        let (sent, done) = (sent.clone(), done.clone());
+        std::thread::spawn(move || {
+            let mut cadence = Cadence::new();
+            let started = Instant::now();
+            while !done.load(Ordering::SeqCst) {
+                std::thread::sleep(Duration::from_millis(100));
+                if cadence.due() {
+                    let steps = sent.env_steps.load(Ordering::Relaxed);
+                    eprintln!(
+                        "actor: {} chunks, {steps} env steps sent ({:.0} steps/s)",
+                        sent.chunks.load(Ordering::Relaxed),
+                        steps as f64 / started.elapsed().as_secs_f64().max(1e-9)
+                    );
+                }
+            }
+        })
+    });
+    let result = remote::run(&options, stop);
+    done.store(true, Ordering::SeqCst);
+    if let Some(r) = reporter {
+        let _ = r.join();
+    }
+    result?;
     Ok(())
 }
 
@@ -331,6 +360,7 @@ pub fn launch(args: RunArgs, shm: bool) -> Result<()> {
                 if shm { "shm" } else { "grpc" },
                 "--id",
                 &id.to_string(),
+                "--quiet",
             ])
             .stdout(Stdio::null())
             .spawn();

@@ -54,7 +54,7 @@
 //!   base seed, and for a fixed path `derive` is a bijection of the base
 //!   seed (each step is SplitMix64 of the state xor a constant), so they
 //!   never coincide;
-//! * the run seeds are 1..=[`MAX_SEEDS`], never either constant, and the
+//! * the run seeds are 1..=[`crate::cli::MAX_SEEDS`], never either constant, and the
 //!   training paths start with another stream tag (`0xE4F`, not `0xE7A1`)
 //!   and are longer; any other pair of episodes (training against
 //!   evaluation, or validation `i` against evaluation `j ≠ i`) could share
@@ -131,9 +131,6 @@ pub const VALIDATION_SEED: u64 = 2_000_003;
 
 /// `--select best` considers this many of a run's newest checkpoints.
 pub const BEST_OF_LAST: usize = 10;
-
-/// Largest `--seeds`: run seeds stay far below [`EVAL_SEED`].
-pub const MAX_SEEDS: u64 = 1000;
 
 /// Lines of a failed run's `train.log` shown with the failure.
 const LOG_TAIL_LINES: usize = 15;
@@ -845,7 +842,17 @@ pub fn run(args: SweepArgs) -> Result<()> {
             });
         }
         drop(tx);
-        for event in rx {
+        loop {
+            // Wake up now and then to print the heartbeat: a training run
+            // can take minutes between two events.
+            let event = match rx.recv_timeout(Duration::from_millis(200)) {
+                Ok(event) => event,
+                Err(mpsc::RecvTimeoutError::Timeout) => {
+                    progress.heartbeat();
+                    continue;
+                }
+                Err(mpsc::RecvTimeoutError::Disconnected) => break,
+            };
             match event {
                 Event::Note(task, text) => progress.note(&grid.points, task, &text),
                 Event::Done { task, rows, what, seconds } => {
@@ -1183,6 +1190,8 @@ struct Progress {
     failed: usize,
     /// When the work started.
     started: Instant,
+    /// When the next heartbeat line is due.
+    cadence: crate::run::Cadence,
 }
 
 impl Progress {
@@ -1198,7 +1207,32 @@ impl Progress {
             );
             bar
         };
-        Progress { bar, quiet, total, to_run: 0, finished: 0, failed: 0, started: Instant::now() }
+        Progress {
+            bar,
+            quiet,
+            total,
+            to_run: 0,
+            finished: 0,
+            failed: 0,
+            started: Instant::now(),
+            cadence: crate::run::Cadence::new(),
+        }
+    }
+
+    /// A line per progress interval between events when there is no bar,
+    /// so a log shows the sweep working while its runs train.
+    fn heartbeat(&mut self) {
+        if self.quiet || !self.bar.is_hidden() || !self.cadence.due() {
+            return;
+        }
+        eprintln!(
+            "[sweep] {} of {} runs evaluated, {} failed, {} elapsed; {}",
+            self.finished,
+            self.to_run,
+            self.failed,
+            duration(self.started.elapsed().as_secs_f64()),
+            self.eta()
+        );
     }
 
     fn prefix(&self, points: &[Point], task: Task) -> String {
