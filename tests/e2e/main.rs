@@ -1,7 +1,9 @@
 //! End-to-end tests: they run the real `eeac` binary as a user would.
 
+mod errors;
 mod eval;
 mod grpc;
+mod progress;
 mod shm;
 mod sweep;
 mod train;
