@@ -646,23 +646,30 @@ struct ResultsFile {
 impl ResultsFile {
     /// Creates the file with its header, or checks the header of an
     /// existing one and ends a torn last line so that new rows start on
-    /// their own line. `create_new` makes one of several concurrent
-    /// `--point` jobs write the header.
+    /// their own line. The header is written to a temporary file that is
+    /// then hard-linked into place, which fails if the file exists: of
+    /// several concurrent `--point` jobs one creates the file, and none can
+    /// ever see it without its header.
     fn open(path: &Path) -> Result<ResultsFile> {
-        match fs::OpenOptions::new().write(true).create_new(true).open(path) {
-            Ok(mut f) => {
-                writeln!(f, "{RESULTS_HEADER}").with_context(|| format!("cannot write {}", path.display()))?;
+        if !path.exists() {
+            let name = path.file_name().map_or_else(|| "results.csv".into(), |n| n.to_string_lossy().into_owned());
+            let tmp = path.with_file_name(format!(".{name}.{}.tmp", std::process::id()));
+            fs::write(&tmp, format!("{RESULTS_HEADER}\n"))
+                .with_context(|| format!("cannot write {}", tmp.display()))?;
+            let linked = fs::hard_link(&tmp, path);
+            let _ = fs::remove_file(&tmp);
+            match linked {
+                Ok(()) => return Ok(ResultsFile { path: path.to_owned() }),
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+                Err(e) => return Err(e).with_context(|| format!("cannot create {}", path.display())),
             }
-            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
-                let text = fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-                if text.lines().next() != Some(RESULTS_HEADER) {
-                    bail!("{} has other columns than this version of eeac writes", path.display());
-                }
-                if !text.ends_with('\n') {
-                    Self::append_text(path, "\n")?;
-                }
-            }
-            Err(e) => return Err(e).with_context(|| format!("cannot create {}", path.display())),
+        }
+        let text = fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        if text.lines().next() != Some(RESULTS_HEADER) {
+            bail!("{} has other columns than this version of eeac writes", path.display());
+        }
+        if !text.ends_with('\n') {
+            Self::append_text(path, "\n")?;
         }
         Ok(ResultsFile { path: path.to_owned() })
     }
@@ -915,12 +922,14 @@ pub fn run(args: SweepArgs) -> Result<()> {
 /// (once), `points.csv` and each point's `config.toml` (unchanged files are
 /// not rewritten).
 fn write_layout(out: &Path, grid: &Grid) -> Result<()> {
-    fs::create_dir_all(out.join("runs")).with_context(|| format!("cannot create {}", out.display()))?;
+    fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     // An existing copy holds the same grid (checked above), perhaps laid out
-    // differently: it stays as it is.
+    // differently: it stays as it is. It is written before `runs/`, so a
+    // concurrent `--point` job never finds runs without the grid.
     if !out.join("sweep.toml").exists() {
         write_atomic(&out.join("sweep.toml"), grid.text.as_bytes())?;
     }
+    fs::create_dir_all(out.join("runs")).with_context(|| format!("cannot create {}", out.display()))?;
     let mut points_csv = String::from("point,name,dir,keys\n");
     for p in &grid.points {
         let dir = p.dir().display().to_string();
