@@ -691,17 +691,14 @@ impl ResultsFile {
 }
 
 /// Writes `bytes` to `path` unless it already holds them (so a resumed
-/// sweep leaves its files untouched), through a temporary file named after
-/// this process, so that concurrent `--point` jobs writing the same file
-/// never share a temporary.
+/// sweep leaves its files untouched), atomically
+/// ([`store::write_bytes_atomic`], whose temporary file is named after this
+/// process, so concurrent `--point` jobs never share one).
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     if fs::read(path).is_ok_and(|old| old == bytes) {
         return Ok(());
     }
-    let name = path.file_name().map_or_else(|| "file".into(), |n| n.to_string_lossy().into_owned());
-    let tmp = path.with_file_name(format!(".{name}.{}.tmp", std::process::id()));
-    fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
-    fs::rename(&tmp, path).with_context(|| format!("cannot rename {} to {}", tmp.display(), path.display()))
+    Ok(store::write_bytes_atomic(path, bytes)?)
 }
 
 // ---------------------------------------------------------------------------

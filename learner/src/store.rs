@@ -17,14 +17,16 @@ use crate::error::{LearnerError, Result};
 
 /// Writes `bytes` to `path` atomically: to a hidden temporary file beside
 /// it, flushed, renamed over `path`, and the directory entry flushed. On
-/// failure the temporary file is removed and `path` is untouched.
+/// failure the temporary file is removed and `path` is untouched. The
+/// temporary file is named after this process, so processes writing the
+/// same path at once (parallel sweep jobs) never share one.
 pub fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let dir = match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
         _ => PathBuf::from("."),
     };
     let name = path.file_name().map_or_else(|| "file".into(), |n| n.to_string_lossy().into_owned());
-    let tmp = dir.join(format!(".{name}.tmp"));
+    let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
     let written = (|| {
         let mut f = fs::File::create(&tmp).map_err(LearnerError::io("cannot create", &tmp))?;
         f.write_all(bytes).map_err(LearnerError::io("cannot write", &tmp))?;

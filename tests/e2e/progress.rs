@@ -9,11 +9,6 @@ use std::process::Stdio;
 
 use crate::{eeac, scratch};
 
-/// The tiny configuration of `train.rs`: 1000 steps per update.
-const TINY: &str = "[ppo]\nnum_steps = 250\nlearning_rate = 0.001\nanneal_lr = false\nreward_scale = 0.1\n\
-[reward]\nkind = \"gymfc\"\n[task]\nep_episode_s = 0.25\n[actuator_noise]\nenabled = false\n\
-[run]\nactors = 2\nenvs_per_actor = 2\ncheckpoint_every_steps = 100000\n";
-
 /// Steps of the run: a few seconds of training in a debug build.
 const STEPS: u64 = 60_000;
 
@@ -21,7 +16,9 @@ const STEPS: u64 = 60_000;
 /// text.
 fn train_to_file(dir: &Path, transport: &str) -> String {
     let config = dir.join("tiny.toml");
-    std::fs::write(&config, TINY).expect("write config");
+    // The tiny configuration of `train.rs` (1000 steps per update), with
+    // no checkpoint before the end.
+    std::fs::write(&config, crate::train::tiny_toml(100_000)).expect("write config");
     let log = dir.join("stderr.txt");
     let status = eeac()
         .args(["train", "--transport", transport, "--steps", &STEPS.to_string(), "--config"])

@@ -13,14 +13,19 @@ use crate::{eeac, run, scratch, stderr};
 
 /// A configuration small enough to train in seconds in a debug build:
 /// 2 actors × 2 envs × 250 steps = 1000 steps per update, 250-step episodes
-/// (so every chunk ends episodes).
-const TINY: &str = "[ppo]\nnum_steps = 250\nlearning_rate = 0.001\nanneal_lr = false\nreward_scale = 0.1\n\
-[reward]\nkind = \"gymfc\"\n[task]\nep_episode_s = 0.25\n[actuator_noise]\nenabled = false\n\
-[run]\nactors = 2\nenvs_per_actor = 2\ncheckpoint_every_steps = 4000\n";
+/// (so every chunk ends episodes), and a checkpoint every
+/// `checkpoint_every_steps`.
+pub(crate) fn tiny_toml(checkpoint_every_steps: u64) -> String {
+    format!(
+        "[ppo]\nnum_steps = 250\nlearning_rate = 0.001\nanneal_lr = false\nreward_scale = 0.1\n\
+         [reward]\nkind = \"gymfc\"\n[task]\nep_episode_s = 0.25\n[actuator_noise]\nenabled = false\n\
+         [run]\nactors = 2\nenvs_per_actor = 2\ncheckpoint_every_steps = {checkpoint_every_steps}\n"
+    )
+}
 
 fn tiny_config(dir: &Path) -> PathBuf {
     let path = dir.join("tiny.toml");
-    std::fs::write(&path, TINY).expect("write config");
+    std::fs::write(&path, tiny_toml(4000)).expect("write config");
     path
 }
 
