@@ -68,6 +68,8 @@ impl Agent {
         if let Some(duty) = config.ppo.initial_mean_duty {
             policy.set_initial_mean(duty);
         }
+        // Critic-only inputs: the policy never reads them (`crate::observation`).
+        policy.blind_inputs(config.obs.critic_inputs());
         let value = Value::new(obs_dim, &mut rng);
         Agent {
             adam_policy: Adam::new(policy.params().len()),

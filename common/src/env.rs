@@ -561,7 +561,8 @@ impl VecEnv {
     }
 
     /// Writes the optional parts of environment `e`'s observation from its
-    /// state (integral, previous action, history).
+    /// state (integral, previous action, history, the critic-only noise
+    /// state: the OU value applied at the last step, μ at reset).
     #[inline]
     fn write_extensions(&mut self, e: usize) {
         let dim = self.p.obs_dim;
@@ -580,7 +581,14 @@ impl VecEnv {
         if h > 0 {
             let at = self.p.obs.history_at();
             let hist = e * h * BASE_OBS_DIM;
-            o[at..].copy_from_slice(&self.history[hist..hist + h * BASE_OBS_DIM]);
+            o[at..at + h * BASE_OBS_DIM].copy_from_slice(&self.history[hist..hist + h * BASE_OBS_DIM]);
+        }
+        if self.p.obs.critic_actuator_noise {
+            let at = self.p.obs.critic_inputs().start;
+            let noisy = self.p.ou.is_some() && self.ou_on[e];
+            for i in 0..4 {
+                o[at + i] = if noisy { self.ou[i][e] as f32 } else { 0.0 };
+            }
         }
     }
 

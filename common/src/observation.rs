@@ -13,6 +13,7 @@
 //! | next 3 | `error_integral` | `∫(Ω* − Ω_gyro) dt` per axis, rad, clamped to ±`integral_limit_rad` |
 //! | next 4 | `previous_action` | the duty the policy asked for at the previous step, clipped to [0, 1] (0 at reset) |
 //! | next `7·history` | `history > 0` | the paper's 7 values of the `history` previous steps, newest first (copies of the first observation at reset) |
+//! | last 4 | `critic_actuator_noise` | the actuator noise applied at the last step, per motor (duty units; 0 without noise): **seen by the value net only** |
 //!
 //! The integral is the one piece of state a PID has and a memoryless policy
 //! lacks: the paper's Ornstein–Uhlenbeck actuator noise is a slow bias on
@@ -23,10 +24,26 @@
 //! clamp does), so a long saturated transient cannot wind it up beyond what
 //! the policy has learned to read.
 //!
-//! Everything here is what a flight controller itself has (gyro, its own
-//! ESC commands, its own memory); none of it reveals the actuator noise
-//! directly. A caller that runs an exported policy keeps the same state: the
-//! integral, the last command and the last `history` frames.
+//! Everything the policy reads is what a flight controller itself has
+//! (gyro, its own ESC commands, its own memory); none of it reveals the
+//! actuator noise directly. A caller that runs an exported policy keeps the
+//! same state: the integral, the last command and the last `history` frames.
+//!
+//! # Critic-only inputs
+//!
+//! `critic_actuator_noise` appends the Ornstein–Uhlenbeck state itself, for
+//! the **value net only** (an asymmetric actor–critic: the critic is used
+//! in training alone, so it may see what the simulator knows). The
+//! paper's noise is a slow bias of stationary std 0.55 on every duty, so
+//! most of the return's spread across episodes is the noise's draw; a critic
+//! that knows the draw predicts returns better and gives the policy
+//! advantages with less of that spread. The policy network keeps the full
+//! input width, so every layout, transport and checkpoint stays as it is,
+//! but its weights on these inputs are zero at initialisation and are held
+//! at zero by the learner (their gradient is masked and the parameters
+//! projected after every step): the policy computes exactly what a network
+//! without those inputs computes, whatever values they carry.
+//! [`ObsConfig::policy_inputs`] is the range the policy reads.
 
 use serde::{Deserialize, Serialize};
 
@@ -39,9 +56,13 @@ pub const BASE_OBS_DIM: usize = 7;
 /// Most past frames `history` may ask for.
 pub const MAX_HISTORY: usize = 4;
 
+/// Critic-only values `critic_actuator_noise` appends: one per motor.
+pub const CRITIC_NOISE_DIM: usize = 4;
+
 /// Longest observation any configuration can give:
-/// 7 + 3 (integral) + 4 (previous action) + 7 · [`MAX_HISTORY`].
-pub const MAX_OBS_DIM: usize = BASE_OBS_DIM + 3 + 4 + BASE_OBS_DIM * MAX_HISTORY;
+/// 7 + 3 (integral) + 4 (previous action) + 7 · [`MAX_HISTORY`] + 4
+/// (critic-only noise state).
+pub const MAX_OBS_DIM: usize = BASE_OBS_DIM + 3 + 4 + BASE_OBS_DIM * MAX_HISTORY + CRITIC_NOISE_DIM;
 
 /// The `[obs]` section.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -55,11 +76,20 @@ pub struct ObsConfig {
     pub previous_action: bool,
     /// Append the paper's 7 values of this many previous steps.
     pub history: usize,
+    /// Append the actuator noise state (4 values) for the value net only;
+    /// the policy's weights on it are held at zero (module docs).
+    pub critic_actuator_noise: bool,
 }
 
 impl Default for ObsConfig {
     fn default() -> Self {
-        ObsConfig { error_integral: false, integral_limit_rad: 0.5, previous_action: false, history: 0 }
+        ObsConfig {
+            error_integral: false,
+            integral_limit_rad: 0.5,
+            previous_action: false,
+            history: 0,
+            critic_actuator_noise: false,
+        }
     }
 }
 
@@ -70,6 +100,22 @@ impl ObsConfig {
             + if self.error_integral { 3 } else { 0 }
             + if self.previous_action { 4 } else { 0 }
             + BASE_OBS_DIM * self.history
+            + self.critic_dim()
+    }
+
+    /// Number of critic-only values at the end of the vector.
+    pub fn critic_dim(&self) -> usize {
+        if self.critic_actuator_noise { CRITIC_NOISE_DIM } else { 0 }
+    }
+
+    /// The inputs the policy reads: all but the critic-only tail.
+    pub fn policy_inputs(&self) -> std::ops::Range<usize> {
+        0..self.dim() - self.critic_dim()
+    }
+
+    /// The critic-only inputs (empty unless `critic_actuator_noise`).
+    pub fn critic_inputs(&self) -> std::ops::Range<usize> {
+        self.dim() - self.critic_dim()..self.dim()
     }
 
     /// Offset of the integral in the vector, if present.
@@ -85,7 +131,7 @@ impl ObsConfig {
     /// Offset of the history frames in the vector (meaningful when
     /// `history > 0`).
     pub fn history_at(&self) -> usize {
-        self.dim() - BASE_OBS_DIM * self.history
+        self.policy_inputs().end - BASE_OBS_DIM * self.history
     }
 }
 
@@ -115,9 +161,18 @@ mod tests {
         assert_eq!((all.integral_at(), all.previous_action_at(), all.history_at()), (Some(7), Some(10), 14));
         let prev_only = ObsConfig { previous_action: true, ..Default::default() };
         assert_eq!((prev_only.dim(), prev_only.previous_action_at()), (11, Some(7)));
-        let most =
-            ObsConfig { error_integral: true, previous_action: true, history: MAX_HISTORY, ..Default::default() };
+        let most = ObsConfig {
+            error_integral: true,
+            previous_action: true,
+            history: MAX_HISTORY,
+            critic_actuator_noise: true,
+            ..Default::default()
+        };
         assert_eq!(most.dim(), MAX_OBS_DIM);
+        assert_eq!((most.history_at(), most.policy_inputs(), most.critic_inputs()), (14, 0..42, 42..46));
+        let critic = ObsConfig { critic_actuator_noise: true, ..Default::default() };
+        assert_eq!((critic.dim(), critic.policy_inputs(), critic.critic_inputs()), (11, 0..7, 7..11));
+        assert!(paper.critic_inputs().is_empty());
     }
 
     #[test]

@@ -336,6 +336,10 @@ impl Learner {
                 if !s.loss.is_finite() {
                     return Err(LearnerError::Diverged { epoch, minibatch: m, what: "the loss" });
                 }
+                // Critic-only inputs stay invisible to the policy: no gradient
+                // reaches their weights (and the norm clip does not count one).
+                let critic_inputs = self.config.obs.critic_inputs();
+                self.agent.policy.mask_input_grads(&mut self.grad_pi, critic_inputs.clone());
                 let norm = clip_grad_norm(&mut [&mut self.grad_pi[..], &mut self.grad_v[..]], ppo.max_grad_norm);
                 if !norm.is_finite() {
                     return Err(LearnerError::Diverged { epoch, minibatch: m, what: "the gradient norm" });
@@ -349,6 +353,9 @@ impl Learner {
                         *s = s.max(floor);
                     }
                 }
+                // Projection: Adam's update of a zero-gradient weight is zero,
+                // but the invariant should not rest on that.
+                self.agent.policy.blind_inputs(critic_inputs);
                 self.agent.adam_value.step(self.agent.value.params_mut(), &self.grad_v, lr);
                 stats.value_loss += s.v_loss;
                 stats.policy_loss += s.pg_loss;
@@ -557,6 +564,39 @@ mod tests {
         let floored = run(Some(f64::from(init)));
         assert!(floored.iter().all(|s| *s >= init), "{floored:?}");
         assert!(floored.contains(&init), "a clamped log_std sits on the floor: {floored:?}");
+    }
+
+    #[test]
+    fn critic_only_inputs_never_reach_the_policy() {
+        let mut config = config();
+        config.obs.critic_actuator_noise = true;
+        config.ppo.learning_rate = 3e-3;
+        let critic = config.obs.critic_inputs();
+        assert_eq!(critic, 7..11);
+        let mut learner = Learner::new(&config);
+        let first_value_layer = |l: &Learner| l.agent().value.params()[..32 * 11].to_vec();
+        let value_before = first_value_layer(&learner);
+        assert!(learner.agent().policy.is_blind_to(critic.clone()));
+        for _ in 0..3 {
+            let chunks = [chunk(&learner, 0, learner.version()), chunk(&learner, 1, learner.version())];
+            learner.update(&chunks).expect("update");
+        }
+        let policy = &learner.agent().policy;
+        assert!(policy.is_blind_to(critic.clone()), "a critic-only weight moved");
+        assert!(!policy.is_blind_to(0..7), "the policy's own inputs did learn");
+        // The value net does read them: its weights on them moved.
+        let value_after = first_value_layer(&learner);
+        let moved = (0..32).any(|j| critic.clone().any(|i| value_after[j * 11 + i] != value_before[j * 11 + i]));
+        assert!(moved, "the value net's critic-only weights did not learn");
+        // And the policy's output ignores whatever they hold.
+        let mut policy = policy.clone();
+        let obs: Vec<f32> = (0..11).map(|i| 0.1 * i as f32).collect();
+        let mut noisy = obs.clone();
+        noisy[7..].copy_from_slice(&[0.9, -0.4, 3.0, -7.0]);
+        let (mut a, mut b) = ([0.0; 4], [0.0; 4]);
+        policy.act_deterministic(&obs, &mut a);
+        policy.act_deterministic(&noisy, &mut b);
+        assert_eq!(a, b);
     }
 
     #[test]

@@ -47,7 +47,7 @@ const EPISODE_WORDS: usize = 5;
 /// Fixed part of a trajectory chunk (the iceoryx2 user header).
 #[derive(Clone, Copy, Debug, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("eeac.shm.v2.ChunkHeader")]
+#[type_name("eeac.shm.v3.ChunkHeader")]
 pub struct ChunkHeader {
     /// [`LAYOUT_VERSION`].
     pub layout_version: u32,
@@ -150,7 +150,7 @@ fn obs_dim(field: &str, dim: u32) -> Result<usize, WireError> {
 /// The policy parameters and normaliser of one version (fixed size).
 #[derive(Clone, Copy, Debug, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("eeac.shm.v2.ParamsMessage")]
+#[type_name("eeac.shm.v3.ParamsMessage")]
 pub struct ParamsMessage {
     /// [`LAYOUT_VERSION`].
     pub layout_version: u32,

@@ -385,6 +385,40 @@ fn previous_action_is_the_clipped_command_and_history_the_past_frames() {
 }
 
 #[test]
+fn critic_tail_is_the_applied_actuator_noise_and_zero_without_it() {
+    let obs = ObsConfig { history: 1, critic_actuator_noise: true, ..Default::default() };
+    let mut config = extended_config(obs.clone());
+    config.actuator_noise.enabled = true;
+    let mut env = Env::new(&config, 3);
+    assert_eq!(env.obs_dim(), 7 + 7 + 4);
+    // At reset the noise state is mu.
+    assert_eq!(&env.observation()[14..18], &[config.actuator_noise.mu as f32; 4]);
+    let mut compared = 0;
+    for k in 0..400 {
+        let action = [0.5f32; 4];
+        let before = env.observation()[..7].to_vec();
+        let step = env.step(action).expect("step");
+        assert_eq!(&step.obs[7..14], &before[..], "the history sits before the critic tail, step {k}");
+        for i in 0..4 {
+            let applied = step.info.applied_action[i];
+            // Where the sum was not clipped, the applied duty is action + noise.
+            if applied > 0.0 && applied < 1.0 {
+                let noise = applied - f64::from(action[i]);
+                assert!((f64::from(step.obs[14 + i]) - noise).abs() < 1e-6, "step {k} motor {i}");
+                compared += 1;
+            }
+        }
+    }
+    assert!(compared > 200, "only {compared} unclipped samples");
+    // The same layout without noise: the tail is zero.
+    let mut quiet = Env::new(&extended_config(obs), 3);
+    for k in 0..50 {
+        let step = quiet.step(some_actions(1, k).try_into().expect("four actions")).expect("step");
+        assert_eq!(&step.obs[14..18], &[0.0; 4]);
+    }
+}
+
+#[test]
 fn extended_observations_and_cont_suite_agree_between_batch_and_single_envs() {
     let mut config =
         extended_config(ObsConfig { error_integral: true, previous_action: true, history: 1, ..Default::default() });

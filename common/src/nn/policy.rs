@@ -44,6 +44,14 @@ pub fn obs_dim_of_policy(num_params: usize) -> Option<usize> {
     (extra % HIDDEN == 0 && (1..=MAX_OBS_DIM).contains(&dim)).then_some(dim)
 }
 
+/// Zeroes the first-layer weights `W[j][i]`, `i ∈ inputs`, of a flat policy
+/// vector (parameters or their gradient) with `obs_dim` inputs.
+fn zero_input_columns<T: Real>(values: &mut [T], obs_dim: usize, inputs: Range<usize>) {
+    for j in 0..HIDDEN {
+        values[j * obs_dim + inputs.start..j * obs_dim + inputs.end].fill(T::ZERO);
+    }
+}
+
 /// Length of the policy's flat parameters with the paper's 7 inputs: 1448.
 pub const POLICY_NUM_PARAMS: usize = policy_num_params(BASE_OBS_DIM);
 
@@ -197,6 +205,27 @@ impl<T: Real> Policy<T> {
         };
         let (_, bias) = self.mlp.layer_ranges(self.mlp.num_layers() - 1);
         self.params[bias].fill(T::from_f64(z));
+    }
+
+    /// Makes the policy blind to the inputs `inputs`: zeroes their weights
+    /// in the first layer, so the output no longer depends on their values.
+    /// [`Policy::mask_input_grads`] keeps them at zero through training.
+    pub fn blind_inputs(&mut self, inputs: Range<usize>) {
+        let dim = self.obs_dim();
+        zero_input_columns(&mut self.params, dim, inputs);
+    }
+
+    /// Zeroes the gradient of the first-layer weights of `inputs` in `grad`
+    /// (laid out as [`Policy::params`]), the companion of
+    /// [`Policy::blind_inputs`].
+    pub fn mask_input_grads(&self, grad: &mut [T], inputs: Range<usize>) {
+        zero_input_columns(grad, self.obs_dim(), inputs);
+    }
+
+    /// Whether every first-layer weight of `inputs` is exactly zero.
+    pub fn is_blind_to(&self, inputs: Range<usize>) -> bool {
+        let dim = self.obs_dim();
+        (0..HIDDEN).all(|j| inputs.clone().all(|i| self.params[j * dim + i] == T::ZERO))
     }
 
     /// The head.
