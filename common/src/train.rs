@@ -14,6 +14,17 @@ use crate::error::{Error, Result};
 use crate::nn::Head;
 use crate::validate::{Validate, check_non_negative, check_positive, check_range, join};
 
+/// Over which samples advantages are normalised (`ppo.adv_norm_scope`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AdvNormScope {
+    /// Each minibatch by its own mean and std (CleanRL).
+    #[default]
+    Minibatch,
+    /// The whole batch, once per update, before the epochs (baselines `ppo1`).
+    Batch,
+}
+
 /// The `[ppo]` section.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -50,8 +61,14 @@ pub struct PpoConfig {
     pub vf_coef: f64,
     /// Global gradient-norm clip (baselines: 0.5).
     pub max_grad_norm: f64,
-    /// Normalise advantages per minibatch.
+    /// Normalise advantages (to mean 0 and unit sample std).
     pub norm_adv: bool,
+    /// Over what `norm_adv` normalises: each minibatch (CleanRL, baselines
+    /// `ppo2`) or the whole batch once per update (baselines `ppo1`, the
+    /// implementation GymFC and the paper forked). With the paper's
+    /// 32-sample minibatches the two differ: a minibatch's own mean and std
+    /// are noisy estimates, and they rescale every minibatch's step.
+    pub adv_norm_scope: AdvNormScope,
     /// Clip the value loss around the old values (baselines ppo2).
     pub clip_vloss: bool,
     /// Stop an update's epochs early when the approximate KL exceeds this.
@@ -107,6 +124,7 @@ impl Default for PpoConfig {
             vf_coef: 0.5,
             max_grad_norm: 0.5,
             norm_adv: true,
+            adv_norm_scope: AdvNormScope::Minibatch,
             clip_vloss: true,
             target_kl: None,
             initial_mean_duty: None,

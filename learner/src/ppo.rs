@@ -17,6 +17,7 @@ use eeac_common::env::ACT_DIM;
 use eeac_common::nn::{Minibatch, PpoCoefs, PpoLoss, clip_grad_norm};
 use eeac_common::rollout::{PolicySnapshot, TrajectoryChunk};
 use eeac_common::seed;
+use eeac_common::train::AdvNormScope;
 use rand::seq::SliceRandom;
 
 use crate::error::{LearnerError, Result};
@@ -250,9 +251,14 @@ impl Learner {
             clip_coef: ppo.clip_coef,
             vf_coef: ppo.vf_coef,
             ent_coef: ppo.ent_coef,
-            norm_adv: ppo.norm_adv,
+            // Whole-batch normalisation happens here, once; the loss then
+            // takes the advantages as they are.
+            norm_adv: ppo.norm_adv && ppo.adv_norm_scope == AdvNormScope::Minibatch,
             clip_vloss: ppo.clip_vloss,
         };
+        if ppo.norm_adv && ppo.adv_norm_scope == AdvNormScope::Batch {
+            normalize_advantages(&mut self.batch.b_advantages);
+        }
         let mut rng = seed::rng(self.config.run.seed, &[SHUFFLE_STREAM, self.updates]);
         let mut b_inds: Vec<usize> = (0..batch_size).collect();
         let mut stats = UpdateStats { batch_size, learning_rate: lr, ..UpdateStats::default() };
@@ -463,6 +469,23 @@ pub fn explained_variance(values: &[f32], returns: &[f32]) -> f64 {
     if var_r == 0.0 { f64::NAN } else { 1.0 - var(&diff) / var_r }
 }
 
+/// Normalises `adv` in place to mean 0 and unit sample std, as the loss
+/// does per minibatch (std + 1e-8 in the denominator; a single sample
+/// becomes 0). Sums run in `f64` over the whole batch.
+fn normalize_advantages(adv: &mut [f32]) {
+    let n = adv.len();
+    if n == 0 {
+        return;
+    }
+    let mean = adv.iter().map(|&a| f64::from(a)).sum::<f64>() / n as f64;
+    let sq = adv.iter().map(|&a| (f64::from(a) - mean).powi(2)).sum::<f64>();
+    let std = if n > 1 { (sq / (n - 1) as f64).sqrt() } else { 0.0 };
+    let scale = 1.0 / (std + 1e-8);
+    for a in adv {
+        *a = ((f64::from(*a) - mean) * scale) as f32;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -597,6 +620,42 @@ mod tests {
         policy.act_deterministic(&obs, &mut a);
         policy.act_deterministic(&noisy, &mut b);
         assert_eq!(a, b);
+    }
+
+    #[test]
+    fn whole_batch_advantage_normalisation() {
+        let mut adv = vec![1.0f32, 2.0, 3.0, 6.0];
+        normalize_advantages(&mut adv);
+        // mean 3, sample std sqrt(14/3).
+        let std = (14.0f64 / 3.0).sqrt();
+        for (a, x) in adv.iter().zip([1.0, 2.0, 3.0, 6.0]) {
+            assert!((f64::from(*a) - (x - 3.0) / std).abs() < 1e-6, "{adv:?}");
+        }
+        let mut one = vec![5.0f32];
+        normalize_advantages(&mut one);
+        assert_eq!(one, [0.0]);
+
+        // With one minibatch per epoch the two scopes normalise the same
+        // samples, so they agree up to rounding; with 32-sample minibatches
+        // they differ.
+        let run = |scope: AdvNormScope, minibatch: usize| {
+            let mut config = config();
+            config.ppo.adv_norm_scope = scope;
+            config.ppo.minibatch_size = minibatch;
+            let mut learner = Learner::new(&config);
+            for _ in 0..2 {
+                let chunks = [chunk(&learner, 0, learner.version())];
+                learner.update(&chunks).expect("update");
+            }
+            learner.agent().policy.params().to_vec()
+        };
+        let whole = 4 * 64;
+        let (a, b) = (run(AdvNormScope::Minibatch, whole), run(AdvNormScope::Batch, whole));
+        let diff = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+        assert!(diff < 1e-5, "one minibatch: scopes differ by {diff}");
+        let (a, b) = (run(AdvNormScope::Minibatch, 32), run(AdvNormScope::Batch, 32));
+        let diff = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+        assert!(diff > 1e-4, "32-sample minibatches: scopes agree ({diff})");
     }
 
     #[test]
