@@ -1643,6 +1643,23 @@ mod tests {
     }
 
     #[test]
+    fn every_shipped_grid_loads() {
+        // The grids behind the README's numbers must keep naming keys the
+        // configuration has, with values it accepts.
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/sweeps");
+        let mut loaded = 0;
+        for entry in fs::read_dir(&dir).expect("configs/sweeps exists") {
+            let path = entry.expect("directory entry").path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                let grid = Grid::load(&path).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
+                assert!(!grid.points.is_empty(), "{} has no points", path.display());
+                loaded += 1;
+            }
+        }
+        assert!(loaded >= 10, "only {loaded} grids in {}", dir.display());
+    }
+
+    #[test]
     fn dotted_keys_create_tables_merge_and_replace() {
         let mut t: Table = toml::from_str("[ppo]\nlearning_rate = 0.1\nnum_steps = 5\npid = \"iris\"\n").expect("toml");
         set_dotted(&mut t, "ppo.learning_rate", Value::Float(3e-4)).expect("set");
