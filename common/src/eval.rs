@@ -70,10 +70,15 @@ impl Controller for ConstantController {
 }
 
 /// One row of a per-step trace.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TraceRow {
     /// Time at the end of the step, s.
     pub t_s: f64,
+    /// The observation the controller acted on at this step, in the layout
+    /// of [`crate::observation`] (the paper's 7 values, then the configured
+    /// extensions), so that anything run outside eeac can be fed exactly
+    /// what eeac's controller saw.
+    pub obs: Vec<f32>,
     /// Target rates, rad/s.
     pub target_rad_s: [f64; 3],
     /// True body rates, rad/s.
@@ -88,13 +93,26 @@ pub struct TraceRow {
     pub reward: f64,
 }
 
-/// Column names of [`TraceRow`] as written to CSV.
+/// Column names of [`TraceRow`] as written to CSV, before the observation
+/// columns (see [`trace_header`]).
 pub const TRACE_HEADER: &str = "t_s,target_roll_rad_s,target_pitch_rad_s,target_yaw_rad_s,\
 omega_roll_rad_s,omega_pitch_rad_s,omega_yaw_rad_s,rotor1_rad_s,rotor2_rad_s,rotor3_rad_s,rotor4_rad_s,\
 action1,action2,action3,action4,applied1,applied2,applied3,applied4,reward";
 
+/// The whole CSV header of a trace whose observations hold `obs_dim`
+/// values: [`TRACE_HEADER`], then `obs0` … `obs{obs_dim − 1}`.
+pub fn trace_header(obs_dim: usize) -> String {
+    let mut header = TRACE_HEADER.to_owned();
+    for k in 0..obs_dim {
+        header.push_str(&format!(",obs{k}"));
+    }
+    header
+}
+
 impl TraceRow {
-    /// The row as CSV fields in [`TRACE_HEADER`] order.
+    /// The row as CSV fields in [`trace_header`] order. Every number is
+    /// written in the shortest form that reads back to the same value, so
+    /// the observation and the commanded action (both `f32`) are exact.
     pub fn to_csv(&self) -> String {
         let mut fields = vec![self.t_s];
         fields.extend(self.target_rad_s);
@@ -103,6 +121,7 @@ impl TraceRow {
         fields.extend(self.action);
         fields.extend(self.applied_action);
         fields.push(self.reward);
+        fields.extend(self.obs.iter().map(|&o| f64::from(o)));
         fields.iter().map(|v| format!("{v}")).collect::<Vec<_>>().join(",")
     }
 }
@@ -149,6 +168,7 @@ pub fn evaluate(
             if let Some(rows) = trace.as_deref_mut().filter(|_| i == 0) {
                 rows.push(TraceRow {
                     t_s: f64::from(step.info.step_in_episode) * env.dt_s(),
+                    obs: obs.clone(),
                     target_rad_s: step.info.target_rad_s,
                     omega_rad_s: step.info.omega_rad_s,
                     rotor_rad_s: step.info.rotor_after_rad_s,

@@ -69,6 +69,12 @@ pub enum Command {
     /// and end-to-end training.
     #[command(after_help = "Examples:\n  eeac bench\n  eeac bench --rounds 9 --json")]
     Bench(BenchArgs),
+    /// Export a trained policy to run outside eeac: an ONNX model or a C99
+    /// header and source.
+    #[command(after_help = "Examples:\n  \
+        eeac export --controller latest --run runs/eeac-s1 --format onnx -o eeac.onnx\n  \
+        eeac export --controller runs/eeac-s1/checkpoints/step-010000000.safetensors --format c -o fw/eeac_policy.c")]
+    Export(ExportArgs),
     /// Retune the PID gains by coordinate search on the step suite.
     #[command(after_help = "Example:\n  eeac tune-pid --start gymfc --episodes 16 --seed 1")]
     TunePid(TuneArgs),
@@ -194,6 +200,34 @@ pub struct EvalArgs {
     /// (an SVG is written beside it).
     #[arg(long, value_name = "FILE.png")]
     pub plot: Option<PathBuf>,
+}
+
+/// What `eeac export` writes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ExportFormat {
+    /// An ONNX model (opset 13): input `obs` [N, obs_dim], output `duty` [N, 4].
+    Onnx,
+    /// A C99 header and source: `eeac_policy(obs, duty)`, weights as constants.
+    C,
+}
+
+/// `eeac export` flags.
+#[derive(Debug, Args)]
+pub struct ExportArgs {
+    /// The policy: a checkpoint file, or `latest` (the newest valid
+    /// checkpoint of `--run`).
+    #[arg(long)]
+    pub controller: ControllerKind,
+    /// Run directory for `--controller latest`.
+    #[arg(long, value_name = "DIR")]
+    pub run: Option<PathBuf>,
+    /// Output format.
+    #[arg(long, value_enum)]
+    pub format: ExportFormat,
+    /// Output file: the `.onnx` model, or for C the `.c` source (the header
+    /// is written beside it with the same name and `.h`).
+    #[arg(short = 'o', long = "out", value_name = "FILE")]
+    pub out: PathBuf,
 }
 
 /// `eeac tune-pid` flags.

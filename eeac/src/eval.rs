@@ -6,7 +6,7 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use eeac_common::Config;
 use eeac_common::agent::{Agent, PolicyController};
-use eeac_common::eval::{self, ConstantController, Controller, TRACE_HEADER, TraceRow};
+use eeac_common::eval::{self, ConstantController, Controller, TraceRow};
 use eeac_common::metrics::Summary;
 use eeac_common::pid::{PidController, PidGains};
 use eeac_common::validate::Preset;
@@ -126,7 +126,8 @@ pub fn run(args: EvalArgs) -> Result<()> {
 
 /// Writes trace rows as CSV, atomically.
 fn write_trace(path: &Path, rows: &[TraceRow]) -> Result<()> {
-    let mut text = format!("{TRACE_HEADER}\n");
+    let obs_dim = rows.first().map_or(0, |r| r.obs.len());
+    let mut text = eval::trace_header(obs_dim) + "\n";
     for row in rows {
         text.push_str(&row.to_csv());
         text.push('\n');

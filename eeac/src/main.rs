@@ -4,7 +4,10 @@
 
 mod bench;
 mod cli;
+mod csource;
 mod eval;
+mod export;
+mod onnx;
 mod plot;
 mod report;
 mod run;
@@ -38,6 +41,7 @@ fn main() -> ExitCode {
         cli::Command::Report(args) => report::run(args),
         cli::Command::Sweep(args) => sweep::run(args),
         cli::Command::Bench(args) => bench::run(args),
+        cli::Command::Export(args) => export::run(args),
         cli::Command::Learner(args) => service::learner(args),
         cli::Command::Actor(args) => service::actor(args),
         cli::Command::Status(args) => service::status(args),

@@ -77,6 +77,15 @@ fn eval_step_writes_trace_csv_and_plots() {
     assert_ne!(roll_target(749), roll_target(750));
     assert_ne!(roll_target(3749), roll_target(3750));
     assert_eq!(roll_target(751), roll_target(3749));
+    // The observation the PID acted on follows: 7 values, the rate error
+    // against the previous step's true rates (no gyro noise by default).
+    let obs0 = header.iter().position(|h| *h == "obs0").expect("observation columns");
+    assert_eq!(&header[obs0..], ["obs0", "obs1", "obs2", "obs3", "obs4", "obs5", "obs6"]);
+    let omega_roll = header.iter().position(|h| *h == "omega_roll_rad_s").expect("column");
+    for k in [1, 750, 4000] {
+        let want = (rows[k][1] - rows[k - 1][omega_roll]) as f32;
+        assert_eq!(rows[k][obs0] as f32, want, "rate error seen at step {k}");
+    }
     let png_bytes = std::fs::read(&png).expect("png written");
     assert_eq!(&png_bytes[..8], b"\x89PNG\r\n\x1a\n");
     let svg = std::fs::read_to_string(dir.join("step.svg")).expect("svg written");

@@ -1,0 +1,355 @@
+//! `eeac export`: a trained checkpoint as a model that runs without eeac —
+//! an ONNX file (`onnx`) or a C99 header and source (`c`, see `csource`).
+//!
+//! Both map the raw observation (the layout of `eeac_common::observation`:
+//! rate error in rad/s, rotor speeds / ω_max, then the run's optional
+//! extensions) to the deterministic action, the policy's mean, clipped to
+//! [0, 1]. The observation normaliser and the head are baked in, so a
+//! consumer needs nothing else; what it must keep between calls when the run
+//! observes more than the paper's 7 values is written in the model
+//! ([`PolicyModel::obs_layout`]) and, for C, done by the generated
+//! `eeac_policy_step`.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use eeac_common::agent::Agent;
+use eeac_common::checkpoint::Checkpoint;
+use eeac_common::nn::{Head, SIGMOID_PREACT_LIMIT};
+use eeac_common::obs_norm;
+use eeac_common::observation::{BASE_OBS_DIM, ObsConfig};
+use eeac_learner::store;
+
+use crate::cli::{ControllerKind, ExportArgs, ExportFormat};
+use crate::{csource, onnx};
+
+/// One affine layer of the policy MLP.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Layer {
+    /// Inputs.
+    pub n_in: usize,
+    /// Outputs.
+    pub n_out: usize,
+    /// Weights, row-major `[out][in]`.
+    pub weight: Vec<f32>,
+    /// Biases, `[out]`.
+    pub bias: Vec<f32>,
+}
+
+/// The observation normalisation in force, as eeac's controller applies
+/// it: `x = clip((o − mean) · inv_std, −clip, clip)` in `f32`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Norm {
+    /// Running mean, rounded to `f32`.
+    pub mean: Vec<f32>,
+    /// `1 / sqrt(var + 1e-8)`, computed in `f64` and rounded to `f32`.
+    pub inv_std: Vec<f32>,
+    /// Normalised values are clipped to ±this.
+    pub clip: f32,
+}
+
+/// Everything an exported model is made of.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PolicyModel {
+    /// How the last layer's output becomes the duty.
+    pub head: Head,
+    /// The observation layout the policy was trained with.
+    pub obs: ObsConfig,
+    /// The control period the policy was trained at (the simulator step), s;
+    /// the error integral of the observation integrates over it.
+    pub dt_s: f64,
+    /// The MLP, input first; every layer but the last is followed by tanh.
+    pub layers: Vec<Layer>,
+    /// The normalisation, if the run normalised observations.
+    pub norm: Option<Norm>,
+    /// Environment steps the checkpoint had trained.
+    pub step: u64,
+    /// Its policy version.
+    pub policy_version: u64,
+    /// Its run id.
+    pub run_id: String,
+    /// Its tensor digest (`tensors_sha256`), which identifies it exactly.
+    pub tensors_sha256: String,
+    /// File name of the checkpoint.
+    pub source: String,
+}
+
+impl PolicyModel {
+    /// The model of a verified checkpoint whose file is called `source`.
+    pub fn from_checkpoint(checkpoint: &Checkpoint, source: &str) -> Result<PolicyModel> {
+        let (agent, config) = Agent::from_checkpoint(checkpoint)?;
+        let mlp = agent.policy.mlp();
+        let params = agent.policy.params();
+        let layers = (0..mlp.num_layers())
+            .map(|l| {
+                let (w, b) = mlp.layer_ranges(l);
+                Layer {
+                    n_in: mlp.sizes()[l],
+                    n_out: mlp.sizes()[l + 1],
+                    weight: params[w].to_vec(),
+                    bias: params[b].to_vec(),
+                }
+            })
+            .collect();
+        // The same coefficients `PolicyController` multiplies by.
+        let norm = agent.obs_norm.enabled.then(|| {
+            let (mean, inv_std) = agent.obs_norm.coefficients();
+            Norm { mean, inv_std, clip: obs_norm::CLIP as f32 }
+        });
+        Ok(PolicyModel {
+            head: agent.policy.head(),
+            obs: config.obs.clone(),
+            dt_s: config.sim.dt_s,
+            layers,
+            norm,
+            step: checkpoint.meta.step,
+            policy_version: checkpoint.meta.policy_version,
+            run_id: checkpoint.meta.run_id.clone(),
+            tensors_sha256: checkpoint.digest(),
+            source: source.to_owned(),
+        })
+    }
+
+    /// Values of the observation the model takes.
+    pub fn obs_dim(&self) -> usize {
+        self.layers[0].n_in
+    }
+
+    /// Whether the observation holds more than the paper's 7 values, so
+    /// that the caller keeps state between calls.
+    pub fn has_state(&self) -> bool {
+        self.obs.dim() > BASE_OBS_DIM
+    }
+
+    /// The sigmoid head's pre-activation clamp, if the head is the sigmoid.
+    pub fn sigmoid_limit(&self) -> Option<f32> {
+        (self.head == Head::Sigmoid).then_some(SIGMOID_PREACT_LIMIT as f32)
+    }
+
+    /// Parameters of the network (weights and biases).
+    pub fn num_params(&self) -> usize {
+        self.layers.iter().map(|l| l.weight.len() + l.bias.len()).sum()
+    }
+
+    /// Floating-point operations of one call: a multiply and an add per
+    /// weight, a subtract and a multiply per normalised input; the
+    /// transcendental calls are counted apart: `(flops, tanh calls, exp
+    /// calls)`.
+    pub fn flops(&self) -> (usize, usize, usize) {
+        let mac: usize = self.layers.iter().map(|l| 2 * l.n_in * l.n_out).sum();
+        let norm = if self.norm.is_some() { 2 * self.obs_dim() } else { 0 };
+        let sigmoid = if self.head == Head::Sigmoid { 2 * 4 } else { 0 };
+        let hidden: usize = self.layers[..self.layers.len() - 1].iter().map(|l| l.n_out).sum();
+        let exp = if self.head == Head::Sigmoid { 4 } else { 0 };
+        (mac + norm + sigmoid, hidden, exp)
+    }
+
+    /// The observation layout, one line per slice, with what the caller
+    /// keeps between calls.
+    pub fn obs_layout(&self) -> String {
+        let o = &self.obs;
+        let mut lines = vec![
+            "obs[0:3]: rate error target - gyro, roll, pitch, yaw (rad/s, body frame FRD)".to_owned(),
+            "obs[3:7]: rotor speed / omega_max, motors 1 front-left, 2 front-right, 3 rear-right, 4 rear-left"
+                .to_owned(),
+        ];
+        if let Some(at) = o.integral_at() {
+            lines.push(format!(
+                "obs[{at}:{}]: error integral, rad: 0 at the first step of an episode, then each step \
+                 integral = clamp(integral + obs[0:3] * {} s, -{lim}, {lim}) with this step's rate error",
+                at + 3,
+                self.dt_s,
+                lim = o.integral_limit_rad
+            ));
+        }
+        if let Some(at) = o.previous_action_at() {
+            lines.push(format!(
+                "obs[{at}:{}]: the duty this model returned at the previous step (0 at the first step)",
+                at + 4
+            ));
+        }
+        if o.history > 0 {
+            let at = o.history_at();
+            lines.push(format!(
+                "obs[{at}:{}]: obs[0:7] of the {} previous steps, newest first (copies of the first step's \
+                 obs[0:7] at the start of an episode)",
+                at + BASE_OBS_DIM * o.history,
+                o.history
+            ));
+        }
+        lines.join("\n")
+    }
+
+    /// One paragraph saying what the model is.
+    pub fn describe(&self) -> String {
+        let head = match self.head {
+            Head::Sigmoid => "sigmoid head",
+            Head::Linear => "linear head",
+        };
+        format!(
+            "eeac rate-controller policy from {} (run {}, step {}, policy version {}, tensors_sha256 {}): \
+             raw observation [N, {}] to the deterministic PWM duty [N, 4] in [0, 1]; {}, observation \
+             normalisation {}, control period {} s.",
+            self.source,
+            self.run_id,
+            self.step,
+            self.policy_version,
+            self.tensors_sha256,
+            self.obs_dim(),
+            head,
+            if self.norm.is_some() { "baked in" } else { "off in this run" },
+            self.dt_s
+        )
+    }
+
+    /// Key–value metadata of the source checkpoint and the model.
+    pub fn metadata(&self) -> Vec<(&'static str, String)> {
+        vec![
+            ("eeac.source", self.source.clone()),
+            ("eeac.run_id", self.run_id.clone()),
+            ("eeac.step", self.step.to_string()),
+            ("eeac.policy_version", self.policy_version.to_string()),
+            ("eeac.tensors_sha256", self.tensors_sha256.clone()),
+            (
+                "eeac.head",
+                match self.head {
+                    Head::Sigmoid => "sigmoid",
+                    Head::Linear => "linear",
+                }
+                .to_owned(),
+            ),
+            ("eeac.obs_dim", self.obs_dim().to_string()),
+            ("eeac.obs_layout", self.obs_layout()),
+            ("eeac.dt_s", self.dt_s.to_string()),
+        ]
+    }
+}
+
+/// Runs `eeac export`.
+pub fn run(args: ExportArgs) -> Result<()> {
+    let (path, checkpoint) = match &args.controller {
+        ControllerKind::Checkpoint(path) => (path.clone(), store::load(path)?),
+        ControllerKind::Latest => {
+            let run = args.run.as_ref().context("--controller latest needs --run DIR")?;
+            let dir = run.join("checkpoints");
+            store::latest_valid(&dir)?.with_context(|| format!("no valid checkpoint in {}", dir.display()))?
+        }
+        other => {
+            bail!("only a trained policy can be exported: --controller takes a checkpoint or latest, not {other:?}")
+        }
+    };
+    let source = path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned());
+    let model = PolicyModel::from_checkpoint(&checkpoint, &source)?;
+    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    let written = match args.format {
+        ExportFormat::Onnx => {
+            let bytes = onnx::encode(&model);
+            store::write_bytes_atomic(&args.out, &bytes)?;
+            vec![(args.out.clone(), bytes.len())]
+        }
+        ExportFormat::C => {
+            let (header_path, source_path) = c_paths(&args.out)?;
+            let header_name = header_path.file_name().expect("a file name was checked").to_string_lossy();
+            let files = csource::generate(&model, &header_name);
+            // The header first: a source never exists without its header.
+            store::write_bytes_atomic(&header_path, files.header.as_bytes())?;
+            store::write_bytes_atomic(&source_path, files.source.as_bytes())?;
+            vec![(header_path, files.header.len()), (source_path, files.source.len())]
+        }
+    };
+    for (file, len) in &written {
+        println!("wrote {} ({len} bytes)", file.display());
+    }
+    println!(
+        "policy {} (run {}, step {}, tensors_sha256 {}): observation of {} values, {} parameters",
+        model.source,
+        model.run_id,
+        model.step,
+        &model.tensors_sha256[..16],
+        model.obs_dim(),
+        model.num_params()
+    );
+    if model.has_state() {
+        println!("the observation has extensions that the caller keeps between calls:\n{}", model.obs_layout());
+    }
+    Ok(())
+}
+
+/// The header and source paths for `-o OUT.c`: `OUT.h` and `OUT.c`.
+fn c_paths(out: &Path) -> Result<(PathBuf, PathBuf)> {
+    let ok = out.extension().is_some_and(|e| e == "c")
+        && out.file_stem().is_some_and(|s| {
+            let s = s.to_string_lossy();
+            !s.is_empty() && s.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+        });
+    if !ok {
+        bail!(
+            "-o for --format c must name the source file, e.g. -o policy/eeac_policy.c (the header is written \
+             beside it with .h), got {}",
+            out.display()
+        );
+    }
+    Ok((out.with_extension("h"), out.to_path_buf()))
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    /// A small model with deterministic weights, with or without the
+    /// normaliser and with the sigmoid or the linear head.
+    pub(crate) fn model(norm: bool, sigmoid: bool) -> PolicyModel {
+        let sizes = [7, 32, 32, 4];
+        let layers = sizes
+            .windows(2)
+            .enumerate()
+            .map(|(l, w)| Layer {
+                n_in: w[0],
+                n_out: w[1],
+                weight: (0..w[0] * w[1]).map(|k| ((k * 37 + l * 11) % 29) as f32 / 29.0 - 0.5).collect(),
+                bias: (0..w[1]).map(|k| (k % 5) as f32 * 0.1 - 0.2).collect(),
+            })
+            .collect();
+        PolicyModel {
+            head: if sigmoid { Head::Sigmoid } else { Head::Linear },
+            obs: ObsConfig::default(),
+            dt_s: 0.001,
+            layers,
+            norm: norm.then(|| Norm { mean: vec![0.1; 7], inv_std: vec![2.0; 7], clip: 10.0 }),
+            step: 1234,
+            policy_version: 5,
+            run_id: "test-run".into(),
+            tensors_sha256: "ab".repeat(32),
+            source: "step-000001234.safetensors".into(),
+        }
+    }
+
+    #[test]
+    fn flops_count_each_weight_twice() {
+        let m = model(true, true);
+        assert_eq!(m.num_params(), 1444);
+        assert_eq!(m.flops(), (2 * (7 * 32 + 32 * 32 + 32 * 4) + 2 * 7 + 8, 64, 4));
+    }
+
+    #[test]
+    fn c_output_paths_need_a_c_file_name() {
+        let (h, c) = c_paths(Path::new("out/eeac_policy.c")).expect("valid");
+        assert_eq!((h.as_path(), c.as_path()), (Path::new("out/eeac_policy.h"), Path::new("out/eeac_policy.c")));
+        for bad in ["out/policy", "out/policy.h", "out/.c", "out/my policy.c"] {
+            assert!(c_paths(Path::new(bad)).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn the_layout_says_what_the_caller_keeps() {
+        let mut m = model(true, true);
+        assert!(!m.has_state());
+        m.obs = ObsConfig { error_integral: true, previous_action: true, history: 2, ..Default::default() };
+        let layout = m.obs_layout();
+        assert!(layout.contains("obs[7:10]: error integral") && layout.contains("0.001 s"), "{layout}");
+        assert!(layout.contains("obs[10:14]: the duty this model returned"), "{layout}");
+        assert!(layout.contains("obs[14:28]: obs[0:7] of the 2 previous steps"), "{layout}");
+    }
+}

@@ -1,0 +1,55 @@
+/*
+ * Runs an exported eeac policy on observations read from standard input
+ * and prints the duties, one control period per line.
+ *
+ * usage: driver [step] < observations.txt
+ *
+ * Each input line holds EEAC_POLICY_OBS_DIM floats (the whole observation)
+ * for `eeac_policy`; with `step`, each line holds the whole observation too
+ * but only its first EEAC_POLICY_BASE_OBS_DIM values are passed to
+ * `eeac_policy_step`, which builds the rest from its state (reset before
+ * the first line). Each output line holds the 4 duties with 9 significant
+ * digits, which read back to the same floats.
+ */
+#include <stdio.h>
+#include <string.h>
+
+#include "eeac_policy.h"
+
+int main(int argc, char **argv)
+{
+    float obs[EEAC_POLICY_OBS_DIM];
+    float duty[EEAC_POLICY_ACT_DIM];
+    int stepping = argc > 1 && strcmp(argv[1], "step") == 0;
+    int k;
+#ifdef EEAC_POLICY_BASE_OBS_DIM
+    eeac_policy_state state;
+    eeac_policy_reset(&state);
+#else
+    if (stepping) {
+        fprintf(stderr, "this policy has no state: run without `step`\n");
+        return 2;
+    }
+#endif
+    for (;;) {
+        for (k = 0; k < EEAC_POLICY_OBS_DIM; ++k) {
+            if (scanf("%f", &obs[k]) != 1) {
+                if (k == 0 && feof(stdin)) {
+                    return 0;
+                }
+                fprintf(stderr, "bad input at value %d of a line\n", k);
+                return 1;
+            }
+        }
+#ifdef EEAC_POLICY_BASE_OBS_DIM
+        if (stepping) {
+            eeac_policy_step(&state, obs, duty);
+        } else {
+            eeac_policy(obs, duty);
+        }
+#else
+        eeac_policy(obs, duty);
+#endif
+        printf("%.9g %.9g %.9g %.9g\n", duty[0], duty[1], duty[2], duty[3]);
+    }
+}
