@@ -2,6 +2,7 @@
 
 mod errors;
 mod eval;
+mod export;
 mod grpc;
 mod progress;
 mod shm;

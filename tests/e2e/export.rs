@@ -1,0 +1,273 @@
+//! `eeac export` from the outside: a trained checkpoint exported to ONNX
+//! (run by onnxruntime, checked by onnx.checker) and to C (compiled with
+//! `cc -std=c99 -Wall -Werror` and a driver), each compared with the actions
+//! of a real `eeac eval --trace`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+use crate::train::tiny_toml;
+use crate::{run, scratch, stderr, stdout};
+
+/// The tolerance the exports are held to against eeac's own actions.
+const TOLERANCE: f64 = 1e-5;
+
+/// Trains a tiny run (2000 steps) into `dir/name` with `obs_toml` appended
+/// to the tiny configuration, writes a 5 s `step`-suite trace of its
+/// checkpoint, and returns (run directory, trace path).
+fn trained_with_trace(dir: &Path, name: &str, obs_toml: &str) -> (PathBuf, PathBuf) {
+    let config = dir.join(format!("{name}.toml"));
+    std::fs::write(&config, tiny_toml(4000) + obs_toml).expect("write config");
+    let run_dir = dir.join(name);
+    let out = run(&[
+        "train",
+        "--quiet",
+        "--config",
+        config.to_str().expect("utf-8"),
+        "--out",
+        run_dir.to_str().expect("utf-8"),
+        "--steps",
+        "2000",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let trace = dir.join(format!("{name}-trace.csv"));
+    let out = run(&[
+        "eval",
+        "--controller",
+        "latest",
+        "--run",
+        run_dir.to_str().expect("utf-8"),
+        "--suite",
+        "step",
+        "--episodes",
+        "1",
+        "--trace",
+        trace.to_str().expect("utf-8"),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    (run_dir, trace)
+}
+
+/// The paper's observation; and every extension at once (integral,
+/// previous duty, two past frames: 28 values).
+const PAPER: &str = "";
+const EXTENDED: &str = "[obs]\nerror_integral = true\nprevious_action = true\nhistory = 2\n";
+
+/// Exports the newest checkpoint of `run_dir` in `format` to `out`.
+fn export(run_dir: &Path, format: &str, out: &Path) {
+    let result = run(&[
+        "export",
+        "--controller",
+        "latest",
+        "--run",
+        run_dir.to_str().expect("utf-8"),
+        "--format",
+        format,
+        "-o",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert!(result.status.success(), "{}", stderr(&result));
+    assert!(stdout(&result).contains("tensors_sha256"), "{}", stdout(&result));
+}
+
+/// A trace's observation columns and commanded actions (clipped to [0, 1],
+/// as the environment applies them).
+fn read_trace(path: &Path) -> (Vec<Vec<f32>>, Vec<[f64; 4]>) {
+    let text = std::fs::read_to_string(path).expect("trace written");
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let obs_at = header.iter().position(|h| *h == "obs0").expect("observation columns");
+    let act_at = header.iter().position(|h| *h == "action1").expect("action columns");
+    let mut obs = Vec::new();
+    let mut actions = Vec::new();
+    for line in lines {
+        let fields: Vec<f64> = line.split(',').map(|f| f.parse().expect("number")).collect();
+        obs.push(fields[obs_at..].iter().map(|&v| v as f32).collect());
+        actions.push(std::array::from_fn(|k| fields[act_at + k].clamp(0.0, 1.0)));
+    }
+    (obs, actions)
+}
+
+/// The interpreter of `.ci/run`'s virtual environment, or `None` (with the
+/// reason printed) outside CI when it is not set.
+fn python() -> Option<std::ffi::OsString> {
+    match std::env::var_os("EEAC_PYTHON") {
+        Some(p) => Some(p),
+        None => {
+            assert!(std::env::var_os("CI").is_none(), "CI must set EEAC_PYTHON (see .ci/run)");
+            eprintln!(
+                "EEAC_PYTHON is not set: skipping the onnx/onnxruntime check (set it to a Python with onnx and \
+                 onnxruntime, as .ci/run does)"
+            );
+            None
+        }
+    }
+}
+
+fn check_onnx(python: &std::ffi::OsStr, args: &[&str]) -> std::process::Output {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/python/check_onnx.py");
+    Command::new(python).arg(script).args(args).output().expect("python starts")
+}
+
+#[test]
+fn onnx_export_matches_the_trace_in_onnxruntime() {
+    let Some(python) = python() else { return };
+    let dir = scratch("export-onnx-run");
+    for (name, obs) in [("paper", PAPER), ("extended", EXTENDED)] {
+        let (run_dir, trace) = trained_with_trace(&dir, name, obs);
+        let model = dir.join(format!("{name}.onnx"));
+        export(&run_dir, "onnx", &model);
+        let path = |p: &Path| p.to_str().expect("utf-8").to_owned();
+        let out = check_onnx(&python, &["run", &path(&model), &path(&trace), &TOLERANCE.to_string()]);
+        assert!(out.status.success(), "onnxruntime disagrees: {}{}", stdout(&out), stderr(&out));
+        eprintln!("{name}: {}", stdout(&out).trim());
+        let (obs_rows, _) = read_trace(&trace);
+        assert!(obs_rows.len() >= 300 && obs_rows.iter().all(|o| o.len() == if name == "paper" { 7 } else { 28 }));
+        // The comparison can fail: one action 1e-4 off in the trace is caught.
+        let text = std::fs::read_to_string(&trace).expect("trace");
+        let mut lines: Vec<String> = text.lines().map(str::to_owned).collect();
+        let mut fields: Vec<String> = lines[100].split(',').map(str::to_owned).collect();
+        let a1: f64 = fields[11].parse().expect("action1");
+        fields[11] = (a1 - 1e-4).to_string();
+        lines[100] = fields.join(",");
+        let off = dir.join(format!("{name}-off.csv"));
+        std::fs::write(&off, lines.join("\n") + "\n").expect("write");
+        let out = check_onnx(&python, &["run", &path(&model), &path(&off), &TOLERANCE.to_string()]);
+        assert!(!out.status.success(), "a 1e-4 error went unnoticed: {}", stdout(&out));
+    }
+}
+
+#[test]
+fn onnx_export_passes_the_onnx_checker() {
+    let Some(python) = python() else { return };
+    let dir = scratch("export-onnx-check");
+    for (name, obs, dim) in [("paper", PAPER, "7"), ("extended", EXTENDED, "28")] {
+        let (run_dir, _) = trained_with_trace(&dir, name, obs);
+        let model = dir.join(format!("models/{name}.onnx"));
+        export(&run_dir, "onnx", &model);
+        let out = check_onnx(&python, &["check", model.to_str().expect("utf-8"), dim]);
+        assert!(out.status.success(), "onnx.checker refuses it: {}{}", stdout(&out), stderr(&out));
+        eprintln!("{name}: {}", stdout(&out).trim());
+    }
+}
+
+/// Compiles the exported source with the test driver; returns the binary.
+fn compile(dir: &Path, source: &Path) -> PathBuf {
+    let driver = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/c/driver.c");
+    let binary = dir.join("driver");
+    let include = source.parent().expect("a directory");
+    let out = Command::new("cc")
+        .args(["-std=c99", "-Wall", "-Wextra", "-pedantic", "-Werror", "-O2", "-I"])
+        .arg(include)
+        .arg("-o")
+        .arg(&binary)
+        .arg(&driver)
+        .arg(source)
+        .arg("-lm")
+        .output()
+        .expect("a C compiler (cc) is installed");
+    assert!(out.status.success(), "cc refuses the export: {}", stderr(&out));
+    binary
+}
+
+/// Runs the driver on `obs` (whole observations, one per line, written to
+/// `dir`), in `eeac_policy_step` mode if `step`, and returns the duties.
+fn drive(dir: &Path, binary: &Path, obs: &[Vec<f32>], step: bool) -> Vec<[f64; 4]> {
+    let mut input = String::new();
+    for o in obs {
+        // `{:e}` of an f32 is its shortest exact decimal: scanf reads the
+        // same float back.
+        input.push_str(&o.iter().map(|v| format!("{v:e}")).collect::<Vec<_>>().join(" "));
+        input.push('\n');
+    }
+    let path = dir.join("driver-input.txt");
+    std::fs::write(&path, input).expect("write observations");
+    let out = Command::new(binary)
+        .args(if step { &["step"][..] } else { &[][..] })
+        .stdin(Stdio::from(std::fs::File::open(&path).expect("observations")))
+        .output()
+        .expect("the driver runs");
+    assert!(out.status.success(), "driver failed: {}", stderr(&out));
+    stdout(&out)
+        .lines()
+        .map(|l| {
+            let v: Vec<f64> = l.split_whitespace().map(|x| x.parse().expect("number")).collect();
+            [v[0], v[1], v[2], v[3]]
+        })
+        .collect()
+}
+
+fn max_error(got: &[[f64; 4]], want: &[[f64; 4]]) -> f64 {
+    assert_eq!(got.len(), want.len(), "one duty per observation");
+    got.iter().zip(want).flat_map(|(g, w)| (0..4).map(move |k| (g[k] - w[k]).abs())).fold(0.0, f64::max)
+}
+
+#[test]
+fn c_export_compiles_and_matches_the_trace() {
+    let dir = scratch("export-c");
+    for (name, obs) in [("paper", PAPER), ("extended", EXTENDED)] {
+        let (run_dir, trace) = trained_with_trace(&dir, name, obs);
+        let source = dir.join(format!("{name}/eeac_policy.c"));
+        export(&run_dir, "c", &source);
+        let header = std::fs::read_to_string(source.with_extension("h")).expect("header written");
+        let code = std::fs::read_to_string(&source).expect("source written");
+        assert!(
+            header.contains("void eeac_policy(const float obs[EEAC_POLICY_OBS_DIM], float duty[EEAC_POLICY_ACT_DIM]);")
+        );
+        assert!(code.contains("static const float FC0_WEIGHT[32]") && code.contains("Flash: "));
+        assert!(!code.contains("malloc"));
+        let binary = compile(&dir, &source);
+        let (obs_rows, want) = read_trace(&trace);
+        let err = max_error(&drive(&dir, &binary, &obs_rows, false), &want);
+        eprintln!("{name}: eeac_policy on {} trace observations: max |C - eeac| = {err:.2e}", obs_rows.len());
+        assert!(err <= TOLERANCE, "{name}: C differs from eeac by {err}");
+        if name == "extended" {
+            // eeac_policy_step sees only the 7 base values and rebuilds the
+            // integral, the previous duty and the history itself.
+            assert!(header.contains("eeac_policy_state") && header.contains("#define EEAC_POLICY_DT_S 0.001"));
+            let err = max_error(&drive(&dir, &binary, &obs_rows, true), &want);
+            eprintln!("{name}: eeac_policy_step from the base observation: max |C - eeac| = {err:.2e}");
+            assert!(err <= TOLERANCE, "eeac_policy_step differs from eeac by {err}");
+            // The state matters: the same policy without it goes wrong.
+            let stateless: Vec<Vec<f32>> =
+                obs_rows.iter().map(|o| o[..7].iter().copied().chain(std::iter::repeat_n(0.0, 21)).collect()).collect();
+            let err = max_error(&drive(&dir, &binary, &stateless, false), &want);
+            assert!(err > 1e-3, "the extensions made no difference ({err})");
+        } else {
+            assert!(!header.contains("eeac_policy_state"));
+        }
+    }
+}
+
+#[test]
+fn export_refuses_what_it_cannot_export_and_writes_nothing() {
+    let dir = scratch("export-errors");
+    let (run_dir, _) = trained_with_trace(&dir, "paper", PAPER);
+    let run_arg = run_dir.to_str().expect("utf-8");
+    let target = dir.join("out.onnx");
+    let t = target.to_str().expect("utf-8");
+    for (args, needle) in [
+        (vec!["export", "--controller", "pid", "--format", "onnx", "-o", t], "only a trained policy"),
+        (vec!["export", "--controller", "latest", "--format", "onnx", "-o", t], "needs --run"),
+        (
+            vec!["export", "--controller", "latest", "--run", run_arg, "--format", "c", "-o", "x/policy.h"],
+            "must name the source file",
+        ),
+        (vec!["export", "--controller", "latest", "--run", run_arg, "--format", "tflite", "-o", t], "invalid value"),
+    ] {
+        let out = run(&args);
+        assert!(!out.status.success(), "{args:?} succeeded");
+        assert!(stderr(&out).contains(needle), "{args:?}: {}", stderr(&out));
+    }
+    // A corrupt checkpoint is refused by its digest.
+    let ckpt = run_dir.join("checkpoints/step-000002000.safetensors");
+    let mut bytes = std::fs::read(&ckpt).expect("checkpoint");
+    let n = bytes.len();
+    bytes[n - 3] ^= 0x40;
+    let bad = dir.join("bad.safetensors");
+    std::fs::write(&bad, bytes).expect("write");
+    let out = run(&["export", "--controller", bad.to_str().expect("utf-8"), "--format", "onnx", "-o", t]);
+    assert!(!out.status.success());
+    assert!(!stderr(&out).is_empty());
+    assert!(!target.exists(), "nothing is written on failure");
+}
