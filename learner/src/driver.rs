@@ -15,8 +15,11 @@
 //!   those more than `run.max_policy_lag` versions old, and reports the lag.
 //!
 //! Files in the run directory: `progress.csv` (appended, one row per update,
-//! CleanRL names) and `checkpoints/` (atomic, at the first update boundary at
-//! or after each multiple of `run.checkpoint_every_steps`).
+//! CleanRL names), `tb/` (TensorBoard event files with the same rows: every
+//! column but `global_step` is a scalar of that name at step `global_step`,
+//! holding the number the CSV shows; empty cells are left out) and
+//! `checkpoints/` (atomic, at the first update boundary at or after each
+//! multiple of `run.checkpoint_every_steps`).
 
 use std::fs;
 use std::io::Write;
@@ -29,6 +32,7 @@ use eeac_common::rollout::{PolicySnapshot, TrajectoryChunk};
 use eeac_common::train::SyncMode;
 
 use crate::error::{LearnerError, Result};
+use crate::tensorboard::EventWriter;
 use crate::{Learner, UpdateStats, store};
 
 /// Column names of `progress.csv`.
@@ -133,6 +137,7 @@ pub fn run(
     if new_file {
         writeln!(progress, "{PROGRESS_HEADER}").map_err(io("cannot write", &progress_path))?;
     }
+    let mut tb = EventWriter::create(&out.join("tb"))?;
     let sync = run.mode == SyncMode::Sync;
     let deadline = Duration::from_secs_f64(run.straggler_deadline_s);
     let start = Instant::now();
@@ -228,8 +233,10 @@ pub fn run(
             ),
             checkpoint_step: None,
         };
-        write_row(&mut progress, &report, elapsed).map_err(io("cannot write", &progress_path))?;
+        let row = progress_row(&report, elapsed);
+        writeln!(progress, "{row}").map_err(io("cannot write", &progress_path))?;
         progress.flush().map_err(io("cannot write", &progress_path))?;
+        tb.scalars(learner.global_step(), &scalars_of_row(&row))?;
         while learner.global_step() >= next_checkpoint {
             store::write_atomic(&ckpt_dir, &learner.checkpoint(run_id))?;
             report.checkpoint_step = Some(learner.global_step());
@@ -240,11 +247,23 @@ pub fn run(
     Ok(LoopSummary { steps: learner.global_step() - start_step, seconds: start.elapsed().as_secs_f64() })
 }
 
-fn write_row(out: &mut impl Write, r: &UpdateReport, elapsed: f64) -> std::io::Result<()> {
+/// The TensorBoard scalars of a `progress.csv` row: each column but
+/// `global_step` by its header name, parsed from the text the CSV holds (so
+/// both show the same numbers); empty cells are left out.
+fn scalars_of_row(row: &str) -> Vec<(&'static str, f64)> {
+    PROGRESS_HEADER
+        .split(',')
+        .zip(row.split(','))
+        .skip(1)
+        .filter_map(|(name, cell)| cell.parse().ok().map(|v| (name, v)))
+        .collect()
+}
+
+/// One `progress.csv` row, without the newline.
+fn progress_row(r: &UpdateReport, elapsed: f64) -> String {
     let s = &r.stats;
     let opt = |v: Option<f64>| v.map_or_else(String::new, |v| v.to_string());
-    writeln!(
-        out,
+    format!(
         "{},{},{elapsed:.3},{:.1},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
         s.global_step,
         s.policy_version,

@@ -10,6 +10,7 @@ pub mod gae;
 pub mod ppo;
 pub mod service;
 pub mod store;
+pub mod tensorboard;
 
 pub use error::{LearnerError, Result};
 pub use ppo::{Learner, UpdateStats};

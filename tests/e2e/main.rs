@@ -7,6 +7,7 @@ mod grpc;
 mod progress;
 mod shm;
 mod sweep;
+mod tensorboard;
 mod train;
 
 use std::path::PathBuf;
