@@ -52,10 +52,11 @@ pub enum Command {
     /// List or download a learner's checkpoints.
     #[command(subcommand)]
     Checkpoints(CheckpointsCommand),
-    /// Evaluate every checkpoint of runs against the PID and draw the
-    /// paper's figures.
-    #[command(after_help = "Example:\n  \
-        eeac report --run runs/eeac-s1 --run runs/gymfc-ppo-s1 --out reports/paper --actuator-noise on")]
+    /// Evaluate the checkpoints of runs and sweeps against the PID, draw the
+    /// paper's figures and rank everything on every metric.
+    #[command(after_help = "Examples:\n  \
+        eeac report --run runs/eeac-s1 --run runs/gymfc-ppo-s1 --out reports/paper --actuator-noise on\n  \
+        eeac report --run runs/eeac-s1 --run sweeps/alpha --out reports/cmp   # a sweep: one ranked entry per point")]
     Report(ReportArgs),
     /// Train every point of a hyperparameter grid with several seeds,
     /// evaluate each run beside the PID on every suite, and tabulate and plot
@@ -421,7 +422,8 @@ pub struct ReportArgs {
     /// Evaluation configuration (default: the first run's `config.toml`).
     #[command(flatten)]
     pub config: ConfigArgs,
-    /// Run directory (repeat for several runs).
+    /// Run directory, or an `eeac sweep` output directory (one entry per
+    /// point, averaged over its seeds); repeat for several.
     #[arg(long, value_name = "DIR", required = true)]
     pub run: Vec<PathBuf>,
     /// Output directory for figures, CSV and summary.

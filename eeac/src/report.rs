@@ -1,9 +1,17 @@
-//! `eeac report`: evaluates every checkpoint of one or more runs and draws
-//! the paper's figures, plus the learning curves, with a Markdown summary.
+//! `eeac report`: evaluates the checkpoints of any number of runs and
+//! sweeps, draws the paper's figures and the learning curves, and ranks
+//! everything on every metric in a Markdown summary.
 //!
 //! All runs and the PID are evaluated in one environment, so their numbers
 //! compare: the configuration of the first run (or `--config`), on the `ep`
 //! suite, with `--actuator-noise` applied, over the same seeded episodes.
+//!
+//! A `--run` directory that holds a `sweep.toml` is an `eeac sweep` output:
+//! each of its points (`runs/<index>-<name>/`) becomes one entry of the
+//! ranking, `<sweep>/<point>`, whose metrics are the mean ± sample standard
+//! deviation over the point's seed runs (`s1`, `s2`, ...); of those only the
+//! newest checkpoint is evaluated. Of a plain run every checkpoint is (or
+//! every `--every`-th), and the newest is what it is ranked on.
 //!
 //! | file | what |
 //! |---|---|
@@ -12,7 +20,8 @@
 //! | `fig8.png` | energy per checkpoint, the paper's eq. (10) and shaft energy (paper Fig. 8) |
 //! | `fig9.png` | step-suite response of each run's last checkpoint against the PID (paper Fig. 9) |
 //! | `checkpoints.csv` | every evaluated checkpoint's metrics |
-//! | `summary.md` | last checkpoints against the PID |
+//! | `summary.md` | last checkpoints against the PID, and the ranking of every run, sweep point and the PID on each metric |
+//! | `tb/` | TensorBoard: `tb/runs/<run>/` and `tb/PID/` the metrics of `checkpoints.csv` as `eval/<column>` scalars at each checkpoint's step, `tb/figures/` the figures as images (rewritten on each report) |
 //!
 //! Every figure is also written as SVG.
 
@@ -29,11 +38,67 @@ use eeac_common::metrics::Summary;
 use eeac_common::pid::PidController;
 use eeac_common::task::Suite;
 use eeac_learner::store;
+use eeac_learner::tensorboard::EventWriter;
 use indicatif::{ProgressBar, ProgressStyle};
 use plotters::style::{BLACK, RED, RGBColor};
 
 use crate::cli::{ReportArgs, Switch};
 use crate::plot::{self, Panel, RUN_COLOURS, Series};
+
+/// What the ranking compares: a run, or a sweep point with its seed runs.
+#[derive(Clone, Debug, PartialEq, Eq)]
+struct Entry {
+    /// Label: the run's directory name, or `<sweep>/<point>`.
+    name: String,
+    /// Run directories.
+    runs: Vec<PathBuf>,
+    /// Whether it comes from a sweep (then only the newest checkpoint of
+    /// each run is evaluated).
+    sweep: bool,
+}
+
+/// The final path component of `dir`, or the whole path.
+fn dir_name(dir: &Path) -> String {
+    dir.file_name().map_or_else(|| dir.display().to_string(), |n| n.to_string_lossy().into_owned())
+}
+
+/// Subdirectories of `dir`, sorted by name with numeric prefixes in number
+/// order (`2-x` before `10-y`).
+fn subdirs(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut dirs: Vec<PathBuf> = fs::read_dir(dir)
+        .with_context(|| format!("cannot read {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_dir())
+        .collect();
+    let key = |p: &PathBuf| {
+        let name = dir_name(p);
+        let digits: String =
+            name.chars().skip_while(|c| !c.is_ascii_digit()).take_while(char::is_ascii_digit).collect();
+        (digits.parse::<u64>().unwrap_or(u64::MAX), name)
+    };
+    dirs.sort_by_key(key);
+    Ok(dirs)
+}
+
+/// The entries a `--run` directory stands for: itself, or every point of a
+/// sweep.
+fn expand(dir: &Path) -> Result<Vec<Entry>> {
+    if !dir.join("sweep.toml").is_file() {
+        return Ok(vec![Entry { name: dir_name(dir), runs: vec![dir.to_path_buf()], sweep: false }]);
+    }
+    let sweep = dir_name(dir);
+    let mut entries = Vec::new();
+    for point in subdirs(&dir.join("runs"))? {
+        let runs: Vec<PathBuf> = subdirs(&point)?.into_iter().filter(|r| r.join("checkpoints").is_dir()).collect();
+        if !runs.is_empty() {
+            entries.push(Entry { name: format!("{sweep}/{}", dir_name(&point)), runs, sweep: true });
+        }
+    }
+    if entries.is_empty() {
+        bail!("sweep {} has no trained runs yet", dir.display());
+    }
+    Ok(entries)
+}
 
 /// One run's evaluated checkpoints.
 struct RunReport {
@@ -45,6 +110,8 @@ struct RunReport {
     progress: Vec<(f64, f64, f64)>,
     /// Controller of the last checkpoint, for the step-response figure.
     last: Option<PolicyController>,
+    /// Index of the entry it belongs to.
+    entry: usize,
 }
 
 /// Reads `(global_step, charts/episodic_return, charts/mean_abs_rate_error_rad_s)`
@@ -77,10 +144,14 @@ pub fn run(args: ReportArgs) -> Result<()> {
     if args.run.is_empty() {
         bail!("give at least one --run DIR");
     }
+    let mut entries = Vec::new();
+    for dir in &args.run {
+        entries.extend(expand(dir)?);
+    }
     let mut config = match &args.config.config {
         Some(_) => crate::eval::load_config(&args.config)?,
         None => {
-            let path = args.run[0].join("config.toml");
+            let path = entries[0].runs[0].join("config.toml");
             let text = fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
             Config::from_toml_str(&text).with_context(|| format!("in {}", path.display()))?
         }
@@ -91,22 +162,25 @@ pub fn run(args: ReportArgs) -> Result<()> {
     }
     fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
 
-    let mut plan: Vec<(PathBuf, Vec<(u64, PathBuf)>)> = Vec::new();
-    for dir in &args.run {
-        let all = store::list(&dir.join("checkpoints"))?;
-        if all.is_empty() {
-            bail!("{} has no checkpoints", dir.display());
+    let mut plan: Vec<(usize, String, PathBuf, Vec<(u64, PathBuf)>)> = Vec::new();
+    for (e, entry) in entries.iter().enumerate() {
+        for dir in &entry.runs {
+            let all = store::list(&dir.join("checkpoints"))?;
+            if all.is_empty() {
+                bail!("{} has no checkpoints", dir.display());
+            }
+            let n = all.len();
+            let chosen: Vec<(u64, PathBuf)> = all
+                .into_iter()
+                .enumerate()
+                .filter(|(i, _)| (!entry.sweep && (*i as u64).is_multiple_of(args.every)) || *i == n - 1)
+                .map(|(_, c)| c)
+                .collect();
+            let name = if entry.sweep { format!("{}/{}", entry.name, dir_name(dir)) } else { entry.name.clone() };
+            plan.push((e, name, dir.clone(), chosen));
         }
-        let n = all.len();
-        let chosen: Vec<(u64, PathBuf)> = all
-            .into_iter()
-            .enumerate()
-            .filter(|(i, _)| (*i as u64).is_multiple_of(args.every) || *i == n - 1)
-            .map(|(_, c)| c)
-            .collect();
-        plan.push((dir.clone(), chosen));
     }
-    let total: usize = plan.iter().map(|(_, c)| c.len()).sum();
+    let total: usize = plan.iter().map(|(_, _, _, c)| c.len()).sum();
     let bar = if std::io::stderr().is_terminal() { ProgressBar::new(total as u64) } else { ProgressBar::hidden() };
     bar.set_style(
         ProgressStyle::with_template("evaluating checkpoints [{wide_bar}] {pos}/{len}  ETA {eta}  {msg}")
@@ -124,8 +198,7 @@ pub fn run(args: ReportArgs) -> Result<()> {
     let mut pid = PidController::new(config.pid.clone(), config.sim.dt_s);
     let pid_summary = Summary::of(&eval::evaluate(&config, &mut pid, episodes, args.seed, None)?);
     let mut reports = Vec::new();
-    for (dir, checkpoints) in plan {
-        let name = dir.file_name().map_or_else(|| dir.display().to_string(), |n| n.to_string_lossy().into_owned());
+    for (entry, name, dir, checkpoints) in plan {
         let mut rows = Vec::new();
         let mut last = None;
         for (step, path) in checkpoints {
@@ -148,7 +221,7 @@ pub fn run(args: ReportArgs) -> Result<()> {
             }
         }
         let progress = read_progress(&dir.join("progress.csv")).unwrap_or_default();
-        reports.push(RunReport { name, checkpoints: rows, progress, last });
+        reports.push(RunReport { name, checkpoints: rows, progress, last, entry });
     }
     bar.finish_and_clear();
 
@@ -156,7 +229,9 @@ pub fn run(args: ReportArgs) -> Result<()> {
     draw_learning(&args.out, &reports)?;
     draw_fig7_fig8(&args.out, &reports, &pid_summary)?;
     draw_fig9(&args.out, &config, &mut reports, args.seed)?;
-    let md = summary_markdown(&config, episodes, args.seed, &reports, &pid_summary);
+    write_tensorboard(&args.out, &reports, &pid_summary)?;
+    let mut md = summary_markdown(&config, episodes, args.seed, &reports, &pid_summary);
+    md.push_str(&ranking_markdown(&rank_entries(&entries, &reports, &pid_summary)));
     fs::write(args.out.join("summary.md"), &md).context("cannot write summary.md")?;
     print!("{md}");
     eprintln!("report written to {}", args.out.display());
@@ -167,34 +242,88 @@ fn colour(i: usize) -> RGBColor {
     RUN_COLOURS[i % RUN_COLOURS.len()]
 }
 
+/// The metrics of `checkpoints.csv`, by column name, in column order; the
+/// TensorBoard scalars are `eval/<column>`.
+const METRICS: [(&str, fn(&Summary) -> f64); 12] = [
+    ("mae_rad_s", |s| s.mae_rad_s),
+    ("mae_roll_rad_s", |s| s.mae_axis_rad_s[0]),
+    ("mae_pitch_rad_s", |s| s.mae_axis_rad_s[1]),
+    ("mae_yaw_rad_s", |s| s.mae_axis_rad_s[2]),
+    ("mean_motor_rpm", |s| s.mean_motor_rpm),
+    ("mean_motor_delta_rpm", |s| s.mean_motor_delta_rpm),
+    ("mean_reward_eeac", |s| s.mean_reward_eeac),
+    ("mean_reward_gymfc", |s| s.mean_reward_gymfc),
+    ("energy_paper_j", |s| s.energy_paper_j),
+    ("energy_paper_sum", |s| s.energy_paper_sum),
+    ("energy_mech_j", |s| s.energy_mech_j),
+    ("mean_mech_power_w", |s| s.mean_mech_power_w),
+];
+
 fn write_checkpoints_csv(path: &Path, reports: &[RunReport]) -> Result<()> {
-    let mut text = String::from(
-        "run,step,mae_rad_s,mae_roll_rad_s,mae_pitch_rad_s,mae_yaw_rad_s,mean_motor_rpm,mean_motor_delta_rpm,\
-mean_reward_eeac,mean_reward_gymfc,energy_paper_j,energy_paper_sum,energy_mech_j,mean_mech_power_w\n",
-    );
+    let mut text = String::from("run,step");
+    for (name, _) in METRICS {
+        text.push(',');
+        text.push_str(name);
+    }
+    text.push('\n');
     for r in reports {
         for (step, s) in &r.checkpoints {
-            let a = s.mae_axis_rad_s;
-            writeln!(
-                text,
-                "{},{step},{},{},{},{},{},{},{},{},{},{},{},{}",
-                r.name,
-                s.mae_rad_s,
-                a[0],
-                a[1],
-                a[2],
-                s.mean_motor_rpm,
-                s.mean_motor_delta_rpm,
-                s.mean_reward_eeac,
-                s.mean_reward_gymfc,
-                s.energy_paper_j,
-                s.energy_paper_sum,
-                s.energy_mech_j,
-                s.mean_mech_power_w
-            )?;
+            write!(text, "{},{step}", r.name)?;
+            for (_, f) in METRICS {
+                write!(text, ",{}", f(s))?;
+            }
+            text.push('\n');
         }
     }
     fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// Width and height of a PNG, from its `IHDR` chunk.
+fn png_size(png: &[u8]) -> Option<(u32, u32)> {
+    if png.get(..8)? != b"\x89PNG\r\n\x1a\n" || png.get(12..16)? != b"IHDR" {
+        return None;
+    }
+    let be = |at: usize| png.get(at..at + 4).map(|b| u32::from_be_bytes(b.try_into().expect("4 bytes")));
+    Some((be(16)?, be(20)?))
+}
+
+/// The report's TensorBoard files under `out/tb/` (replaced each time, so a
+/// report run twice shows each point once): every run's evaluated
+/// checkpoints and the PID (at the first and last step, a flat reference
+/// line) as `eval/<metric>` scalars, and the figures as images.
+fn write_tensorboard(out: &Path, reports: &[RunReport], pid: &Summary) -> Result<()> {
+    let tb = out.join("tb");
+    if tb.exists() {
+        fs::remove_dir_all(&tb).with_context(|| format!("cannot replace {}", tb.display()))?;
+    }
+    let scalars =
+        |s: &Summary| -> Vec<(String, f64)> { METRICS.iter().map(|(n, f)| (format!("eval/{n}"), f(s))).collect() };
+    let write = |w: &mut EventWriter, step: u64, s: &Summary| -> Result<()> {
+        let values = scalars(s);
+        let refs: Vec<(&str, f64)> = values.iter().map(|(n, v)| (n.as_str(), *v)).collect();
+        Ok(w.scalars(step, &refs)?)
+    };
+    let mut last_step = 0;
+    for r in reports {
+        let mut w = EventWriter::create(&tb.join("runs").join(&r.name))?;
+        for (step, s) in &r.checkpoints {
+            write(&mut w, *step, s)?;
+            last_step = last_step.max(*step);
+        }
+    }
+    let mut w = EventWriter::create(&tb.join("PID"))?;
+    write(&mut w, 0, pid)?;
+    if last_step > 0 {
+        write(&mut w, last_step, pid)?;
+    }
+    let mut w = EventWriter::create(&tb.join("figures"))?;
+    for name in ["learning", "fig7", "fig8", "fig9"] {
+        let path = out.join(format!("{name}.png"));
+        let Ok(png) = fs::read(&path) else { continue };
+        let (width, height) = png_size(&png).with_context(|| format!("{} is not a PNG", path.display()))?;
+        w.image(last_step, &format!("figures/{name}"), &png, width, height)?;
+    }
+    Ok(())
 }
 
 /// Number of updates the learning curves average over.
@@ -359,14 +488,168 @@ fn summary_markdown(config: &Config, episodes: usize, seed: u64, reports: &[RunR
     md
 }
 
+/// The metrics the ranking orders on: column title, value, and whether
+/// higher is better (the rewards; for everything else lower is).
+const RANKED: [(&str, fn(&Summary) -> f64, bool); 7] = [
+    ("MAE (rad/s)", |s| s.mae_rad_s, false),
+    ("motor change (RPM/step)", |s| s.mean_motor_delta_rpm, false),
+    ("shaft energy (J)", |s| s.energy_mech_j, false),
+    ("energy eq. 10 (sum)", |s| s.energy_paper_sum, false),
+    ("motor (RPM)", |s| s.mean_motor_rpm, false),
+    ("reward eeac", |s| s.mean_reward_eeac, true),
+    ("reward gymfc", |s| s.mean_reward_gymfc, true),
+];
+
+/// One row of the ranking: an entry's (or the PID's) metrics.
+#[derive(Clone, Debug, PartialEq)]
+struct Ranked {
+    /// Entry name.
+    name: String,
+    /// Runs averaged (0 for the PID).
+    seeds: usize,
+    /// Per [`RANKED`] metric: the mean over the runs' newest checkpoints
+    /// and the sample standard deviation when there are several.
+    values: Vec<(f64, Option<f64>)>,
+}
+
+/// Mean and sample standard deviation (`None` for fewer than two values).
+fn mean_std(values: &[f64]) -> (f64, Option<f64>) {
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    let std =
+        (values.len() > 1).then(|| (values.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / (n - 1.0)).sqrt());
+    (mean, std)
+}
+
+/// The PID and every entry with an evaluated checkpoint, each on its runs'
+/// newest evaluated checkpoints.
+fn rank_entries(entries: &[Entry], reports: &[RunReport], pid: &Summary) -> Vec<Ranked> {
+    let mut rows =
+        vec![Ranked { name: "PID".into(), seeds: 0, values: RANKED.iter().map(|m| (m.1(pid), None)).collect() }];
+    for (e, entry) in entries.iter().enumerate() {
+        let finals: Vec<&Summary> =
+            reports.iter().filter(|r| r.entry == e).filter_map(|r| r.checkpoints.last().map(|c| &c.1)).collect();
+        if finals.is_empty() {
+            continue;
+        }
+        let values = RANKED.iter().map(|m| mean_std(&finals.iter().map(|s| m.1(s)).collect::<Vec<_>>())).collect();
+        rows.push(Ranked { name: entry.name.clone(), seeds: finals.len(), values });
+    }
+    rows
+}
+
+/// Competition ranks (1 = best; ties share a rank, the next is skipped);
+/// a NaN ranks after every number.
+fn ranks(values: &[f64], higher_is_better: bool) -> Vec<usize> {
+    let better = |a: f64, b: f64| {
+        if a.is_nan() {
+            false
+        } else if b.is_nan() {
+            true
+        } else if higher_is_better {
+            a > b
+        } else {
+            a < b
+        }
+    };
+    values.iter().map(|&v| 1 + values.iter().filter(|&&o| better(o, v)).count()).collect()
+}
+
+/// The ranking table of `summary.md`, ordered by MAE rank.
+fn ranking_markdown(rows: &[Ranked]) -> String {
+    let rank_of: Vec<Vec<usize>> = RANKED
+        .iter()
+        .enumerate()
+        .map(|(m, metric)| ranks(&rows.iter().map(|r| r.values[m].0).collect::<Vec<_>>(), metric.2))
+        .collect();
+    let mut order: Vec<usize> = (0..rows.len()).collect();
+    order.sort_by_key(|&i| (rank_of[0][i], i));
+    let mut md = String::from(
+        "\n## Ranking\n\nEvery run, sweep point (mean ± sample std over its seeds) and the PID, on the newest \
+         evaluated checkpoint, ranked on each metric: (1) is best, lower is better (↓) except for the rewards \
+         (↑); rows are in order of MAE.\n\n| controller | runs |",
+    );
+    for (title, _, higher) in RANKED {
+        let _ = write!(md, " {title} {} |", if higher { "↑" } else { "↓" });
+    }
+    md.push_str("\n|---|---|");
+    md.push_str(&"---|".repeat(RANKED.len()));
+    md.push('\n');
+    for &i in &order {
+        let r = &rows[i];
+        let runs = if r.seeds == 0 { "–".to_owned() } else { r.seeds.to_string() };
+        let _ = write!(md, "| {} | {runs} |", r.name);
+        for (m, &(mean, std)) in r.values.iter().enumerate() {
+            let digits = if mean.abs() >= 100.0 { 1 } else { 3 };
+            match std {
+                Some(sd) => {
+                    let _ = write!(md, " {mean:.digits$} ± {sd:.digits$} ({}) |", rank_of[m][i]);
+                }
+                None => {
+                    let _ = write!(md, " {mean:.digits$} ({}) |", rank_of[m][i]);
+                }
+            }
+        }
+        md.push('\n');
+    }
+    md
+}
+
 #[cfg(test)]
 mod tests {
-    use super::smooth;
+    use super::*;
 
     #[test]
     fn trailing_mean_matches_hand_computation() {
         let p: Vec<(f64, f64)> = [1.0, 2.0, 3.0, 10.0].iter().enumerate().map(|(i, y)| (i as f64, *y)).collect();
         let s: Vec<f64> = smooth(&p, 2).into_iter().map(|(_, y)| y).collect();
         assert_eq!(s, [1.0, 1.5, 2.5, 6.5]);
+    }
+
+    #[test]
+    fn ranks_are_competition_ranks_in_the_metric_s_direction() {
+        assert_eq!(ranks(&[0.3, 0.1, 0.3, 0.2], false), [3, 1, 3, 2]);
+        assert_eq!(ranks(&[-0.3, -0.1, -0.2], true), [3, 1, 2]);
+        assert_eq!(ranks(&[f64::NAN, 1.0, 2.0], false), [3, 1, 2]);
+    }
+
+    #[test]
+    fn mean_std_is_the_sample_standard_deviation() {
+        assert_eq!(mean_std(&[2.0]), (2.0, None));
+        let (m, s) = mean_std(&[1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(m, 2.5);
+        assert!((s.expect("several") - (5.0f64 / 3.0).sqrt()).abs() < 1e-15);
+    }
+
+    #[test]
+    fn the_ranking_orders_rows_by_mae_and_ranks_each_column() {
+        let row = |name: &str, mae: f64, reward: f64, seeds: usize| Ranked {
+            name: name.into(),
+            seeds,
+            values: (0..RANKED.len())
+                .map(|m| match m {
+                    0 => (mae, (seeds > 1).then_some(0.01)),
+                    5 => (reward, None),
+                    _ => (1.0, None),
+                })
+                .collect(),
+        };
+        let md = ranking_markdown(&[row("PID", 0.4, -0.2, 0), row("a", 0.5, -0.1, 1), row("sw/0-x", 0.3, -0.3, 3)]);
+        let lines: Vec<&str> = md.lines().filter(|l| l.starts_with("| ") && !l.starts_with("| controller")).collect();
+        assert!(lines[0].starts_with("| sw/0-x | 3 | 0.300 ± 0.010 (1) |"), "{md}");
+        assert!(lines[1].starts_with("| PID | – | 0.400 (2) |"), "{md}");
+        assert!(lines[2].starts_with("| a | 1 | 0.500 (3) |"), "{md}");
+        // The eeac reward ranks the other way, and ties share rank 1.
+        assert!(lines[2].contains("| -0.100 (1) |") && lines[0].contains("| -0.300 (3) |"), "{md}");
+        assert!(lines[1].contains("| 1.000 (1) |"), "{md}");
+    }
+
+    #[test]
+    fn png_size_reads_the_header() {
+        let mut png = b"\x89PNG\r\n\x1a\n\0\0\0\rIHDR".to_vec();
+        png.extend(1200u32.to_be_bytes());
+        png.extend(560u32.to_be_bytes());
+        assert_eq!(png_size(&png), Some((1200, 560)));
+        assert_eq!(png_size(b"GIF89a"), None);
     }
 }

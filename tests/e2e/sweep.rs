@@ -132,6 +132,30 @@ fn tiny_sweep_trains_evaluates_summarises_and_resumes_without_redoing_anything()
     assert!(out.join("runs/1-reward.alpha_5/s2/train.log").is_file());
     assert!(log.contains("[sweep 4/4]") && log.contains("trained 4000 steps"), "{log}");
 
+    // `eeac report` takes the sweep: each point is one entry of the ranking,
+    // averaged over its two seeds, beside the PID.
+    let report = dir.join("report");
+    let result = run(&[
+        "report",
+        "--run",
+        out.to_str().expect("utf-8"),
+        "--out",
+        report.to_str().expect("utf-8"),
+        "--episodes",
+        "2",
+    ]);
+    assert!(result.status.success(), "{}", stderr(&result));
+    let md = std::fs::read_to_string(report.join("summary.md")).expect("summary");
+    let ranking = md.split("## Ranking").nth(1).expect("a ranking section");
+    for name in ["| PID | – |", "| out/0-no-ou | 2 |", "| out/1-reward.alpha_5 | 2 |"] {
+        assert!(ranking.contains(name), "{name} missing: {ranking}");
+    }
+    assert!(ranking.contains(" ± "), "mean ± std over seeds: {ranking}");
+    // Only the newest checkpoint of each seed run is evaluated.
+    let csv = std::fs::read_to_string(report.join("checkpoints.csv")).expect("csv");
+    assert_eq!(csv.lines().count(), 1 + 4, "{csv}");
+    assert!(csv.contains("out/0-no-ou/s2,4000,"), "{csv}");
+
     // Again: nothing is trained or evaluated.
     let before = run_files(&out);
     let again = sweep(&dir, TINY_GRID, &args);

@@ -8,6 +8,8 @@ use std::time::{Duration, Instant};
 use eeac_common::agent::{Agent, PolicyController};
 use eeac_common::checkpoint::Checkpoint;
 use eeac_common::observation::BASE_OBS_DIM as OBS_DIM;
+use eeac_learner::tensorboard::{Event, read_records};
+use prost::Message;
 
 use crate::{eeac, run, scratch, stderr};
 
@@ -247,6 +249,32 @@ fn report_evaluates_checkpoints_and_draws_the_figures() {
     assert_eq!(csv.lines().count(), 3, "{csv}");
     let md = std::fs::read_to_string(out.join("summary.md")).expect("summary");
     assert!(md.contains("| PID |") && md.contains("| a @ 3000 |") && md.contains("| b @ 2000 |"), "{md}");
+    // The ranking: the PID and both runs, each with a rank on every metric.
+    let ranking = md.split("## Ranking").nth(1).expect("a ranking section");
+    let rows: Vec<&str> = ranking.lines().filter(|l| l.starts_with("| ") && !l.starts_with("| controller")).collect();
+    assert_eq!(rows.len(), 3, "{ranking}");
+    for name in ["PID", "a", "b"] {
+        let row = rows.iter().find(|r| r.starts_with(&format!("| {name} |"))).expect("a row");
+        assert_eq!(row.matches(" (").count(), 7, "a rank per metric: {row}");
+    }
+    // TensorBoard: each run's evaluated checkpoints as eval/ scalars equal
+    // to checkpoints.csv, and the figures as images.
+    let events = |dir: &Path| -> Vec<Event> {
+        let file = std::fs::read_dir(dir).expect("tb dir").next().expect("an event file").expect("entry").path();
+        let bytes = std::fs::read(file).expect("read");
+        read_records(&bytes).expect("valid records").iter().map(|r| Event::decode(*r).expect("event")).collect()
+    };
+    let a = events(&out.join("tb/runs/a"));
+    let mae = a[1].summary.as_ref().expect("summary").value.iter().find(|v| v.tag == "eval/mae_rad_s").expect("mae");
+    let csv_mae: f64 = csv.lines().nth(1).expect("row a").split(',').nth(2).expect("mae").parse().expect("number");
+    assert_eq!((a[1].step, mae.simple_value), (3000, Some(csv_mae as f32)));
+    let figures = events(&out.join("tb/figures"));
+    let tags: Vec<&str> =
+        figures[1..].iter().map(|e| e.summary.as_ref().expect("summary").value[0].tag.as_str()).collect();
+    assert_eq!(tags, ["figures/learning", "figures/fig7", "figures/fig8", "figures/fig9"]);
+    let img = figures[2].summary.as_ref().expect("summary").value[0].image.as_ref().expect("an image");
+    assert_eq!(img.encoded_image_string, std::fs::read(out.join("fig7.png")).expect("png"));
+    assert!(events(&out.join("tb/PID")).len() == 3, "the PID at the first and last step");
 }
 
 #[test]
