@@ -285,7 +285,7 @@ pub fn generate(model: &PolicyModel, header_name: &str) -> CFiles {
     let mut buffers = vec!["x".to_owned()];
     for (l, layer) in model.layers.iter().enumerate().take(model.layers.len() - 1) {
         buffers.push(format!("h{l}"));
-        let _ = write!(body, "    float h{l}[{}];\n", layer.n_out);
+        let _ = writeln!(body, "    float h{l}[{}];", layer.n_out);
     }
     let _ = write!(body, "    float x[{dim}];\n    int i;\n    int j;\n\n");
     match &model.norm {

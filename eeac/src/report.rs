@@ -162,7 +162,9 @@ pub fn run(args: ReportArgs) -> Result<()> {
     }
     fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
 
-    let mut plan: Vec<(usize, String, PathBuf, Vec<(u64, PathBuf)>)> = Vec::new();
+    // (entry index, run label, run directory, checkpoints to evaluate).
+    type Planned = (usize, String, PathBuf, Vec<(u64, PathBuf)>);
+    let mut plan: Vec<Planned> = Vec::new();
     for (e, entry) in entries.iter().enumerate() {
         for dir in &entry.runs {
             let all = store::list(&dir.join("checkpoints"))?;
@@ -242,9 +244,12 @@ fn colour(i: usize) -> RGBColor {
     RUN_COLOURS[i % RUN_COLOURS.len()]
 }
 
+/// One number of an evaluation summary.
+type Metric = fn(&Summary) -> f64;
+
 /// The metrics of `checkpoints.csv`, by column name, in column order; the
 /// TensorBoard scalars are `eval/<column>`.
-const METRICS: [(&str, fn(&Summary) -> f64); 12] = [
+const METRICS: [(&str, Metric); 12] = [
     ("mae_rad_s", |s| s.mae_rad_s),
     ("mae_roll_rad_s", |s| s.mae_axis_rad_s[0]),
     ("mae_pitch_rad_s", |s| s.mae_axis_rad_s[1]),
@@ -490,7 +495,7 @@ fn summary_markdown(config: &Config, episodes: usize, seed: u64, reports: &[RunR
 
 /// The metrics the ranking orders on: column title, value, and whether
 /// higher is better (the rewards; for everything else lower is).
-const RANKED: [(&str, fn(&Summary) -> f64, bool); 7] = [
+const RANKED: [(&str, Metric, bool); 7] = [
     ("MAE (rad/s)", |s| s.mae_rad_s, false),
     ("motor change (RPM/step)", |s| s.mean_motor_delta_rpm, false),
     ("shaft energy (J)", |s| s.energy_mech_j, false),
