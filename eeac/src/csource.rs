@@ -106,11 +106,11 @@ fn preamble(model: &PolicyModel) -> String {
     );
     let _ = writeln!(
         s,
-        " * RAM: no static data; about {stack_bytes} bytes of stack per call (the normalised input and the hidden"
+        " * RAM: no static data; per call {stack_bytes} bytes of stack for the normalised input and the hidden"
     );
     let _ = writeln!(
         s,
-        " *   activations){}.",
+        " *   activations, plus the compiler's spills (gcc -fstack-usage reports the total){}.",
         if model.has_state() { "; the caller owns one eeac_policy_state (sizeof it)" } else { "" }
     );
     let _ = writeln!(s, " * Cost per call: {flops} floating-point operations (a multiply and an add per weight) and");
