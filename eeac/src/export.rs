@@ -80,7 +80,7 @@ impl PolicyModel {
         let (agent, config) = Agent::from_checkpoint(checkpoint)?;
         let mlp = agent.policy.mlp();
         let params = agent.policy.params();
-        let layers = (0..mlp.num_layers())
+        let mut layers: Vec<Layer> = (0..mlp.num_layers())
             .map(|l| {
                 let (w, b) = mlp.layer_ranges(l);
                 Layer {
@@ -92,10 +92,28 @@ impl PolicyModel {
             })
             .collect();
         // The same coefficients `PolicyController` multiplies by.
-        let norm = agent.obs_norm.enabled.then(|| {
+        let mut norm = agent.obs_norm.enabled.then(|| {
             let (mean, inv_std) = agent.obs_norm.coefficients();
             Norm { mean, inv_std, clip: obs_norm::CLIP as f32 }
         });
+        // Critic-only inputs (the actuator noise state) are not the policy's:
+        // its weights on them are held at zero, so leaving them out computes
+        // the same duty, and a flight controller could not supply them.
+        let width = config.obs.policy_inputs().end;
+        let first = &mut layers[0];
+        if width < first.n_in {
+            let n_in = first.n_in;
+            let dropped = first.weight.chunks(n_in).flat_map(|row| &row[width..]);
+            if dropped.clone().any(|w| *w != 0.0) {
+                bail!("the policy has non-zero weights on the critic-only inputs: it cannot be exported without them");
+            }
+            first.weight = first.weight.chunks(n_in).flat_map(|row| row[..width].to_vec()).collect();
+            first.n_in = width;
+            if let Some(n) = norm.as_mut() {
+                n.mean.truncate(width);
+                n.inv_std.truncate(width);
+            }
+        }
         Ok(PolicyModel {
             head: agent.policy.head(),
             obs: config.obs.clone(),
@@ -118,7 +136,7 @@ impl PolicyModel {
     /// Whether the observation holds more than the paper's 7 values, so
     /// that the caller keeps state between calls.
     pub fn has_state(&self) -> bool {
-        self.obs.dim() > BASE_OBS_DIM
+        self.obs_dim() > BASE_OBS_DIM
     }
 
     /// The sigmoid head's pre-activation clamp, if the head is the sigmoid.
@@ -177,6 +195,13 @@ impl PolicyModel {
                 o.history
             ));
         }
+        if o.critic_actuator_noise {
+            lines.push(
+                "(the run's critic-only actuator-noise inputs are not inputs of this model: the policy's weights on \
+                 them are zero)"
+                    .to_owned(),
+            );
+        }
         lines.join("\n")
     }
 
@@ -234,9 +259,9 @@ pub fn run(args: ExportArgs) -> Result<()> {
             let dir = run.join("checkpoints");
             store::latest_valid(&dir)?.with_context(|| format!("no valid checkpoint in {}", dir.display()))?
         }
-        other => {
-            bail!("only a trained policy can be exported: --controller takes a checkpoint or latest, not {other:?}")
-        }
+        ControllerKind::Pid | ControllerKind::Constant => bail!(
+            "only a trained policy can be exported: --controller takes a .safetensors checkpoint or latest (with --run)"
+        ),
     };
     let source = path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned());
     let model = PolicyModel::from_checkpoint(&checkpoint, &source)?;

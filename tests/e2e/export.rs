@@ -52,6 +52,9 @@ fn trained_with_trace(dir: &Path, name: &str, obs_toml: &str) -> (PathBuf, PathB
 /// previous duty, two past frames: 28 values).
 const PAPER: &str = "";
 const EXTENDED: &str = "[obs]\nerror_integral = true\nprevious_action = true\nhistory = 2\n";
+/// A critic-only input (the actuator noise state, 4 values) that the
+/// exports leave out: the trace has 11 columns, the model 7 inputs.
+const CRITIC: &str = "[obs]\ncritic_actuator_noise = true\n";
 
 /// Exports the newest checkpoint of `run_dir` in `format` to `out`.
 fn export(run_dir: &Path, format: &str, out: &Path) {
@@ -113,7 +116,7 @@ fn check_onnx(python: &std::ffi::OsStr, args: &[&str]) -> std::process::Output {
 fn onnx_export_matches_the_trace_in_onnxruntime() {
     let Some(python) = python() else { return };
     let dir = scratch("export-onnx-run");
-    for (name, obs) in [("paper", PAPER), ("extended", EXTENDED)] {
+    for (name, obs, width) in [("paper", PAPER, 7), ("extended", EXTENDED, 28), ("critic", CRITIC, 11)] {
         let (run_dir, trace) = trained_with_trace(&dir, name, obs);
         let model = dir.join(format!("{name}.onnx"));
         export(&run_dir, "onnx", &model);
@@ -122,7 +125,7 @@ fn onnx_export_matches_the_trace_in_onnxruntime() {
         assert!(out.status.success(), "onnxruntime disagrees: {}{}", stdout(&out), stderr(&out));
         eprintln!("{name}: {}", stdout(&out).trim());
         let (obs_rows, _) = read_trace(&trace);
-        assert!(obs_rows.len() >= 300 && obs_rows.iter().all(|o| o.len() == if name == "paper" { 7 } else { 28 }));
+        assert!(obs_rows.len() >= 300 && obs_rows.iter().all(|o| o.len() == width));
         // The comparison can fail: one action 1e-4 off in the trace is caught.
         let text = std::fs::read_to_string(&trace).expect("trace");
         let mut lines: Vec<String> = text.lines().map(str::to_owned).collect();
@@ -141,7 +144,7 @@ fn onnx_export_matches_the_trace_in_onnxruntime() {
 fn onnx_export_passes_the_onnx_checker() {
     let Some(python) = python() else { return };
     let dir = scratch("export-onnx-check");
-    for (name, obs, dim) in [("paper", PAPER, "7"), ("extended", EXTENDED, "28")] {
+    for (name, obs, dim) in [("paper", PAPER, "7"), ("extended", EXTENDED, "28"), ("critic", CRITIC, "7")] {
         let (run_dir, _) = trained_with_trace(&dir, name, obs);
         let model = dir.join(format!("models/{name}.onnx"));
         export(&run_dir, "onnx", &model);
@@ -205,7 +208,7 @@ fn max_error(got: &[[f64; 4]], want: &[[f64; 4]]) -> f64 {
 #[test]
 fn c_export_compiles_and_matches_the_trace() {
     let dir = scratch("export-c");
-    for (name, obs) in [("paper", PAPER), ("extended", EXTENDED)] {
+    for (name, obs) in [("paper", PAPER), ("extended", EXTENDED), ("critic", CRITIC)] {
         let (run_dir, trace) = trained_with_trace(&dir, name, obs);
         let source = dir.join(format!("{name}/eeac_policy.c"));
         export(&run_dir, "c", &source);
@@ -217,7 +220,11 @@ fn c_export_compiles_and_matches_the_trace() {
         assert!(code.contains("static const float FC0_WEIGHT[32]") && code.contains("Flash: "));
         assert!(!code.contains("malloc"));
         let binary = compile(&dir, &source);
-        let (obs_rows, want) = read_trace(&trace);
+        let (mut obs_rows, want) = read_trace(&trace);
+        if name == "critic" {
+            assert!(header.contains("#define EEAC_POLICY_OBS_DIM 7") && obs_rows[0].len() == 11);
+            obs_rows.iter_mut().for_each(|o| o.truncate(7));
+        }
         let err = max_error(&drive(&dir, &binary, &obs_rows, false), &want);
         eprintln!("{name}: eeac_policy on {} trace observations: max |C - eeac| = {err:.2e}", obs_rows.len());
         assert!(err <= TOLERANCE, "{name}: C differs from eeac by {err}");

@@ -10,7 +10,8 @@ operators Sub, Mul, Clip, Gemm, Tanh and Sigmoid, and the checkpoint's
 metadata (step, run id, tensor digest).
 
 `run` feeds the observations of an `eeac eval --trace` CSV (columns obs0,
-obs1, ...) through onnxruntime in one batch and compares the duties with the
+obs1, ...; as many as the model takes, so a run's critic-only inputs at the
+end are left out) through onnxruntime in one batch and compares the duties with the
 trace's commanded actions (action1..action4, clipped to [0, 1] as the
 environment clips them; a sigmoid policy's are inside already). It prints the
 maximum difference and exits non-zero if it exceeds TOLERANCE (1e-5).
@@ -63,6 +64,10 @@ def run(path: str, trace: str, tolerance: float) -> int:
     want = np.array([[float(r[f"action{k}"]) for k in range(1, 5)] for r in rows])
     want = np.clip(want, 0.0, 1.0)
     session = ort.InferenceSession(path, providers=["CPUExecutionProvider"])
+    # A run's critic-only inputs (the last trace columns) are not the model's.
+    width = session.get_inputs()[0].shape[1]
+    assert width <= obs.shape[1], (width, obs.shape)
+    obs = obs[:, :width]
     (got,) = session.run(["duty"], {"obs": obs})
     assert got.shape == want.shape and got.dtype == np.float32, (got.shape, got.dtype)
     err = float(np.max(np.abs(got.astype(np.float64) - want)))
