@@ -13,11 +13,17 @@ use crate::{run, scratch, stderr, stdout};
 const TOLERANCE: f64 = 1e-5;
 
 /// Trains a tiny run (2000 steps) into `dir/name` with `obs_toml` appended
-/// to the tiny configuration, writes a 5 s `step`-suite trace of its
+/// to the tiny configuration (or, for [`LINEAR`], the linear head set),
+/// writes a 5 s `step`-suite trace of its
 /// checkpoint, and returns (run directory, trace path).
 fn trained_with_trace(dir: &Path, name: &str, obs_toml: &str) -> (PathBuf, PathBuf) {
     let config = dir.join(format!("{name}.toml"));
-    std::fs::write(&config, tiny_toml(4000) + obs_toml).expect("write config");
+    let text = if obs_toml == LINEAR {
+        tiny_toml(4000).replacen("[ppo]\n", "[ppo]\nhead = \"linear\"\n", 1)
+    } else {
+        tiny_toml(4000) + obs_toml
+    };
+    std::fs::write(&config, text).expect("write config");
     let run_dir = dir.join(name);
     let out = run(&[
         "train",
@@ -55,6 +61,9 @@ const EXTENDED: &str = "[obs]\nerror_integral = true\nprevious_action = true\nhi
 /// A critic-only input (the actuator noise state, 4 values) that the
 /// exports leave out: the trace has 11 columns, the model 7 inputs.
 const CRITIC: &str = "[obs]\ncritic_actuator_noise = true\n";
+/// The linear head (GymFC's PPO): its actions leave [0, 1], which the
+/// exports clip as the environment does.
+const LINEAR: &str = "linear head";
 
 /// Exports the newest checkpoint of `run_dir` in `format` to `out`.
 fn export(run_dir: &Path, format: &str, out: &Path) {
@@ -116,7 +125,9 @@ fn check_onnx(python: &std::ffi::OsStr, args: &[&str]) -> std::process::Output {
 fn onnx_export_matches_the_trace_in_onnxruntime() {
     let Some(python) = python() else { return };
     let dir = scratch("export-onnx-run");
-    for (name, obs, width) in [("paper", PAPER, 7), ("extended", EXTENDED, 28), ("critic", CRITIC, 11)] {
+    for (name, obs, width) in
+        [("paper", PAPER, 7), ("extended", EXTENDED, 28), ("critic", CRITIC, 11), ("linear", LINEAR, 7)]
+    {
         let (run_dir, trace) = trained_with_trace(&dir, name, obs);
         let model = dir.join(format!("{name}.onnx"));
         export(&run_dir, "onnx", &model);
@@ -208,7 +219,7 @@ fn max_error(got: &[[f64; 4]], want: &[[f64; 4]]) -> f64 {
 #[test]
 fn c_export_compiles_and_matches_the_trace() {
     let dir = scratch("export-c");
-    for (name, obs) in [("paper", PAPER), ("extended", EXTENDED), ("critic", CRITIC)] {
+    for (name, obs) in [("paper", PAPER), ("extended", EXTENDED), ("critic", CRITIC), ("linear", LINEAR)] {
         let (run_dir, trace) = trained_with_trace(&dir, name, obs);
         let source = dir.join(format!("{name}/eeac_policy.c"));
         export(&run_dir, "c", &source);
