@@ -2,10 +2,12 @@
 
 mod errors;
 mod eval;
+mod export;
 mod grpc;
 mod progress;
 mod shm;
 mod sweep;
+mod tensorboard;
 mod train;
 
 use std::path::PathBuf;
