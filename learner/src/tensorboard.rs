@@ -17,6 +17,12 @@
 //! a writer names its file `events.out.tfevents.<unix seconds>.<host>.<pid>`;
 //! a resumed run starts a new file beside the old ones and TensorBoard
 //! merges them by step.
+//!
+//! Written here rather than taken from a crate: the Rust TensorBoard writers
+//! on crates.io are unmaintained (`tensorboard-rs`, last released in 2022,
+//! whose repository says it is no longer active) or write scalars only
+//! (`syntaxdot-summary`), and the format is small: this module and the
+//! `crc32c` crate are all it takes.
 
 use std::fs::{self, File};
 use std::io::Write;
