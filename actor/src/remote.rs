@@ -29,7 +29,7 @@ use std::time::{Duration, Instant};
 use eeac_common::Config;
 use eeac_common::rollout::{PolicySnapshot, TrajectoryChunk};
 use eeac_common::train::SyncMode;
-use eeac_proto::client::connect;
+use eeac_proto::client::{ClientTls, ConnectError, connect};
 use eeac_proto::v1;
 
 use crate::{RolloutWorker, SnapshotBoard};
@@ -85,8 +85,10 @@ pub enum Plane {
 /// Where the learner is and how this actor presents itself.
 #[derive(Clone, Debug)]
 pub struct RemoteOptions {
-    /// Learner URL, `http://host:port`.
+    /// Learner URL, `http://host:port`, or `https://host:port` for TLS.
     pub learner: String,
+    /// TLS material (see [`eeac_proto::client`]).
+    pub tls: ClientTls,
     /// Environments to step (`None`: the run's `run.envs_per_actor`).
     pub num_envs: Option<usize>,
     /// Actor id to ask for.
@@ -137,6 +139,10 @@ pub fn run(options: &RemoteOptions, stop: Arc<AtomicBool>) -> Result<(), ActorEr
             // Registration after the end of training.
             Err(ActorError::Rpc(s)) if s.code() == tonic::Code::OutOfRange => return Ok(()),
             Err(e @ ActorError::ShmOpen(_)) => return Err(e),
+            // Flags that cannot work: a retry would read the same ones.
+            Err(
+                e @ ActorError::Connect(ConnectError::Tls(_) | ConnectError::BadUrl { .. } | ConnectError::BadToken(_)),
+            ) => return Err(e),
             Err(ActorError::Rpc(s))
                 if matches!(
                     s.code(),
@@ -150,7 +156,15 @@ pub fn run(options: &RemoteOptions, stop: Arc<AtomicBool>) -> Result<(), ActorEr
                 return Err(ActorError::Rpc(s));
             }
             Err(e) => {
-                tracing::warn!("session ended: {e}; reconnecting in {:.1} s", backoff.as_secs_f64());
+                let hint = match &e {
+                    ActorError::Rpc(s) => eeac_proto::client::closed_hint(s).map(|h| format!(" ({h})")),
+                    _ => None,
+                };
+                tracing::warn!(
+                    "session ended: {e}{}; reconnecting in {:.1} s",
+                    hint.unwrap_or_default(),
+                    backoff.as_secs_f64()
+                );
                 std::thread::sleep(backoff);
                 backoff = (backoff * 2).min(Duration::from_secs(5));
             }
@@ -235,7 +249,7 @@ fn session(
     stop: &Arc<AtomicBool>,
 ) -> Result<SessionEnd, ActorError> {
     let (client, assignment) = runtime.block_on(async {
-        let mut client = connect(&options.learner, options.auth_token.as_deref()).await?;
+        let mut client = connect(&options.learner, options.auth_token.as_deref(), &options.tls).await?;
         let hello = v1::ActorHello {
             host: options.host.clone(),
             transport: match options.plane {

@@ -255,6 +255,7 @@ fn launched(steps: u64, shm: bool) -> Result<f64> {
         envs: None,
         out: Some(dir.clone()),
         resume: false,
+        resume_if_any: false,
         quiet: true,
     };
     let t = Instant::now();

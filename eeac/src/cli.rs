@@ -37,13 +37,22 @@ pub enum Command {
     /// Serve a training run: the learner alone, for a cluster.
     #[command(after_help = "Examples:\n  \
         eeac learner --listen 0.0.0.0:50051 --out runs/cluster --actors 8\n  \
-        eeac learner --listen 0.0.0.0:50051 --out runs/cluster --no-shm   # gRPC actors only")]
+        eeac learner --listen 0.0.0.0:50051 --out runs/cluster --no-shm   # gRPC actors only\n  \
+        eeac learner --listen 0.0.0.0:50051 --out runs/cluster --tls-cert learner.pem --tls-key learner-key.pem --tls-ca ca.pem\n  \
+        eeac learner --listen 0.0.0.0:50051 --out runs/cluster --health-listen 0.0.0.0:50052 --metrics-listen 0.0.0.0:9464")]
     Learner(LearnerArgs),
     /// One actor process: step environments for a learner.
     #[command(after_help = "Examples:\n  \
         eeac actor --learner http://learner:50051 --transport grpc --envs 16\n  \
-        eeac actor --learner http://127.0.0.1:50051 --transport shm          # on the learner's host")]
+        eeac actor --learner http://127.0.0.1:50051 --transport shm          # on the learner's host\n  \
+        eeac actor --learner https://learner:50051 --tls-ca ca.pem --tls-cert actor.pem --tls-key actor-key.pem")]
     Actor(ActorArgs),
+    /// Ask a learner's gRPC health service whether it is serving (exit 0)
+    /// or not (exit 1): a container health check.
+    #[command(after_help = "Examples:\n  \
+        eeac health --learner http://127.0.0.1:50052\n  \
+        eeac health --learner https://learner:50051 --tls-ca ca.pem")]
+    Health(HealthArgs),
     /// Query a learner's status.
     #[command(
         after_help = "Examples:\n  eeac status --learner http://127.0.0.1:50051\n  eeac status --json\n  eeac status --watch"
@@ -257,6 +266,12 @@ pub struct RunArgs {
     /// Continue the run in `--out` from its newest valid checkpoint.
     #[arg(long)]
     pub resume: bool,
+    /// Continue the run in `--out` if it has a valid checkpoint, else start
+    /// it: for workloads that restart a killed learner with the same flags
+    /// (a Kubernetes Job, Compose's `restart`). The flags' configuration must
+    /// be the run's own; only `--steps` may differ.
+    #[arg(long, conflicts_with = "resume")]
+    pub resume_if_any: bool,
     /// No progress output.
     #[arg(long)]
     pub quiet: bool,
@@ -289,9 +304,66 @@ pub struct LearnerArgs {
     /// Token every RPC must carry (`authorization: Bearer <token>`).
     #[arg(long, env = "EEAC_AUTH_TOKEN", hide_env_values = true)]
     pub auth_token: Option<String>,
+    /// TLS.
+    #[command(flatten)]
+    pub tls: ServerTlsArgs,
+    /// Also serve only the gRPC health service, in plaintext and without a
+    /// token, on this address: for probes that speak neither TLS nor tokens
+    /// (Kubernetes' native gRPC probes). It reveals nothing but "serving".
+    #[arg(long, value_name = "ADDR")]
+    pub health_listen: Option<std::net::SocketAddr>,
+    /// Serve Prometheus metrics (steps, updates, actors, lag, refusals,
+    /// checkpoint age, update durations) as plain HTTP at
+    /// `http://ADDR/metrics`; off unless given.
+    #[arg(long, value_name = "ADDR")]
+    pub metrics_listen: Option<std::net::SocketAddr>,
     /// Do not offer the shared-memory data plane (shm actors are refused).
     #[arg(long, env = "EEAC_NO_SHM", value_parser = clap::builder::FalseyValueParser::new())]
     pub no_shm: bool,
+}
+
+/// TLS flags of the learner: its certificate, and the CA of the clients it
+/// requires (mutual TLS). Without them the learner serves plaintext.
+#[derive(Debug, Args)]
+pub struct ServerTlsArgs {
+    /// The learner's certificate chain (PEM): serve TLS. Its names must
+    /// include the host name clients put in their `https://` URL.
+    #[arg(long, value_name = "FILE.pem", env = "EEAC_TLS_CERT", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// The private key of `--tls-cert` (PEM).
+    #[arg(long, value_name = "FILE.pem", env = "EEAC_TLS_KEY", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+    /// CA certificate (PEM) that client certificates must chain to: mutual
+    /// TLS, a client without such a certificate is refused.
+    #[arg(long, value_name = "FILE.pem", env = "EEAC_TLS_CA", requires = "tls_cert")]
+    pub tls_ca: Option<PathBuf>,
+}
+
+/// TLS flags of a client; they apply to `https://` learner URLs.
+#[derive(Debug, Args)]
+pub struct ClientTlsArgs {
+    /// CA certificate (PEM) the learner's certificate must chain to
+    /// (required for an `https://` URL).
+    #[arg(long, value_name = "FILE.pem", env = "EEAC_TLS_CA")]
+    pub tls_ca: Option<PathBuf>,
+    /// This client's certificate (PEM), for a learner that requires mutual
+    /// TLS.
+    #[arg(long, value_name = "FILE.pem", env = "EEAC_TLS_CERT", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// The private key of `--tls-cert` (PEM).
+    #[arg(long, value_name = "FILE.pem", env = "EEAC_TLS_KEY", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+}
+
+impl ClientTlsArgs {
+    /// The files as the client library takes them.
+    pub fn files(&self) -> eeac_proto::client::ClientTls {
+        eeac_proto::client::ClientTls {
+            ca: self.tls_ca.clone(),
+            cert: self.tls_cert.clone(),
+            key: self.tls_key.clone(),
+        }
+    }
 }
 
 /// Largest `--seeds` of `eeac sweep`: run seeds stay far below the sweep's
@@ -317,6 +389,9 @@ pub struct ActorArgs {
     /// Token for the learner (`authorization: Bearer <token>`).
     #[arg(long, env = "EEAC_AUTH_TOKEN", hide_env_values = true)]
     pub auth_token: Option<String>,
+    /// TLS.
+    #[command(flatten)]
+    pub tls: ClientTlsArgs,
     /// No progress lines (the chunks and steps sent, every
     /// `EEAC_PROGRESS_INTERVAL_S`, default 10 s).
     #[arg(long)]
@@ -347,6 +422,26 @@ pub struct StatusArgs {
     /// Token for the learner.
     #[arg(long, env = "EEAC_AUTH_TOKEN", hide_env_values = true)]
     pub auth_token: Option<String>,
+    /// TLS.
+    #[command(flatten)]
+    pub tls: ClientTlsArgs,
+}
+
+/// `eeac health` flags.
+#[derive(Debug, Args)]
+pub struct HealthArgs {
+    /// Learner URL (its service port, or its `--health-listen` port).
+    #[arg(long, default_value = "http://127.0.0.1:50051")]
+    pub learner: String,
+    /// Service to ask about (empty: the server as a whole).
+    #[arg(long, default_value = "")]
+    pub service: String,
+    /// Seconds to wait for an answer.
+    #[arg(long, default_value_t = 3.0)]
+    pub timeout_s: f64,
+    /// TLS (for the service port of a TLS learner).
+    #[command(flatten)]
+    pub tls: ClientTlsArgs,
 }
 
 /// `eeac checkpoints` subcommands.
@@ -363,6 +458,9 @@ pub enum CheckpointsCommand {
         /// Token for the learner.
         #[arg(long, env = "EEAC_AUTH_TOKEN", hide_env_values = true)]
         auth_token: Option<String>,
+        /// TLS.
+        #[command(flatten)]
+        tls: ClientTlsArgs,
     },
     /// Download a checkpoint, verified by SHA-256.
     Pull {
@@ -378,6 +476,9 @@ pub enum CheckpointsCommand {
         /// Token for the learner.
         #[arg(long, env = "EEAC_AUTH_TOKEN", hide_env_values = true)]
         auth_token: Option<String>,
+        /// TLS.
+        #[command(flatten)]
+        tls: ClientTlsArgs,
     },
 }
 

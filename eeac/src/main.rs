@@ -41,6 +41,7 @@ fn main() -> ExitCode {
         cli::Command::Learner(args) => service::learner(args),
         cli::Command::Actor(args) => service::actor(args),
         cli::Command::Status(args) => service::status(args),
+        cli::Command::Health(args) => service::health(args),
         cli::Command::Checkpoints(cmd) => service::checkpoints(cmd),
     };
     match result {

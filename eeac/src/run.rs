@@ -67,9 +67,27 @@ pub fn prepare(args: &RunArgs) -> Result<(Config, PathBuf, Option<Learner>)> {
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/{name}-s{}", config.run.seed)));
     let ckpt_dir = out.join("checkpoints");
     let existing = store::list(&ckpt_dir)?;
-    let learner = if args.resume {
-        let (path, checkpoint) = store::latest_valid(&ckpt_dir)?
-            .with_context(|| format!("--resume: no valid checkpoint in {}", ckpt_dir.display()))?;
+    let found = if args.resume_if_any { store::latest_valid(&ckpt_dir)? } else { None };
+    if let Some((_, checkpoint)) = &found {
+        // The flags describe the run a restarted workload expects to find:
+        // anything but its length differing means another run lives here.
+        let theirs = Learner::from_checkpoint(checkpoint)?;
+        let mut ours = config.clone();
+        ours.run.total_steps = theirs.config().run.total_steps;
+        if ours.to_toml_string() != theirs.config().to_toml_string() {
+            bail!(
+                "--resume-if-any: the run in {} has another configuration than these flags give; \
+                 choose another --out, or pass the run's own configuration",
+                out.display()
+            );
+        }
+    }
+    let learner = if args.resume || found.is_some() {
+        let (path, checkpoint) = match found {
+            Some(f) => f,
+            None => store::latest_valid(&ckpt_dir)?
+                .with_context(|| format!("--resume: no valid checkpoint in {}", ckpt_dir.display()))?,
+        };
         let mut learner = Learner::from_checkpoint(&checkpoint)?;
         eprintln!("resuming from {} (step {})", path.display(), checkpoint.meta.step);
         // The run keeps its own configuration; only its length may change.
@@ -85,6 +103,7 @@ pub fn prepare(args: &RunArgs) -> Result<(Config, PathBuf, Option<Learner>)> {
         Some(learner)
     } else {
         if !existing.is_empty() {
+            // With --resume-if-any this means none of them is valid.
             bail!(
                 "{} already holds checkpoints: pass --resume to continue that run, or choose another --out",
                 out.display()

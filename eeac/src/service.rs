@@ -10,12 +10,12 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use eeac_actor::remote::{self, RemoteOptions, SentCounters};
-use eeac_learner::service::{ServiceOptions, serve, sha256_hex};
+use eeac_learner::service::{ServerTls, ServiceOptions, serve, sha256_hex};
 use eeac_learner::{Learner, store};
 use eeac_proto::v1;
 use serde::Serialize;
 
-use crate::cli::{ActorArgs, CheckpointsCommand, LearnerArgs, RunArgs, StatusArgs};
+use crate::cli::{ActorArgs, CheckpointsCommand, ClientTlsArgs, HealthArgs, LearnerArgs, RunArgs, StatusArgs};
 use crate::run::{Cadence, Progress, create_run_dir, prepare, report_final, stop_flag, stop_on_interrupt};
 
 /// Runs `eeac learner`.
@@ -30,7 +30,21 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
         run_id: run_id.clone(),
         auth_token: args.auth_token,
         shm: !args.no_shm,
+        health_listen: args.health_listen,
+        metrics_listen: args.metrics_listen,
+        tls: args.tls.tls_cert.clone().zip(args.tls.tls_key.clone()).map(|(cert, key)| ServerTls {
+            cert,
+            key,
+            client_ca: args.tls.tls_ca.clone(),
+        }),
     };
+    if options.tls.is_none() && !options.listen.ip().is_loopback() {
+        tracing::warn!(
+            "serving plaintext gRPC on {}: anyone on the network can read the traffic; \
+             give --tls-cert and --tls-key (and --tls-ca for mutual TLS) outside a trusted network",
+            options.listen
+        );
+    }
     let quiet = args.run.quiet;
     let mut cadence = Cadence::new();
     let outcome = serve(
@@ -77,6 +91,7 @@ pub fn actor(args: ActorArgs) -> Result<()> {
     let sent = Arc::new(SentCounters::default());
     let options = RemoteOptions {
         learner: args.learner,
+        tls: args.tls.files(),
         num_envs: args.envs,
         requested_id: args.id,
         host,
@@ -119,8 +134,17 @@ fn runtime() -> Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_current_thread().enable_all().build().context("cannot start the runtime")
 }
 
-async fn client(url: &str, token: Option<&str>) -> Result<eeac_proto::client::Client> {
-    Ok(eeac_proto::client::connect(url, token).await?)
+async fn client(url: &str, token: Option<&str>, tls: &ClientTlsArgs) -> Result<eeac_proto::client::Client> {
+    Ok(eeac_proto::client::connect(url, token, &tls.files()).await?)
+}
+
+/// An RPC's failure, with a hint when the learner closed the connection
+/// (see [`eeac_proto::client::closed_hint`]).
+fn rpc(what: &'static str) -> impl FnOnce(tonic::Status) -> anyhow::Error {
+    move |status| match eeac_proto::client::closed_hint(&status) {
+        Some(hint) => anyhow::anyhow!("{what}: {}: {hint}", eeac_proto::client::status_detail(&status)),
+        None => anyhow::Error::new(status).context(what),
+    }
 }
 
 /// `GetStatus` as JSON.
@@ -227,9 +251,9 @@ fn print_status(s: &StatusJson) {
 /// Runs `eeac status`.
 pub fn status(args: StatusArgs) -> Result<()> {
     runtime()?.block_on(async {
-        let mut c = client(&args.learner, args.auth_token.as_deref()).await?;
+        let mut c = client(&args.learner, args.auth_token.as_deref(), &args.tls).await?;
         loop {
-            let s = status_json(c.get_status(v1::StatusRequest {}).await.context("GetStatus")?.into_inner());
+            let s = status_json(c.get_status(v1::StatusRequest {}).await.map_err(rpc("GetStatus"))?.into_inner());
             if args.json {
                 println!("{}", serde_json::to_string(&s)?);
             } else {
@@ -243,13 +267,42 @@ pub fn status(args: StatusArgs) -> Result<()> {
     })
 }
 
+/// Runs `eeac health`: exit 0 if the learner's health service says
+/// `SERVING` for `--service`, an error (exit 1) otherwise.
+pub fn health(args: HealthArgs) -> Result<()> {
+    use tonic_health::pb::health_check_response::ServingStatus;
+    if !(args.timeout_s.is_finite() && args.timeout_s > 0.0) {
+        bail!("--timeout-s must be a positive number of seconds, got {}", args.timeout_s);
+    }
+    let timeout = Duration::from_secs_f64(args.timeout_s);
+    runtime()?.block_on(async {
+        let ask = async {
+            let channel = eeac_proto::client::channel(&args.learner, &args.tls.files()).await?;
+            let mut c = tonic_health::pb::health_client::HealthClient::new(channel);
+            let request = tonic_health::pb::HealthCheckRequest { service: args.service.clone() };
+            anyhow::Ok(c.check(request).await.map_err(rpc("Health/Check"))?.into_inner())
+        };
+        let answer = tokio::time::timeout(timeout, ask)
+            .await
+            .map_err(|_| anyhow::anyhow!("no answer from {} within {:.1} s", args.learner, args.timeout_s))??;
+        match ServingStatus::try_from(answer.status) {
+            Ok(ServingStatus::Serving) => {
+                println!("serving");
+                Ok(())
+            }
+            Ok(other) => bail!("{} is {}", args.learner, other.as_str_name()),
+            Err(_) => bail!("{} answered an unknown status {}", args.learner, answer.status),
+        }
+    })
+}
+
 /// Runs `eeac checkpoints`.
 pub fn checkpoints(cmd: CheckpointsCommand) -> Result<()> {
     runtime()?.block_on(async {
         match cmd {
-            CheckpointsCommand::List { learner, json, auth_token } => {
-                let mut c = client(&learner, auth_token.as_deref()).await?;
-                let list = c.list_checkpoints(v1::ListCheckpointsRequest {}).await.context("ListCheckpoints")?.into_inner();
+            CheckpointsCommand::List { learner, json, auth_token, tls } => {
+                let mut c = client(&learner, auth_token.as_deref(), &tls).await?;
+                let list = c.list_checkpoints(v1::ListCheckpointsRequest {}).await.map_err(rpc("ListCheckpoints"))?.into_inner();
                 if json {
                     let rows: Vec<_> = list
                         .checkpoints
@@ -264,7 +317,7 @@ pub fn checkpoints(cmd: CheckpointsCommand) -> Result<()> {
                 }
                 Ok(())
             }
-            CheckpointsCommand::Pull { learner, step, output, auth_token } => {
+            CheckpointsCommand::Pull { learner, step, output, auth_token, tls } => {
                 let which = if step == "latest" {
                     v1::get_checkpoint_request::Which::Latest(true)
                 } else {
@@ -272,14 +325,14 @@ pub fn checkpoints(cmd: CheckpointsCommand) -> Result<()> {
                         step.parse().with_context(|| format!("--step must be a number or `latest`, got `{step}`"))?,
                     )
                 };
-                let mut c = client(&learner, auth_token.as_deref()).await?;
+                let mut c = client(&learner, auth_token.as_deref(), &tls).await?;
                 let mut stream = c
                     .get_checkpoint(v1::GetCheckpointRequest { which: Some(which) })
                     .await
-                    .context("GetCheckpoint")?
+                    .map_err(rpc("GetCheckpoint"))?
                     .into_inner();
                 let (mut bytes, mut sha, mut total, mut got_step) = (Vec::new(), String::new(), 0u64, 0u64);
-                while let Some(chunk) = stream.message().await.context("GetCheckpoint stream")? {
+                while let Some(chunk) = stream.message().await.map_err(rpc("GetCheckpoint stream"))? {
                     if bytes.is_empty() {
                         sha = chunk.sha256.clone();
                         total = chunk.total_size;
@@ -340,6 +393,9 @@ pub fn launch(args: RunArgs, shm: bool) -> Result<()> {
     if args.resume {
         learner_cmd.arg("--resume");
     }
+    if args.resume_if_any {
+        learner_cmd.arg("--resume-if-any");
+    }
     let mut learner = learner_cmd.stdout(Stdio::piped()).spawn().context("cannot start the learner process")?;
     let stdout = learner.stdout.take().context("the learner has no stdout")?;
     let mut line = String::new();
@@ -379,7 +435,8 @@ pub fn launch(args: RunArgs, shm: bool) -> Result<()> {
     let stop = stop_flag("stopping the learner and the actors")?;
     let mut progress = Progress::new(config.run.total_steps, 0, args.quiet);
     let rt = runtime()?;
-    let mut status_client = rt.block_on(client(&url, None)).ok();
+    let plaintext = ClientTlsArgs { tls_ca: None, tls_cert: None, tls_key: None };
+    let mut status_client = rt.block_on(client(&url, None, &plaintext)).ok();
     let mut forwarded = false;
     let mut failed = vec![false; actors.len()];
     let learner_status = loop {

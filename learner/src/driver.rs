@@ -95,6 +95,8 @@ pub struct UpdateReport {
     pub lag: (u64, f64, u64),
     /// Step of the checkpoint written after this update, if any.
     pub checkpoint_step: Option<u64>,
+    /// Wall time of the PPO update itself (not the gathering), s.
+    pub update_s: f64,
 }
 
 /// The end of a loop.
@@ -205,7 +207,9 @@ pub fn run(
             transport.left_out(&stragglers);
         }
         let lags: Vec<u64> = chunks.iter().map(|c| version.saturating_sub(c.policy_version)).collect();
+        let update_start = Instant::now();
         let stats = learner.update(&chunks)?;
+        let update_s = update_start.elapsed().as_secs_f64();
         transport.publish(learner.snapshot());
 
         let episodes: Vec<_> = chunks.iter().flat_map(|c| c.episodes.iter()).collect();
@@ -227,6 +231,7 @@ pub fn run(
                 lags.iter().copied().max().unwrap_or(0),
             ),
             checkpoint_step: None,
+            update_s,
         };
         write_row(&mut progress, &report, elapsed).map_err(io("cannot write", &progress_path))?;
         progress.flush().map_err(io("cannot write", &progress_path))?;

@@ -28,6 +28,10 @@ pub enum LearnerError {
         /// Why it cannot be used.
         reason: String,
     },
+    /// The TLS material is unusable (not PEM, key and certificate that do
+    /// not match, ...).
+    #[error("TLS: {0}")]
+    Tls(String),
     /// A filesystem operation on the run directory failed. The OS error is
     /// part of the message and deliberately not a `source`, so a printed
     /// error chain names it once.

@@ -7,9 +7,11 @@
 pub mod driver;
 pub mod error;
 pub mod gae;
+pub mod metrics;
 pub mod ppo;
 pub mod service;
 pub mod store;
+pub mod tls;
 
 pub use error::{LearnerError, Result};
 pub use ppo::{Learner, UpdateStats};

@@ -14,6 +14,15 @@
 //! version, and an shm actor whose node has died or left is marked
 //! disconnected (sync updates stop waiting for it).
 //!
+//! Serving: the service port speaks plaintext gRPC, or TLS when
+//! [`ServiceOptions::tls`] is set ([`crate::tls`]; mutual TLS with a client
+//! CA). The health service (`grpc.health.v1`) answers there and, with
+//! [`ServiceOptions::health_listen`], alone on a second port in plaintext
+//! and without the token, for probes that can present neither (Kubernetes'
+//! native gRPC probes). [`ServiceOptions::metrics_listen`] adds the
+//! Prometheus endpoint of [`crate::metrics`]. All of them run on the same
+//! runtime and stop with the service.
+//!
 //! Threads: tonic serves on a small tokio runtime; the training loop
 //! ([`crate::driver`]) runs on the calling thread, and the two meet through a
 //! bounded channel (chunks in) and a `watch` channel (parameters out, latest
@@ -47,6 +56,7 @@ use tonic::{Request, Response, Status, Streaming};
 use crate::driver::{self, Inbound, LoopSummary, RecvError, Transport, UpdateReport};
 use crate::error::{LearnerError, Result};
 use crate::ppo::{Misfit, misfit};
+pub use crate::tls::ServerTls;
 use crate::{Learner, store};
 
 /// Largest message the service accepts, bytes (a chunk of 64 envs × 500
@@ -76,6 +86,13 @@ pub struct ServiceOptions {
     pub auth_token: Option<String>,
     /// Offer the shared-memory data plane to actors on this host.
     pub shm: bool,
+    /// A second address serving only the gRPC health service, in plaintext
+    /// and without a token, for probes that cannot present either.
+    pub health_listen: Option<SocketAddr>,
+    /// TLS on the service port (`None`: plaintext).
+    pub tls: Option<ServerTls>,
+    /// Serve Prometheus metrics over HTTP on this address ([`crate::metrics`]).
+    pub metrics_listen: Option<SocketAddr>,
 }
 
 /// The parameters actors see.
@@ -156,6 +173,8 @@ struct Shared {
     host_key: Option<String>,
     /// The newest snapshot, for the final shm message.
     last: Mutex<Option<PolicySnapshot>>,
+    /// What `/metrics` accumulates between scrapes.
+    metrics: crate::metrics::Metrics,
 }
 
 impl Shared {
@@ -609,6 +628,37 @@ impl LearnerRpc for Service {
     }
 }
 
+/// The state `/metrics` reports, read as `GetStatus` reads it.
+fn metrics_snapshot(shared: &Shared) -> crate::metrics::Snapshot {
+    let dir = shared.out.join("checkpoints");
+    let newest = store::list(&dir).ok().and_then(|l| l.last().map(|(_, p)| p.clone()));
+    let checkpoint_age_s = newest
+        .and_then(|p| std::fs::metadata(p).ok())
+        .and_then(|m| m.modified().ok())
+        .map(|t| t.elapsed().map_or(0.0, |d| d.as_secs_f64()));
+    let s = shared.state();
+    let now = Instant::now();
+    crate::metrics::Snapshot {
+        env_steps: s.env_steps,
+        collected_steps: s.collected_steps,
+        steps_per_s: s.trained_steps_per_s,
+        updates: s.updates,
+        policy_version: s.version,
+        connected_actors: s
+            .actors
+            .values()
+            .filter(|a| a.connected && now.duration_since(a.last_seen) < QUIET_AFTER)
+            .count() as u64,
+        registered_actors: s.actors.len() as u64,
+        lag: s.lag,
+        refused: s.rejected.iter().map(|(k, v)| ((*k).to_owned(), *v)).collect(),
+        dropped: s.dropped,
+        checkpoint_step: s.latest_checkpoint,
+        checkpoint_age_s,
+        phase: s.phase.to_owned(),
+    }
+}
+
 /// Hex SHA-256 of `bytes`.
 pub fn sha256_hex(bytes: &[u8]) -> String {
     Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
@@ -699,6 +749,11 @@ impl Running {
     /// updates).
     fn start(config: &Config, counters: (u64, u64, u64), options: &ServiceOptions) -> Result<Running> {
         let io = |action| LearnerError::io(action, &options.out);
+        // TLS material is checked before anything starts.
+        let mut builder = tonic::transport::Server::builder();
+        if let Some(tls) = options.tls.as_ref().map(ServerTls::config).transpose()? {
+            builder = builder.tls_config(tls).map_err(|e| LearnerError::Tls(e.to_string()))?;
+        }
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
             .enable_all()
@@ -708,6 +763,22 @@ impl Running {
         let listener = std::net::TcpListener::bind(options.listen).map_err(io("cannot listen for"))?;
         listener.set_nonblocking(true).map_err(io("cannot listen for"))?;
         let addr = listener.local_addr().map_err(io("cannot listen for"))?;
+        let health_listener = match options.health_listen {
+            Some(at) => {
+                let l = std::net::TcpListener::bind(at).map_err(io("cannot listen (health) for"))?;
+                l.set_nonblocking(true).map_err(io("cannot listen (health) for"))?;
+                Some(l)
+            }
+            None => None,
+        };
+        let metrics_listener = match options.metrics_listen {
+            Some(at) => {
+                let l = std::net::TcpListener::bind(at).map_err(io("cannot listen (metrics) for"))?;
+                l.set_nonblocking(true).map_err(io("cannot listen (metrics) for"))?;
+                Some(l)
+            }
+            None => None,
+        };
         let (inbound_tx, inbound) = mpsc::sync_channel(config.run.actors.max(1) * 2 + 4);
         let (params, _) = tokio::sync::watch::channel(Published::NotYet);
         let shm = if options.shm {
@@ -746,6 +817,7 @@ impl Running {
             shm,
             host_key: eeac_shm::host_key(),
             last: Mutex::new(None),
+            metrics: crate::metrics::Metrics::new(),
         });
         let shm_thread = match &shared.shm {
             Ok(plane) => {
@@ -770,17 +842,48 @@ impl Running {
                 let incoming = tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true));
                 let (health_reporter, health) = tonic_health::server::health_reporter();
                 health_reporter.set_serving::<LearnerServer<Service>>().await;
+                let mut health_shutdown = None;
+                let mut metrics_shutdown = None;
+                if let Some(l) = metrics_listener {
+                    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+                    metrics_shutdown = Some(tx);
+                    let listener = tokio::net::TcpListener::from_std(l)?;
+                    let shared = shared.clone();
+                    let render = Arc::new(move || shared.metrics.render(&metrics_snapshot(&shared)));
+                    tokio::spawn(crate::metrics::serve(listener, render, async {
+                        let _ = rx.await;
+                    }));
+                }
+                if let Some(l) = health_listener {
+                    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+                    health_shutdown = Some(tx);
+                    let incoming = tonic::transport::server::TcpIncoming::from(tokio::net::TcpListener::from_std(l)?)
+                        .with_nodelay(Some(true));
+                    let only_health = tonic_health::pb::health_server::HealthServer::new(
+                        tonic_health::server::HealthService::from_health_reporter(health_reporter.clone()),
+                    );
+                    tokio::spawn(
+                        tonic::transport::Server::builder().add_service(only_health).serve_with_incoming_shutdown(
+                            incoming,
+                            async {
+                                let _ = rx.await;
+                            },
+                        ),
+                    );
+                }
                 let svc = LearnerServer::new(Service(shared))
                     .max_decoding_message_size(MAX_MESSAGE_BYTES)
                     .max_encoding_message_size(MAX_MESSAGE_BYTES);
-                tonic::transport::Server::builder()
+                builder
                     .add_service(health)
                     .add_service(tonic::service::interceptor::InterceptedService::new(svc, auth))
                     .serve_with_incoming_shutdown(incoming, async {
                         let _ = shutdown_rx.await;
                     })
                     .await
-                    .map_err(std::io::Error::other)
+                    .map_err(std::io::Error::other)?;
+                drop((health_shutdown, metrics_shutdown));
+                Ok(())
             })
         };
         Ok(Running { shared, inbound, runtime, server, shutdown, addr, shm_thread })
@@ -867,6 +970,7 @@ pub fn serve(
             }
             s.lag = r.lag;
         }
+        shared.metrics.observe_update(r.update_s);
         observe(r);
     });
     let Grpc { rx: inbound, .. } = transport;
@@ -1015,6 +1119,9 @@ impl IngestBench {
             run_id: "ingest".into(),
             auth_token: None,
             shm: transport == v1::Transport::Shm,
+            health_listen: None,
+            tls: None,
+            metrics_listen: None,
         };
         let mut config = config.clone();
         config.run.actors = actors;

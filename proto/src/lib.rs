@@ -45,12 +45,21 @@ pub mod auth {
 
 pub mod client {
     //! Connecting to a learner: one place for the timeouts, `TCP_NODELAY`,
-    //! the message-size limit and the bearer token.
+    //! the message-size limit, TLS and the bearer token.
+    //!
+    //! The URL's scheme picks the transport: `http://` is plaintext (the
+    //! loopback default), `https://` is TLS (rustls), verified against the
+    //! CA of [`ClientTls::ca`] only (no system roots: a cluster's learner
+    //! has a certificate from the cluster's own CA). The name checked is the
+    //! URL's host. A client certificate ([`ClientTls::cert`] and
+    //! [`ClientTls::key`]) is presented when given, for a learner that
+    //! requires mutual TLS.
 
+    use std::path::{Path, PathBuf};
     use std::time::Duration;
 
     use tonic::service::interceptor::InterceptedService;
-    use tonic::transport::{Channel, Endpoint};
+    use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint, Identity};
 
     use crate::auth::Bearer;
     use crate::v1::learner_client::LearnerClient;
@@ -61,6 +70,25 @@ pub mod client {
 
     /// A Learner client with the bearer token attached.
     pub type Client = LearnerClient<InterceptedService<Channel, Bearer>>;
+
+    /// TLS material of a client: PEM files.
+    #[derive(Clone, Debug, Default, PartialEq, Eq)]
+    pub struct ClientTls {
+        /// The CA certificate the learner's certificate must chain to
+        /// (required for `https://`).
+        pub ca: Option<PathBuf>,
+        /// This client's certificate chain, for mutual TLS.
+        pub cert: Option<PathBuf>,
+        /// The private key of [`ClientTls::cert`].
+        pub key: Option<PathBuf>,
+    }
+
+    impl ClientTls {
+        /// Whether any TLS material was given.
+        pub fn is_empty(&self) -> bool {
+            self.ca.is_none() && self.cert.is_none() && self.key.is_none()
+        }
+    }
 
     /// Why a connection could not be made.
     #[derive(Debug, thiserror::Error)]
@@ -85,6 +113,9 @@ pub mod client {
         /// The token cannot go in a header.
         #[error("{0}")]
         BadToken(String),
+        /// The TLS flags do not fit the URL, or their files are unusable.
+        #[error("TLS: {0}")]
+        Tls(String),
     }
 
     /// The messages of `error` and its sources joined by `: `, each message
@@ -105,16 +136,91 @@ pub mod client {
         parts.join(": ")
     }
 
-    /// Connects to the learner at `url` (3 s timeout, no Nagle delay).
-    pub async fn connect(url: &str, token: Option<&str>) -> Result<Client, ConnectError> {
-        let channel = Endpoint::from_shared(url.to_owned())
+    /// A hint for a call that failed because the learner closed the
+    /// connection at once, which is how a TLS learner answers a plaintext
+    /// client, and a mutual-TLS learner a client without a certificate it
+    /// accepts (TLS 1.3 reports that only after the handshake); `None` for
+    /// any other failure.
+    pub fn closed_hint(status: &tonic::Status) -> Option<&'static str> {
+        if !matches!(status.code(), tonic::Code::Unknown | tonic::Code::Cancelled | tonic::Code::Unavailable) {
+            return None;
+        }
+        let chain = cause_chain(status).to_lowercase();
+        ["broken pipe", "connection closed", "connection reset", "operation was canceled", "fatal alert"]
+            .iter()
+            .any(|s| chain.contains(s))
+            .then_some(
+                "the learner closed the connection: if it serves TLS, use an https:// URL with --tls-ca; if it \
+                 requires client certificates (mutual TLS), pass --tls-cert and --tls-key signed by its client CA",
+            )
+    }
+
+    /// What went wrong in a failed call, once: the status's message and
+    /// its causes (without the debug form that `Status` displays).
+    pub fn status_detail(status: &tonic::Status) -> String {
+        match std::error::Error::source(status) {
+            Some(source) => cause_chain(source),
+            None => status.message().to_owned(),
+        }
+    }
+
+    /// Reads a PEM file named by a TLS flag.
+    fn read_pem(path: &Path, what: &str) -> Result<Vec<u8>, ConnectError> {
+        let bytes = std::fs::read(path)
+            .map_err(|e| ConnectError::Tls(format!("cannot read the {what} {}: {e}", path.display())))?;
+        if !bytes.windows(11).any(|w| w == b"-----BEGIN ") {
+            return Err(ConnectError::Tls(format!("the {what} {} is not a PEM file", path.display())));
+        }
+        Ok(bytes)
+    }
+
+    /// The rustls configuration for `url`, or `None` for plaintext; refuses
+    /// TLS flags that do not fit the URL.
+    pub fn tls_config(url: &str, tls: &ClientTls) -> Result<Option<ClientTlsConfig>, ConnectError> {
+        let https = url.starts_with("https://");
+        if !https {
+            if !tls.is_empty() {
+                return Err(ConnectError::Tls(format!(
+                    "TLS files were given but {url} is plaintext: use an https:// URL"
+                )));
+            }
+            return Ok(None);
+        }
+        let ca = tls.ca.as_deref().ok_or_else(|| {
+            ConnectError::Tls(format!("{url} is https: pass --tls-ca, the CA certificate that signed the learner's"))
+        })?;
+        let mut config = ClientTlsConfig::new().ca_certificate(Certificate::from_pem(read_pem(ca, "CA certificate")?));
+        match (&tls.cert, &tls.key) {
+            (Some(cert), Some(key)) => {
+                config =
+                    config.identity(Identity::from_pem(read_pem(cert, "certificate")?, read_pem(key, "private key")?));
+            }
+            (None, None) => {}
+            _ => return Err(ConnectError::Tls("--tls-cert and --tls-key go together".into())),
+        }
+        Ok(Some(config))
+    }
+
+    /// A channel to `url` (3 s timeout, no Nagle delay, TLS for `https://`).
+    pub async fn channel(url: &str, tls: &ClientTls) -> Result<Channel, ConnectError> {
+        let mut endpoint = Endpoint::from_shared(url.to_owned())
             .map_err(|e| ConnectError::BadUrl { url: url.to_owned(), reason: e.to_string() })?
             .connect_timeout(Duration::from_secs(3))
-            .tcp_nodelay(true)
+            .tcp_nodelay(true);
+        if let Some(config) = tls_config(url, tls)? {
+            endpoint = endpoint.tls_config(config).map_err(|e| ConnectError::Tls(cause_chain(&e)))?;
+        }
+        endpoint
             .connect()
             .await
-            .map_err(|error| ConnectError::Unreachable { url: url.to_owned(), reason: cause_chain(&error) })?;
+            .map_err(|error| ConnectError::Unreachable { url: url.to_owned(), reason: cause_chain(&error) })
+    }
+
+    /// Connects to the learner at `url` (see [`channel`]) with the bearer
+    /// token, if any.
+    pub async fn connect(url: &str, token: Option<&str>, tls: &ClientTls) -> Result<Client, ConnectError> {
         let bearer = Bearer::new(token).map_err(ConnectError::BadToken)?;
+        let channel = channel(url, tls).await?;
         Ok(LearnerClient::with_interceptor(channel, bearer)
             .max_decoding_message_size(MAX_MESSAGE_BYTES)
             .max_encoding_message_size(MAX_MESSAGE_BYTES))
