@@ -260,6 +260,28 @@ fn a_stopped_learner_reports_143_and_resumes_when_restarted() {
     assert_eq!(std::fs::read(&ckpt).expect("checkpoint"), before);
 }
 
+#[test]
+fn deploy_files_agree_with_the_binary() {
+    let python = std::env::var_os("EEAC_PYTHON").unwrap_or_else(|| "python3".into());
+    let has_yaml = std::process::Command::new(&python).args(["-c", "import yaml"]).status().is_ok_and(|s| s.success());
+    if !has_yaml {
+        assert!(std::env::var_os("CI").is_none(), "CI must provide PyYAML in EEAC_PYTHON (see .ci/run)");
+        eprintln!("no Python with PyYAML: skipping the deploy/ checks");
+        return;
+    }
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/validate.py");
+    let mut cmd = std::process::Command::new(&python);
+    cmd.arg(script).args(["--eeac", env!("CARGO_BIN_EXE_eeac")]);
+    // Schema validation where kubernetes-validate is installed beside that
+    // Python (.ci/run installs it), and always in CI.
+    let validator = Path::new(&python).parent().map(|d| d.join("kubernetes-validate"));
+    if std::env::var_os("CI").is_some() || validator.is_some_and(|v| v.exists()) {
+        cmd.arg("--strict");
+    }
+    let out = cmd.output().expect("python runs");
+    assert!(out.status.success(), "{}{}", stdout(&out), stderr(&out));
+}
+
 /// `GET path` over plain HTTP/1.1 from `addr`: (status line, body).
 fn http_get(addr: &str, path: &str) -> (String, String) {
     use std::io::{Read, Write};
