@@ -142,17 +142,31 @@ pub mod client {
     /// accepts (TLS 1.3 reports that only after the handshake); `None` for
     /// any other failure.
     pub fn closed_hint(status: &tonic::Status) -> Option<&'static str> {
-        if !matches!(status.code(), tonic::Code::Unknown | tonic::Code::Cancelled | tonic::Code::Unavailable) {
+        if !matches!(
+            status.code(),
+            tonic::Code::Unknown | tonic::Code::Cancelled | tonic::Code::Unavailable | tonic::Code::Internal
+        ) {
             return None;
         }
-        let chain = cause_chain(status).to_lowercase();
-        ["broken pipe", "connection closed", "connection reset", "operation was canceled", "fatal alert"]
-            .iter()
-            .any(|s| chain.contains(s))
-            .then_some(
-                "the learner closed the connection: if it serves TLS, use an https:// URL with --tls-ca; if it \
+        // Only failures of the connection itself (a handler's own error has
+        // no transport cause). A plaintext client may also read the TLS
+        // alert as a malformed HTTP/2 frame.
+        let source = std::error::Error::source(status)?;
+        let chain = cause_chain(source).to_lowercase();
+        [
+            "broken pipe",
+            "connection closed",
+            "connection reset",
+            "operation was canceled",
+            "fatal alert",
+            "frame with invalid size",
+        ]
+        .iter()
+        .any(|s| chain.contains(s))
+        .then_some(
+            "the learner closed the connection: if it serves TLS, use an https:// URL with --tls-ca; if it \
                  requires client certificates (mutual TLS), pass --tls-cert and --tls-key signed by its client CA",
-            )
+        )
     }
 
     /// What went wrong in a failed call, once: the status's message and

@@ -333,3 +333,40 @@ fn metrics_of_a_short_run_are_scraped_and_move() {
     crate::grpc::interrupt(&learner.0);
     assert!(exits_within(&mut learner, 60), "the learner failed");
 }
+
+/// Why `deploy/local-cluster.sh` cannot run here, if it cannot.
+fn netns_unavailable() -> Option<String> {
+    let uid = std::process::Command::new("id").arg("-u").output().map(|o| stdout(&o).trim().to_owned());
+    if uid.as_deref().ok() != Some("0") {
+        return Some("it needs root (network namespaces)".into());
+    }
+    for tool in ["openssl", "python3"] {
+        if std::process::Command::new(tool).arg("--version").output().is_err() {
+            return Some(format!("{tool} is not installed"));
+        }
+    }
+    let probe = format!("eeac-probe-{}", std::process::id());
+    match std::process::Command::new("ip").args(["netns", "add", &probe]).output() {
+        Ok(o) if o.status.success() => {
+            let _ = std::process::Command::new("ip").args(["netns", "del", &probe]).status();
+            None
+        }
+        Ok(o) => Some(format!("`ip netns add` fails: {}", stderr(&o).trim())),
+        Err(e) => Some(format!("no ip(8): {e}")),
+    }
+}
+
+#[test]
+fn namespace_rehearsal_trains_across_hosts_with_a_cut_link() {
+    if let Some(why) = netns_unavailable() {
+        eprintln!("skipped the namespace rehearsal (deploy/local-cluster.sh): {why}");
+        return;
+    }
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/local-cluster.sh");
+    let out = std::process::Command::new(script).arg(env!("CARGO_BIN_EXE_eeac")).output().expect("script runs");
+    assert!(out.status.success(), "{}{}", stdout(&out), stderr(&out));
+    assert!(stdout(&out).contains("local cluster rehearsal passed"), "{}", stdout(&out));
+    // Every namespace it made is gone.
+    let left = std::process::Command::new("ip").args(["netns", "list"]).output().expect("ip runs");
+    assert!(!stdout(&left).contains("-learner"), "namespaces left behind: {}", stdout(&left));
+}
