@@ -10,11 +10,14 @@
 # deploy/k8s/run.toml, the same file the Kubernetes manifests use. The
 # services talk plaintext gRPC on Compose's private network, with the token.
 name: eeac
+# Both services build (or reuse) the same image, so that `up --build` never
+# tries to pull eeac:0.1.0 from a registry for the actors.
+x-build: &build
+  context: ..
+  dockerfile: deploy/Dockerfile
 services:
   learner:
-    build:
-      context: ..
-      dockerfile: deploy/Dockerfile
+    build: *build
     image: eeac:0.1.0
     command:
       - eeac-restartable
@@ -47,6 +50,7 @@ services:
       retries: 3
       start_period: 10s
   actor:
+    build: *build
     image: eeac:0.1.0
     command:
       - eeac-restartable

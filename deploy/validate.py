@@ -167,6 +167,11 @@ def check_compose(binary, ports):
             return
     learner, actor = services["learner"], services["actor"]
     for name, svc in services.items():
+        build = svc.get("build")
+        if not build:
+            problem(f"compose.yaml: {name} has no build section (`up --build` would pull its image)")
+        elif not os.path.exists(os.path.join(DEPLOY, build["context"], build["dockerfile"])):
+            problem(f"compose.yaml: {name} builds from a Dockerfile that does not exist")
         command = svc.get("command", [])
         if svc.get("entrypoint") != [] or not command or command[0] != "eeac-restartable":
             problem(f"compose.yaml: {name} does not run eeac-restartable as its command")
