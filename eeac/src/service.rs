@@ -359,6 +359,13 @@ pub fn checkpoints(cmd: CheckpointsCommand) -> Result<()> {
     })
 }
 
+/// Removes the TLS environment variables from a child's environment.
+fn plaintext_env(cmd: &mut Command) {
+    for var in ["EEAC_TLS_CERT", "EEAC_TLS_KEY", "EEAC_TLS_CA"] {
+        cmd.env_remove(var);
+    }
+}
+
 /// Sends SIGINT to a child (std has no signal API; `kill` is everywhere).
 fn interrupt(child: &Child) {
     let _ = Command::new("kill").args(["-INT", &child.id().to_string()]).status();
@@ -371,6 +378,9 @@ pub fn launch(args: RunArgs, shm: bool) -> Result<()> {
     let (config, out, _) = prepare(&args)?;
     let exe = std::env::current_exe().context("cannot find the eeac binary")?;
     let mut learner_cmd = Command::new(&exe);
+    // The processes meet over loopback plaintext: TLS settings exported for
+    // other commands must not reach them.
+    plaintext_env(&mut learner_cmd);
     learner_cmd.arg("learner").arg("--listen").arg("127.0.0.1:0").arg("--out").arg(&out).arg("--quiet");
     match &args.config.config {
         Some(path) => {
@@ -407,7 +417,9 @@ pub fn launch(args: RunArgs, shm: bool) -> Result<()> {
     let url = format!("http://{addr}");
     let mut actors = Vec::new();
     for id in 0..config.run.actors {
-        let child = Command::new(&exe)
+        let mut actor_cmd = Command::new(&exe);
+        plaintext_env(&mut actor_cmd);
+        let child = actor_cmd
             .args([
                 "actor",
                 "--learner",

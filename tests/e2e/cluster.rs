@@ -370,3 +370,26 @@ fn namespace_rehearsal_trains_across_hosts_with_a_cut_link() {
     let left = std::process::Command::new("ip").args(["netns", "list"]).output().expect("ip runs");
     assert!(!stdout(&left).contains("-learner"), "namespaces left behind: {}", stdout(&left));
 }
+
+#[test]
+fn a_local_grpc_training_ignores_exported_tls_settings() {
+    // `eeac train --transport grpc` runs its processes over loopback
+    // plaintext; TLS variables exported for other commands must not reach
+    // them (the learner would serve TLS to actors dialling http://).
+    let dir = scratch("tls-env");
+    let junk = dir.join("junk.pem");
+    std::fs::write(&junk, "not a certificate").expect("write");
+    std::fs::write(dir.join("small.toml"), SMALL).expect("write config");
+    let out = eeac()
+        .args(["train", "--transport", "grpc", "--quiet", "--steps", "2000", "--config"])
+        .arg(dir.join("small.toml"))
+        .arg("--out")
+        .arg(dir.join("run"))
+        .env("EEAC_TLS_CERT", &junk)
+        .env("EEAC_TLS_KEY", &junk)
+        .env("EEAC_TLS_CA", &junk)
+        .output()
+        .expect("eeac runs");
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(dir.join("run/checkpoints/step-000002000.safetensors").exists());
+}
