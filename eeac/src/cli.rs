@@ -23,7 +23,8 @@ pub enum Command {
         eeac eval --controller pid --pid gymfc --json\n  \
         eeac eval --controller constant --duty 0.5\n  \
         eeac eval --controller runs/eeac-s1/checkpoints/step-010000000.safetensors --suite step --plot step.png\n  \
-        eeac eval --controller latest --run runs/eeac-s1 --actuator-noise off")]
+        eeac eval --controller latest --run runs/eeac-s1 --actuator-noise off\n  \
+        eeac eval --follow --learner http://127.0.0.1:50051 --out evals/eeac-s1 --episodes 20 --seed 0")]
     Eval(EvalArgs),
     /// Train a controller with PPO.
     #[command(after_help = "Examples:\n  \
@@ -194,6 +195,26 @@ pub struct EvalArgs {
     /// (an SVG is written beside it).
     #[arg(long, value_name = "FILE.png")]
     pub plot: Option<PathBuf>,
+    /// Follow a training run: evaluate every checkpoint the learner at
+    /// `--learner` announces, as `eeac report` does, into `--out`, until the
+    /// run has finished (see the README's "Watching a run").
+    #[arg(long, requires_all = ["learner", "out"],
+          conflicts_with_all = ["controller", "run", "pid", "duty", "json", "trace", "plot"])]
+    pub follow: bool,
+    /// Learner URL to follow.
+    #[arg(long, value_name = "URL", requires = "follow")]
+    pub learner: Option<String>,
+    /// Directory of a followed evaluation (`checkpoints.csv`, figures, the
+    /// downloaded checkpoints); an existing one is resumed.
+    #[arg(long, value_name = "DIR", requires = "follow")]
+    pub out: Option<PathBuf>,
+    /// Redraw the figures after every N evaluated checkpoints (and at the
+    /// end).
+    #[arg(long, value_name = "N", default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    pub plot_every: u64,
+    /// Token for the learner (`authorization: Bearer <token>`).
+    #[arg(long, env = "EEAC_AUTH_TOKEN", hide_env_values = true)]
+    pub auth_token: Option<String>,
 }
 
 /// `eeac tune-pid` flags.
@@ -292,6 +313,24 @@ pub struct LearnerArgs {
     /// Do not offer the shared-memory data plane (shm actors are refused).
     #[arg(long, env = "EEAC_NO_SHM", value_parser = clap::builder::FalseyValueParser::new())]
     pub no_shm: bool,
+    /// After training, keep answering status, checkpoint downloads and
+    /// checkpoint watches for this many seconds (new actors are refused).
+    #[arg(long, value_name = "S", default_value_t = 0.0, value_parser = seconds)]
+    pub linger_s: f64,
+    /// After training, wait while checkpoint followers (`eeac eval
+    /// --follow`) are still connected, for at most this many seconds.
+    #[arg(long, value_name = "S", default_value_t = 60.0, value_parser = seconds)]
+    pub follower_wait_s: f64,
+}
+
+/// A duration flag: a finite number of seconds, at least 0 and at most a
+/// day.
+fn seconds(text: &str) -> Result<f64, String> {
+    let s: f64 = text.trim().parse().map_err(|_| format!("`{text}` is not a number of seconds"))?;
+    if !(0.0..=86_400.0).contains(&s) {
+        return Err(format!("{s} s is outside 0..=86400"));
+    }
+    Ok(s)
 }
 
 /// Largest `--seeds` of `eeac sweep`: run seeds stay far below the sweep's

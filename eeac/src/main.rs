@@ -5,6 +5,7 @@
 mod bench;
 mod cli;
 mod eval;
+mod follow;
 mod plot;
 mod report;
 mod run;
@@ -32,6 +33,7 @@ fn main() -> ExitCode {
         .with_ansi(std::io::stderr().is_terminal())
         .init();
     let result = match cli.command {
+        cli::Command::Eval(args) if args.follow => follow::run(args),
         cli::Command::Eval(args) => eval::run(args),
         cli::Command::TunePid(args) => eval::tune(args),
         cli::Command::Train(args) => train::run(args),

@@ -121,8 +121,7 @@ pub fn run(args: ReportArgs) -> Result<()> {
     }
 
     let episodes = args.episodes as usize;
-    let mut pid = PidController::new(config.pid.clone(), config.sim.dt_s);
-    let pid_summary = Summary::of(&eval::evaluate(&config, &mut pid, episodes, args.seed, None)?);
+    let pid_summary = evaluate_pid(&config, episodes, args.seed)?;
     let mut reports = Vec::new();
     for (dir, checkpoints) in plan {
         let name = dir.file_name().map_or_else(|| dir.display().to_string(), |n| n.to_string_lossy().into_owned());
@@ -138,9 +137,8 @@ pub fn run(args: ReportArgs) -> Result<()> {
                     continue;
                 }
             };
-            let (agent, trained) = Agent::from_checkpoint(&checkpoint)?;
-            let mut controller = PolicyController::trained_with(&agent, &trained);
-            rows.push((step, Summary::of(&eval::evaluate(&config, &mut controller, episodes, args.seed, None)?)));
+            let (summary, controller) = evaluate_checkpoint(&config, &checkpoint, episodes, args.seed)?;
+            rows.push((step, summary));
             last = Some(controller);
             bar.inc(1);
             if bar.is_hidden() && cadence.due() {
@@ -154,7 +152,9 @@ pub fn run(args: ReportArgs) -> Result<()> {
 
     write_checkpoints_csv(&args.out.join("checkpoints.csv"), &reports)?;
     draw_learning(&args.out, &reports)?;
-    draw_fig7_fig8(&args.out, &reports, &pid_summary)?;
+    let curves: Vec<(String, Vec<(u64, Summary)>)> =
+        reports.iter().map(|r| (r.name.clone(), r.checkpoints.clone())).collect();
+    draw_fig7_fig8(&args.out, &curves, &pid_summary)?;
     draw_fig9(&args.out, &config, &mut reports, args.seed)?;
     let md = summary_markdown(&config, episodes, args.seed, &reports, &pid_summary);
     fs::write(args.out.join("summary.md"), &md).context("cannot write summary.md")?;
@@ -167,31 +167,92 @@ fn colour(i: usize) -> RGBColor {
     RUN_COLOURS[i % RUN_COLOURS.len()]
 }
 
+/// Evaluates one checkpoint as every checkpoint of a report is evaluated:
+/// its deterministic policy with the normaliser and observation layout it
+/// was trained with, in `config` (the report's evaluation environment),
+/// over `episodes` episodes of `seed`. Returns the summary and the
+/// controller. `eeac eval --follow` calls this too, so its numbers are the
+/// report's.
+pub fn evaluate_checkpoint(
+    config: &Config,
+    checkpoint: &eeac_common::checkpoint::Checkpoint,
+    episodes: usize,
+    seed: u64,
+) -> Result<(Summary, PolicyController)> {
+    let (agent, trained) = Agent::from_checkpoint(checkpoint)?;
+    let mut controller = PolicyController::trained_with(&agent, &trained);
+    let summary = Summary::of(&eval::evaluate(config, &mut controller, episodes, seed, None)?);
+    Ok((summary, controller))
+}
+
+/// Evaluates the PID as a report does, on the same episodes as the
+/// checkpoints.
+pub fn evaluate_pid(config: &Config, episodes: usize, seed: u64) -> Result<Summary> {
+    let mut pid = PidController::new(config.pid.clone(), config.sim.dt_s);
+    Ok(Summary::of(&eval::evaluate(config, &mut pid, episodes, seed, None)?))
+}
+
+/// The header line of `checkpoints.csv` (without the newline).
+pub const CHECKPOINTS_HEADER: &str = "run,step,mae_rad_s,mae_roll_rad_s,mae_pitch_rad_s,mae_yaw_rad_s,\
+mean_motor_rpm,mean_motor_delta_rpm,mean_reward_eeac,mean_reward_gymfc,energy_paper_j,energy_paper_sum,\
+energy_mech_j,mean_mech_power_w";
+
+/// One row of `checkpoints.csv` (without the newline). Numbers are written
+/// in Rust's shortest round-trip form, so [`parse_checkpoint_row`] reads
+/// back the same bits.
+pub fn checkpoint_row(run: &str, step: u64, s: &Summary) -> String {
+    let a = s.mae_axis_rad_s;
+    format!(
+        "{run},{step},{},{},{},{},{},{},{},{},{},{},{},{}",
+        s.mae_rad_s,
+        a[0],
+        a[1],
+        a[2],
+        s.mean_motor_rpm,
+        s.mean_motor_delta_rpm,
+        s.mean_reward_eeac,
+        s.mean_reward_gymfc,
+        s.energy_paper_j,
+        s.energy_paper_sum,
+        s.energy_mech_j,
+        s.mean_mech_power_w
+    )
+}
+
+/// Reads a row written by [`checkpoint_row`] back: the run, the step and
+/// the summary's columns (the fields the CSV does not hold keep their
+/// defaults).
+pub fn parse_checkpoint_row(line: &str) -> Result<(String, u64, Summary)> {
+    let fields: Vec<&str> = line.split(',').collect();
+    if fields.len() != CHECKPOINTS_HEADER.split(',').count() {
+        bail!("a checkpoints.csv row has {} fields, not {}: `{line}`", fields.len(), CHECKPOINTS_HEADER.split(',').count());
+    }
+    let step: u64 = fields[1].parse().with_context(|| format!("bad step `{}` in `{line}`", fields[1]))?;
+    let mut v = [0.0f64; 12];
+    for (i, slot) in v.iter_mut().enumerate() {
+        *slot = fields[i + 2].parse().with_context(|| format!("bad number `{}` in `{line}`", fields[i + 2]))?;
+    }
+    let summary = Summary {
+        mae_rad_s: v[0],
+        mae_axis_rad_s: [v[1], v[2], v[3]],
+        mean_motor_rpm: v[4],
+        mean_motor_delta_rpm: v[5],
+        mean_reward_eeac: v[6],
+        mean_reward_gymfc: v[7],
+        energy_paper_j: v[8],
+        energy_paper_sum: v[9],
+        energy_mech_j: v[10],
+        mean_mech_power_w: v[11],
+        ..Summary::default()
+    };
+    Ok((fields[0].to_owned(), step, summary))
+}
+
 fn write_checkpoints_csv(path: &Path, reports: &[RunReport]) -> Result<()> {
-    let mut text = String::from(
-        "run,step,mae_rad_s,mae_roll_rad_s,mae_pitch_rad_s,mae_yaw_rad_s,mean_motor_rpm,mean_motor_delta_rpm,\
-mean_reward_eeac,mean_reward_gymfc,energy_paper_j,energy_paper_sum,energy_mech_j,mean_mech_power_w\n",
-    );
+    let mut text = format!("{CHECKPOINTS_HEADER}\n");
     for r in reports {
         for (step, s) in &r.checkpoints {
-            let a = s.mae_axis_rad_s;
-            writeln!(
-                text,
-                "{},{step},{},{},{},{},{},{},{},{},{},{},{},{}",
-                r.name,
-                s.mae_rad_s,
-                a[0],
-                a[1],
-                a[2],
-                s.mean_motor_rpm,
-                s.mean_motor_delta_rpm,
-                s.mean_reward_eeac,
-                s.mean_reward_gymfc,
-                s.energy_paper_j,
-                s.energy_paper_sum,
-                s.energy_mech_j,
-                s.mean_mech_power_w
-            )?;
+            writeln!(text, "{}", checkpoint_row(&r.name, *step, s))?;
         }
     }
     fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))
@@ -241,16 +302,19 @@ fn draw_learning(out: &Path, reports: &[RunReport]) -> Result<()> {
     )
 }
 
-fn draw_fig7_fig8(out: &Path, reports: &[RunReport], pid: &Summary) -> Result<()> {
-    let x_max = reports.iter().flat_map(|r| r.checkpoints.iter().map(|c| c.0)).max().unwrap_or(1) as f64 / 1e6;
+/// Draws `fig7` and `fig8` (PNG and SVG) into `out`: one curve per
+/// `(run name, (step, summary) per checkpoint)`, and the PID as a flat
+/// line.
+pub fn draw_fig7_fig8(out: &Path, runs: &[(String, Vec<(u64, Summary)>)], pid: &Summary) -> Result<()> {
+    let x_max = runs.iter().flat_map(|r| r.1.iter().map(|c| c.0)).max().unwrap_or(1) as f64 / 1e6;
     let panel = |label: &str, f: fn(&Summary) -> f64| -> Panel {
-        let mut series: Vec<Series> = reports
+        let mut series: Vec<Series> = runs
             .iter()
             .enumerate()
-            .map(|(i, r)| Series {
-                name: r.name.clone(),
+            .map(|(i, (name, checkpoints))| Series {
+                name: name.clone(),
                 colour: colour(i),
-                points: r.checkpoints.iter().map(|(s, m)| (*s as f64 / 1e6, f(m))).collect(),
+                points: checkpoints.iter().map(|(s, m)| (*s as f64 / 1e6, f(m))).collect(),
             })
             .collect();
         series.push(Series { name: "PID".into(), colour: RED, points: vec![(0.0, f(pid)), (x_max, f(pid))] });
@@ -361,7 +425,32 @@ fn summary_markdown(config: &Config, episodes: usize, seed: u64, reports: &[RunR
 
 #[cfg(test)]
 mod tests {
-    use super::smooth;
+    use super::*;
+
+    #[test]
+    fn a_checkpoint_row_reads_back_to_the_same_bits() {
+        let s = Summary {
+            mae_rad_s: 0.1 + 0.2,
+            mae_axis_rad_s: [1.0 / 3.0, f64::MIN_POSITIVE, -2.5e-300],
+            mean_motor_rpm: 12_345.678_901_234_5,
+            mean_motor_delta_rpm: 7.0,
+            mean_reward_eeac: -0.987_654_321,
+            mean_reward_gymfc: f64::EPSILON,
+            energy_paper_j: 1e300,
+            energy_paper_sum: 3.0e-7,
+            energy_mech_j: 42.0,
+            mean_mech_power_w: std::f64::consts::PI,
+            ..Summary::default()
+        };
+        let row = checkpoint_row("run-a", 200_000, &s);
+        let (run, step, back) = parse_checkpoint_row(&row).expect("parses");
+        assert_eq!((run.as_str(), step), ("run-a", 200_000));
+        assert_eq!(checkpoint_row(&run, step, &back), row);
+        assert_eq!(back.mae_rad_s.to_bits(), s.mae_rad_s.to_bits());
+        assert_eq!(back.mae_axis_rad_s.map(f64::to_bits), s.mae_axis_rad_s.map(f64::to_bits));
+        assert!(parse_checkpoint_row("run-a,1,2").is_err());
+        assert!(parse_checkpoint_row(&row.replace("run-a,200000", "run-a,x")).is_err());
+    }
 
     #[test]
     fn trailing_mean_matches_hand_computation() {

@@ -30,6 +30,8 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
         run_id: run_id.clone(),
         auth_token: args.auth_token,
         shm: !args.no_shm,
+        linger: Duration::from_secs_f64(args.linger_s),
+        follower_wait: Duration::from_secs_f64(args.follower_wait_s),
     };
     let quiet = args.run.quiet;
     let mut cadence = Cadence::new();
@@ -53,8 +55,7 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
             }
         },
     );
-    let final_path = store::write_atomic(&out.join("checkpoints"), &learner.checkpoint(&run_id))?;
-    let summary = outcome?;
+    let (summary, final_path) = outcome?;
     if !quiet {
         eprintln!(
             "trained {} steps in {:.1} s ({:.0} steps/s); final checkpoint {}",
@@ -119,7 +120,8 @@ fn runtime() -> Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_current_thread().enable_all().build().context("cannot start the runtime")
 }
 
-async fn client(url: &str, token: Option<&str>) -> Result<eeac_proto::client::Client> {
+/// Connects to the learner at `url` with `token`.
+pub async fn client(url: &str, token: Option<&str>) -> Result<eeac_proto::client::Client> {
     Ok(eeac_proto::client::connect(url, token).await?)
 }
 
@@ -273,37 +275,60 @@ pub fn checkpoints(cmd: CheckpointsCommand) -> Result<()> {
                     )
                 };
                 let mut c = client(&learner, auth_token.as_deref()).await?;
-                let mut stream = c
-                    .get_checkpoint(v1::GetCheckpointRequest { which: Some(which) })
-                    .await
-                    .context("GetCheckpoint")?
-                    .into_inner();
-                let (mut bytes, mut sha, mut total, mut got_step) = (Vec::new(), String::new(), 0u64, 0u64);
-                while let Some(chunk) = stream.message().await.context("GetCheckpoint stream")? {
-                    if bytes.is_empty() {
-                        sha = chunk.sha256.clone();
-                        total = chunk.total_size;
-                        got_step = chunk.step;
-                    }
-                    if chunk.offset != bytes.len() as u64 {
-                        bail!("chunk at offset {} arrived when {} bytes were in", chunk.offset, bytes.len());
-                    }
-                    bytes.extend_from_slice(&chunk.data);
-                }
-                if bytes.len() as u64 != total {
-                    bail!("received {} of {total} bytes", bytes.len());
-                }
-                let actual = sha256_hex(&bytes);
-                if actual != sha {
-                    bail!("SHA-256 mismatch: the learner said {sha}, the bytes hash to {actual}; nothing written");
-                }
-                eeac_common::checkpoint::Checkpoint::from_bytes(&bytes).context("the downloaded checkpoint does not verify")?;
-                store::write_bytes_atomic(&output, &bytes)?;
-                eprintln!("step {got_step}: {} bytes, sha256 {actual}, written to {}", bytes.len(), output.display());
+                let got = download(&mut c, which).await?;
+                store::write_bytes_atomic(&output, &got.bytes)?;
+                eprintln!(
+                    "step {}: {} bytes, sha256 {}, written to {}",
+                    got.step,
+                    got.bytes.len(),
+                    got.sha256,
+                    output.display()
+                );
                 Ok(())
             }
         }
     })
+}
+
+/// A checkpoint file downloaded with `GetCheckpoint` and verified.
+pub struct Downloaded {
+    /// Its step.
+    pub step: u64,
+    /// The file.
+    pub bytes: Vec<u8>,
+    /// Its SHA-256, hex, as the learner announced it and the bytes hash.
+    pub sha256: String,
+}
+
+/// Downloads one checkpoint: the chunks in order, the size the learner
+/// gave, the SHA-256 it gave, and the checkpoint's own digest; any misfit is
+/// an error and nothing is returned.
+pub async fn download(
+    c: &mut eeac_proto::client::Client,
+    which: v1::get_checkpoint_request::Which,
+) -> Result<Downloaded> {
+    let mut stream = c.get_checkpoint(v1::GetCheckpointRequest { which: Some(which) }).await?.into_inner();
+    let (mut bytes, mut sha, mut total, mut step) = (Vec::new(), String::new(), 0u64, 0u64);
+    while let Some(chunk) = stream.message().await.context("GetCheckpoint stream")? {
+        if bytes.is_empty() {
+            sha = chunk.sha256.clone();
+            total = chunk.total_size;
+            step = chunk.step;
+        }
+        if chunk.offset != bytes.len() as u64 {
+            bail!("chunk at offset {} arrived when {} bytes were in", chunk.offset, bytes.len());
+        }
+        bytes.extend_from_slice(&chunk.data);
+    }
+    if bytes.len() as u64 != total {
+        bail!("received {} of {total} bytes", bytes.len());
+    }
+    let actual = sha256_hex(&bytes);
+    if actual != sha {
+        bail!("SHA-256 mismatch: the learner said {sha}, the bytes hash to {actual}; nothing written");
+    }
+    eeac_common::checkpoint::Checkpoint::from_bytes(&bytes).context("the downloaded checkpoint does not verify")?;
+    Ok(Downloaded { step, bytes, sha256: actual })
 }
 
 /// Sends SIGINT to a child (std has no signal API; `kill` is everywhere).

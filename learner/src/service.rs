@@ -30,7 +30,7 @@ use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::pin::Pin;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::task::{Context, Poll};
@@ -76,6 +76,25 @@ pub struct ServiceOptions {
     pub auth_token: Option<String>,
     /// Offer the shared-memory data plane to actors on this host.
     pub shm: bool,
+    /// After training, keep answering status, checkpoint and
+    /// `WatchCheckpoints` calls for this long (registrations are refused).
+    pub linger: Duration,
+    /// After training, keep serving while `WatchCheckpoints` streams are
+    /// open (followers still downloading), for at most this long.
+    pub follower_wait: Duration,
+}
+
+/// The checkpoints announced so far, for `WatchCheckpoints`: append-only,
+/// so every subscriber can send each entry exactly once, in order.
+#[derive(Clone, Debug, Default)]
+struct Ledger {
+    /// Every checkpoint announced, oldest first (a step appears again only
+    /// if its file was rewritten with other bytes).
+    checkpoints: Vec<v1::CheckpointInfo>,
+    /// Set once training is over.
+    end: Option<v1::RunEnd>,
+    /// Set when the server shuts down: open streams end.
+    closing: bool,
 }
 
 /// The parameters actors see.
@@ -156,11 +175,35 @@ struct Shared {
     host_key: Option<String>,
     /// The newest snapshot, for the final shm message.
     last: Mutex<Option<PolicySnapshot>>,
+    /// Checkpoint announcements (see [`Ledger`]).
+    ledger: tokio::sync::watch::Sender<Ledger>,
+    /// Open `WatchCheckpoints` streams.
+    followers: AtomicUsize,
 }
 
 impl Shared {
     fn state(&self) -> std::sync::MutexGuard<'_, State> {
         self.state.lock().expect("no handler panics while holding the state")
+    }
+
+    /// Announces the checkpoint file at `step` to `WatchCheckpoints`
+    /// subscribers, unless the same bytes were announced already. A file
+    /// that cannot be read or does not verify is not announced (and
+    /// logged): followers are only ever pointed at good files.
+    fn announce(&self, step: u64) {
+        let path = self.out.join("checkpoints").join(eeac_common::checkpoint::file_name(step));
+        match checkpoint_info(step, &path) {
+            Ok(info) => {
+                self.ledger.send_if_modified(|l| {
+                    let known = l.checkpoints.iter().rev().find(|c| c.step == step).is_some_and(|c| c.sha256 == info.sha256);
+                    if !known {
+                        l.checkpoints.push(info);
+                    }
+                    !known
+                });
+            }
+            Err(e) => tracing::warn!("checkpoint at step {step} not announced: {e}"),
+        }
     }
 
     fn reject(&self, kind: &'static str, message: String) -> Status {
@@ -544,12 +587,10 @@ impl LearnerRpc for Service {
             let mut out = Vec::new();
             for (step, path) in store::list(&dir)? {
                 let bytes = std::fs::read(&path).map_err(LearnerError::io("cannot read", &path))?;
-                out.push(v1::CheckpointInfo {
-                    step,
-                    name: path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
-                    size_bytes: bytes.len() as u64,
-                    sha256: sha256_hex(&bytes),
-                });
+                // A corrupt file is listed (with policy version 0), as it
+                // always was: the list shows what is on disk.
+                let version = eeac_common::checkpoint::Checkpoint::from_bytes(&bytes).map_or(0, |c| c.meta.policy_version);
+                out.push(v1::CheckpointInfo { policy_version: version, ..file_info(step, &path, &bytes) });
             }
             Ok(out)
         })
@@ -606,6 +647,103 @@ impl LearnerRpc for Service {
             })
             .collect();
         Ok(Response::new(Box::pin(tokio_stream::iter(chunks))))
+    }
+
+    type WatchCheckpointsStream = BoxStream<v1::CheckpointEvent>;
+
+    async fn watch_checkpoints(
+        &self,
+        request: Request<v1::WatchCheckpointsRequest>,
+    ) -> std::result::Result<Response<Self::WatchCheckpointsStream>, Status> {
+        let after = request.into_inner().after_step;
+        let (tx, rx) = tokio::sync::mpsc::channel(16);
+        let ledger = self.0.ledger.subscribe();
+        let follower = FollowerGuard::new(self.0.clone());
+        tokio::spawn(announce_to(ledger, tx, after, follower));
+        Ok(Response::new(Box::pin(tokio_stream::wrappers::ReceiverStream::new(rx))))
+    }
+}
+
+/// Counts an open `WatchCheckpoints` stream while it lives.
+struct FollowerGuard(Arc<Shared>);
+
+impl FollowerGuard {
+    fn new(shared: Arc<Shared>) -> FollowerGuard {
+        shared.followers.fetch_add(1, Ordering::SeqCst);
+        FollowerGuard(shared)
+    }
+}
+
+impl Drop for FollowerGuard {
+    fn drop(&mut self) {
+        self.0.followers.fetch_sub(1, Ordering::SeqCst);
+    }
+}
+
+/// Feeds one `WatchCheckpoints` stream: every ledger entry after step
+/// `after`, in order, then the run's end; then waits for the client to
+/// close the stream (or the server to shut down).
+async fn announce_to(
+    mut ledger: tokio::sync::watch::Receiver<Ledger>,
+    tx: tokio::sync::mpsc::Sender<std::result::Result<v1::CheckpointEvent, Status>>,
+    after: u64,
+    follower: FollowerGuard,
+) {
+    let run_id = follower.0.run_id.clone();
+    let event = |e: v1::checkpoint_event::Event| Ok(v1::CheckpointEvent { run_id: run_id.clone(), event: Some(e) });
+    // Ledger entries already handled.
+    let mut seen = 0;
+    let mut ended = false;
+    loop {
+        let (new, end, closing) = {
+            let l = ledger.borrow_and_update();
+            (l.checkpoints[seen.min(l.checkpoints.len())..].to_vec(), l.end, l.closing)
+        };
+        if closing {
+            return;
+        }
+        seen += new.len();
+        for c in new.into_iter().filter(|c| c.step > after) {
+            if tx.send(event(v1::checkpoint_event::Event::Checkpoint(c))).await.is_err() {
+                return;
+            }
+        }
+        if let (Some(end), false) = (end, ended) {
+            ended = true;
+            if tx.send(event(v1::checkpoint_event::Event::RunEnd(end))).await.is_err() {
+                return;
+            }
+        }
+        tokio::select! {
+            changed = ledger.changed() => if changed.is_err() { return },
+            () = tx.closed() => return,
+        }
+    }
+}
+
+/// Size, SHA-256, policy version and write time of the checkpoint file at
+/// `path`, which must verify.
+fn checkpoint_info(step: u64, path: &std::path::Path) -> Result<v1::CheckpointInfo> {
+    let bytes = std::fs::read(path).map_err(LearnerError::io("cannot read", path))?;
+    let checkpoint = eeac_common::checkpoint::Checkpoint::from_bytes(&bytes)?;
+    Ok(v1::CheckpointInfo { policy_version: checkpoint.meta.policy_version, ..file_info(step, path, &bytes) })
+}
+
+/// What `ListCheckpoints` says of a file with `bytes` at `path` (policy
+/// version 0: not read).
+fn file_info(step: u64, path: &std::path::Path, bytes: &[u8]) -> v1::CheckpointInfo {
+    let written = std::fs::metadata(path)
+        .and_then(|m| m.modified())
+        .ok()
+        .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+        .map_or(0.0, |d| d.as_secs_f64());
+    v1::CheckpointInfo {
+        step,
+        name: path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
+        size_bytes: bytes.len() as u64,
+        sha256: sha256_hex(bytes),
+        policy_version: 0,
+        written_unix_s: written,
     }
 }
 
@@ -710,6 +848,15 @@ impl Running {
         let addr = listener.local_addr().map_err(io("cannot listen for"))?;
         let (inbound_tx, inbound) = mpsc::sync_channel(config.run.actors.max(1) * 2 + 4);
         let (params, _) = tokio::sync::watch::channel(Published::NotYet);
+        // The backlog of a resumed run: every file that verifies.
+        let mut backlog = Vec::new();
+        for (step, path) in store::list(&options.out.join("checkpoints"))? {
+            match checkpoint_info(step, &path) {
+                Ok(info) => backlog.push(info),
+                Err(e) => tracing::warn!("checkpoint at step {step} not announced: {e}"),
+            }
+        }
+        let (ledger, _) = tokio::sync::watch::channel(Ledger { checkpoints: backlog, ..Ledger::default() });
         let shm = if options.shm {
             eeac_shm::LearnerPlane::create(&options.run_id).map(Arc::new).map_err(|e| e.to_string())
         } else {
@@ -746,6 +893,8 @@ impl Running {
             shm,
             host_key: eeac_shm::host_key(),
             last: Mutex::new(None),
+            ledger,
+            followers: AtomicUsize::new(0),
         });
         let shm_thread = match &shared.shm {
             Ok(plane) => {
@@ -789,6 +938,13 @@ impl Running {
     /// Ends watch streams and tells shm actors training is over, stops the
     /// server, its runtime and the shm thread.
     fn stop(self, phase: &'static str) {
+        self.end_training(phase);
+        self.shut_down();
+    }
+
+    /// Sets the final phase, ends parameter streams and tells shm actors
+    /// training is over; the server goes on answering.
+    fn end_training(&self, phase: &'static str) {
         self.shared.state().phase = phase;
         self.shared.params.send_replace(Published::Finished);
         if let (Ok(plane), Some(last)) = (&self.shared.shm, self.shared.last.lock().expect("no panics").as_ref()) {
@@ -809,6 +965,12 @@ impl Running {
             }
             let _ = plane.tend();
         }
+    }
+
+    /// Stops the server, its runtime and the shm thread (`WatchCheckpoints`
+    /// streams end).
+    fn shut_down(self) {
+        self.shared.ledger.send_modify(|l| l.closing = true);
         drop(self.inbound);
         if let Some((thread, stop)) = self.shm_thread {
             stop.store(true, Ordering::SeqCst);
@@ -825,15 +987,21 @@ impl Running {
 
 /// Serves the learner and trains until `run.total_steps` or `stop`. Calls
 /// `on_listen` with the bound address once the port is open (so a launcher
-/// can learn an OS-chosen port), and `observe` after every update. Returns
-/// when training is over; the caller writes the final checkpoint.
+/// can learn an OS-chosen port), and `observe` after every update.
+///
+/// When training is over (whatever the loop returned) it writes the final
+/// checkpoint and announces it, then the end of the run, to
+/// `WatchCheckpoints` subscribers; then it goes on answering for
+/// [`ServiceOptions::linger`], and while followers' streams are open for at
+/// most [`ServiceOptions::follower_wait`] (a new interrupt ends the wait).
+/// Returns the loop's summary and the final checkpoint's path.
 pub fn serve(
     learner: &mut Learner,
     options: &ServiceOptions,
     stop: &AtomicBool,
     on_listen: &mut dyn FnMut(SocketAddr),
     observe: &mut dyn FnMut(&UpdateReport),
-) -> Result<LoopSummary> {
+) -> Result<(LoopSummary, PathBuf)> {
     let config = learner.config().clone();
     let running = Running::start(&config, (learner.version(), learner.global_step(), learner.updates()), options)?;
     let shared = running.shared.clone();
@@ -867,12 +1035,54 @@ pub fn serve(
             }
             s.lag = r.lag;
         }
+        if let Some(c) = r.checkpoint_step {
+            shared.announce(c);
+        }
         observe(r);
     });
     let Grpc { rx: inbound, .. } = transport;
-    let phase = if stop.load(Ordering::SeqCst) { "stopping" } else { "finished" };
-    Running { shared, inbound, runtime, server, shutdown, addr, shm_thread }.stop(phase);
-    result
+    let stopped = stop.load(Ordering::SeqCst);
+    let phase = if stopped { "stopping" } else { "finished" };
+    let running = Running { shared, inbound, runtime, server, shutdown, addr, shm_thread };
+    let written = store::write_atomic(&options.out.join("checkpoints"), &learner.checkpoint(&run_id));
+    let step = learner.global_step();
+    if written.is_ok() {
+        running.shared.state().latest_checkpoint = step;
+        running.shared.announce(step);
+    }
+    running.end_training(phase);
+    let completed = result.is_ok() && written.is_ok() && step >= config.run.total_steps;
+    running.shared.ledger.send_modify(|l| l.end = Some(v1::RunEnd { final_step: step, completed }));
+    linger(&running.shared, options, stop, stopped);
+    running.shut_down();
+    let path = written?;
+    Ok((result?, path))
+}
+
+/// Keeps the finished service answering (see [`serve`]): for
+/// `options.linger`, and while `WatchCheckpoints` streams are open for at
+/// most `options.follower_wait`. An interrupt that arrives now (`stop` set
+/// when it was not, `was_stopped`) ends the wait.
+fn linger(shared: &Shared, options: &ServiceOptions, stop: &AtomicBool, was_stopped: bool) {
+    let ended = Instant::now();
+    let mut told = false;
+    loop {
+        let elapsed = ended.elapsed();
+        let followers = shared.followers.load(Ordering::SeqCst);
+        let lingering = elapsed < options.linger;
+        let waiting = followers > 0 && elapsed < options.follower_wait;
+        if !(lingering || waiting) || (!was_stopped && stop.load(Ordering::SeqCst)) {
+            return;
+        }
+        if waiting && !lingering && !told {
+            told = true;
+            tracing::info!(
+                "waiting up to {:.0} s for {followers} checkpoint followers to finish",
+                options.follower_wait.as_secs_f64()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
 }
 
 /// Ingest capacity over gRPC: `actors` synthetic clients each stream
@@ -1015,6 +1225,8 @@ impl IngestBench {
             run_id: "ingest".into(),
             auth_token: None,
             shm: transport == v1::Transport::Shm,
+            linger: Duration::ZERO,
+            follower_wait: Duration::ZERO,
         };
         let mut config = config.clone();
         config.run.actors = actors;

@@ -1,0 +1,587 @@
+//! `eeac eval --follow`: an evaluator that follows a training run while it
+//! trains, in its own process, on any host that reaches the learner.
+//!
+//! It subscribes to the learner's `WatchCheckpoints`, downloads every
+//! announced checkpoint, one file at a time, verified by the SHA-256 of the
+//! announcement and by the checkpoint's own digest, and evaluates each in
+//! step order exactly as `eeac report` does ([`report::evaluate_checkpoint`],
+//! the PID once with [`report::evaluate_pid`]): the same configuration
+//! (the run's, from its first checkpoint, or `--config`), suite (`ep`
+//! unless `--suite`), actuator noise, episodes and seed give the same rows,
+//! bit for bit.
+//!
+//! | file in `--out` | what |
+//! |---|---|
+//! | `follow.json` | the run followed and the evaluation flags; a restart must give the same flags |
+//! | `config.toml` | the evaluation configuration, fixed by the first checkpoint (or `--config`) |
+//! | `checkpoints/` | the downloaded checkpoints |
+//! | `checkpoints.csv` | one row per evaluated checkpoint, in `eeac report`'s format |
+//! | `pid.csv` | the PID on the same episodes, same format |
+//! | `fig7.png`, `fig8.png` (and SVG) | redrawn every `--plot-every` checkpoints and at the end |
+//! | `run_end.json` | written once the learner has said the run is complete |
+//!
+//! Restarts: `checkpoints.csv` is rewritten atomically after every
+//! evaluation, so a kill leaves the rows before or after that checkpoint,
+//! never a torn or doubled row. A restarted follower evaluates the
+//! downloaded checkpoints it has no row for, and subscribes after the
+//! newest one it has. A lock on `.lock` keeps a second follower out of the
+//! directory.
+//!
+//! Threads: the network side (subscribe, download, reconnect with a backoff
+//! doubling from 0.2 s to 5 s) runs on a small tokio runtime in its own
+//! thread and hands ready steps over a channel; evaluation runs on the
+//! calling thread. It ends when the learner has announced the end of the
+//! run and every checkpoint up to it is evaluated.
+
+use std::collections::BTreeSet;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use eeac_common::Config;
+use eeac_common::checkpoint::{self, Checkpoint};
+use eeac_common::metrics::Summary;
+use eeac_learner::service::sha256_hex;
+use eeac_learner::store;
+use eeac_proto::v1;
+use serde::{Deserialize, Serialize};
+
+use crate::cli::{EvalArgs, Switch};
+use crate::report;
+use crate::run::{Cadence, progress_interval};
+use crate::service::{client, download};
+
+/// The reconnect backoff: first wait and longest wait.
+const BACKOFF: (Duration, Duration) = (Duration::from_millis(200), Duration::from_secs(5));
+
+/// What a followed evaluation is: fixed when it starts, checked on every
+/// restart.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+struct Settings {
+    /// The run followed (unknown until the learner first answers).
+    run_id: Option<String>,
+    /// Evaluation suite.
+    suite: String,
+    /// Episodes per checkpoint.
+    episodes: u32,
+    /// Evaluation seed.
+    seed: u64,
+    /// `--actuator-noise` (`None`: the configuration's).
+    actuator_noise: Option<bool>,
+}
+
+/// What the network thread tells the evaluation loop.
+enum Note {
+    /// The checkpoint at this step is in the local directory, verified.
+    Ready(u64),
+    /// The learner said which run it serves.
+    Run(String),
+    /// The run is over; every checkpoint up to it has been announced as
+    /// [`Note::Ready`] before.
+    End(v1::RunEnd),
+    /// Following cannot go on (wrong token, another run, ...).
+    Fatal(String),
+}
+
+/// The state of one followed evaluation directory.
+struct Follower {
+    /// The directory.
+    out: PathBuf,
+    /// Its downloaded checkpoints.
+    cache: PathBuf,
+    settings: Settings,
+    /// The evaluation configuration, once known.
+    config: Option<Config>,
+    /// The PID on the evaluation episodes, once the configuration is known.
+    pid: Option<Summary>,
+    /// Evaluated checkpoints, oldest first.
+    rows: Vec<(u64, Summary)>,
+    /// Steps downloaded and not yet evaluated.
+    pending: BTreeSet<u64>,
+    /// Evaluations since the figures were last drawn.
+    since_plot: u64,
+    plot_every: u64,
+}
+
+/// Runs `eeac eval --follow`.
+pub fn run(args: EvalArgs) -> Result<()> {
+    let url = args.learner.clone().context("--follow needs --learner URL")?;
+    let out = args.out.clone().context("--follow needs --out DIR")?;
+    let cache = out.join("checkpoints");
+    fs::create_dir_all(&cache).with_context(|| format!("cannot create {}", cache.display()))?;
+    let lock_path = out.join(".lock");
+    let lock = fs::File::create(&lock_path).with_context(|| format!("cannot create {}", lock_path.display()))?;
+    if lock.try_lock().is_err() {
+        bail!("another `eeac eval --follow` is writing {}", out.display());
+    }
+    let wanted = Settings {
+        run_id: None,
+        suite: args.suite.map_or(eeac_common::task::Suite::Ep, |s| s.suite()).name().to_owned(),
+        episodes: args.episodes,
+        seed: args.seed,
+        actuator_noise: args.actuator_noise.map(|s| s == Switch::On),
+    };
+    let mut follower = Follower::open(&out, wanted, args.plot_every)?;
+    if let Some(path) = &args.config.config {
+        follower.fix_config(crate::eval::load_config(&args.config).with_context(|| format!("in {}", path.display()))?)?;
+    }
+    let finished: Option<v1::RunEnd> = read_json(&out.join("run_end.json"))?.map(|e: RunEndJson| e.into());
+    if let Some(end) = &finished
+        && follower.downloaded_up_to(end.final_step)
+    {
+        eprintln!("{}: the run ended at step {}; evaluating what is left", out.display(), end.final_step);
+        follower.evaluate_pending()?;
+        return follower.finish(end);
+    }
+    eprintln!(
+        "following {url} into {} ({} {} episodes per checkpoint, seed {}){}",
+        out.display(),
+        follower.settings.episodes,
+        follower.settings.suite,
+        follower.settings.seed,
+        match follower.rows.last() {
+            Some((step, _)) => format!("; {} checkpoints evaluated already, up to step {step}", follower.rows.len()),
+            None => String::new(),
+        }
+    );
+    // Evaluate what is already here while the network catches up.
+    let after = follower.pending.last().copied().max(follower.rows.last().map(|r| r.0)).unwrap_or(0);
+    let (tx, rx) = mpsc::channel();
+    let network = {
+        let (cache, run_id, token) = (cache.clone(), follower.settings.run_id.clone(), args.auth_token.clone());
+        std::thread::Builder::new()
+            .name("eeac-follow".into())
+            .spawn(move || network(&url, token.as_deref(), after, run_id, &cache, &tx))
+            .context("cannot start the network thread")?
+    };
+    let mut cadence = Cadence::new();
+    let end = loop {
+        follower.evaluate_pending()?;
+        match rx.recv_timeout(progress_interval()) {
+            Ok(Note::Ready(step)) => follower.offer(step),
+            Ok(Note::Run(id)) => follower.set_run(&id)?,
+            Ok(Note::End(end)) => break end,
+            Ok(Note::Fatal(why)) => bail!("{why}"),
+            Err(mpsc::RecvTimeoutError::Timeout) => {
+                if cadence.due() {
+                    eprintln!(
+                        "waiting for checkpoints: {} evaluated{}",
+                        follower.rows.len(),
+                        follower.rows.last().map_or(String::new(), |(s, _)| format!(", last at step {s}"))
+                    );
+                }
+            }
+            Err(mpsc::RecvTimeoutError::Disconnected) => bail!("the network thread stopped"),
+        }
+    };
+    let _ = network.join();
+    // Notes sent before the end are all in (the channel is in order).
+    follower.evaluate_pending()?;
+    if end.completed {
+        store::write_bytes_atomic(&out.join("run_end.json"), serde_json::to_string(&RunEndJson::from(&end))?.as_bytes())?;
+    }
+    follower.finish(&end)
+}
+
+/// `run_end.json`.
+#[derive(Serialize, Deserialize)]
+struct RunEndJson {
+    /// Step of the final checkpoint.
+    final_step: u64,
+    /// Whether the run reached its step count.
+    completed: bool,
+}
+
+impl From<&v1::RunEnd> for RunEndJson {
+    fn from(e: &v1::RunEnd) -> Self {
+        RunEndJson { final_step: e.final_step, completed: e.completed }
+    }
+}
+
+impl From<RunEndJson> for v1::RunEnd {
+    fn from(e: RunEndJson) -> Self {
+        v1::RunEnd { final_step: e.final_step, completed: e.completed }
+    }
+}
+
+/// Reads a JSON file if it exists.
+fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<Option<T>> {
+    match fs::read_to_string(path) {
+        Ok(text) => Ok(Some(serde_json::from_str(&text).with_context(|| format!("{} is corrupt", path.display()))?)),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(e).with_context(|| format!("cannot read {}", path.display())),
+    }
+}
+
+impl Follower {
+    /// Opens (or starts) the evaluation in `out` with the flags `wanted`:
+    /// reads its settings, configuration, rows and downloaded checkpoints.
+    fn open(out: &Path, wanted: Settings, plot_every: u64) -> Result<Follower> {
+        let settings_path = out.join("follow.json");
+        let settings = match read_json::<Settings>(&settings_path)? {
+            Some(have) => {
+                let mut same = wanted.clone();
+                same.run_id = have.run_id.clone();
+                if same != have {
+                    bail!(
+                        "{} was started with {} {} episodes, seed {}, actuator noise {}: give the same flags, \
+                         or another --out",
+                        out.display(),
+                        have.suite,
+                        have.episodes,
+                        have.seed,
+                        have.actuator_noise.map_or("from the configuration", |on| if on { "on" } else { "off" })
+                    );
+                }
+                have
+            }
+            None => {
+                store::write_bytes_atomic(&settings_path, serde_json::to_string_pretty(&wanted)?.as_bytes())?;
+                wanted
+            }
+        };
+        let cache = out.join("checkpoints");
+        // Temporary files of a download that was killed.
+        for entry in fs::read_dir(&cache).with_context(|| format!("cannot list {}", cache.display()))? {
+            let path = entry?.path();
+            if path.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with('.') && n.ends_with(".tmp")) {
+                let _ = fs::remove_file(&path);
+            }
+        }
+        let mut follower = Follower {
+            out: out.to_path_buf(),
+            cache: cache.clone(),
+            settings,
+            config: None,
+            pid: None,
+            rows: Vec::new(),
+            pending: BTreeSet::new(),
+            since_plot: 0,
+            plot_every,
+        };
+        let config_path = out.join("config.toml");
+        if config_path.exists() {
+            let text = fs::read_to_string(&config_path)?;
+            let config = Config::from_toml_str(&text).with_context(|| format!("in {}", config_path.display()))?;
+            follower.pid = Some(report::evaluate_pid(&config, follower.episodes(), follower.settings.seed)?);
+            follower.config = Some(config);
+        }
+        let csv = out.join("checkpoints.csv");
+        if let Ok(text) = fs::read_to_string(&csv) {
+            let mut lines = text.lines();
+            if lines.next() != Some(report::CHECKPOINTS_HEADER) {
+                bail!("{} does not start with the checkpoints.csv header", csv.display());
+            }
+            for line in lines {
+                let (_, step, summary) = report::parse_checkpoint_row(line)?;
+                if follower.rows.last().is_some_and(|(last, _)| *last >= step) {
+                    bail!("{}: step {step} is out of order", csv.display());
+                }
+                follower.rows.push((step, summary));
+            }
+        }
+        for (step, _) in store::list(&cache)? {
+            follower.offer(step);
+        }
+        Ok(follower)
+    }
+
+    fn episodes(&self) -> usize {
+        self.settings.episodes as usize
+    }
+
+    /// The name in the CSV's `run` column: the run's id, as `eeac report`
+    /// names a run by its directory.
+    fn run_name(&self) -> &str {
+        self.settings.run_id.as_deref().unwrap_or("run")
+    }
+
+    /// Records the run the learner serves; a directory follows one run.
+    fn set_run(&mut self, id: &str) -> Result<()> {
+        match &self.settings.run_id {
+            Some(have) if have != id => {
+                bail!("{} follows run `{have}`, but the learner serves run `{id}`: use another --out", self.out.display())
+            }
+            Some(_) => Ok(()),
+            None => {
+                self.settings.run_id = Some(id.to_owned());
+                let path = self.out.join("follow.json");
+                store::write_bytes_atomic(&path, serde_json::to_string_pretty(&self.settings)?.as_bytes())?;
+                Ok(())
+            }
+        }
+    }
+
+    /// Fixes the evaluation configuration (the first checkpoint's, or
+    /// `--config`): the suite and actuator noise applied, written to
+    /// `config.toml` and read back from it, so a restart evaluates in
+    /// exactly the same configuration. An existing `config.toml` must agree.
+    fn fix_config(&mut self, mut config: Config) -> Result<()> {
+        config.task.suite = match self.settings.suite.as_str() {
+            "step" => eeac_common::task::Suite::Step,
+            "hold" => eeac_common::task::Suite::Hold,
+            "cont" => eeac_common::task::Suite::Cont,
+            _ => eeac_common::task::Suite::Ep,
+        };
+        if let Some(on) = self.settings.actuator_noise {
+            config.actuator_noise.set_for_evaluation(on);
+        }
+        let text = config.to_toml_string();
+        let config = Config::from_toml_str(&text).context("the evaluation configuration does not read back")?;
+        if let Some(have) = &self.config {
+            if have.to_toml_string() != config.to_toml_string() {
+                bail!("{} holds another evaluation configuration than --config: use another --out", self.out.display());
+            }
+            return Ok(());
+        }
+        store::write_bytes_atomic(&self.out.join("config.toml"), text.as_bytes())?;
+        self.pid = Some(report::evaluate_pid(&config, self.episodes(), self.settings.seed)?);
+        let pid = self.pid.as_ref().expect("just set");
+        store::write_bytes_atomic(
+            &self.out.join("pid.csv"),
+            format!("{}\n{}\n", report::CHECKPOINTS_HEADER, report::checkpoint_row("PID", 0, pid)).as_bytes(),
+        )?;
+        eprintln!(
+            "PID on the same episodes: MAE {:.4} rad/s, motor change {:.2} RPM/step, shaft energy {:.2} J",
+            pid.mae_rad_s, pid.mean_motor_delta_rpm, pid.energy_mech_j
+        );
+        self.config = Some(config);
+        Ok(())
+    }
+
+    /// Queues a downloaded step unless it has a row already.
+    fn offer(&mut self, step: u64) {
+        if self.rows.last().is_none_or(|(last, _)| step > *last) {
+            self.pending.insert(step);
+        }
+    }
+
+    /// Whether every checkpoint up to `step` is here.
+    fn downloaded_up_to(&self, step: u64) -> bool {
+        self.pending.last().copied().max(self.rows.last().map(|r| r.0)).is_some_and(|s| s >= step)
+    }
+
+    /// Evaluates every queued checkpoint, oldest first: a row each, the
+    /// figures every `plot_every`.
+    fn evaluate_pending(&mut self) -> Result<()> {
+        while let Some(step) = self.pending.pop_first() {
+            let path = self.cache.join(checkpoint::file_name(step));
+            let checkpoint = store::load(&path)?;
+            if self.config.is_none() {
+                let (_, trained) = eeac_common::agent::Agent::from_checkpoint(&checkpoint)?;
+                self.fix_config(trained)?;
+            }
+            let config = self.config.as_ref().expect("fixed above");
+            let (summary, _) = report::evaluate_checkpoint(config, &checkpoint, self.episodes(), self.settings.seed)?;
+            self.rows.push((step, summary));
+            self.write_csv()?;
+            let pid = self.pid.as_ref().expect("set with the configuration");
+            let s = &self.rows.last().expect("just pushed").1;
+            eprintln!(
+                "evaluated step {step}: MAE {:.4} rad/s (PID {:.4}), motor change {:.2} RPM/step (PID {:.2}), \
+                 shaft energy {:.2} J (PID {:.2}); {} evaluated, {} waiting",
+                s.mae_rad_s,
+                pid.mae_rad_s,
+                s.mean_motor_delta_rpm,
+                pid.mean_motor_delta_rpm,
+                s.energy_mech_j,
+                pid.energy_mech_j,
+                self.rows.len(),
+                self.pending.len()
+            );
+            self.since_plot += 1;
+            if self.since_plot >= self.plot_every {
+                self.draw()?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Rewrites `checkpoints.csv` with every row, atomically.
+    fn write_csv(&self) -> Result<()> {
+        let mut text = format!("{}\n", report::CHECKPOINTS_HEADER);
+        for (step, s) in &self.rows {
+            text.push_str(&report::checkpoint_row(self.run_name(), *step, s));
+            text.push('\n');
+        }
+        store::write_bytes_atomic(&self.out.join("checkpoints.csv"), text.as_bytes())?;
+        Ok(())
+    }
+
+    /// Redraws Fig. 7 and 8.
+    fn draw(&mut self) -> Result<()> {
+        self.since_plot = 0;
+        let Some(pid) = &self.pid else { return Ok(()) };
+        if self.rows.is_empty() {
+            return Ok(());
+        }
+        report::draw_fig7_fig8(&self.out, &[(self.run_name().to_owned(), self.rows.clone())], pid)
+    }
+
+    /// The end: final figures and a closing line.
+    fn finish(mut self, end: &v1::RunEnd) -> Result<()> {
+        self.draw()?;
+        let how = if end.completed {
+            "the run is complete".to_owned()
+        } else {
+            format!(
+                "the run stopped at step {} before its end; run this command again to follow it when it resumes",
+                end.final_step
+            )
+        };
+        eprintln!(
+            "{} checkpoints evaluated into {} (last at step {}); {how}",
+            self.rows.len(),
+            self.out.display(),
+            self.rows.last().map_or(0, |r| r.0)
+        );
+        Ok(())
+    }
+}
+
+/// The network side: subscribe after step `after`, download each announced
+/// checkpoint into `cache` (skipping files already there with the announced
+/// hash), and tell the evaluation loop; reconnect with backoff whenever the
+/// learner goes away; return after the run's end.
+fn network(url: &str, token: Option<&str>, after: u64, run_id: Option<String>, cache: &Path, tx: &mpsc::Sender<Note>) {
+    let runtime = match tokio::runtime::Builder::new_current_thread().enable_all().build() {
+        Ok(r) => r,
+        Err(e) => {
+            let _ = tx.send(Note::Fatal(format!("cannot start the network runtime: {e}")));
+            return;
+        }
+    };
+    runtime.block_on(async {
+        let mut after = after;
+        let mut run_id = run_id;
+        let mut backoff = BACKOFF.0;
+        let mut cadence = Cadence::new();
+        let mut first_failure = true;
+        loop {
+            match follow_once(url, token, &mut after, &mut run_id, cache, tx, &mut backoff).await {
+                Ok(()) => return,
+                Err(Failure::Fatal(why)) => {
+                    let _ = tx.send(Note::Fatal(why));
+                    return;
+                }
+                Err(Failure::Lost(why)) => {
+                    if first_failure || cadence.due() {
+                        eprintln!("learner {url}: {why}; reconnecting (backoff up to {} s)", BACKOFF.1.as_secs());
+                        first_failure = false;
+                    }
+                }
+            }
+            tokio::time::sleep(backoff).await;
+            backoff = (backoff * 2).min(BACKOFF.1);
+        }
+    });
+}
+
+/// Why one subscription ended.
+enum Failure {
+    /// Try again later (the learner is away, the stream broke).
+    Lost(String),
+    /// Stop following.
+    Fatal(String),
+}
+
+/// A gRPC status as a [`Failure`]: the caller's own mistakes are fatal,
+/// the rest passes.
+fn failure(status: &tonic::Status) -> Failure {
+    use tonic::Code;
+    let text = format!("{}: {}", status.code(), status.message());
+    match status.code() {
+        Code::Unauthenticated | Code::PermissionDenied | Code::Unimplemented | Code::InvalidArgument => {
+            Failure::Fatal(format!("the learner refused to be followed: {text}"))
+        }
+        _ => Failure::Lost(text),
+    }
+}
+
+/// One subscription: until the run's end (`Ok`) or a failure.
+async fn follow_once(
+    url: &str,
+    token: Option<&str>,
+    after: &mut u64,
+    run_id: &mut Option<String>,
+    cache: &Path,
+    tx: &mpsc::Sender<Note>,
+    backoff: &mut Duration,
+) -> std::result::Result<(), Failure> {
+    let mut c = client(url, token).await.map_err(|e| match e.downcast_ref::<eeac_proto::client::ConnectError>() {
+        Some(eeac_proto::client::ConnectError::Unreachable { .. }) | None => Failure::Lost(format!("{e:#}")),
+        Some(_) => Failure::Fatal(format!("{e:#}")),
+    })?;
+    let mut stream = c
+        .watch_checkpoints(v1::WatchCheckpointsRequest { after_step: *after })
+        .await
+        .map_err(|s| failure(&s))?
+        .into_inner();
+    loop {
+        let event = match stream.message().await {
+            Ok(Some(e)) => e,
+            Ok(None) => return Err(Failure::Lost("the checkpoint stream ended before the run did".into())),
+            Err(s) => return Err(failure(&s)),
+        };
+        // A live subscription: the next failure starts a fresh backoff.
+        *backoff = BACKOFF.0;
+        match run_id {
+            Some(have) if *have != event.run_id => {
+                return Err(Failure::Fatal(format!(
+                    "this evaluation follows run `{have}`, but the learner serves run `{}`: use another --out",
+                    event.run_id
+                )));
+            }
+            Some(_) => {}
+            None => {
+                *run_id = Some(event.run_id.clone());
+                let _ = tx.send(Note::Run(event.run_id.clone()));
+            }
+        }
+        match event.event {
+            Some(v1::checkpoint_event::Event::Checkpoint(info)) => {
+                if info.step <= *after {
+                    continue;
+                }
+                fetch(&mut c, &info, cache).await?;
+                *after = info.step;
+                if tx.send(Note::Ready(info.step)).is_err() {
+                    return Ok(());
+                }
+            }
+            Some(v1::checkpoint_event::Event::RunEnd(end)) => {
+                let _ = tx.send(Note::End(end));
+                return Ok(());
+            }
+            None => return Err(Failure::Fatal("the learner sent an empty checkpoint event".into())),
+        }
+    }
+}
+
+/// Makes sure `cache` holds the announced checkpoint `info`: a file already
+/// there with the announced SHA-256 is kept, otherwise it is downloaded,
+/// checked against the announcement and written atomically.
+async fn fetch(c: &mut eeac_proto::client::Client, info: &v1::CheckpointInfo, cache: &Path) -> std::result::Result<(), Failure> {
+    let path = cache.join(checkpoint::file_name(info.step));
+    if fs::read(&path).is_ok_and(|b| sha256_hex(&b) == info.sha256 && Checkpoint::from_bytes(&b).is_ok()) {
+        return Ok(());
+    }
+    let got = download(c, v1::get_checkpoint_request::Which::Step(info.step)).await.map_err(|e| {
+        match e.downcast_ref::<tonic::Status>() {
+            Some(s) => failure(s),
+            None => Failure::Lost(format!("downloading step {}: {e:#}", info.step)),
+        }
+    })?;
+    if got.step != info.step || got.sha256 != info.sha256 {
+        // The file changed since it was announced: its new announcement
+        // follows on a new subscription.
+        return Err(Failure::Lost(format!(
+            "step {} was announced with SHA-256 {}, the download has step {} and {}",
+            info.step, info.sha256, got.step, got.sha256
+        )));
+    }
+    store::write_bytes_atomic(&path, &got.bytes).map_err(|e| Failure::Fatal(e.to_string()))?;
+    Ok(())
+}
