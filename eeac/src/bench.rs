@@ -258,7 +258,7 @@ fn launched(steps: u64, shm: bool) -> Result<f64> {
         quiet: true,
     };
     let t = Instant::now();
-    crate::service::launch(run, shm)?;
+    crate::service::launch(run, shm, None)?;
     let sps = steps as f64 / t.elapsed().as_secs_f64();
     let _ = std::fs::remove_dir_all(&dir);
     Ok(sps)

@@ -33,7 +33,8 @@ pub enum Command {
         eeac train --config my.toml --out runs/mine\n  \
         eeac train --out runs/mine --resume               # continue from the newest valid checkpoint\n  \
         eeac train --transport grpc --actors 2            # actor processes over loopback gRPC instead of shm\n  \
-        eeac train --transport inproc                     # one process: actor threads and the learner")]
+        eeac train --transport inproc                     # one process: actor threads and the learner\n  \
+        eeac train --eval-follow                          # and an evaluator process: evals/eeac-s1/fig7.png grows")]
     Train(TrainArgs),
     /// Serve a training run: the learner alone, for a cluster.
     #[command(after_help = "Examples:\n  \
@@ -295,6 +296,15 @@ pub struct TrainArgs {
     /// README's "Transports" for which to pick.
     #[arg(long, value_enum, default_value = "shm")]
     pub transport: Transport,
+    /// Start an evaluator process beside the run (`eeac eval --follow`,
+    /// 20 `ep` episodes of seed 0 per checkpoint, as `eeac report`): its
+    /// lines show with the run's, its rows and figures go to `--eval-out`.
+    /// Needs `--transport shm` or `grpc`.
+    #[arg(long)]
+    pub eval_follow: bool,
+    /// Directory of that evaluation (default `evals/<run directory name>`).
+    #[arg(long, value_name = "DIR", requires = "eval_follow")]
+    pub eval_out: Option<PathBuf>,
 }
 
 /// `eeac learner` flags.

@@ -12,7 +12,7 @@
 //!
 //! | file in `--out` | what |
 //! |---|---|
-//! | `follow.json` | the run followed and the evaluation flags; a restart must give the same flags |
+//! | `follow.json` | the run followed and the evaluation flags (written when the learner first answers); a restart must give the same flags |
 //! | `config.toml` | the evaluation configuration, fixed by the first checkpoint (or `--config`) |
 //! | `checkpoints/` | the downloaded checkpoints |
 //! | `checkpoints.csv` | one row per evaluated checkpoint, in `eeac report`'s format |
@@ -125,7 +125,8 @@ pub fn run(args: EvalArgs) -> Result<()> {
     };
     let mut follower = Follower::open(&out, wanted, args.plot_every)?;
     if let Some(path) = &args.config.config {
-        follower.fix_config(crate::eval::load_config(&args.config).with_context(|| format!("in {}", path.display()))?)?;
+        follower
+            .fix_config(crate::eval::load_config(&args.config).with_context(|| format!("in {}", path.display()))?)?;
     }
     let finished: Option<v1::RunEnd> = read_json(&out.join("run_end.json"))?.map(|e: RunEndJson| e.into());
     if let Some(end) = &finished
@@ -180,7 +181,10 @@ pub fn run(args: EvalArgs) -> Result<()> {
     // Notes sent before the end are all in (the channel is in order).
     follower.evaluate_pending()?;
     if end.completed {
-        store::write_bytes_atomic(&out.join("run_end.json"), serde_json::to_string(&RunEndJson::from(&end))?.as_bytes())?;
+        store::write_bytes_atomic(
+            &out.join("run_end.json"),
+            serde_json::to_string(&RunEndJson::from(&end))?.as_bytes(),
+        )?;
     }
     follower.finish(&end)
 }
@@ -237,10 +241,9 @@ impl Follower {
                 }
                 have
             }
-            None => {
-                store::write_bytes_atomic(&settings_path, serde_json::to_string_pretty(&wanted)?.as_bytes())?;
-                wanted
-            }
+            // Written once the learner has answered (see `set_run`), so a
+            // follower refused at once leaves no settings behind.
+            None => wanted,
         };
         let cache = out.join("checkpoints");
         // Temporary files of a download that was killed.
@@ -302,7 +305,10 @@ impl Follower {
     fn set_run(&mut self, id: &str) -> Result<()> {
         match &self.settings.run_id {
             Some(have) if have != id => {
-                bail!("{} follows run `{have}`, but the learner serves run `{id}`: use another --out", self.out.display())
+                bail!(
+                    "{} follows run `{have}`, but the learner serves run `{id}`: use another --out",
+                    self.out.display()
+                )
             }
             Some(_) => Ok(()),
             None => {
@@ -563,16 +569,20 @@ async fn follow_once(
 /// Makes sure `cache` holds the announced checkpoint `info`: a file already
 /// there with the announced SHA-256 is kept, otherwise it is downloaded,
 /// checked against the announcement and written atomically.
-async fn fetch(c: &mut eeac_proto::client::Client, info: &v1::CheckpointInfo, cache: &Path) -> std::result::Result<(), Failure> {
+async fn fetch(
+    c: &mut eeac_proto::client::Client,
+    info: &v1::CheckpointInfo,
+    cache: &Path,
+) -> std::result::Result<(), Failure> {
     let path = cache.join(checkpoint::file_name(info.step));
     if fs::read(&path).is_ok_and(|b| sha256_hex(&b) == info.sha256 && Checkpoint::from_bytes(&b).is_ok()) {
         return Ok(());
     }
-    let got = download(c, v1::get_checkpoint_request::Which::Step(info.step)).await.map_err(|e| {
-        match e.downcast_ref::<tonic::Status>() {
-            Some(s) => failure(s),
-            None => Failure::Lost(format!("downloading step {}: {e:#}", info.step)),
-        }
+    let got = download(c, v1::get_checkpoint_request::Which::Step(info.step)).await.map_err(|e| match e
+        .downcast_ref::<tonic::Status>()
+    {
+        Some(s) => failure(s),
+        None => Failure::Lost(format!("downloading step {}: {e:#}", info.step)),
     })?;
     if got.step != info.step || got.sha256 != info.sha256 {
         // The file changed since it was announced: its new announcement

@@ -225,7 +225,11 @@ pub fn checkpoint_row(run: &str, step: u64, s: &Summary) -> String {
 pub fn parse_checkpoint_row(line: &str) -> Result<(String, u64, Summary)> {
     let fields: Vec<&str> = line.split(',').collect();
     if fields.len() != CHECKPOINTS_HEADER.split(',').count() {
-        bail!("a checkpoints.csv row has {} fields, not {}: `{line}`", fields.len(), CHECKPOINTS_HEADER.split(',').count());
+        bail!(
+            "a checkpoints.csv row has {} fields, not {}: `{line}`",
+            fields.len(),
+            CHECKPOINTS_HEADER.split(',').count()
+        );
     }
     let step: u64 = fields[1].parse().with_context(|| format!("bad step `{}` in `{line}`", fields[1]))?;
     let mut v = [0.0f64; 12];

@@ -331,6 +331,50 @@ pub async fn download(
     Ok(Downloaded { step, bytes, sha256: actual })
 }
 
+/// The `eeac eval --follow` process of `eeac train --eval-follow`, and its
+/// standard error read line by line on a thread.
+struct Evaluator {
+    child: Child,
+    /// Lines of its standard error, for the launcher to print above its bar.
+    lines: std::sync::mpsc::Receiver<String>,
+    reader: Option<std::thread::JoinHandle<()>>,
+    /// `--quiet`: its lines are read and dropped.
+    quiet: bool,
+}
+
+impl Evaluator {
+    /// Prints the lines that have arrived.
+    fn show(&self, progress: &Progress) {
+        while let Ok(line) = self.lines.try_recv() {
+            if !self.quiet {
+                progress.println(&format!("eval: {line}"));
+            }
+        }
+    }
+}
+
+/// Starts `eeac eval --follow` for the learner at `url` into `out`.
+fn start_evaluator(exe: &std::path::Path, url: &str, out: &std::path::Path, quiet: bool) -> Result<Evaluator> {
+    let mut child = Command::new(exe)
+        .args(["eval", "--follow", "--learner", url, "--out"])
+        .arg(out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .context("cannot start the evaluator process")?;
+    let stderr = child.stderr.take().context("the evaluator has no stderr")?;
+    let (tx, lines) = std::sync::mpsc::channel();
+    let reader = std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines() {
+            let Ok(line) = line else { break };
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    Ok(Evaluator { child, lines, reader: Some(reader), quiet })
+}
+
 /// Sends SIGINT to a child (std has no signal API; `kill` is everywhere).
 fn interrupt(child: &Child) {
     let _ = Command::new("kill").args(["-INT", &child.id().to_string()]).status();
@@ -338,8 +382,11 @@ fn interrupt(child: &Child) {
 
 /// `eeac train --transport shm|grpc`: one learner process and `run.actors`
 /// actor processes of this binary on this host, whose data goes over shared
-/// memory (`shm`) or loopback gRPC; one progress bar.
-pub fn launch(args: RunArgs, shm: bool) -> Result<()> {
+/// memory (`shm`) or loopback gRPC; one progress bar. With `follow`
+/// (`--eval-follow`, and its `--eval-out` if given) an `eeac eval --follow`
+/// process evaluates each checkpoint beside the run; its lines are shown
+/// above the bar and the launcher waits for it to finish.
+pub fn launch(args: RunArgs, shm: bool, follow: Option<Option<std::path::PathBuf>>) -> Result<()> {
     let (config, out, _) = prepare(&args)?;
     let exe = std::env::current_exe().context("cannot find the eeac binary")?;
     let mut learner_cmd = Command::new(&exe);
@@ -401,6 +448,24 @@ pub fn launch(args: RunArgs, shm: bool) -> Result<()> {
             }
         }
     }
+    let mut evaluator = match follow {
+        Some(eval_out) => {
+            let name = out.file_name().map_or_else(|| "run".into(), |n| n.to_string_lossy().into_owned());
+            let eval_out = eval_out.unwrap_or_else(|| std::path::Path::new("evals").join(name));
+            match start_evaluator(&exe, &url, &eval_out, args.quiet) {
+                Ok(e) => Some(e),
+                Err(e) => {
+                    interrupt(&learner);
+                    for a in &mut actors {
+                        let _ = a.kill();
+                    }
+                    let _ = learner.wait();
+                    return Err(e);
+                }
+            }
+        }
+        None => None,
+    };
     let stop = stop_flag("stopping the learner and the actors")?;
     let mut progress = Progress::new(config.run.total_steps, 0, args.quiet);
     let rt = runtime()?;
@@ -416,7 +481,13 @@ pub fn launch(args: RunArgs, shm: bool) -> Result<()> {
             for a in &actors {
                 interrupt(a);
             }
+            if let Some(e) = &evaluator {
+                interrupt(&e.child);
+            }
             forwarded = true;
+        }
+        if let Some(e) = &evaluator {
+            e.show(&progress);
         }
         for (i, a) in actors.iter_mut().enumerate() {
             if !failed[i]
@@ -463,6 +534,30 @@ pub fn launch(args: RunArgs, shm: bool) -> Result<()> {
         if a.try_wait()?.is_none() {
             let _ = a.kill();
             let _ = a.wait();
+        }
+    }
+    if let Some(e) = evaluator.as_mut() {
+        // It has every checkpoint (the learner waited for its downloads)
+        // and finishes evaluating them.
+        let status = loop {
+            e.show(&progress);
+            if let Some(s) = e.child.try_wait()? {
+                break s;
+            }
+            // Interrupted, or the learner failed (it would wait for the
+            // learner's return forever): stop it.
+            if (stop.load(Ordering::SeqCst) || !learner_status.success()) && !forwarded {
+                interrupt(&e.child);
+                forwarded = true;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        };
+        if let Some(reader) = e.reader.take() {
+            let _ = reader.join();
+        }
+        e.show(&progress);
+        if !status.success() && !forwarded {
+            progress.println(&format!("the evaluator exited with {status}"));
         }
     }
     if !learner_status.success() {

@@ -42,9 +42,13 @@ use crate::run::{self, Progress};
 
 /// Runs `eeac train`.
 pub fn run(args: TrainArgs) -> Result<()> {
+    let follow = args.eval_follow.then_some(args.eval_out);
     match args.transport {
-        TransportArg::Shm => return crate::service::launch(args.run, true),
-        TransportArg::Grpc => return crate::service::launch(args.run, false),
+        TransportArg::Shm => return crate::service::launch(args.run, true, follow),
+        TransportArg::Grpc => return crate::service::launch(args.run, false, follow),
+        TransportArg::Inproc if follow.is_some() => {
+            anyhow::bail!("--eval-follow needs a learner to follow: use --transport shm or grpc, not inproc")
+        }
         TransportArg::Inproc => {}
     }
     let args = args.run;

@@ -195,7 +195,8 @@ impl Shared {
         match checkpoint_info(step, &path) {
             Ok(info) => {
                 self.ledger.send_if_modified(|l| {
-                    let known = l.checkpoints.iter().rev().find(|c| c.step == step).is_some_and(|c| c.sha256 == info.sha256);
+                    let known =
+                        l.checkpoints.iter().rev().find(|c| c.step == step).is_some_and(|c| c.sha256 == info.sha256);
                     if !known {
                         l.checkpoints.push(info);
                     }
@@ -589,7 +590,8 @@ impl LearnerRpc for Service {
                 let bytes = std::fs::read(&path).map_err(LearnerError::io("cannot read", &path))?;
                 // A corrupt file is listed (with policy version 0), as it
                 // always was: the list shows what is on disk.
-                let version = eeac_common::checkpoint::Checkpoint::from_bytes(&bytes).map_or(0, |c| c.meta.policy_version);
+                let version =
+                    eeac_common::checkpoint::Checkpoint::from_bytes(&bytes).map_or(0, |c| c.meta.policy_version);
                 out.push(v1::CheckpointInfo { policy_version: version, ..file_info(step, &path, &bytes) });
             }
             Ok(out)

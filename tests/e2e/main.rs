@@ -2,6 +2,7 @@
 
 mod errors;
 mod eval;
+mod follow;
 mod grpc;
 mod progress;
 mod shm;
