@@ -30,7 +30,17 @@
 //! * `train/shm`, `train/grpc` — the same run as a learner process and 2
 //!   actor processes over shared memory and over loopback gRPC (process
 //!   start-up included).
+//! * `follow/without`, `follow/with` — the learner's own training rate (the
+//!   last `charts/SPS` of `progress.csv`: steps since its loop started over
+//!   the time since) in a `--train-steps` shm run with a checkpoint every
+//!   sixth of it, without and with an `eeac eval --follow` process (20 `ep`
+//!   episodes per checkpoint) evaluating beside it; they take turns within
+//!   each round.
+//!
+//! `--figure FILE.png` draws each group measured in turns, one panel per
+//! group, every round's figure per benchmark (PNG and SVG).
 
+use std::path::Path;
 use std::time::Instant;
 
 use anyhow::Result;
@@ -58,12 +68,15 @@ struct Measurement {
     min: f64,
     /// Fastest round.
     max: f64,
+    /// Every round's figure, in order.
+    rounds: Vec<f64>,
 }
 
 impl Measurement {
-    fn of(name: &'static str, unit: &'static str, mut v: Vec<f64>) -> Measurement {
+    fn of(name: &'static str, unit: &'static str, rounds: Vec<f64>) -> Measurement {
+        let mut v = rounds.clone();
         v.sort_by(f64::total_cmp);
-        Measurement { name, unit, median: v[v.len() / 2], min: v[0], max: v[v.len() - 1] }
+        Measurement { name, unit, median: v[v.len() / 2], min: v[0], max: v[v.len() - 1], rounds }
     }
 }
 
@@ -71,6 +84,8 @@ impl Measurement {
 struct Bench<'a> {
     args: &'a BenchArgs,
     results: Vec<Measurement>,
+    /// The names of each group measured in turns, for `--figure`.
+    groups: Vec<Vec<&'static str>>,
 }
 
 impl Bench<'_> {
@@ -115,16 +130,48 @@ impl Bench<'_> {
                 values[i].push(round(name)?);
             }
         }
+        if !names.is_empty() {
+            self.groups.push(names.clone());
+        }
         for (name, v) in names.into_iter().zip(values) {
             self.results.push(Measurement::of(name, unit, v));
         }
         Ok(())
     }
+
+    /// Draws every group measured in turns: a panel each, a line per
+    /// benchmark over the rounds.
+    fn figure(&self, png: &Path) -> Result<()> {
+        let panels: Vec<crate::plot::Panel> = self
+            .groups
+            .iter()
+            .map(|names| {
+                let series = names
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(i, name)| {
+                        let m = self.results.iter().find(|m| m.name == *name)?;
+                        Some(crate::plot::Series {
+                            name: format!("{name} (median {})", human(m.median, m.unit)),
+                            colour: crate::plot::RUN_COLOURS[i % crate::plot::RUN_COLOURS.len()],
+                            points: m.rounds.iter().enumerate().map(|(r, v)| (r as f64 + 1.0, *v)).collect(),
+                        })
+                    })
+                    .collect();
+                let unit = self.results.iter().find(|m| m.name == names[0]).map_or("", |m| m.unit);
+                crate::plot::Panel { y_label: unit.to_owned(), series }
+            })
+            .collect();
+        if panels.is_empty() {
+            anyhow::bail!("--figure: no benchmarks measured in turns were selected (train/ or follow/)");
+        }
+        crate::plot::figure(png, "eeac bench: benchmarks measured in turns, per round", "round", &panels)
+    }
 }
 
 /// Runs `eeac bench`.
 pub fn run(args: BenchArgs) -> Result<()> {
-    let mut bench = Bench { args: &args, results: Vec::new() };
+    let mut bench = Bench { args: &args, results: Vec::new(), groups: Vec::new() };
 
     for (name, noise) in [("env/vec256/physics", false), ("env/vec256/full", true)] {
         let mut config = Config::default();
@@ -223,6 +270,12 @@ pub fn run(args: BenchArgs) -> Result<()> {
         "train/shm" => launched(steps, true),
         _ => launched(steps, false),
     })?;
+    bench.measure_together(&["follow/without", "follow/with"], "env steps/s", |name| {
+        followed(steps, name == "follow/with")
+    })?;
+    if let Some(png) = &args.figure {
+        bench.figure(png)?;
+    }
 
     if args.json {
         println!("{}", serde_json::to_string_pretty(&bench.results)?);
@@ -260,6 +313,43 @@ fn launched(steps: u64, shm: bool) -> Result<f64> {
     let t = Instant::now();
     crate::service::launch(run, shm, None)?;
     let sps = steps as f64 / t.elapsed().as_secs_f64();
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(sps)
+}
+
+/// One shm `eeac train` run of `steps` with a checkpoint every sixth of
+/// them, with or without an `eeac eval --follow` process beside it: the
+/// learner's own training rate, from the last row of its `progress.csv`.
+fn followed(steps: u64, follow: bool) -> Result<f64> {
+    let dir = std::env::temp_dir().join(format!("eeac-bench-follow-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir)?;
+    let mut config = Config::preset("eeac")?;
+    config.run.checkpoint_every_steps = (steps / 6).max(1);
+    let config_path = dir.join("bench.toml");
+    std::fs::write(&config_path, config.to_toml_string())?;
+    let run = crate::cli::RunArgs {
+        config: crate::cli::ConfigArgs { config: Some(config_path) },
+        preset: "eeac".into(),
+        steps: Some(steps),
+        seed: None,
+        actors: None,
+        envs: None,
+        out: Some(dir.join("run")),
+        resume: false,
+        quiet: true,
+    };
+    crate::service::launch(run, true, follow.then(|| Some(dir.join("evals"))))?;
+    if follow && !dir.join("evals/run_end.json").exists() {
+        anyhow::bail!("the evaluator did not finish following the benchmark run");
+    }
+    let progress = std::fs::read_to_string(dir.join("run/progress.csv"))?;
+    let sps = progress
+        .lines()
+        .last()
+        .and_then(|row| row.split(',').nth(3))
+        .and_then(|v| v.parse::<f64>().ok())
+        .ok_or_else(|| anyhow::anyhow!("the benchmark run wrote no progress row"))?;
     let _ = std::fs::remove_dir_all(&dir);
     Ok(sps)
 }

@@ -69,7 +69,8 @@ pub enum Command {
     Sweep(SweepArgs),
     /// Measure the throughput of the simulator, the networks, the learner
     /// and end-to-end training.
-    #[command(after_help = "Examples:\n  eeac bench\n  eeac bench --rounds 9 --json")]
+    #[command(after_help = "Examples:\n  eeac bench\n  eeac bench --rounds 9 --json\n  \
+        eeac bench --only follow/ --rounds 5 --figure docs/watching/bench.png")]
     Bench(BenchArgs),
     /// Retune the PID gains by coordinate search on the step suite.
     #[command(after_help = "Example:\n  eeac tune-pid --start gymfc --episodes 16 --seed 1")]
@@ -472,6 +473,10 @@ pub struct BenchArgs {
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
+    /// Draw the benchmarks measured in turns (`train/`, `follow/`), every
+    /// round, to this PNG (and SVG) file.
+    #[arg(long, value_name = "FILE.png")]
+    pub figure: Option<PathBuf>,
 }
 
 /// How `eeac sweep` picks the checkpoint of a run to evaluate.

@@ -251,12 +251,22 @@ pub fn checkpoints(cmd: CheckpointsCommand) -> Result<()> {
         match cmd {
             CheckpointsCommand::List { learner, json, auth_token } => {
                 let mut c = client(&learner, auth_token.as_deref()).await?;
-                let list = c.list_checkpoints(v1::ListCheckpointsRequest {}).await.context("ListCheckpoints")?.into_inner();
+                let list =
+                    c.list_checkpoints(v1::ListCheckpointsRequest {}).await.context("ListCheckpoints")?.into_inner();
                 if json {
                     let rows: Vec<_> = list
                         .checkpoints
                         .iter()
-                        .map(|c| serde_json::json!({"step": c.step, "name": c.name, "size_bytes": c.size_bytes, "sha256": c.sha256}))
+                        .map(|c| {
+                            serde_json::json!({
+                                "step": c.step,
+                                "name": c.name,
+                                "size_bytes": c.size_bytes,
+                                "sha256": c.sha256,
+                                "policy_version": c.policy_version,
+                                "written_unix_s": c.written_unix_s,
+                            })
+                        })
                         .collect();
                     println!("{}", serde_json::to_string_pretty(&rows)?);
                 } else {

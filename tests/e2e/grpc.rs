@@ -135,6 +135,8 @@ fn learner_and_two_actors_train_report_status_and_serve_checkpoints() {
     let list: serde_json::Value = serde_json::from_str(&stdout(&out)).expect("json");
     let first = &list.as_array().expect("array")[0];
     assert_eq!(first["step"], 2000);
+    assert_eq!(first["policy_version"], 2, "one version per 1000-step update");
+    assert!(first["written_unix_s"].as_f64().is_some_and(|t| t > 1.0e9), "{first}");
     let pulled = dir.join("pulled.safetensors");
     let out = run(&["checkpoints", "pull", "--learner", &url, "--step", "2000", "-o", pulled.to_str().expect("utf-8")]);
     assert!(out.status.success(), "{}", stderr(&out));
