@@ -661,7 +661,7 @@ impl LearnerRpc for Service {
         let (tx, rx) = tokio::sync::mpsc::channel(16);
         let ledger = self.0.ledger.subscribe();
         let follower = FollowerGuard::new(self.0.clone());
-        tokio::spawn(announce_to(ledger, tx, after, follower));
+        tokio::spawn(announce_to(ledger, tx, after, self.0.run_id.clone(), follower));
         Ok(Response::new(Box::pin(tokio_stream::wrappers::ReceiverStream::new(rx))))
     }
 }
@@ -684,14 +684,16 @@ impl Drop for FollowerGuard {
 
 /// Feeds one `WatchCheckpoints` stream: every ledger entry after step
 /// `after`, in order, then the run's end; then waits for the client to
-/// close the stream (or the server to shut down).
-async fn announce_to(
+/// close the stream (or the server to shut down). `follower` is held as
+/// long as the stream is fed.
+async fn announce_to<G: Send>(
     mut ledger: tokio::sync::watch::Receiver<Ledger>,
     tx: tokio::sync::mpsc::Sender<std::result::Result<v1::CheckpointEvent, Status>>,
     after: u64,
-    follower: FollowerGuard,
+    run_id: String,
+    follower: G,
 ) {
-    let run_id = follower.0.run_id.clone();
+    let _follower = follower;
     let event = |e: v1::checkpoint_event::Event| Ok(v1::CheckpointEvent { run_id: run_id.clone(), event: Some(e) });
     // Ledger entries already handled.
     let mut seen = 0;
@@ -1295,4 +1297,73 @@ fn finish_ingest(
         return Err(bench_error(format!("received {received} of {want} steps")));
     }
     Ok(received as f64 / seconds)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn info(step: u64, sha: &str) -> v1::CheckpointInfo {
+        v1::CheckpointInfo { step, sha256: sha.into(), ..v1::CheckpointInfo::default() }
+    }
+
+    type Events = tokio::sync::mpsc::Receiver<std::result::Result<v1::CheckpointEvent, Status>>;
+
+    /// The next event's step, or `None` for the run's end.
+    async fn next(rx: &mut Events) -> Option<u64> {
+        let e = rx.recv().await.expect("an event").expect("not an error");
+        assert_eq!(e.run_id, "r");
+        match e.event.expect("set") {
+            v1::checkpoint_event::Event::Checkpoint(c) => Some(c.step),
+            v1::checkpoint_event::Event::RunEnd(_) => None,
+        }
+    }
+
+    #[test]
+    fn a_subscriber_gets_the_backlog_after_its_step_then_each_new_entry_once_then_the_end() {
+        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().expect("runtime");
+        rt.block_on(async {
+            let backlog = vec![info(100, "a"), info(200, "b"), info(300, "c")];
+            let (ledger, _) = tokio::sync::watch::channel(Ledger { checkpoints: backlog, ..Ledger::default() });
+            let held = Arc::new(());
+            let (tx, mut rx) = tokio::sync::mpsc::channel(1);
+            let task = tokio::spawn(announce_to(ledger.subscribe(), tx, 100, "r".into(), held.clone()));
+            assert_eq!(next(&mut rx).await, Some(200));
+            assert_eq!(next(&mut rx).await, Some(300));
+            // Several entries while the subscriber is not reading (its
+            // buffer holds one): none is lost.
+            for step in [400, 500, 600] {
+                ledger.send_modify(|l| l.checkpoints.push(info(step, "x")));
+            }
+            ledger.send_modify(|l| l.end = Some(v1::RunEnd { final_step: 600, completed: true }));
+            for step in [400, 500, 600] {
+                assert_eq!(next(&mut rx).await, Some(step));
+            }
+            assert_eq!(next(&mut rx).await, None);
+            // After the end the stream stays open (the follower is still
+            // counted) until the server closes.
+            tokio::time::sleep(Duration::from_millis(50)).await;
+            assert!(!task.is_finished());
+            assert_eq!(Arc::strong_count(&held), 2);
+            ledger.send_modify(|l| l.closing = true);
+            task.await.expect("the feeder ends");
+            assert!(rx.recv().await.is_none(), "the stream ends");
+            assert_eq!(Arc::strong_count(&held), 1, "the follower is no longer counted");
+        });
+    }
+
+    #[test]
+    fn a_subscriber_that_goes_away_stops_its_feeder() {
+        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().expect("runtime");
+        rt.block_on(async {
+            let (ledger, _) = tokio::sync::watch::channel(Ledger::default());
+            let held = Arc::new(());
+            let (tx, rx) = tokio::sync::mpsc::channel(4);
+            let task = tokio::spawn(announce_to(ledger.subscribe(), tx, 0, "r".into(), held.clone()));
+            tokio::time::sleep(Duration::from_millis(20)).await;
+            drop(rx);
+            tokio::time::timeout(Duration::from_secs(5), task).await.expect("stops").expect("no panic");
+            assert_eq!(Arc::strong_count(&held), 1);
+        });
+    }
 }
