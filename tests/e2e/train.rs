@@ -251,7 +251,18 @@ fn report_evaluates_checkpoints_and_draws_the_figures() {
 
 #[test]
 fn bench_reports_every_benchmark() {
-    let out = run(&["bench", "--rounds", "1", "--train-steps", "2000", "--json"]);
+    let dir = scratch("bench");
+    let figure = dir.join("bench.png");
+    let out = run(&[
+        "bench",
+        "--rounds",
+        "1",
+        "--train-steps",
+        "2000",
+        "--json",
+        "--figure",
+        figure.to_str().expect("utf-8"),
+    ]);
     assert!(out.status.success(), "{}", stderr(&out));
     let v: serde_json::Value = serde_json::from_str(&crate::stdout(&out)).expect("json");
     let names: Vec<&str> = v.as_array().expect("array").iter().map(|m| m["name"].as_str().expect("name")).collect();
@@ -272,9 +283,12 @@ fn bench_reports_every_benchmark() {
             "os/wake8/p99",
             "train/inproc",
             "train/shm",
-            "train/grpc"
+            "train/grpc",
+            "follow/without",
+            "follow/with"
         ]
     );
+    assert!(figure.exists() && figure.with_extension("svg").exists(), "the in-turn groups are drawn");
     for m in v.as_array().expect("array") {
         let median = m["median"].as_f64().expect("number");
         assert!(median > 0.0 && median.is_finite(), "{m}");
