@@ -27,6 +27,10 @@
 //! newest one it has. A lock on `.lock` keeps a second follower out of the
 //! directory.
 //!
+//! Each evaluation is also reported to the learner (`ReportEvaluation`:
+//! step, MAE, motor change, shaft energy), so `eeac status` shows the
+//! tracking quality of the newest evaluated checkpoint.
+//!
 //! Threads: the network side (subscribe, download, reconnect with a backoff
 //! doubling from 0.2 s to 5 s) runs on a small tokio runtime in its own
 //! thread and hands ready steps over a channel; evaluation runs on the
@@ -103,6 +107,40 @@ struct Follower {
     /// Evaluations since the figures were last drawn.
     since_plot: u64,
     plot_every: u64,
+    /// Where each evaluation is reported back (`ReportEvaluation`), once
+    /// the learner is known.
+    report_to: Option<Reporter>,
+}
+
+/// Reports evaluations to the learner, so `eeac status` shows them. A
+/// failed report is said once and does not stop the evaluation.
+struct Reporter {
+    runtime: tokio::runtime::Runtime,
+    url: String,
+    token: Option<String>,
+    /// Whether a failure has been reported already.
+    warned: bool,
+}
+
+impl Reporter {
+    fn send(&mut self, evaluation: v1::Evaluation) {
+        let (url, token) = (self.url.clone(), self.token.clone());
+        let sent = self.runtime.block_on(async move {
+            tokio::time::timeout(Duration::from_secs(5), async move {
+                let mut c = client(&url, token.as_deref()).await?;
+                c.report_evaluation(evaluation).await?;
+                anyhow::Ok(())
+            })
+            .await
+            .map_err(|_| anyhow::anyhow!("no answer within 5 s"))?
+        });
+        if let Err(e) = sent
+            && !self.warned
+        {
+            self.warned = true;
+            eprintln!("cannot report evaluations to the learner ({e:#}); `eeac status` will not show them");
+        }
+    }
 }
 
 /// Runs `eeac eval --follow`.
@@ -147,14 +185,26 @@ pub fn run(args: EvalArgs) -> Result<()> {
             None => String::new(),
         }
     );
+    follower.report_to = Some(Reporter {
+        runtime: tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .context("cannot start the reporting runtime")?,
+        url: url.clone(),
+        token: args.auth_token.clone(),
+        warned: false,
+    });
     // Evaluate what is already here while the network catches up.
     let after = follower.pending.last().copied().max(follower.rows.last().map(|r| r.0)).unwrap_or(0);
     let (tx, rx) = mpsc::channel();
+    // Dropped when every evaluation is done: until then the subscription
+    // stays open, so the finished learner waits and shows the last results.
+    let (done, done_rx) = tokio::sync::oneshot::channel::<()>();
     let network = {
         let (cache, run_id, token) = (cache.clone(), follower.settings.run_id.clone(), args.auth_token.clone());
         std::thread::Builder::new()
             .name("eeac-follow".into())
-            .spawn(move || network(&url, token.as_deref(), after, run_id, &cache, &tx))
+            .spawn(move || network(&url, token.as_deref(), after, run_id, &cache, &tx, done_rx))
             .context("cannot start the network thread")?
     };
     let mut cadence = Cadence::new();
@@ -177,9 +227,10 @@ pub fn run(args: EvalArgs) -> Result<()> {
             Err(mpsc::RecvTimeoutError::Disconnected) => bail!("the network thread stopped"),
         }
     };
-    let _ = network.join();
     // Notes sent before the end are all in (the channel is in order).
     follower.evaluate_pending()?;
+    drop(done);
+    let _ = network.join();
     if end.completed {
         store::write_bytes_atomic(
             &out.join("run_end.json"),
@@ -263,6 +314,7 @@ impl Follower {
             pending: BTreeSet::new(),
             since_plot: 0,
             plot_every,
+            report_to: None,
         };
         let config_path = out.join("config.toml");
         if config_path.exists() {
@@ -397,6 +449,16 @@ impl Follower {
                 self.rows.len(),
                 self.pending.len()
             );
+            if let Some(r) = self.report_to.as_mut() {
+                r.send(v1::Evaluation {
+                    step,
+                    mae_rad_s: s.mae_rad_s,
+                    energy_mech_j: s.energy_mech_j,
+                    mean_motor_delta_rpm: s.mean_motor_delta_rpm,
+                    suite: self.settings.suite.clone(),
+                    episodes: self.settings.episodes,
+                });
+            }
             self.since_plot += 1;
             if self.since_plot >= self.plot_every {
                 self.draw()?;
@@ -451,7 +513,15 @@ impl Follower {
 /// checkpoint into `cache` (skipping files already there with the announced
 /// hash), and tell the evaluation loop; reconnect with backoff whenever the
 /// learner goes away; return after the run's end.
-fn network(url: &str, token: Option<&str>, after: u64, run_id: Option<String>, cache: &Path, tx: &mpsc::Sender<Note>) {
+fn network(
+    url: &str,
+    token: Option<&str>,
+    after: u64,
+    run_id: Option<String>,
+    cache: &Path,
+    tx: &mpsc::Sender<Note>,
+    mut done: tokio::sync::oneshot::Receiver<()>,
+) {
     let runtime = match tokio::runtime::Builder::new_current_thread().enable_all().build() {
         Ok(r) => r,
         Err(e) => {
@@ -466,7 +536,7 @@ fn network(url: &str, token: Option<&str>, after: u64, run_id: Option<String>, c
         let mut cadence = Cadence::new();
         let mut first_failure = true;
         loop {
-            match follow_once(url, token, &mut after, &mut run_id, cache, tx, &mut backoff).await {
+            match follow_once(url, token, &mut after, &mut run_id, cache, tx, &mut backoff, &mut done).await {
                 Ok(()) => return,
                 Err(Failure::Fatal(why)) => {
                     let _ = tx.send(Note::Fatal(why));
@@ -506,7 +576,8 @@ fn failure(status: &tonic::Status) -> Failure {
     }
 }
 
-/// One subscription: until the run's end (`Ok`) or a failure.
+/// One subscription: until the run's end and `done` (`Ok`), or a failure.
+#[allow(clippy::too_many_arguments)]
 async fn follow_once(
     url: &str,
     token: Option<&str>,
@@ -515,6 +586,7 @@ async fn follow_once(
     cache: &Path,
     tx: &mpsc::Sender<Note>,
     backoff: &mut Duration,
+    done: &mut tokio::sync::oneshot::Receiver<()>,
 ) -> std::result::Result<(), Failure> {
     let mut c = client(url, token).await.map_err(|e| match e.downcast_ref::<eeac_proto::client::ConnectError>() {
         Some(eeac_proto::client::ConnectError::Unreachable { .. }) | None => Failure::Lost(format!("{e:#}")),
@@ -559,6 +631,8 @@ async fn follow_once(
             }
             Some(v1::checkpoint_event::Event::RunEnd(end)) => {
                 let _ = tx.send(Note::End(end));
+                // Keep the stream open until the evaluations are done.
+                let _ = done.await;
                 return Ok(());
             }
             None => return Err(Failure::Fatal("the learner sent an empty checkpoint event".into())),

@@ -145,6 +145,19 @@ struct StatusJson {
     lag: (u64, f64, u64),
     rejected: Vec<(String, u64)>,
     actors: Vec<ActorJson>,
+    /// The newest evaluation a follower reported.
+    latest_evaluation: Option<EvaluationJson>,
+}
+
+/// A follower's evaluation of one checkpoint.
+#[derive(Serialize)]
+struct EvaluationJson {
+    step: u64,
+    mae_rad_s: f64,
+    energy_mech_j: f64,
+    mean_motor_delta_rpm: f64,
+    suite: String,
+    episodes: u32,
 }
 
 /// One actor's row.
@@ -177,6 +190,14 @@ fn status_json(s: v1::Status) -> StatusJson {
         dropped_chunks: s.dropped_chunks,
         lag: (s.lag_min, s.lag_mean, s.lag_max),
         rejected: s.rejected.into_iter().map(|r| (r.reason, r.count)).collect(),
+        latest_evaluation: s.latest_evaluation.map(|e| EvaluationJson {
+            step: e.step,
+            mae_rad_s: e.mae_rad_s,
+            energy_mech_j: e.energy_mech_j,
+            mean_motor_delta_rpm: e.mean_motor_delta_rpm,
+            suite: e.suite,
+            episodes: e.episodes,
+        }),
         actors: s
             .actors
             .into_iter()
@@ -214,6 +235,12 @@ fn print_status(s: &StatusJson) {
         "  dropped {}  lag min/mean/max {}/{:.2}/{}  rejected {:?}",
         s.dropped_chunks, s.lag.0, s.lag.1, s.lag.2, s.rejected
     );
+    if let Some(e) = &s.latest_evaluation {
+        println!(
+            "  evaluated step {}: MAE {:.4} rad/s  motor change {:.2} RPM/step  shaft energy {:.2} J  ({} {} episodes)",
+            e.step, e.mae_rad_s, e.mean_motor_delta_rpm, e.energy_mech_j, e.episodes, e.suite
+        );
+    }
     println!(
         "  {:>4}  {:<16} {:<9} {:>12} {:>5} {:>10}  connected",
         "id", "host", "transport", "steps", "lag", "seen (s)"

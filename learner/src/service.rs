@@ -150,6 +150,8 @@ struct State {
     recent_rate_error: f64,
     latest_checkpoint: u64,
     lag: (u64, f64, u64),
+    /// The newest evaluation a follower reported.
+    evaluation: Option<v1::Evaluation>,
 }
 
 impl State {
@@ -576,7 +578,30 @@ impl LearnerRpc for Service {
             lag_min: s.lag.0,
             lag_mean: s.lag.1,
             lag_max: s.lag.2,
+            latest_evaluation: s.evaluation.clone(),
         }))
+    }
+
+    async fn report_evaluation(
+        &self,
+        request: Request<v1::Evaluation>,
+    ) -> std::result::Result<Response<v1::ReportEvaluationReply>, Status> {
+        let e = request.into_inner();
+        if !self.0.ledger.borrow().checkpoints.iter().any(|c| c.step == e.step) {
+            return Err(Status::invalid_argument(format!("no checkpoint at step {} was announced", e.step)));
+        }
+        if ![e.mae_rad_s, e.energy_mech_j, e.mean_motor_delta_rpm].iter().all(|v| v.is_finite() && *v >= 0.0) {
+            return Err(Status::invalid_argument("an evaluation's values must be finite and non-negative"));
+        }
+        if e.suite.len() > 16 || e.episodes == 0 {
+            return Err(Status::invalid_argument("an evaluation needs a suite name and at least one episode"));
+        }
+        let mut s = self.0.state();
+        // An older checkpoint's result never replaces a newer one's.
+        if s.evaluation.as_ref().is_none_or(|have| e.step >= have.step) {
+            s.evaluation = Some(e);
+        }
+        Ok(Response::new(v1::ReportEvaluationReply {}))
     }
 
     async fn list_checkpoints(
@@ -893,6 +918,7 @@ impl Running {
                 recent_rate_error: f64::NAN,
                 latest_checkpoint: store::list(&options.out.join("checkpoints"))?.last().map_or(0, |(s, _)| *s),
                 lag: (0, 0.0, 0),
+                evaluation: None,
             }),
             shm,
             host_key: eeac_shm::host_key(),

@@ -233,6 +233,34 @@ fn watch_checkpoints_sends_the_backlog_then_live_ones_then_the_end_and_needs_the
     let mut follower = start_follower(&url, &evals, &["--auth-token", "s3cret"]);
     assert!(exits_within(&mut follower, 120), "the late follower failed: {}", stderr_of(&mut follower));
     assert_eq!(csv_steps(&evals.join("checkpoints.csv")), [2000, 4000, 6000, 8000]);
+
+    // Its evaluations were reported back: the status shows the newest.
+    let out = run(&["status", "--learner", &url, "--json", "--auth-token", "s3cret"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let s: serde_json::Value = serde_json::from_slice(&out.stdout).expect("status JSON");
+    let e = &s["latest_evaluation"];
+    assert_eq!((e["step"].as_u64(), e["suite"].as_str(), e["episodes"].as_u64()), (Some(8000), Some("ep"), Some(2)));
+    let last_row = std::fs::read_to_string(evals.join("checkpoints.csv")).expect("csv");
+    let mae: f64 = last_row.lines().last().expect("row").split(',').nth(2).expect("mae").parse().expect("number");
+    assert_eq!(e["mae_rad_s"].as_f64(), Some(mae), "the reported MAE is the row's");
+    let text = run(&["status", "--learner", &url, "--auth-token", "s3cret"]);
+    assert!(crate::stdout(&text).contains("evaluated step 8000: MAE"), "{}", crate::stdout(&text));
+    // Reports of unknown steps or non-finite values are refused and change
+    // nothing.
+    rt.block_on(async {
+        let mut c = client(&url).await;
+        for (step, mae) in [(123, 0.5), (8000, f64::NAN), (8000, -1.0)] {
+            let bad =
+                v1::Evaluation { step, mae_rad_s: mae, suite: "ep".into(), episodes: 2, ..v1::Evaluation::default() };
+            let mut request = tonic::Request::new(bad);
+            request.metadata_mut().insert("authorization", bearer("s3cret"));
+            let refused = c.report_evaluation(request).await.expect_err("refused");
+            assert_eq!(refused.code(), tonic::Code::InvalidArgument, "{refused:?}");
+        }
+    });
+    let again = run(&["status", "--learner", &url, "--json", "--auth-token", "s3cret"]);
+    let s2: serde_json::Value = serde_json::from_slice(&again.stdout).expect("status JSON");
+    assert_eq!(s2["latest_evaluation"], s["latest_evaluation"]);
     let _ = learner.0.kill();
 }
 
