@@ -23,7 +23,8 @@ pub enum Command {
         eeac eval --controller pid --pid gymfc --json\n  \
         eeac eval --controller constant --duty 0.5\n  \
         eeac eval --controller runs/eeac-s1/checkpoints/step-010000000.safetensors --suite step --plot step.png\n  \
-        eeac eval --controller latest --run runs/eeac-s1 --actuator-noise off")]
+        eeac eval --controller latest --run runs/eeac-s1 --actuator-noise off\n  \
+        eeac eval --follow --learner http://127.0.0.1:50051 --out evals/eeac-s1 --episodes 20 --seed 0")]
     Eval(EvalArgs),
     /// Train a controller with PPO.
     #[command(after_help = "Examples:\n  \
@@ -32,7 +33,8 @@ pub enum Command {
         eeac train --config my.toml --out runs/mine\n  \
         eeac train --out runs/mine --resume               # continue from the newest valid checkpoint\n  \
         eeac train --transport grpc --actors 2            # actor processes over loopback gRPC instead of shm\n  \
-        eeac train --transport inproc                     # one process: actor threads and the learner")]
+        eeac train --transport inproc                     # one process: actor threads and the learner\n  \
+        eeac train --eval-follow                          # and an evaluator process: evals/eeac-s1/fig7.png grows")]
     Train(TrainArgs),
     /// Serve a training run: the learner alone, for a cluster.
     #[command(after_help = "Examples:\n  \
@@ -77,7 +79,8 @@ pub enum Command {
     Sweep(SweepArgs),
     /// Measure the throughput of the simulator, the networks, the learner
     /// and end-to-end training.
-    #[command(after_help = "Examples:\n  eeac bench\n  eeac bench --rounds 9 --json")]
+    #[command(after_help = "Examples:\n  eeac bench\n  eeac bench --rounds 9 --json\n  \
+        eeac bench --only follow/ --rounds 5 --figure docs/watching/bench.png")]
     Bench(BenchArgs),
     /// Export a trained policy to run outside eeac: an ONNX model or a C99
     /// header and source.
@@ -210,6 +213,29 @@ pub struct EvalArgs {
     /// (an SVG is written beside it).
     #[arg(long, value_name = "FILE.png")]
     pub plot: Option<PathBuf>,
+    /// Follow a training run: evaluate every checkpoint the learner at
+    /// `--learner` announces, as `eeac report` does, into `--out`, until the
+    /// run has finished (see the README's "Watching a run").
+    #[arg(long, requires_all = ["learner", "out"],
+          conflicts_with_all = ["controller", "run", "pid", "duty", "json", "trace", "plot"])]
+    pub follow: bool,
+    /// Learner URL to follow.
+    #[arg(long, value_name = "URL", requires = "follow")]
+    pub learner: Option<String>,
+    /// Directory of a followed evaluation (`checkpoints.csv`, figures, the
+    /// downloaded checkpoints); an existing one is resumed.
+    #[arg(long, value_name = "DIR", requires = "follow")]
+    pub out: Option<PathBuf>,
+    /// Redraw the figures after every N evaluated checkpoints (and at the
+    /// end).
+    #[arg(long, value_name = "N", default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    pub plot_every: u64,
+    /// Token for the learner (`authorization: Bearer <token>`).
+    #[arg(long, env = "EEAC_AUTH_TOKEN", hide_env_values = true)]
+    pub auth_token: Option<String>,
+    /// TLS to the followed learner.
+    #[command(flatten)]
+    pub tls: ClientTlsArgs,
 }
 
 /// What `eeac export` writes.
@@ -324,6 +350,15 @@ pub struct TrainArgs {
     /// README's "Transports" for which to pick.
     #[arg(long, value_enum, default_value = "shm")]
     pub transport: Transport,
+    /// Start an evaluator process beside the run (`eeac eval --follow`,
+    /// 20 `ep` episodes of seed 0 per checkpoint, as `eeac report`): its
+    /// lines show with the run's, its rows and figures go to `--eval-out`.
+    /// Needs `--transport shm` or `grpc`.
+    #[arg(long)]
+    pub eval_follow: bool,
+    /// Directory of that evaluation (default `evals/<run directory name>`).
+    #[arg(long, value_name = "DIR", requires = "eval_follow")]
+    pub eval_out: Option<PathBuf>,
 }
 
 /// `eeac learner` flags.
@@ -355,6 +390,24 @@ pub struct LearnerArgs {
     /// Do not offer the shared-memory data plane (shm actors are refused).
     #[arg(long, env = "EEAC_NO_SHM", value_parser = clap::builder::FalseyValueParser::new())]
     pub no_shm: bool,
+    /// After training, keep answering status, checkpoint downloads and
+    /// checkpoint watches for this many seconds (new actors are refused).
+    #[arg(long, value_name = "S", default_value_t = 0.0, value_parser = seconds)]
+    pub linger_s: f64,
+    /// After training, wait while checkpoint followers (`eeac eval
+    /// --follow`) are still connected, for at most this many seconds.
+    #[arg(long, value_name = "S", default_value_t = 60.0, value_parser = seconds)]
+    pub follower_wait_s: f64,
+}
+
+/// A duration flag: a finite number of seconds, at least 0 and at most a
+/// day.
+fn seconds(text: &str) -> Result<f64, String> {
+    let s: f64 = text.trim().parse().map_err(|_| format!("`{text}` is not a number of seconds"))?;
+    if !(0.0..=86_400.0).contains(&s) {
+        return Err(format!("{s} s is outside 0..=86400"));
+    }
+    Ok(s)
 }
 
 /// TLS flags of the learner: its certificate, and the CA of the clients it
@@ -375,7 +428,7 @@ pub struct ServerTlsArgs {
 }
 
 /// TLS flags of a client; they apply to `https://` learner URLs.
-#[derive(Debug, Args)]
+#[derive(Clone, Debug, Args)]
 pub struct ClientTlsArgs {
     /// CA certificate (PEM) the learner's certificate must chain to
     /// (required for an `https://` URL).
@@ -560,6 +613,10 @@ pub struct BenchArgs {
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
+    /// Draw the benchmarks measured in turns (`train/`, `follow/`), every
+    /// round, to this PNG (and SVG) file.
+    #[arg(long, value_name = "FILE.png")]
+    pub figure: Option<PathBuf>,
 }
 
 /// How `eeac sweep` picks the checkpoint of a run to evaluate.

@@ -7,6 +7,7 @@ mod cli;
 mod csource;
 mod eval;
 mod export;
+mod follow;
 mod onnx;
 mod plot;
 mod report;
@@ -35,6 +36,7 @@ fn main() -> ExitCode {
         .with_ansi(std::io::stderr().is_terminal())
         .init();
     let result = match cli.command {
+        cli::Command::Eval(args) if args.follow => follow::run(args),
         cli::Command::Eval(args) => eval::run(args),
         cli::Command::TunePid(args) => eval::tune(args),
         cli::Command::Train(args) => train::run(args),

@@ -37,6 +37,8 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
             key,
             client_ca: args.tls.tls_ca.clone(),
         }),
+        linger: Duration::from_secs_f64(args.linger_s),
+        follower_wait: Duration::from_secs_f64(args.follower_wait_s),
     };
     if options.tls.is_none() && !options.listen.ip().is_loopback() {
         tracing::warn!(
@@ -67,8 +69,7 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
             }
         },
     );
-    let final_path = store::write_atomic(&out.join("checkpoints"), &learner.checkpoint(&run_id))?;
-    let summary = outcome?;
+    let (summary, final_path) = outcome?;
     if !quiet {
         eprintln!(
             "trained {} steps in {:.1} s ({:.0} steps/s); final checkpoint {}",
@@ -134,7 +135,8 @@ fn runtime() -> Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_current_thread().enable_all().build().context("cannot start the runtime")
 }
 
-async fn client(url: &str, token: Option<&str>, tls: &ClientTlsArgs) -> Result<eeac_proto::client::Client> {
+/// Connects to the learner at `url` with `token` and the client TLS files.
+pub async fn client(url: &str, token: Option<&str>, tls: &ClientTlsArgs) -> Result<eeac_proto::client::Client> {
     Ok(eeac_proto::client::connect(url, token, &tls.files()).await?)
 }
 
@@ -167,6 +169,19 @@ struct StatusJson {
     lag: (u64, f64, u64),
     rejected: Vec<(String, u64)>,
     actors: Vec<ActorJson>,
+    /// The newest evaluation a follower reported.
+    latest_evaluation: Option<EvaluationJson>,
+}
+
+/// A follower's evaluation of one checkpoint.
+#[derive(Serialize)]
+struct EvaluationJson {
+    step: u64,
+    mae_rad_s: f64,
+    energy_mech_j: f64,
+    mean_motor_delta_rpm: f64,
+    suite: String,
+    episodes: u32,
 }
 
 /// One actor's row.
@@ -199,6 +214,14 @@ fn status_json(s: v1::Status) -> StatusJson {
         dropped_chunks: s.dropped_chunks,
         lag: (s.lag_min, s.lag_mean, s.lag_max),
         rejected: s.rejected.into_iter().map(|r| (r.reason, r.count)).collect(),
+        latest_evaluation: s.latest_evaluation.map(|e| EvaluationJson {
+            step: e.step,
+            mae_rad_s: e.mae_rad_s,
+            energy_mech_j: e.energy_mech_j,
+            mean_motor_delta_rpm: e.mean_motor_delta_rpm,
+            suite: e.suite,
+            episodes: e.episodes,
+        }),
         actors: s
             .actors
             .into_iter()
@@ -236,6 +259,12 @@ fn print_status(s: &StatusJson) {
         "  dropped {}  lag min/mean/max {}/{:.2}/{}  rejected {:?}",
         s.dropped_chunks, s.lag.0, s.lag.1, s.lag.2, s.rejected
     );
+    if let Some(e) = &s.latest_evaluation {
+        println!(
+            "  evaluated step {}: MAE {:.4} rad/s  motor change {:.2} RPM/step  shaft energy {:.2} J  ({} {} episodes)",
+            e.step, e.mae_rad_s, e.mean_motor_delta_rpm, e.energy_mech_j, e.episodes, e.suite
+        );
+    }
     println!(
         "  {:>4}  {:<16} {:<9} {:>12} {:>5} {:>10}  connected",
         "id", "host", "transport", "steps", "lag", "seen (s)"
@@ -302,12 +331,25 @@ pub fn checkpoints(cmd: CheckpointsCommand) -> Result<()> {
         match cmd {
             CheckpointsCommand::List { learner, json, auth_token, tls } => {
                 let mut c = client(&learner, auth_token.as_deref(), &tls).await?;
-                let list = c.list_checkpoints(v1::ListCheckpointsRequest {}).await.map_err(rpc("ListCheckpoints"))?.into_inner();
+                let list = c
+                    .list_checkpoints(v1::ListCheckpointsRequest {})
+                    .await
+                    .map_err(rpc("ListCheckpoints"))?
+                    .into_inner();
                 if json {
                     let rows: Vec<_> = list
                         .checkpoints
                         .iter()
-                        .map(|c| serde_json::json!({"step": c.step, "name": c.name, "size_bytes": c.size_bytes, "sha256": c.sha256}))
+                        .map(|c| {
+                            serde_json::json!({
+                                "step": c.step,
+                                "name": c.name,
+                                "size_bytes": c.size_bytes,
+                                "sha256": c.sha256,
+                                "policy_version": c.policy_version,
+                                "written_unix_s": c.written_unix_s,
+                            })
+                        })
                         .collect();
                     println!("{}", serde_json::to_string_pretty(&rows)?);
                 } else {
@@ -326,33 +368,15 @@ pub fn checkpoints(cmd: CheckpointsCommand) -> Result<()> {
                     )
                 };
                 let mut c = client(&learner, auth_token.as_deref(), &tls).await?;
-                let mut stream = c
-                    .get_checkpoint(v1::GetCheckpointRequest { which: Some(which) })
-                    .await
-                    .map_err(rpc("GetCheckpoint"))?
-                    .into_inner();
-                let (mut bytes, mut sha, mut total, mut got_step) = (Vec::new(), String::new(), 0u64, 0u64);
-                while let Some(chunk) = stream.message().await.map_err(rpc("GetCheckpoint stream"))? {
-                    if bytes.is_empty() {
-                        sha = chunk.sha256.clone();
-                        total = chunk.total_size;
-                        got_step = chunk.step;
-                    }
-                    if chunk.offset != bytes.len() as u64 {
-                        bail!("chunk at offset {} arrived when {} bytes were in", chunk.offset, bytes.len());
-                    }
-                    bytes.extend_from_slice(&chunk.data);
-                }
-                if bytes.len() as u64 != total {
-                    bail!("received {} of {total} bytes", bytes.len());
-                }
-                let actual = sha256_hex(&bytes);
-                if actual != sha {
-                    bail!("SHA-256 mismatch: the learner said {sha}, the bytes hash to {actual}; nothing written");
-                }
-                eeac_common::checkpoint::Checkpoint::from_bytes(&bytes).context("the downloaded checkpoint does not verify")?;
-                store::write_bytes_atomic(&output, &bytes)?;
-                eprintln!("step {got_step}: {} bytes, sha256 {actual}, written to {}", bytes.len(), output.display());
+                let got = download(&mut c, which).await?;
+                store::write_bytes_atomic(&output, &got.bytes)?;
+                eprintln!(
+                    "step {}: {} bytes, sha256 {}, written to {}",
+                    got.step,
+                    got.bytes.len(),
+                    got.sha256,
+                    output.display()
+                );
                 Ok(())
             }
         }
@@ -366,6 +390,93 @@ fn plaintext_env(cmd: &mut Command) {
     }
 }
 
+/// A checkpoint file downloaded with `GetCheckpoint` and verified.
+pub struct Downloaded {
+    /// Its step.
+    pub step: u64,
+    /// The file.
+    pub bytes: Vec<u8>,
+    /// Its SHA-256, hex, as the learner announced it and the bytes hash.
+    pub sha256: String,
+}
+
+/// Downloads one checkpoint: the chunks in order, the size the learner
+/// gave, the SHA-256 it gave, and the checkpoint's own digest; any misfit is
+/// an error and nothing is returned.
+pub async fn download(
+    c: &mut eeac_proto::client::Client,
+    which: v1::get_checkpoint_request::Which,
+) -> Result<Downloaded> {
+    let mut stream = c
+        .get_checkpoint(v1::GetCheckpointRequest { which: Some(which) })
+        .await
+        .map_err(rpc("GetCheckpoint"))?
+        .into_inner();
+    let (mut bytes, mut sha, mut total, mut step) = (Vec::new(), String::new(), 0u64, 0u64);
+    while let Some(chunk) = stream.message().await.map_err(rpc("GetCheckpoint stream"))? {
+        if bytes.is_empty() {
+            sha = chunk.sha256.clone();
+            total = chunk.total_size;
+            step = chunk.step;
+        }
+        if chunk.offset != bytes.len() as u64 {
+            bail!("chunk at offset {} arrived when {} bytes were in", chunk.offset, bytes.len());
+        }
+        bytes.extend_from_slice(&chunk.data);
+    }
+    if bytes.len() as u64 != total {
+        bail!("received {} of {total} bytes", bytes.len());
+    }
+    let actual = sha256_hex(&bytes);
+    if actual != sha {
+        bail!("SHA-256 mismatch: the learner said {sha}, the bytes hash to {actual}; nothing written");
+    }
+    eeac_common::checkpoint::Checkpoint::from_bytes(&bytes).context("the downloaded checkpoint does not verify")?;
+    Ok(Downloaded { step, bytes, sha256: actual })
+}
+
+/// The `eeac eval --follow` process of `eeac train --eval-follow`, and its
+/// standard error read line by line on a thread.
+struct Evaluator {
+    child: Child,
+    /// Lines of its standard error, for the launcher to print above its bar.
+    lines: std::sync::mpsc::Receiver<String>,
+    reader: Option<std::thread::JoinHandle<()>>,
+    /// `--quiet`: its lines are read and dropped.
+    quiet: bool,
+}
+
+impl Evaluator {
+    /// Prints the lines that have arrived.
+    fn show(&self, progress: &Progress) {
+        while let Ok(line) = self.lines.try_recv() {
+            if !self.quiet {
+                progress.println(&format!("eval: {line}"));
+            }
+        }
+    }
+}
+
+/// Starts `eeac eval --follow` for the learner at `url` into `out`.
+fn start_evaluator(exe: &std::path::Path, url: &str, out: &std::path::Path, quiet: bool) -> Result<Evaluator> {
+    let mut cmd = Command::new(exe);
+    cmd.args(["eval", "--follow", "--learner", url, "--out"]).arg(out);
+    plaintext_env(&mut cmd);
+    let mut child =
+        cmd.stdout(Stdio::null()).stderr(Stdio::piped()).spawn().context("cannot start the evaluator process")?;
+    let stderr = child.stderr.take().context("the evaluator has no stderr")?;
+    let (tx, lines) = std::sync::mpsc::channel();
+    let reader = std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines() {
+            let Ok(line) = line else { break };
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    Ok(Evaluator { child, lines, reader: Some(reader), quiet })
+}
+
 /// Sends SIGINT to a child (std has no signal API; `kill` is everywhere).
 fn interrupt(child: &Child) {
     let _ = Command::new("kill").args(["-INT", &child.id().to_string()]).status();
@@ -373,8 +484,11 @@ fn interrupt(child: &Child) {
 
 /// `eeac train --transport shm|grpc`: one learner process and `run.actors`
 /// actor processes of this binary on this host, whose data goes over shared
-/// memory (`shm`) or loopback gRPC; one progress bar.
-pub fn launch(args: RunArgs, shm: bool) -> Result<()> {
+/// memory (`shm`) or loopback gRPC; one progress bar. With `follow`
+/// (`--eval-follow`, and its `--eval-out` if given) an `eeac eval --follow`
+/// process evaluates each checkpoint beside the run; its lines are shown
+/// above the bar and the launcher waits for it to finish.
+pub fn launch(args: RunArgs, shm: bool, follow: Option<Option<std::path::PathBuf>>) -> Result<()> {
     let (config, out, _) = prepare(&args)?;
     let exe = std::env::current_exe().context("cannot find the eeac binary")?;
     let mut learner_cmd = Command::new(&exe);
@@ -444,6 +558,24 @@ pub fn launch(args: RunArgs, shm: bool) -> Result<()> {
             }
         }
     }
+    let mut evaluator = match follow {
+        Some(eval_out) => {
+            let name = out.file_name().map_or_else(|| "run".into(), |n| n.to_string_lossy().into_owned());
+            let eval_out = eval_out.unwrap_or_else(|| std::path::Path::new("evals").join(name));
+            match start_evaluator(&exe, &url, &eval_out, args.quiet) {
+                Ok(e) => Some(e),
+                Err(e) => {
+                    interrupt(&learner);
+                    for a in &mut actors {
+                        let _ = a.kill();
+                    }
+                    let _ = learner.wait();
+                    return Err(e);
+                }
+            }
+        }
+        None => None,
+    };
     let stop = stop_flag("stopping the learner and the actors")?;
     let mut progress = Progress::new(config.run.total_steps, 0, args.quiet);
     let rt = runtime()?;
@@ -460,7 +592,13 @@ pub fn launch(args: RunArgs, shm: bool) -> Result<()> {
             for a in &actors {
                 interrupt(a);
             }
+            if let Some(e) = &evaluator {
+                interrupt(&e.child);
+            }
             forwarded = true;
+        }
+        if let Some(e) = &evaluator {
+            e.show(&progress);
         }
         for (i, a) in actors.iter_mut().enumerate() {
             if !failed[i]
@@ -507,6 +645,30 @@ pub fn launch(args: RunArgs, shm: bool) -> Result<()> {
         if a.try_wait()?.is_none() {
             let _ = a.kill();
             let _ = a.wait();
+        }
+    }
+    if let Some(e) = evaluator.as_mut() {
+        // It has every checkpoint (the learner waited for its downloads)
+        // and finishes evaluating them.
+        let status = loop {
+            e.show(&progress);
+            if let Some(s) = e.child.try_wait()? {
+                break s;
+            }
+            // Interrupted, or the learner failed (it would wait for the
+            // learner's return forever): stop it.
+            if (stop.load(Ordering::SeqCst) || !learner_status.success()) && !forwarded {
+                interrupt(&e.child);
+                forwarded = true;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        };
+        if let Some(reader) = e.reader.take() {
+            let _ = reader.join();
+        }
+        e.show(&progress);
+        if !status.success() && !forwarded {
+            progress.println(&format!("the evaluator exited with {status}"));
         }
     }
     if !learner_status.success() {

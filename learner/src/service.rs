@@ -39,7 +39,7 @@ use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::pin::Pin;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::task::{Context, Poll};
@@ -93,6 +93,25 @@ pub struct ServiceOptions {
     pub tls: Option<ServerTls>,
     /// Serve Prometheus metrics over HTTP on this address ([`crate::metrics`]).
     pub metrics_listen: Option<SocketAddr>,
+    /// After training, keep answering status, checkpoint and
+    /// `WatchCheckpoints` calls for this long (registrations are refused).
+    pub linger: Duration,
+    /// After training, keep serving while `WatchCheckpoints` streams are
+    /// open (followers still downloading), for at most this long.
+    pub follower_wait: Duration,
+}
+
+/// The checkpoints announced so far, for `WatchCheckpoints`: append-only,
+/// so every subscriber can send each entry exactly once, in order.
+#[derive(Clone, Debug, Default)]
+struct Ledger {
+    /// Every checkpoint announced, oldest first (a step appears again only
+    /// if its file was rewritten with other bytes).
+    checkpoints: Vec<v1::CheckpointInfo>,
+    /// Set once training is over.
+    end: Option<v1::RunEnd>,
+    /// Set when the server shuts down: open streams end.
+    closing: bool,
 }
 
 /// The parameters actors see.
@@ -148,6 +167,8 @@ struct State {
     recent_rate_error: f64,
     latest_checkpoint: u64,
     lag: (u64, f64, u64),
+    /// The newest evaluation a follower reported.
+    evaluation: Option<v1::Evaluation>,
 }
 
 impl State {
@@ -175,11 +196,36 @@ struct Shared {
     last: Mutex<Option<PolicySnapshot>>,
     /// What `/metrics` accumulates between scrapes.
     metrics: crate::metrics::Metrics,
+    /// Checkpoint announcements (see [`Ledger`]).
+    ledger: tokio::sync::watch::Sender<Ledger>,
+    /// Open `WatchCheckpoints` streams.
+    followers: AtomicUsize,
 }
 
 impl Shared {
     fn state(&self) -> std::sync::MutexGuard<'_, State> {
         self.state.lock().expect("no handler panics while holding the state")
+    }
+
+    /// Announces the checkpoint file at `step` to `WatchCheckpoints`
+    /// subscribers, unless the same bytes were announced already. A file
+    /// that cannot be read or does not verify is not announced (and
+    /// logged): followers are only ever pointed at good files.
+    fn announce(&self, step: u64) {
+        let path = self.out.join("checkpoints").join(eeac_common::checkpoint::file_name(step));
+        match checkpoint_info(step, &path) {
+            Ok(info) => {
+                self.ledger.send_if_modified(|l| {
+                    let known =
+                        l.checkpoints.iter().rev().find(|c| c.step == step).is_some_and(|c| c.sha256 == info.sha256);
+                    if !known {
+                        l.checkpoints.push(info);
+                    }
+                    !known
+                });
+            }
+            Err(e) => tracing::warn!("checkpoint at step {step} not announced: {e}"),
+        }
     }
 
     fn reject(&self, kind: &'static str, message: String) -> Status {
@@ -551,7 +597,30 @@ impl LearnerRpc for Service {
             lag_min: s.lag.0,
             lag_mean: s.lag.1,
             lag_max: s.lag.2,
+            latest_evaluation: s.evaluation.clone(),
         }))
+    }
+
+    async fn report_evaluation(
+        &self,
+        request: Request<v1::Evaluation>,
+    ) -> std::result::Result<Response<v1::ReportEvaluationReply>, Status> {
+        let e = request.into_inner();
+        if !self.0.ledger.borrow().checkpoints.iter().any(|c| c.step == e.step) {
+            return Err(Status::invalid_argument(format!("no checkpoint at step {} was announced", e.step)));
+        }
+        if ![e.mae_rad_s, e.energy_mech_j, e.mean_motor_delta_rpm].iter().all(|v| v.is_finite() && *v >= 0.0) {
+            return Err(Status::invalid_argument("an evaluation's values must be finite and non-negative"));
+        }
+        if e.suite.len() > 16 || e.episodes == 0 {
+            return Err(Status::invalid_argument("an evaluation needs a suite name and at least one episode"));
+        }
+        let mut s = self.0.state();
+        // An older checkpoint's result never replaces a newer one's.
+        if s.evaluation.as_ref().is_none_or(|have| e.step >= have.step) {
+            s.evaluation = Some(e);
+        }
+        Ok(Response::new(v1::ReportEvaluationReply {}))
     }
 
     async fn list_checkpoints(
@@ -563,12 +632,11 @@ impl LearnerRpc for Service {
             let mut out = Vec::new();
             for (step, path) in store::list(&dir)? {
                 let bytes = std::fs::read(&path).map_err(LearnerError::io("cannot read", &path))?;
-                out.push(v1::CheckpointInfo {
-                    step,
-                    name: path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
-                    size_bytes: bytes.len() as u64,
-                    sha256: sha256_hex(&bytes),
-                });
+                // A corrupt file is listed (with policy version 0), as it
+                // always was: the list shows what is on disk.
+                let version =
+                    eeac_common::checkpoint::Checkpoint::from_bytes(&bytes).map_or(0, |c| c.meta.policy_version);
+                out.push(v1::CheckpointInfo { policy_version: version, ..file_info(step, &path, &bytes) });
             }
             Ok(out)
         })
@@ -625,6 +693,105 @@ impl LearnerRpc for Service {
             })
             .collect();
         Ok(Response::new(Box::pin(tokio_stream::iter(chunks))))
+    }
+
+    type WatchCheckpointsStream = BoxStream<v1::CheckpointEvent>;
+
+    async fn watch_checkpoints(
+        &self,
+        request: Request<v1::WatchCheckpointsRequest>,
+    ) -> std::result::Result<Response<Self::WatchCheckpointsStream>, Status> {
+        let after = request.into_inner().after_step;
+        let (tx, rx) = tokio::sync::mpsc::channel(16);
+        let ledger = self.0.ledger.subscribe();
+        let follower = FollowerGuard::new(self.0.clone());
+        tokio::spawn(announce_to(ledger, tx, after, self.0.run_id.clone(), follower));
+        Ok(Response::new(Box::pin(tokio_stream::wrappers::ReceiverStream::new(rx))))
+    }
+}
+
+/// Counts an open `WatchCheckpoints` stream while it lives.
+struct FollowerGuard(Arc<Shared>);
+
+impl FollowerGuard {
+    fn new(shared: Arc<Shared>) -> FollowerGuard {
+        shared.followers.fetch_add(1, Ordering::SeqCst);
+        FollowerGuard(shared)
+    }
+}
+
+impl Drop for FollowerGuard {
+    fn drop(&mut self) {
+        self.0.followers.fetch_sub(1, Ordering::SeqCst);
+    }
+}
+
+/// Feeds one `WatchCheckpoints` stream: every ledger entry after step
+/// `after`, in order, then the run's end; then waits for the client to
+/// close the stream (or the server to shut down). `follower` is held as
+/// long as the stream is fed.
+async fn announce_to<G: Send>(
+    mut ledger: tokio::sync::watch::Receiver<Ledger>,
+    tx: tokio::sync::mpsc::Sender<std::result::Result<v1::CheckpointEvent, Status>>,
+    after: u64,
+    run_id: String,
+    follower: G,
+) {
+    let _follower = follower;
+    let event = |e: v1::checkpoint_event::Event| Ok(v1::CheckpointEvent { run_id: run_id.clone(), event: Some(e) });
+    // Ledger entries already handled.
+    let mut seen = 0;
+    let mut ended = false;
+    loop {
+        let (new, end, closing) = {
+            let l = ledger.borrow_and_update();
+            (l.checkpoints[seen.min(l.checkpoints.len())..].to_vec(), l.end, l.closing)
+        };
+        if closing {
+            return;
+        }
+        seen += new.len();
+        for c in new.into_iter().filter(|c| c.step > after) {
+            if tx.send(event(v1::checkpoint_event::Event::Checkpoint(c))).await.is_err() {
+                return;
+            }
+        }
+        if let (Some(end), false) = (end, ended) {
+            ended = true;
+            if tx.send(event(v1::checkpoint_event::Event::RunEnd(end))).await.is_err() {
+                return;
+            }
+        }
+        tokio::select! {
+            changed = ledger.changed() => if changed.is_err() { return },
+            () = tx.closed() => return,
+        }
+    }
+}
+
+/// Size, SHA-256, policy version and write time of the checkpoint file at
+/// `path`, which must verify.
+fn checkpoint_info(step: u64, path: &std::path::Path) -> Result<v1::CheckpointInfo> {
+    let bytes = std::fs::read(path).map_err(LearnerError::io("cannot read", path))?;
+    let checkpoint = eeac_common::checkpoint::Checkpoint::from_bytes(&bytes)?;
+    Ok(v1::CheckpointInfo { policy_version: checkpoint.meta.policy_version, ..file_info(step, path, &bytes) })
+}
+
+/// What `ListCheckpoints` says of a file with `bytes` at `path` (policy
+/// version 0: not read).
+fn file_info(step: u64, path: &std::path::Path, bytes: &[u8]) -> v1::CheckpointInfo {
+    let written = std::fs::metadata(path)
+        .and_then(|m| m.modified())
+        .ok()
+        .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+        .map_or(0.0, |d| d.as_secs_f64());
+    v1::CheckpointInfo {
+        step,
+        name: path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
+        size_bytes: bytes.len() as u64,
+        sha256: sha256_hex(bytes),
+        policy_version: 0,
+        written_unix_s: written,
     }
 }
 
@@ -781,6 +948,15 @@ impl Running {
         };
         let (inbound_tx, inbound) = mpsc::sync_channel(config.run.actors.max(1) * 2 + 4);
         let (params, _) = tokio::sync::watch::channel(Published::NotYet);
+        // The backlog of a resumed run: every file that verifies.
+        let mut backlog = Vec::new();
+        for (step, path) in store::list(&options.out.join("checkpoints"))? {
+            match checkpoint_info(step, &path) {
+                Ok(info) => backlog.push(info),
+                Err(e) => tracing::warn!("checkpoint at step {step} not announced: {e}"),
+            }
+        }
+        let (ledger, _) = tokio::sync::watch::channel(Ledger { checkpoints: backlog, ..Ledger::default() });
         let shm = if options.shm {
             eeac_shm::LearnerPlane::create(&options.run_id).map(Arc::new).map_err(|e| e.to_string())
         } else {
@@ -813,11 +989,14 @@ impl Running {
                 recent_rate_error: f64::NAN,
                 latest_checkpoint: store::list(&options.out.join("checkpoints"))?.last().map_or(0, |(s, _)| *s),
                 lag: (0, 0.0, 0),
+                evaluation: None,
             }),
             shm,
             host_key: eeac_shm::host_key(),
             last: Mutex::new(None),
             metrics: crate::metrics::Metrics::new(),
+            ledger,
+            followers: AtomicUsize::new(0),
         });
         let shm_thread = match &shared.shm {
             Ok(plane) => {
@@ -892,6 +1071,13 @@ impl Running {
     /// Ends watch streams and tells shm actors training is over, stops the
     /// server, its runtime and the shm thread.
     fn stop(self, phase: &'static str) {
+        self.end_training(phase);
+        self.shut_down();
+    }
+
+    /// Sets the final phase, ends parameter streams and tells shm actors
+    /// training is over; the server goes on answering.
+    fn end_training(&self, phase: &'static str) {
         self.shared.state().phase = phase;
         self.shared.params.send_replace(Published::Finished);
         if let (Ok(plane), Some(last)) = (&self.shared.shm, self.shared.last.lock().expect("no panics").as_ref()) {
@@ -912,6 +1098,12 @@ impl Running {
             }
             let _ = plane.tend();
         }
+    }
+
+    /// Stops the server, its runtime and the shm thread (`WatchCheckpoints`
+    /// streams end).
+    fn shut_down(self) {
+        self.shared.ledger.send_modify(|l| l.closing = true);
         drop(self.inbound);
         if let Some((thread, stop)) = self.shm_thread {
             stop.store(true, Ordering::SeqCst);
@@ -928,15 +1120,21 @@ impl Running {
 
 /// Serves the learner and trains until `run.total_steps` or `stop`. Calls
 /// `on_listen` with the bound address once the port is open (so a launcher
-/// can learn an OS-chosen port), and `observe` after every update. Returns
-/// when training is over; the caller writes the final checkpoint.
+/// can learn an OS-chosen port), and `observe` after every update.
+///
+/// When training is over (whatever the loop returned) it writes the final
+/// checkpoint and announces it, then the end of the run, to
+/// `WatchCheckpoints` subscribers; then it goes on answering for
+/// [`ServiceOptions::linger`], and while followers' streams are open for at
+/// most [`ServiceOptions::follower_wait`] (a new interrupt ends the wait).
+/// Returns the loop's summary and the final checkpoint's path.
 pub fn serve(
     learner: &mut Learner,
     options: &ServiceOptions,
     stop: &AtomicBool,
     on_listen: &mut dyn FnMut(SocketAddr),
     observe: &mut dyn FnMut(&UpdateReport),
-) -> Result<LoopSummary> {
+) -> Result<(LoopSummary, PathBuf)> {
     let config = learner.config().clone();
     let running = Running::start(&config, (learner.version(), learner.global_step(), learner.updates()), options)?;
     let shared = running.shared.clone();
@@ -971,12 +1169,54 @@ pub fn serve(
             s.lag = r.lag;
         }
         shared.metrics.observe_update(r.update_s);
+        if let Some(c) = r.checkpoint_step {
+            shared.announce(c);
+        }
         observe(r);
     });
     let Grpc { rx: inbound, .. } = transport;
-    let phase = if stop.load(Ordering::SeqCst) { "stopping" } else { "finished" };
-    Running { shared, inbound, runtime, server, shutdown, addr, shm_thread }.stop(phase);
-    result
+    let stopped = stop.load(Ordering::SeqCst);
+    let phase = if stopped { "stopping" } else { "finished" };
+    let running = Running { shared, inbound, runtime, server, shutdown, addr, shm_thread };
+    let written = store::write_atomic(&options.out.join("checkpoints"), &learner.checkpoint(&run_id));
+    let step = learner.global_step();
+    if written.is_ok() {
+        running.shared.state().latest_checkpoint = step;
+        running.shared.announce(step);
+    }
+    running.end_training(phase);
+    let completed = result.is_ok() && written.is_ok() && step >= config.run.total_steps;
+    running.shared.ledger.send_modify(|l| l.end = Some(v1::RunEnd { final_step: step, completed }));
+    linger(&running.shared, options, stop, stopped);
+    running.shut_down();
+    let path = written?;
+    Ok((result?, path))
+}
+
+/// Keeps the finished service answering (see [`serve`]): for
+/// `options.linger`, and while `WatchCheckpoints` streams are open for at
+/// most `options.follower_wait`. An interrupt that arrives now (`stop` set
+/// when it was not, `was_stopped`) ends the wait.
+fn linger(shared: &Shared, options: &ServiceOptions, stop: &AtomicBool, was_stopped: bool) {
+    let ended = Instant::now();
+    let mut told = false;
+    loop {
+        let elapsed = ended.elapsed();
+        let followers = shared.followers.load(Ordering::SeqCst);
+        let lingering = elapsed < options.linger;
+        let waiting = followers > 0 && elapsed < options.follower_wait;
+        if !(lingering || waiting) || (!was_stopped && stop.load(Ordering::SeqCst)) {
+            return;
+        }
+        if waiting && !lingering && !told {
+            told = true;
+            tracing::info!(
+                "waiting up to {:.0} s for {followers} checkpoint followers to finish",
+                options.follower_wait.as_secs_f64()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
 }
 
 /// Ingest capacity over gRPC: `actors` synthetic clients each stream
@@ -1122,6 +1362,8 @@ impl IngestBench {
             health_listen: None,
             tls: None,
             metrics_listen: None,
+            linger: Duration::ZERO,
+            follower_wait: Duration::ZERO,
         };
         let mut config = config.clone();
         config.run.actors = actors;
@@ -1188,4 +1430,73 @@ fn finish_ingest(
         return Err(bench_error(format!("received {received} of {want} steps")));
     }
     Ok(received as f64 / seconds)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn info(step: u64, sha: &str) -> v1::CheckpointInfo {
+        v1::CheckpointInfo { step, sha256: sha.into(), ..v1::CheckpointInfo::default() }
+    }
+
+    type Events = tokio::sync::mpsc::Receiver<std::result::Result<v1::CheckpointEvent, Status>>;
+
+    /// The next event's step, or `None` for the run's end.
+    async fn next(rx: &mut Events) -> Option<u64> {
+        let e = rx.recv().await.expect("an event").expect("not an error");
+        assert_eq!(e.run_id, "r");
+        match e.event.expect("set") {
+            v1::checkpoint_event::Event::Checkpoint(c) => Some(c.step),
+            v1::checkpoint_event::Event::RunEnd(_) => None,
+        }
+    }
+
+    #[test]
+    fn a_subscriber_gets_the_backlog_after_its_step_then_each_new_entry_once_then_the_end() {
+        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().expect("runtime");
+        rt.block_on(async {
+            let backlog = vec![info(100, "a"), info(200, "b"), info(300, "c")];
+            let (ledger, _) = tokio::sync::watch::channel(Ledger { checkpoints: backlog, ..Ledger::default() });
+            let held = Arc::new(());
+            let (tx, mut rx) = tokio::sync::mpsc::channel(1);
+            let task = tokio::spawn(announce_to(ledger.subscribe(), tx, 100, "r".into(), held.clone()));
+            assert_eq!(next(&mut rx).await, Some(200));
+            assert_eq!(next(&mut rx).await, Some(300));
+            // Several entries while the subscriber is not reading (its
+            // buffer holds one): none is lost.
+            for step in [400, 500, 600] {
+                ledger.send_modify(|l| l.checkpoints.push(info(step, "x")));
+            }
+            ledger.send_modify(|l| l.end = Some(v1::RunEnd { final_step: 600, completed: true }));
+            for step in [400, 500, 600] {
+                assert_eq!(next(&mut rx).await, Some(step));
+            }
+            assert_eq!(next(&mut rx).await, None);
+            // After the end the stream stays open (the follower is still
+            // counted) until the server closes.
+            tokio::time::sleep(Duration::from_millis(50)).await;
+            assert!(!task.is_finished());
+            assert_eq!(Arc::strong_count(&held), 2);
+            ledger.send_modify(|l| l.closing = true);
+            task.await.expect("the feeder ends");
+            assert!(rx.recv().await.is_none(), "the stream ends");
+            assert_eq!(Arc::strong_count(&held), 1, "the follower is no longer counted");
+        });
+    }
+
+    #[test]
+    fn a_subscriber_that_goes_away_stops_its_feeder() {
+        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().expect("runtime");
+        rt.block_on(async {
+            let (ledger, _) = tokio::sync::watch::channel(Ledger::default());
+            let held = Arc::new(());
+            let (tx, rx) = tokio::sync::mpsc::channel(4);
+            let task = tokio::spawn(announce_to(ledger.subscribe(), tx, 0, "r".into(), held.clone()));
+            tokio::time::sleep(Duration::from_millis(20)).await;
+            drop(rx);
+            tokio::time::timeout(Duration::from_secs(5), task).await.expect("stops").expect("no panic");
+            assert_eq!(Arc::strong_count(&held), 1);
+        });
+    }
 }

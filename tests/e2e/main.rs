@@ -4,6 +4,7 @@ mod cluster;
 mod errors;
 mod eval;
 mod export;
+mod follow;
 mod grpc;
 mod progress;
 mod shm;
