@@ -119,6 +119,26 @@ enum SessionEnd {
     Stopped,
 }
 
+/// Whether `e` is a refusal that a new session, or a restarted actor
+/// process, would meet again: a shared-memory plane that cannot be opened
+/// here, or the learner rejecting the actor (bad arguments, a wrong token,
+/// a plane it does not serve, too many actors). An id still held by a dead
+/// predecessor is not one: the session is retried until the learner lets
+/// the id go. Supervisors should not restart an actor that ended with one.
+pub fn is_refusal(e: &ActorError) -> bool {
+    match e {
+        ActorError::ShmOpen(_) => true,
+        ActorError::Rpc(s) => matches!(
+            s.code(),
+            tonic::Code::InvalidArgument
+                | tonic::Code::Unauthenticated
+                | tonic::Code::FailedPrecondition
+                | tonic::Code::ResourceExhausted
+        ),
+        _ => false,
+    }
+}
+
 /// Runs the actor until the learner finishes or `stop` is set.
 pub fn run(options: &RemoteOptions, stop: Arc<AtomicBool>) -> Result<(), ActorError> {
     let runtime = tokio::runtime::Builder::new_multi_thread()
@@ -136,19 +156,8 @@ pub fn run(options: &RemoteOptions, stop: Arc<AtomicBool>) -> Result<(), ActorEr
             Ok(SessionEnd::Finished) | Ok(SessionEnd::Stopped) => return Ok(()),
             // Registration after the end of training.
             Err(ActorError::Rpc(s)) if s.code() == tonic::Code::OutOfRange => return Ok(()),
-            Err(e @ ActorError::ShmOpen(_)) => return Err(e),
-            Err(ActorError::Rpc(s))
-                if matches!(
-                    s.code(),
-                    tonic::Code::InvalidArgument
-                        | tonic::Code::Unauthenticated
-                        | tonic::Code::FailedPrecondition
-                        | tonic::Code::ResourceExhausted
-                ) =>
-            {
-                // The learner refused us: retrying would be refused again.
-                return Err(ActorError::Rpc(s));
-            }
+            // The learner refused us: retrying would be refused again.
+            Err(e) if is_refusal(&e) => return Err(e),
             Err(e) => {
                 tracing::warn!("session ended: {e}; reconnecting in {:.1} s", backoff.as_secs_f64());
                 std::thread::sleep(backoff);

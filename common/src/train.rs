@@ -212,6 +212,14 @@ pub struct RunConfig {
     /// Sync mode: an actor whose chunk is this late is dropped from the
     /// update, s.
     pub straggler_deadline_s: f64,
+    /// Elastic start: when fewer than `actors` have joined, the learner
+    /// waits this long (s, from the moment it listens), then trains with
+    /// those present, if there are at least `min_actors`. Late actors join
+    /// at the next update. A sync run is bit-reproducible only if it kept
+    /// its full actor count throughout.
+    pub start_deadline_s: f64,
+    /// Fewest actors an elastic start trains with (1 ≤ it ≤ `actors`).
+    pub min_actors: usize,
 }
 
 impl Default for RunConfig {
@@ -225,6 +233,8 @@ impl Default for RunConfig {
             mode: SyncMode::Sync,
             max_policy_lag: 1,
             straggler_deadline_s: 30.0,
+            start_deadline_s: 60.0,
+            min_actors: 1,
         }
     }
 }
@@ -239,7 +249,15 @@ impl Validate for RunConfig {
         }
         check_count(&join(key, "actors"), self.actors, 4096)?;
         check_count(&join(key, "envs_per_actor"), self.envs_per_actor, 1 << 20)?;
-        check_positive(&join(key, "straggler_deadline_s"), self.straggler_deadline_s)
+        check_positive(&join(key, "straggler_deadline_s"), self.straggler_deadline_s)?;
+        check_positive(&join(key, "start_deadline_s"), self.start_deadline_s)?;
+        if self.min_actors == 0 || self.min_actors > self.actors {
+            return Err(invalid(
+                &join(key, "min_actors"),
+                &format!("must be between 1 and run.actors ({}), got {}", self.actors, self.min_actors),
+            ));
+        }
+        Ok(())
     }
 }
 

@@ -9,6 +9,7 @@ mod plot;
 mod report;
 mod run;
 mod service;
+mod supervise;
 mod sweep;
 mod table;
 mod train;
@@ -47,7 +48,11 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
             eprintln!("error: {err:#}");
-            ExitCode::FAILURE
+            // A supervisor must not restart an actor the learner refused.
+            match err.downcast_ref::<eeac_actor::remote::ActorError>() {
+                Some(e) if eeac_actor::remote::is_refusal(e) => ExitCode::from(supervise::EXIT_REFUSED),
+                _ => ExitCode::FAILURE,
+            }
         }
     }
 }

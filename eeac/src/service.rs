@@ -17,6 +17,7 @@ use serde::Serialize;
 
 use crate::cli::{ActorArgs, CheckpointsCommand, LearnerArgs, RunArgs, StatusArgs};
 use crate::run::{Cadence, Progress, create_run_dir, prepare, report_final, stop_flag, stop_on_interrupt};
+use crate::supervise::{self, Supervisor};
 
 /// Runs `eeac learner`.
 pub fn learner(args: LearnerArgs) -> Result<()> {
@@ -142,6 +143,8 @@ struct StatusJson {
     dropped_chunks: u64,
     lag: (u64, f64, u64),
     rejected: Vec<(String, u64)>,
+    planned_actors: u32,
+    started_with_actors: u32,
     actors: Vec<ActorJson>,
 }
 
@@ -175,6 +178,8 @@ fn status_json(s: v1::Status) -> StatusJson {
         dropped_chunks: s.dropped_chunks,
         lag: (s.lag_min, s.lag_mean, s.lag_max),
         rejected: s.rejected.into_iter().map(|r| (r.reason, r.count)).collect(),
+        planned_actors: s.planned_actors,
+        started_with_actors: s.started_with_actors,
         actors: s
             .actors
             .into_iter()
@@ -212,6 +217,16 @@ fn print_status(s: &StatusJson) {
         "  dropped {}  lag min/mean/max {}/{:.2}/{}  rejected {:?}",
         s.dropped_chunks, s.lag.0, s.lag.1, s.lag.2, s.rejected
     );
+    let connected = s.actors.iter().filter(|a| a.connected).count();
+    let short = if s.started_with_actors > 0 && s.started_with_actors < s.planned_actors {
+        format!(
+            "  (elastic start: began with {} of {}; a sync run is bit-reproducible only with all)",
+            s.started_with_actors, s.planned_actors
+        )
+    } else {
+        String::new()
+    };
+    println!("  actors {connected} connected of {} planned{short}", s.planned_actors);
     println!(
         "  {:>4}  {:<16} {:<9} {:>12} {:>5} {:>10}  connected",
         "id", "host", "transport", "steps", "lag", "seen (s)"
@@ -349,9 +364,8 @@ pub fn launch(args: RunArgs, shm: bool) -> Result<()> {
         bail!("the learner did not start ({status}); see its message above");
     };
     let url = format!("http://{addr}");
-    let mut actors = Vec::new();
-    for id in 0..config.run.actors {
-        let child = Command::new(&exe)
+    let spawn_actor = |id: usize| {
+        Command::new(&exe)
             .args([
                 "actor",
                 "--learner",
@@ -363,8 +377,11 @@ pub fn launch(args: RunArgs, shm: bool) -> Result<()> {
                 "--quiet",
             ])
             .stdout(Stdio::null())
-            .spawn();
-        match child {
+            .spawn()
+    };
+    let mut actors = Vec::new();
+    for id in 0..config.run.actors {
+        match spawn_actor(id) {
             Ok(c) => actors.push(c),
             Err(e) => {
                 interrupt(&learner);
@@ -381,29 +398,28 @@ pub fn launch(args: RunArgs, shm: bool) -> Result<()> {
     let rt = runtime()?;
     let mut status_client = rt.block_on(client(&url, None)).ok();
     let mut forwarded = false;
-    let mut failed = vec![false; actors.len()];
+    let mut actors = Supervisor::new(actors);
+    let mut start = |id: usize| spawn_actor(id);
     let learner_status = loop {
         if let Some(status) = learner.try_wait()? {
             break status;
         }
         if stop.load(Ordering::SeqCst) && !forwarded {
+            actors.stop_restarting();
             interrupt(&learner);
-            for a in &actors {
+            for a in actors.running() {
                 interrupt(a);
             }
             forwarded = true;
         }
-        for (i, a) in actors.iter_mut().enumerate() {
-            if !failed[i]
-                && let Some(s) = a.try_wait()?
-                && !s.success()
-                && !forwarded
-            {
-                failed[i] = true;
-                progress.println(&format!("actor process {i} exited with {s}"));
+        if !forwarded {
+            // A crashed actor is restarted with backoff, up to a cap
+            // (`supervise`); each event is said once.
+            for event in actors.poll(Instant::now(), &mut start)? {
+                progress.println(&supervise::describe(&event));
             }
         }
-        if !forwarded && failed.iter().all(|f| *f) {
+        if !forwarded && !actors.any_left() && actors.given_up() > 0 {
             // Nobody is left to train with (for example shm refused by the
             // learner): stop instead of waiting for actors forever.
             progress.finish();
@@ -431,7 +447,7 @@ pub fn launch(args: RunArgs, shm: bool) -> Result<()> {
     // The actors exit when the learner's parameter stream ends; give them a
     // moment, then make sure.
     let deadline = Instant::now() + Duration::from_secs(5);
-    for a in &mut actors {
+    for a in actors.running() {
         while a.try_wait()?.is_none() && Instant::now() < deadline {
             std::thread::sleep(Duration::from_millis(50));
         }

@@ -131,6 +131,8 @@ struct State {
     recent_rate_error: f64,
     latest_checkpoint: u64,
     lag: (u64, f64, u64),
+    /// Actors connected when training started (0 while waiting).
+    started_with_actors: usize,
 }
 
 impl State {
@@ -532,6 +534,8 @@ impl LearnerRpc for Service {
             lag_min: s.lag.0,
             lag_mean: s.lag.1,
             lag_max: s.lag.2,
+            planned_actors: u32::try_from(self.0.config.run.actors).unwrap_or(u32::MAX),
+            started_with_actors: u32::try_from(s.started_with_actors).unwrap_or(u32::MAX),
         }))
     }
 
@@ -742,6 +746,7 @@ impl Running {
                 recent_rate_error: f64::NAN,
                 latest_checkpoint: store::list(&options.out.join("checkpoints"))?.last().map_or(0, |(s, _)| *s),
                 lag: (0, 0.0, 0),
+                started_with_actors: 0,
             }),
             shm,
             host_key: eeac_shm::host_key(),
@@ -839,13 +844,7 @@ pub fn serve(
     let shared = running.shared.clone();
     on_listen(running.addr);
 
-    // Sync runs start only when the planned actors have joined, so that the
-    // first batch already has every actor's chunk.
-    let wanted = config.run.actors;
-    while shared.state().actors.values().filter(|a| a.connected).count() < wanted && !stop.load(Ordering::SeqCst) {
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    shared.state().phase = "training";
+    wait_for_actors(&shared, &config, stop);
     let Running { shared: _, inbound, runtime, server, shutdown, addr, shm_thread } = running;
     let mut transport = Grpc { shared: shared.clone(), rx: inbound };
     let run_id = options.run_id.clone();
@@ -873,6 +872,52 @@ pub fn serve(
     let phase = if stop.load(Ordering::SeqCst) { "stopping" } else { "finished" };
     Running { shared, inbound, runtime, server, shutdown, addr, shm_thread }.stop(phase);
     result
+}
+
+/// Waits until the planned actors have joined, so that the first batch
+/// already has every actor's chunk; or, elastically, until
+/// `run.start_deadline_s` has passed with at least `run.min_actors` present
+/// (a resumed run whose actor died, an actor that never came). Logs what it
+/// waits for every few seconds, and records in the status how many actors
+/// training started with.
+fn wait_for_actors(shared: &Shared, config: &Config, stop: &AtomicBool) {
+    let (wanted, least) = (config.run.actors, config.run.min_actors);
+    let deadline = Duration::from_secs_f64(config.run.start_deadline_s);
+    let started = Instant::now();
+    let mut last_said = started;
+    let present = loop {
+        let present = shared.state().actors.values().filter(|a| a.connected).count();
+        let waited = started.elapsed();
+        if present >= wanted || stop.load(Ordering::SeqCst) {
+            break present;
+        }
+        if waited >= deadline && present >= least {
+            tracing::warn!(
+                "starting with {present} of {wanted} actors after {:.0} s (run.start_deadline_s); late actors join \
+                 at the next update; a sync run that does not keep its full actor count is not bit-reproducible",
+                waited.as_secs_f64()
+            );
+            break present;
+        }
+        if last_said.elapsed() >= Duration::from_secs(10) {
+            last_said = Instant::now();
+            if waited < deadline {
+                tracing::info!(
+                    "waiting for actors: {present} of {wanted} joined; starting with at least {least} in {:.0} s",
+                    (deadline - waited).as_secs_f64()
+                );
+            } else {
+                tracing::warn!(
+                    "waiting for actors: {present} of {wanted} joined, fewer than run.min_actors = {least}; \
+                     training starts when {least} are present"
+                );
+            }
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let mut s = shared.state();
+    s.started_with_actors = present;
+    s.phase = "training";
 }
 
 /// Ingest capacity over gRPC: `actors` synthetic clients each stream

@@ -337,3 +337,79 @@ fn a_killed_actor_is_dropped_and_a_restarted_one_rejoins() {
     let before = status(&url)["actors"][1]["steps"].as_u64().expect("steps");
     wait_for("actor 1 contributing again", || status(&url)["actors"][1]["steps"].as_u64().unwrap_or(0) > before);
 }
+
+#[test]
+fn a_resumed_run_whose_actor_died_starts_elastically_and_finishes_with_one() {
+    let dir = scratch("grpc-elastic");
+    let config = dir.join("elastic.toml");
+    std::fs::write(&config, format!("{SMALL}start_deadline_s = 2.0\n")).expect("write config");
+    // One port for both learners: the surviving actor reconnects to it.
+    let port = std::net::TcpListener::bind("127.0.0.1:0").expect("bind").local_addr().expect("addr").port();
+    let listen = format!("127.0.0.1:{port}");
+    let spawn_learner = |extra: &[&str]| {
+        let mut child = eeac()
+            .args(["learner", "--listen", &listen, "--quiet", "--out"])
+            .arg(dir.join("run"))
+            .args(extra)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("learner starts");
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().expect("stdout")).read_line(&mut line).expect("address line");
+        let addr = line.trim().strip_prefix("listening on ").unwrap_or_else(|| panic!("unexpected line {line:?}"));
+        (Proc(child), format!("http://{addr}"))
+    };
+    let config_arg = config.to_str().expect("utf-8");
+    let (mut learner, url) = spawn_learner(&["--steps", "100000000", "--config", config_arg]);
+    let a0 = start_actor(&url, 0);
+    let mut a1 = start_actor(&url, 1);
+    wait_for("a checkpoint", || status(&url)["latest_checkpoint_step"].as_u64().unwrap_or(0) >= 2000);
+    let s = status(&url);
+    assert_eq!((s["planned_actors"].as_u64(), s["started_with_actors"].as_u64()), (Some(2), Some(2)), "{s}");
+    // The learner and one actor die; nobody restarts the actor.
+    learner.0.kill().expect("kill -9 the learner");
+    let _ = learner.0.wait();
+    a1.0.kill().expect("kill -9 actor 1");
+    let _ = a1.0.wait();
+    drop(a1);
+    let newest = std::fs::read_dir(dir.join("run/checkpoints"))
+        .expect("checkpoints")
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "safetensors"))
+        .max()
+        .expect("a checkpoint file");
+    let resumed_from = Checkpoint::from_bytes(&std::fs::read(&newest).expect("read checkpoint"))
+        .expect("a valid checkpoint")
+        .meta
+        .step;
+    // Resumed, it would wait for 2 actors forever; it starts with actor 0
+    // (which reconnects by itself) after the 2 s deadline.
+    let target = resumed_from + 20_000;
+    let (mut learner, url) = spawn_learner(&["--resume", "--steps", &target.to_string()]);
+    let started = Instant::now();
+    let mut seen = None;
+    while seen.is_none() && started.elapsed() < Duration::from_secs(60) {
+        let out = run(&["status", "--learner", &url, "--json"]);
+        if !out.status.success() {
+            break; // finished already
+        }
+        let s: serde_json::Value = serde_json::from_str(stdout(&out).trim()).expect("status JSON");
+        if s["phase"] == "training" {
+            seen = Some(s);
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let s = seen.expect("the resumed learner trained");
+    assert_eq!((s["planned_actors"].as_u64(), s["started_with_actors"].as_u64()), (Some(2), Some(1)), "{s}");
+    assert!(started.elapsed() >= Duration::from_secs(2), "it did not wait for the deadline");
+    let text = stdout(&run(&["status", "--learner", &url]));
+    assert!(text.contains("elastic start: began with 1 of 2"), "{text}");
+    assert!(exits_within(&mut learner, 120), "the resumed run did not finish");
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut learner.0.stderr.take().expect("stderr"), &mut err).expect("stderr");
+    assert!(err.contains("starting with 1 of 2 actors"), "{err}");
+    let last = dir.join(format!("run/checkpoints/step-{target:09}.safetensors"));
+    assert!(last.exists(), "no final checkpoint at step {target}");
+    drop(a0);
+}

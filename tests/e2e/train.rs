@@ -281,3 +281,85 @@ fn bench_reports_every_benchmark() {
         assert!(m["min"].as_f64() <= Some(median) && Some(median) <= m["max"].as_f64(), "{m}");
     }
 }
+
+/// The pid of the child of `parent` whose command line is `eeac actor ...
+/// --id <id> ...`, if one runs.
+fn actor_child(parent: u32, id: u32) -> Option<u32> {
+    for entry in std::fs::read_dir("/proc").ok()?.flatten() {
+        let Some(pid) = entry.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else { continue };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else { continue };
+        // The parent pid is the second field after the parenthesised name.
+        let ppid = stat.rsplit_once(") ").and_then(|(_, rest)| rest.split(' ').nth(1)).and_then(|p| p.parse().ok());
+        if ppid != Some(parent) {
+            continue;
+        }
+        let Ok(cmdline) = std::fs::read(format!("/proc/{pid}/cmdline")) else { continue };
+        let args: Vec<&[u8]> = cmdline.split(|b| *b == 0).collect();
+        let has = |a: &str| args.contains(&a.as_bytes());
+        if has("actor") && args.windows(2).any(|w| w[0] == b"--id" && w[1] == id.to_string().as_bytes()) {
+            return Some(pid);
+        }
+    }
+    None
+}
+
+#[test]
+fn train_restarts_a_killed_actor_process_and_finishes() {
+    let dir = scratch("train-supervise");
+    let config = dir.join("tiny.toml");
+    std::fs::write(&config, format!("{}straggler_deadline_s = 5.0\n", tiny_toml(4000))).expect("write config");
+    let mut train = eeac()
+        .args(["train", "--quiet", "--steps", "300000", "--config"])
+        .arg(&config)
+        .arg("--out")
+        .arg(dir.join("run"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("eeac train starts");
+    let parent = train.id();
+    let wait_for_actor = |not: Option<u32>| {
+        let deadline = Instant::now() + Duration::from_secs(60);
+        loop {
+            if let Some(pid) = actor_child(parent, 1).filter(|p| Some(*p) != not) {
+                return pid;
+            }
+            assert!(Instant::now() < deadline, "no (new) actor 1 process");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    };
+    let mut killed = None;
+    for _ in 0..2 {
+        let pid = wait_for_actor(killed);
+        // Let it join and train a little before it dies.
+        std::thread::sleep(Duration::from_secs(2));
+        let ok = std::process::Command::new("kill").args(["-9", &pid.to_string()]).status().expect("kill runs");
+        assert!(ok.success());
+        killed = Some(pid);
+    }
+    let deadline = Instant::now() + Duration::from_secs(240);
+    let status = loop {
+        if let Some(s) = train.try_wait().expect("wait") {
+            break s;
+        }
+        if Instant::now() > deadline {
+            let _ = train.kill();
+            panic!("eeac train did not finish");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut train.stderr.take().expect("stderr"), &mut err).expect("stderr");
+    assert!(status.success(), "{err}");
+    assert_eq!(err.matches("actor process 1 exited with signal: 9").count(), 2, "{err}");
+    assert!(err.contains("restart 2 of at most 5 in 60 s"), "{err}");
+    assert_eq!(err.matches("actor process 1 restarted").count(), 2, "{err}");
+    // Updates without actor 1 are half as long, so the last one may end past
+    // the target: the final checkpoint is the first at or after it.
+    let last = std::fs::read_dir(dir.join("run/checkpoints"))
+        .expect("checkpoints")
+        .filter_map(|e| e.ok()?.file_name().to_str()?.strip_prefix("step-")?.strip_suffix(".safetensors")?.parse().ok())
+        .max()
+        .unwrap_or(0u64);
+    assert!((300_000..301_000).contains(&last), "final checkpoint at {last}; {err}");
+}
