@@ -121,6 +121,28 @@ enum SessionEnd {
     Stopped,
 }
 
+/// Whether `e` is a refusal that a new session, or a restarted actor
+/// process, would meet again: a shared-memory plane that cannot be opened
+/// here, flags that cannot work (TLS files, the URL, the token's form), or
+/// the learner rejecting the actor (bad arguments, a wrong token, a plane it
+/// does not serve, too many actors). An id still held by a dead predecessor
+/// is not one: the session is retried until the learner lets the id go.
+/// Supervisors should not restart an actor that ended with one.
+pub fn is_refusal(e: &ActorError) -> bool {
+    match e {
+        ActorError::ShmOpen(_) => true,
+        ActorError::Connect(ConnectError::Tls(_) | ConnectError::BadUrl { .. } | ConnectError::BadToken(_)) => true,
+        ActorError::Rpc(s) => matches!(
+            s.code(),
+            tonic::Code::InvalidArgument
+                | tonic::Code::Unauthenticated
+                | tonic::Code::FailedPrecondition
+                | tonic::Code::ResourceExhausted
+        ),
+        _ => false,
+    }
+}
+
 /// Runs the actor until the learner finishes or `stop` is set.
 pub fn run(options: &RemoteOptions, stop: Arc<AtomicBool>) -> Result<(), ActorError> {
     let runtime = tokio::runtime::Builder::new_multi_thread()
@@ -138,23 +160,8 @@ pub fn run(options: &RemoteOptions, stop: Arc<AtomicBool>) -> Result<(), ActorEr
             Ok(SessionEnd::Finished) | Ok(SessionEnd::Stopped) => return Ok(()),
             // Registration after the end of training.
             Err(ActorError::Rpc(s)) if s.code() == tonic::Code::OutOfRange => return Ok(()),
-            Err(e @ ActorError::ShmOpen(_)) => return Err(e),
-            // Flags that cannot work: a retry would read the same ones.
-            Err(
-                e @ ActorError::Connect(ConnectError::Tls(_) | ConnectError::BadUrl { .. } | ConnectError::BadToken(_)),
-            ) => return Err(e),
-            Err(ActorError::Rpc(s))
-                if matches!(
-                    s.code(),
-                    tonic::Code::InvalidArgument
-                        | tonic::Code::Unauthenticated
-                        | tonic::Code::FailedPrecondition
-                        | tonic::Code::ResourceExhausted
-                ) =>
-            {
-                // The learner refused us: retrying would be refused again.
-                return Err(ActorError::Rpc(s));
-            }
+            // The learner refused us: retrying would be refused again.
+            Err(e) if is_refusal(&e) => return Err(e),
             Err(e) => {
                 let hint = match &e {
                     ActorError::Rpc(s) => eeac_proto::client::closed_hint(s).map(|h| format!(" ({h})")),

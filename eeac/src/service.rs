@@ -17,6 +17,7 @@ use serde::Serialize;
 
 use crate::cli::{ActorArgs, CheckpointsCommand, ClientTlsArgs, HealthArgs, LearnerArgs, RunArgs, StatusArgs};
 use crate::run::{Cadence, Progress, create_run_dir, prepare, report_final, stop_flag, stop_on_interrupt};
+use crate::supervise::{self, Supervisor};
 
 /// Runs `eeac learner`.
 pub fn learner(args: LearnerArgs) -> Result<()> {
@@ -168,6 +169,8 @@ struct StatusJson {
     dropped_chunks: u64,
     lag: (u64, f64, u64),
     rejected: Vec<(String, u64)>,
+    planned_actors: u32,
+    started_with_actors: u32,
     actors: Vec<ActorJson>,
     /// The newest evaluation a follower reported.
     latest_evaluation: Option<EvaluationJson>,
@@ -222,6 +225,8 @@ fn status_json(s: v1::Status) -> StatusJson {
             suite: e.suite,
             episodes: e.episodes,
         }),
+        planned_actors: s.planned_actors,
+        started_with_actors: s.started_with_actors,
         actors: s
             .actors
             .into_iter()
@@ -265,6 +270,16 @@ fn print_status(s: &StatusJson) {
             e.step, e.mae_rad_s, e.mean_motor_delta_rpm, e.energy_mech_j, e.episodes, e.suite
         );
     }
+    let connected = s.actors.iter().filter(|a| a.connected).count();
+    let short = if s.started_with_actors > 0 && s.started_with_actors < s.planned_actors {
+        format!(
+            "  (elastic start: began with {} of {}; a sync run is bit-reproducible only with all)",
+            s.started_with_actors, s.planned_actors
+        )
+    } else {
+        String::new()
+    };
+    println!("  actors {connected} connected of {} planned{short}", s.planned_actors);
     println!(
         "  {:>4}  {:<16} {:<9} {:>12} {:>5} {:>10}  connected",
         "id", "host", "transport", "steps", "lag", "seen (s)"
@@ -529,11 +544,10 @@ pub fn launch(args: RunArgs, shm: bool, follow: Option<Option<std::path::PathBuf
         bail!("the learner did not start ({status}); see its message above");
     };
     let url = format!("http://{addr}");
-    let mut actors = Vec::new();
-    for id in 0..config.run.actors {
+    let spawn_actor = |id: usize| {
         let mut actor_cmd = Command::new(&exe);
         plaintext_env(&mut actor_cmd);
-        let child = actor_cmd
+        actor_cmd
             .args([
                 "actor",
                 "--learner",
@@ -545,8 +559,11 @@ pub fn launch(args: RunArgs, shm: bool, follow: Option<Option<std::path::PathBuf
                 "--quiet",
             ])
             .stdout(Stdio::null())
-            .spawn();
-        match child {
+            .spawn()
+    };
+    let mut actors = Vec::new();
+    for id in 0..config.run.actors {
+        match spawn_actor(id) {
             Ok(c) => actors.push(c),
             Err(e) => {
                 interrupt(&learner);
@@ -582,14 +599,16 @@ pub fn launch(args: RunArgs, shm: bool, follow: Option<Option<std::path::PathBuf
     let plaintext = ClientTlsArgs { tls_ca: None, tls_cert: None, tls_key: None };
     let mut status_client = rt.block_on(client(&url, None, &plaintext)).ok();
     let mut forwarded = false;
-    let mut failed = vec![false; actors.len()];
+    let mut actors = Supervisor::new(actors);
+    let mut start = |id: usize| spawn_actor(id);
     let learner_status = loop {
         if let Some(status) = learner.try_wait()? {
             break status;
         }
         if stop.load(Ordering::SeqCst) && !forwarded {
+            actors.stop_restarting();
             interrupt(&learner);
-            for a in &actors {
+            for a in actors.running() {
                 interrupt(a);
             }
             if let Some(e) = &evaluator {
@@ -600,17 +619,14 @@ pub fn launch(args: RunArgs, shm: bool, follow: Option<Option<std::path::PathBuf
         if let Some(e) = &evaluator {
             e.show(&progress);
         }
-        for (i, a) in actors.iter_mut().enumerate() {
-            if !failed[i]
-                && let Some(s) = a.try_wait()?
-                && !s.success()
-                && !forwarded
-            {
-                failed[i] = true;
-                progress.println(&format!("actor process {i} exited with {s}"));
+        if !forwarded {
+            // A crashed actor is restarted with backoff, up to a cap
+            // (`supervise`); each event is said once.
+            for event in actors.poll(Instant::now(), &mut start)? {
+                progress.println(&supervise::describe(&event));
             }
         }
-        if !forwarded && failed.iter().all(|f| *f) {
+        if !forwarded && !actors.any_left() && actors.given_up() > 0 {
             // Nobody is left to train with (for example shm refused by the
             // learner): stop instead of waiting for actors forever.
             progress.finish();
@@ -638,7 +654,7 @@ pub fn launch(args: RunArgs, shm: bool, follow: Option<Option<std::path::PathBuf
     // The actors exit when the learner's parameter stream ends; give them a
     // moment, then make sure.
     let deadline = Instant::now() + Duration::from_secs(5);
-    for a in &mut actors {
+    for a in actors.running() {
         while a.try_wait()?.is_none() && Instant::now() < deadline {
             std::thread::sleep(Duration::from_millis(50));
         }
