@@ -1,10 +1,10 @@
 //! Benchmarks of the network hot paths.
 //!
-//! - `nn/ppo_step/B`: one learner gradient step on a minibatch of `B`
-//!   samples: the PPO loss and its gradient for the policy (sigmoid head)
+//! - `nn/ppo_step/PATH/B`: one learner gradient step on a minibatch of `B`
+//!   samples on the kernel path `PATH` (each one this CPU has): the PPO loss and its gradient for the policy (sigmoid head)
 //!   and the value net, the global gradient-norm clip, and an Adam update of
 //!   both networks. The paper's minibatch is 32 (spec/PPO.md, Table I).
-//! - `nn/act_deterministic/256`: batched inference of the policy mean, as an
+//! - `nn/act_deterministic/PATH/256`: batched inference of the policy mean, as an
 //!   actor runs it for its environments.
 //!
 //! Throughput is reported in samples per second. The step benchmark updates
@@ -16,7 +16,7 @@ use std::hint::black_box;
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use eeac_common::env::ACT_DIM;
-use eeac_common::nn::{Adam, Head, Minibatch, Policy, PpoCoefs, PpoLoss, Real, Value, clip_grad_norm};
+use eeac_common::nn::{Adam, Head, Kernel, Minibatch, Policy, PpoCoefs, PpoLoss, Real, Value, clip_grad_norm};
 use eeac_common::observation::BASE_OBS_DIM as OBS_DIM;
 use eeac_common::seed::{self, Rng};
 
@@ -36,44 +36,48 @@ fn normal(n: usize, scale: f32, rng: &mut Rng) -> Vec<f32> {
 
 fn ppo_step(c: &mut Criterion) {
     let mut group = c.benchmark_group("nn/ppo_step");
-    for batch in [32usize, 64, 512] {
-        let mut rng = seed::rng(1, &[batch as u64]);
-        let mut policy = Policy::<f32>::new(Head::Sigmoid, OBS_DIM, -1.6, &mut rng);
-        let mut value = Value::<f32>::new(OBS_DIM, &mut rng);
-        // A minibatch as a rollout would produce it.
-        let b_obs = normal(batch * OBS_DIM, 0.5, &mut rng);
-        let mut b_actions = vec![0.0; batch * ACT_DIM];
-        let mut b_logprobs = vec![0.0; batch];
-        policy.sample(&b_obs, &mut rng, &mut b_actions, &mut b_logprobs);
-        let mut b_values = vec![0.0; batch];
-        value.forward(&b_obs, &mut b_values);
-        let b_advantages = normal(batch, 1.0, &mut rng);
-        let b_returns: Vec<f32> = b_values.iter().zip(&b_advantages).map(|(v, a)| v + a).collect();
-        let mb = Minibatch {
-            b_obs: &b_obs,
-            b_actions: &b_actions,
-            b_logprobs: &b_logprobs,
-            b_advantages: &b_advantages,
-            b_returns: &b_returns,
-            b_values: &b_values,
-        };
+    for kernel in Kernel::available() {
+        for batch in [32usize, 64, 512] {
+            let mut rng = seed::rng(1, &[batch as u64]);
+            let mut policy = Policy::<f32>::new(Head::Sigmoid, OBS_DIM, -1.6, &mut rng);
+            let mut value = Value::<f32>::new(OBS_DIM, &mut rng);
+            policy.set_kernel(kernel);
+            value.set_kernel(kernel);
+            // A minibatch as a rollout would produce it.
+            let b_obs = normal(batch * OBS_DIM, 0.5, &mut rng);
+            let mut b_actions = vec![0.0; batch * ACT_DIM];
+            let mut b_logprobs = vec![0.0; batch];
+            policy.sample(&b_obs, &mut rng, &mut b_actions, &mut b_logprobs);
+            let mut b_values = vec![0.0; batch];
+            value.forward(&b_obs, &mut b_values);
+            let b_advantages = normal(batch, 1.0, &mut rng);
+            let b_returns: Vec<f32> = b_values.iter().zip(&b_advantages).map(|(v, a)| v + a).collect();
+            let mb = Minibatch {
+                b_obs: &b_obs,
+                b_actions: &b_actions,
+                b_logprobs: &b_logprobs,
+                b_advantages: &b_advantages,
+                b_returns: &b_returns,
+                b_values: &b_values,
+            };
 
-        let mut adam_pi = Adam::new(policy.params().len());
-        let mut adam_v = Adam::new(value.params().len());
-        let mut grad_pi = vec![0.0; policy.params().len()];
-        let mut grad_v = vec![0.0; value.params().len()];
-        let mut ppo = PpoLoss::new();
+            let mut adam_pi = Adam::new(policy.params().len());
+            let mut adam_v = Adam::new(value.params().len());
+            let mut grad_pi = vec![0.0; policy.params().len()];
+            let mut grad_v = vec![0.0; value.params().len()];
+            let mut ppo = PpoLoss::new();
 
-        group.throughput(Throughput::Elements(batch as u64));
-        group.bench_function(BenchmarkId::from_parameter(batch), |b| {
-            b.iter(|| {
-                let stats = ppo.compute(&mut policy, &mut value, black_box(&mb), &COEFS, &mut grad_pi, &mut grad_v);
-                let norm = clip_grad_norm(&mut [&mut grad_pi[..], &mut grad_v[..]], MAX_GRAD_NORM);
-                adam_pi.step(policy.params_mut(), &grad_pi, LEARNING_RATE);
-                adam_v.step(value.params_mut(), &grad_v, LEARNING_RATE);
-                black_box((stats, norm))
-            })
-        });
+            group.throughput(Throughput::Elements(batch as u64));
+            group.bench_function(BenchmarkId::new(kernel.name(), batch), |b| {
+                b.iter(|| {
+                    let stats = ppo.compute(&mut policy, &mut value, black_box(&mb), &COEFS, &mut grad_pi, &mut grad_v);
+                    let norm = clip_grad_norm(&mut [&mut grad_pi[..], &mut grad_v[..]], MAX_GRAD_NORM);
+                    adam_pi.step_on(kernel, policy.params_mut(), &grad_pi, LEARNING_RATE);
+                    adam_v.step_on(kernel, value.params_mut(), &grad_v, LEARNING_RATE);
+                    black_box((stats, norm))
+                })
+            });
+        }
     }
     group.finish();
 }
@@ -86,12 +90,15 @@ fn act_deterministic(c: &mut Criterion) {
     let mut actions = vec![0.0; batch * ACT_DIM];
     let mut group = c.benchmark_group("nn/act_deterministic");
     group.throughput(Throughput::Elements(batch as u64));
-    group.bench_function(BenchmarkId::from_parameter(batch), |b| {
-        b.iter(|| {
-            policy.act_deterministic(black_box(&obs), &mut actions);
-            black_box(&actions);
-        })
-    });
+    for kernel in Kernel::available() {
+        policy.set_kernel(kernel);
+        group.bench_function(BenchmarkId::new(kernel.name(), batch), |b| {
+            b.iter(|| {
+                policy.act_deterministic(black_box(&obs), &mut actions);
+                black_box(&actions);
+            })
+        });
+    }
     group.finish();
 }
 

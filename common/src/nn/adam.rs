@@ -1,6 +1,7 @@
 //! Adam over a flat parameter slice (Kingma & Ba 2015, algorithm 1), in the
 //! form `torch.optim.Adam` computes it.
 
+use super::kernel::{Kernel, KernelOp, Lanes};
 use super::real::Real;
 use super::{ShapeError, check_len};
 
@@ -78,9 +79,20 @@ impl<T: Real> Adam<T> {
     /// the CPU's flush-to-zero mode, so it is done here; the values dropped
     /// are below 1.2e-38 and change no update.
     ///
+    /// Runs on the process's [`Kernel::active`] path; every path gives the
+    /// same bits here (no fused operations).
+    ///
     /// # Panics
     /// If `params`, `grads` and the moments differ in length.
     pub fn step(&mut self, params: &mut [T], grads: &[T], lr: f64) {
+        self.step_on(Kernel::active(), params, grads, lr);
+    }
+
+    /// [`Adam::step`] on the kernel path `kernel`.
+    ///
+    /// # Panics
+    /// As [`Adam::step`].
+    pub fn step_on(&mut self, kernel: Kernel, params: &mut [T], grads: &[T], lr: f64) {
         assert_eq!(params.len(), self.m.len(), "Adam was built for {} parameters", self.m.len());
         assert_eq!(grads.len(), self.m.len(), "gradient length");
         assert_eq!(self.v.len(), self.m.len(), "Adam moments differ in length");
@@ -89,20 +101,56 @@ impl<T: Real> Adam<T> {
         let t = i32::try_from(self.step).unwrap_or(i32::MAX);
         let bias_correction1 = 1.0 - self.beta1.powi(t);
         let bias_correction2_sqrt = (1.0 - self.beta2.powi(t)).sqrt();
-        let step_size = T::from_f64(lr / bias_correction1);
-        let inv_bc2_sqrt = T::from_f64(1.0 / bias_correction2_sqrt);
-        let (beta1, beta2, eps) = (T::from_f64(self.beta1), T::from_f64(self.beta2), T::from_f64(self.eps));
-        let (one_minus_beta1, one_minus_beta2) = (T::from_f64(1.0 - self.beta1), T::from_f64(1.0 - self.beta2));
-        for (((p, &g), m), v) in params.iter_mut().zip(grads).zip(&mut self.m).zip(&mut self.v) {
-            *m = flush_subnormal(beta1 * *m + one_minus_beta1 * g);
-            *v = flush_subnormal(beta2 * *v + one_minus_beta2 * g * g);
-            *p -= step_size * *m / (v.sqrt() * inv_bc2_sqrt + eps);
+        let c = Coefficients {
+            step_size: T::from_f64(lr / bias_correction1),
+            inv_bc2_sqrt: T::from_f64(1.0 / bias_correction2_sqrt),
+            beta1: T::from_f64(self.beta1),
+            beta2: T::from_f64(self.beta2),
+            eps: T::from_f64(self.eps),
+            one_minus_beta1: T::from_f64(1.0 - self.beta1),
+            one_minus_beta2: T::from_f64(1.0 - self.beta2),
+        };
+        kernel.run(StepOp { c, params, grads, m: &mut self.m, v: &mut self.v });
+    }
+}
+
+/// The scalars of one Adam step.
+#[derive(Clone, Copy)]
+struct Coefficients<T> {
+    step_size: T,
+    inv_bc2_sqrt: T,
+    beta1: T,
+    beta2: T,
+    eps: T,
+    one_minus_beta1: T,
+    one_minus_beta2: T,
+}
+
+/// The element-wise update of [`Adam::step_on`] as a kernel operation.
+struct StepOp<'a, T> {
+    c: Coefficients<T>,
+    params: &'a mut [T],
+    grads: &'a [T],
+    m: &'a mut [T],
+    v: &'a mut [T],
+}
+
+impl<T: Real> KernelOp for StepOp<'_, T> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run<S: pulp::Simd>(self, _lanes: Lanes<S>) {
+        let StepOp { c, params, grads, m, v } = self;
+        for (((p, &g), m), v) in params.iter_mut().zip(grads).zip(m.iter_mut()).zip(v.iter_mut()) {
+            *m = flush_subnormal(c.beta1 * *m + c.one_minus_beta1 * g);
+            *v = flush_subnormal(c.beta2 * *v + c.one_minus_beta2 * g * g);
+            *p -= c.step_size * *m / (v.sqrt() * c.inv_bc2_sqrt + c.eps);
         }
     }
 }
 
 /// `x`, or zero if `x` is subnormal (branch-free after vectorisation).
-#[inline]
+#[inline(always)]
 fn flush_subnormal<T: Real>(x: T) -> T {
     if x.abs() < T::MIN_POSITIVE { T::ZERO } else { x }
 }
@@ -110,6 +158,7 @@ fn flush_subnormal<T: Real>(x: T) -> T {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nn::Real;
 
     #[test]
     fn two_steps_match_a_hand_computation() {
@@ -165,6 +214,26 @@ mod tests {
         }
         assert_eq!(adam.m[0], 0.0);
         assert!(adam.v[0].is_normal());
+    }
+
+    #[test]
+    fn every_kernel_path_gives_the_same_bits() {
+        let mut rng = crate::seed::rng(3, &[]);
+        let n = 1448 + 1345;
+        let p0: Vec<f32> = (0..n).map(|_| f32::sample_standard_normal(&mut rng)).collect();
+        let grads: Vec<Vec<f32>> =
+            (0..5).map(|_| (0..n).map(|_| 1e-3 * f32::sample_standard_normal(&mut rng)).collect()).collect();
+        let run = |kernel: Kernel| {
+            let (mut p, mut adam) = (p0.clone(), Adam::new(n));
+            for g in &grads {
+                adam.step_on(kernel, &mut p, g, 3e-4);
+            }
+            (p, adam)
+        };
+        let portable = run(Kernel::PORTABLE);
+        for kernel in Kernel::available() {
+            assert!(run(kernel) == portable, "{kernel}");
+        }
     }
 
     #[test]

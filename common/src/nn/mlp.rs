@@ -1,14 +1,24 @@
 //! A multi-layer perceptron with tanh hidden layers and a linear output,
 //! over one flat parameter slice, with a batched forward and backward pass.
 //!
-//! Internally activations are stored **feature-major** (`[feature][sample]`):
-//! then the inner loops of both passes run along the batch, with one weight
-//! broadcast against a contiguous row of samples, which the compiler turns
-//! into SIMD without reassociating any sum. Each output element is computed
-//! as `b[j] + W[j][0]·x[0] + W[j][1]·x[1] + …` in that order whatever the
-//! batch size, so a batched forward equals a per-sample forward bit for bit.
-//! The public interface is sample-major, like the rest of the crate; the
-//! transposes at the edges cost `B × (in + out)` copies.
+//! Activations are stored **sample-major** (`[sample][feature]`), like the
+//! public interface, and every pass is one of three register-blocked
+//! kernels that run along the features of a block of samples:
+//!
+//! - `out[k][:] = init + Σ_r a[k][r] · M[r][:]` (the forward pass with
+//!   `M = Wᵀ`, and the backward pass's `δ' = (Wᵀ δ) ⊙ (1 − y²)` with
+//!   `M = W`);
+//! - `S[r][:] = Σ_k a[k][r] · c[k][:]` (the weight gradient `δ xᵀ`, laid
+//!   out along whichever of the layer's two widths is larger, which is the
+//!   hidden width 32 in every layer of the policy and value nets);
+//! - `s[:] = Σ_k δ[k][:]` (the bias gradient).
+//!
+//! Each output element is accumulated in one fixed order whatever the batch
+//! size, block shape or vector width: the forward pass as
+//! `b[j] + W[j][0]·x[0] + W[j][1]·x[1] + …`, the backward pass's sums over
+//! the batch from the first sample to the last. So a batched forward equals
+//! a per-sample forward bit for bit, and the kernel paths of
+//! [`super::Kernel`] differ only in whether each `a·b + c` is fused.
 
 use std::ops::Range;
 
@@ -16,6 +26,7 @@ use nalgebra::DMatrix;
 use rand::RngExt;
 use rand_distr::StandardNormal;
 
+use super::kernel::{Kernel, KernelOp, Lanes};
 use super::real::Real;
 use crate::seed::Rng;
 
@@ -32,27 +43,56 @@ pub struct Mlp {
 }
 
 /// Activations of the last forward pass, kept for the backward pass, plus
-/// the backward pass's scratch. Buffers grow to the largest batch seen and
-/// are then reused, so a warmed-up cache makes no allocation.
+/// the passes' scratch, and the kernel path both run on. Buffers grow to the
+/// largest batch seen and are then reused, so a warmed-up cache makes no
+/// allocation.
 #[derive(Clone, Debug, Default)]
 pub struct MlpCache<T> {
+    /// The kernel path of the passes.
+    kernel: Kernel,
     /// Batch size of the last forward pass.
     batch: usize,
     /// `acts[0]` is the input, `acts[l + 1]` the output of layer `l` (after
-    /// tanh for hidden layers, linear for the last), each `[feature][sample]`.
+    /// tanh for hidden layers, linear for the last), each sample-major.
     acts: Vec<Vec<T>>,
-    /// The network output of the last forward pass, sample-major.
-    output: Vec<T>,
-    /// dL/d(pre-activation) of the layer being back-propagated, `[unit][sample]`.
+    /// The transposed weights `Wᵀ` of the layer being run forward.
+    weights_t: Vec<T>,
+    /// dL/d(pre-activation) of the layer being back-propagated, `[sample][unit]`.
     delta: Vec<T>,
     /// The same for the layer below, written while `delta` is read.
     delta_below: Vec<T>,
+    /// A weight gradient laid out `[in][out]`, before it is added transposed.
+    grad_t: Vec<T>,
 }
 
 impl<T: Real> MlpCache<T> {
-    /// An empty cache; the first forward pass sizes it.
+    /// An empty cache on the process's [`Kernel::active`] path; the first
+    /// forward pass sizes it.
     pub fn new() -> Self {
-        MlpCache { batch: 0, acts: Vec::new(), output: Vec::new(), delta: Vec::new(), delta_below: Vec::new() }
+        MlpCache::with_kernel(Kernel::active())
+    }
+
+    /// An empty cache whose passes run on `kernel`.
+    pub fn with_kernel(kernel: Kernel) -> Self {
+        MlpCache {
+            kernel,
+            batch: 0,
+            acts: Vec::new(),
+            weights_t: Vec::new(),
+            delta: Vec::new(),
+            delta_below: Vec::new(),
+            grad_t: Vec::new(),
+        }
+    }
+
+    /// The kernel path of the passes.
+    pub fn kernel(&self) -> Kernel {
+        self.kernel
+    }
+
+    /// Runs later passes on `kernel`.
+    pub fn set_kernel(&mut self, kernel: Kernel) {
+        self.kernel = kernel;
     }
 
     /// Batch size of the last forward pass (0 before the first).
@@ -61,9 +101,9 @@ impl<T: Real> MlpCache<T> {
     }
 
     /// The network output of the last forward pass, sample-major
-    /// (`batch × output width`).
+    /// (`batch × output width`; empty before the first).
     pub fn output(&self) -> &[T] {
-        &self.output
+        self.acts.last().map_or(&[], Vec::as_slice)
     }
 }
 
@@ -150,7 +190,7 @@ impl Mlp {
 
     /// Runs the network on a sample-major batch `input` (`B × input_dim`) and
     /// returns the output (`B × output_dim`, sample-major), keeping in `cache`
-    /// what [`Mlp::backward`] needs.
+    /// what [`Mlp::backward`] needs. Runs on the cache's kernel path.
     ///
     /// # Panics
     /// If `params` has the wrong length or `input.len()` is not a multiple of
@@ -159,38 +199,9 @@ impl Mlp {
         assert_eq!(params.len(), self.num_params(), "MLP parameter length");
         let n_in = self.input_dim();
         assert_eq!(input.len() % n_in, 0, "input length {} is not a multiple of {n_in}", input.len());
-        let batch = input.len() / n_in;
-        let layers = self.num_layers();
-
-        cache.batch = batch;
-        cache.acts.resize_with(layers + 1, Vec::new);
-        for (act, &width) in cache.acts.iter_mut().zip(&self.sizes) {
-            act.resize(width * batch, T::ZERO);
-        }
-        transpose(input, batch, n_in, &mut cache.acts[0]);
-
-        for layer in 0..layers {
-            let (weights, bias) = self.layer_ranges(layer);
-            let (n_in, n_out) = (self.sizes[layer], self.sizes[layer + 1]);
-            let (below, above) = cache.acts.split_at_mut(layer + 1);
-            let (x, y) = (&below[layer], &mut above[0]);
-            let hidden = layer + 1 < layers;
-            for j in 0..n_out {
-                let w_row = &params[weights.start + j * n_in..weights.start + (j + 1) * n_in];
-                let y_row = &mut y[j * batch..(j + 1) * batch];
-                forward_row(w_row, params[bias.start + j], x, batch, y_row);
-                if hidden {
-                    for v in y_row.iter_mut() {
-                        *v = v.tanh();
-                    }
-                }
-            }
-        }
-
-        let n_out = self.output_dim();
-        cache.output.resize(batch * n_out, T::ZERO);
-        transpose(&cache.acts[layers], n_out, batch, &mut cache.output);
-        &cache.output
+        let kernel = cache.kernel;
+        kernel.run(ForwardOp { mlp: self, params, input, cache: &mut *cache });
+        cache.output()
     }
 
     /// Back-propagates `d_output` = dL/d(output) (sample-major, `B × output_dim`)
@@ -209,35 +220,93 @@ impl Mlp {
         assert_eq!(params.len(), self.num_params(), "MLP parameter length");
         assert_eq!(grad.len(), self.num_params(), "MLP gradient length");
         let batch = cache.batch;
-        let layers = self.num_layers();
-        assert_eq!(cache.acts.len(), layers + 1, "backward needs a forward pass of this MLP first");
+        assert_eq!(cache.acts.len(), self.num_layers() + 1, "backward needs a forward pass of this MLP first");
         assert_eq!(d_output.len(), batch * self.output_dim(), "d_output length for batch {batch}");
+        let kernel = cache.kernel;
+        kernel.run(BackwardOp { mlp: self, params, cache, d_output, grad });
+    }
+}
 
-        let MlpCache { acts, delta, delta_below, .. } = cache;
-        delta.resize(batch * self.output_dim(), T::ZERO);
-        transpose(d_output, batch, self.output_dim(), delta);
+/// [`Mlp::forward`] as a kernel operation.
+struct ForwardOp<'a, T> {
+    mlp: &'a Mlp,
+    params: &'a [T],
+    input: &'a [T],
+    cache: &'a mut MlpCache<T>,
+}
 
-        for layer in (0..layers).rev() {
-            let (weights, bias) = self.layer_ranges(layer);
-            let (n_in, n_out) = (self.sizes[layer], self.sizes[layer + 1]);
+impl<T: Real> KernelOp for ForwardOp<'_, T> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run<S: pulp::Simd>(self, lanes: Lanes<S>) {
+        let ForwardOp { mlp, params, input, cache } = self;
+        let layers = mlp.num_layers();
+        let batch = input.len() / mlp.input_dim();
+        cache.batch = batch;
+        cache.acts.resize_with(layers + 1, Vec::new);
+        cache.acts[0].clear();
+        cache.acts[0].extend_from_slice(input);
+        for layer in 0..layers {
+            let (weights, bias) = mlp.layer_ranges(layer);
+            let (n_in, n_out) = (mlp.sizes[layer], mlp.sizes[layer + 1]);
+            cache.weights_t.resize(n_in * n_out, T::ZERO);
+            transpose(&params[weights], n_out, n_in, &mut cache.weights_t);
+            let (below, above) = cache.acts.split_at_mut(layer + 1);
+            let (x, y) = (&below[layer], &mut above[0]);
+            y.resize(batch * n_out, T::ZERO);
+            let rows = Rows { a: x, m: n_in, mat: &cache.weights_t, n: n_out, init: Some(&params[bias]) };
+            if layer + 1 < layers {
+                rows.run::<S, EPI_TANH>(lanes, &[], y);
+            } else {
+                rows.run::<S, EPI_NONE>(lanes, &[], y);
+            }
+        }
+    }
+}
+
+/// [`Mlp::backward`] as a kernel operation.
+struct BackwardOp<'a, T> {
+    mlp: &'a Mlp,
+    params: &'a [T],
+    cache: &'a mut MlpCache<T>,
+    d_output: &'a [T],
+    grad: &'a mut [T],
+}
+
+impl<T: Real> KernelOp for BackwardOp<'_, T> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run<S: pulp::Simd>(self, lanes: Lanes<S>) {
+        let BackwardOp { mlp, params, cache, d_output, grad } = self;
+        let batch = cache.batch;
+        let MlpCache { acts, delta, delta_below, grad_t, .. } = cache;
+        delta.clear();
+        delta.extend_from_slice(d_output);
+        for layer in (0..mlp.num_layers()).rev() {
+            let (weights, bias) = mlp.layer_ranges(layer);
+            let (n_in, n_out) = (mlp.sizes[layer], mlp.sizes[layer + 1]);
             let x = &acts[layer];
-            for j in 0..n_out {
-                let d_row = &delta[j * batch..(j + 1) * batch];
-                grad[bias.start + j] += sum(d_row);
-                let g_row = &mut grad[weights.start + j * n_in..weights.start + (j + 1) * n_in];
-                for (i, g) in g_row.iter_mut().enumerate() {
-                    *g += dot(d_row, &x[i * batch..(i + 1) * batch]);
+            column_sums::<T>(delta, n_out, batch, &mut grad[bias]);
+            if n_in >= n_out {
+                // `[out][in]`, the layout of the gradient itself.
+                outer::<T, S, true>(lanes, delta, n_out, x, n_in, batch, &mut grad[weights.clone()]);
+            } else {
+                grad_t.resize(n_in * n_out, T::ZERO);
+                outer::<T, S, false>(lanes, x, n_in, delta, n_out, batch, grad_t);
+                let g = &mut grad[weights.clone()];
+                for i in 0..n_in {
+                    for j in 0..n_out {
+                        g[j * n_in + i] += grad_t[i * n_out + j];
+                    }
                 }
             }
             if layer > 0 {
                 // The input of this layer is the tanh output of the one below.
-                delta_below.resize(n_in * batch, T::ZERO);
-                let w = &params[weights];
-                for i in 0..n_in {
-                    let y_row = &x[i * batch..(i + 1) * batch];
-                    let out_row = &mut delta_below[i * batch..(i + 1) * batch];
-                    backward_row(w, n_in, n_out, i, delta, batch, y_row, out_row);
-                }
+                delta_below.resize(batch * n_in, T::ZERO);
+                let rows = Rows { a: delta, m: n_out, mat: &params[weights], n: n_in, init: None };
+                rows.run::<S, EPI_TANH_SLOPE>(lanes, x, delta_below);
                 std::mem::swap(delta, delta_below);
             }
         }
@@ -274,144 +343,462 @@ fn transpose<T: Real>(src: &[T], rows: usize, cols: usize, dst: &mut [T]) {
     }
 }
 
-/// `y_row[k] = bias + Σ_i w_row[i] · x[i][k]` for every sample `k`, in
-/// blocks of 16, then 4, then single samples (all with the same order of
-/// additions, so the block size never changes a result).
-fn forward_row<T: Real>(w_row: &[T], bias: T, x: &[T], batch: usize, y_row: &mut [T]) {
-    let k = forward_blocks::<T, 16>(w_row, bias, x, batch, y_row, 0);
-    let k = forward_blocks::<T, 4>(w_row, bias, x, batch, y_row, k);
-    forward_blocks::<T, 1>(w_row, bias, x, batch, y_row, k);
+/// `a · b + c`, fused into one rounding if `FMA`.
+#[inline(always)]
+fn madd<T: Real, const FMA: bool>(a: T, b: T, c: T) -> T {
+    if FMA { a.mul_add(b, c) } else { a * b + c }
 }
 
-/// Blocks of `N` samples of [`forward_row`] from sample `k`; returns the
-/// first sample not done.
-#[inline(always)]
-fn forward_blocks<T: Real, const N: usize>(
-    w_row: &[T],
-    bias: T,
-    x: &[T],
-    batch: usize,
-    y_row: &mut [T],
-    mut k: usize,
-) -> usize {
-    while k + N <= batch {
-        // `N` independent accumulators stay in registers across the inputs.
-        let mut acc = [bias; N];
-        for (i, &w) in w_row.iter().enumerate() {
-            let xs = block::<T, N>(x, i * batch + k);
-            for (a, &xv) in acc.iter_mut().zip(xs) {
-                *a += w * xv;
+/// Epilogue of [`Rows`]: store the sums as they are.
+const EPI_NONE: u8 = 0;
+/// Epilogue of [`Rows`]: store `tanh` of the sums.
+const EPI_TANH: u8 = 1;
+/// Epilogue of [`Rows`]: store the sums times `1 − y²` for the matching `y`.
+const EPI_TANH_SLOPE: u8 = 2;
+
+/// `out[k][c] = epilogue(init[c] + Σ_r a[k][r] · mat[r][c])` for every sample
+/// `k` of the sample-major `a` (`B × m`) and column `c` of the row-major
+/// `mat` (`m × n`), the sum taken in the order of `r`.
+struct Rows<'a, T> {
+    a: &'a [T],
+    m: usize,
+    mat: &'a [T],
+    n: usize,
+    /// Initial values of the sums (a bias), zero if `None`.
+    init: Option<&'a [T]>,
+}
+
+impl<T: Real> Rows<'_, T> {
+    /// Runs the product with epilogue `EPI` (`y` is read by
+    /// [`EPI_TANH_SLOPE`] only) the way `lanes` says: column panels of 32
+    /// in `f32` vectors where it can, then generic panels of 32, 8, 4 and 1.
+    #[inline(always)]
+    fn run<S: pulp::Simd, const EPI: u8>(&self, lanes: Lanes<S>, y: &[T], out: &mut [T]) {
+        let batch = self.a.len() / self.m;
+        debug_assert_eq!(out.len(), batch * self.n);
+        let mut c0 = 0;
+        if let Lanes::Simd(simd) = lanes {
+            c0 = self.simd_panels(simd, batch, out);
+        }
+        if lanes.fused() {
+            self.generic::<true>(c0, batch, out);
+        } else {
+            self.generic::<false>(c0, batch, out);
+        }
+        epilogue::<T, EPI>(self.n, batch, y, out);
+    }
+
+    /// Generic panels of 32, 8, 4 and 1 columns from column `c0`.
+    #[inline(always)]
+    fn generic<const FMA: bool>(&self, mut c0: usize, batch: usize, out: &mut [T]) {
+        while c0 + 32 <= self.n {
+            self.panel::<FMA, 32, 2>(c0, batch, out);
+            c0 += 32;
+        }
+        while c0 + 8 <= self.n {
+            self.panel::<FMA, 8, 8>(c0, batch, out);
+            c0 += 8;
+        }
+        while c0 + 4 <= self.n {
+            self.panel::<FMA, 4, 8>(c0, batch, out);
+            c0 += 4;
+        }
+        while c0 < self.n {
+            self.panel::<FMA, 1, 8>(c0, batch, out);
+            c0 += 1;
+        }
+    }
+
+    /// The panels of 32 columns in `f32` vectors of `S`, if `T` is `f32`;
+    /// returns the first column not done.
+    #[inline(always)]
+    fn simd_panels<S: pulp::Simd>(&self, simd: S, batch: usize, out: &mut [T]) -> usize {
+        let (Some(a), Some(mat), Some(out)) = (T::as_f32(self.a), T::as_f32(self.mat), T::as_f32_mut(out)) else {
+            return 0;
+        };
+        let init = self.init.map(T::as_f32);
+        let init = match init {
+            Some(None) => return 0,
+            Some(Some(b)) => Some(b),
+            None => None,
+        };
+        let panels = self.n / 32;
+        for p in 0..panels {
+            simd_rows_panel(simd, a, self.m, mat, self.n, init, p * 32, batch, out);
+        }
+        panels * 32
+    }
+
+    /// Columns `c0..c0 + N` of every sample, `K` samples at a time.
+    #[inline(always)]
+    fn panel<const FMA: bool, const N: usize, const K: usize>(&self, c0: usize, batch: usize, out: &mut [T]) {
+        let mut k = 0;
+        while k + K <= batch {
+            self.block::<FMA, N, K>(c0, k, out);
+            k += K;
+        }
+        while k < batch {
+            self.block::<FMA, N, 1>(c0, k, out);
+            k += 1;
+        }
+    }
+
+    /// Columns `c0..c0 + N` of samples `k0..k0 + K`, the `N × K` sums held in
+    /// registers across the `m` terms.
+    #[inline(always)]
+    fn block<const FMA: bool, const N: usize, const K: usize>(&self, c0: usize, k0: usize, out: &mut [T]) {
+        let (m, n) = (self.m, self.n);
+        let mut acc = [[T::ZERO; N]; K];
+        if let Some(init) = self.init {
+            let init = chunk::<T, N>(init, c0);
+            for a in &mut acc {
+                *a = *init;
             }
         }
-        y_row[k..k + N].copy_from_slice(&acc);
-        k += N;
+        let a_rows: [&[T]; K] = std::array::from_fn(|kk| &self.a[(k0 + kk) * m..(k0 + kk + 1) * m]);
+        for r in 0..m {
+            let row = chunk::<T, N>(self.mat, r * n + c0);
+            for (acc, a_row) in acc.iter_mut().zip(&a_rows) {
+                let av = a_row[r];
+                for (s, &w) in acc.iter_mut().zip(row) {
+                    *s = madd::<T, FMA>(av, w, *s);
+                }
+            }
+        }
+        for (kk, acc) in acc.iter().enumerate() {
+            *chunk_mut::<T, N>(out, (k0 + kk) * n + c0) = *acc;
+        }
     }
-    k
 }
 
-/// `out_row[k] = (Σ_j W[j][i] · δ[j][k]) · (1 − y_row[k]²)`: row `i` of the
-/// next δ, for every sample, in blocks as in [`forward_row`].
-#[allow(clippy::too_many_arguments)] // The arguments are one matrix-vector kernel's operands.
-fn backward_row<T: Real>(
-    w: &[T],
-    n_in: usize,
-    n_out: usize,
-    i: usize,
-    delta: &[T],
+/// The epilogue `EPI` of [`Rows`] over its output `out` (`B × n`), in place.
+#[inline(always)]
+fn epilogue<T: Real, const EPI: u8>(n: usize, batch: usize, y: &[T], out: &mut [T]) {
+    match EPI {
+        EPI_TANH => {
+            for o in out.iter_mut() {
+                *o = o.tanh();
+            }
+        }
+        EPI_TANH_SLOPE => {
+            debug_assert_eq!(y.len(), batch * n);
+            for (o, &y) in out.iter_mut().zip(y) {
+                *o *= T::ONE - y * y;
+            }
+        }
+        _ => {}
+    }
+}
+
+/// Number of `f32` vectors of `S` in a panel of 32 columns.
+#[inline(always)]
+fn vectors_per_panel<S: pulp::Simd>() -> usize {
+    32 / S::F32_LANES
+}
+
+/// Samples (for [`simd_rows_panel`]) or rows (for [`simd_outer_panel`]) a
+/// register block of `S` vectors spans: 8 accumulators in all.
+#[inline(always)]
+fn block_depth<S: pulp::Simd>() -> usize {
+    (8 / vectors_per_panel::<S>()).clamp(1, MAX_DEPTH)
+}
+
+/// The largest [`block_depth`].
+const MAX_DEPTH: usize = 8;
+
+/// Columns `c0..c0 + 32` of [`Rows`] for `f32` in vectors of `S`: the same
+/// sums in the same order as the generic fused code, so the same bits.
+#[allow(clippy::too_many_arguments)] // The operands of one matrix kernel.
+#[inline(always)]
+fn simd_rows_panel<S: pulp::Simd>(
+    simd: S,
+    a: &[f32],
+    m: usize,
+    mat: &[f32],
+    n: usize,
+    init: Option<&[f32]>,
+    c0: usize,
     batch: usize,
-    y_row: &[T],
-    out_row: &mut [T],
+    out: &mut [f32],
 ) {
-    let k = backward_blocks::<T, 16>(w, n_in, n_out, i, delta, batch, y_row, out_row, 0);
-    let k = backward_blocks::<T, 4>(w, n_in, n_out, i, delta, batch, y_row, out_row, k);
-    backward_blocks::<T, 1>(w, n_in, n_out, i, delta, batch, y_row, out_row, k);
+    let nv = vectors_per_panel::<S>();
+    let depth = block_depth::<S>();
+    let zero = simd.splat_f32s(0.0);
+    let mut start = [zero; 32];
+    if let Some(init) = init {
+        let (v, _) = S::as_simd_f32s(&init[c0..c0 + 32]);
+        start[..nv].copy_from_slice(v);
+    }
+    let mut k0 = 0;
+    while k0 < batch {
+        // Full blocks, then single samples: constant depths, so the
+        // accumulators stay in registers.
+        let kb = if k0 + depth <= batch { depth } else { 1 };
+        let rows = SimdRows { simd, a, m, mat, n, c0, nv };
+        if kb == depth {
+            rows.block(&start, k0, depth, out);
+        } else {
+            rows.block(&start, k0, 1, out);
+        }
+        k0 += kb;
+    }
 }
 
-/// Blocks of `N` samples of [`backward_row`] from sample `k`; returns the
-/// first sample not done.
-#[allow(clippy::too_many_arguments)] // As `backward_row`, plus the block start.
-#[inline(always)]
-fn backward_blocks<T: Real, const N: usize>(
-    w: &[T],
-    n_in: usize,
-    n_out: usize,
-    i: usize,
-    delta: &[T],
-    batch: usize,
-    y_row: &[T],
-    out_row: &mut [T],
-    mut k: usize,
-) -> usize {
-    while k + N <= batch {
-        let mut acc = [T::ZERO; N];
-        for j in 0..n_out {
-            let w_ji = w[j * n_in + i];
-            let ds = block::<T, N>(delta, j * batch + k);
-            for (a, &d) in acc.iter_mut().zip(ds) {
-                *a += w_ji * d;
+/// The operands of [`simd_rows_panel`].
+struct SimdRows<'a, S> {
+    simd: S,
+    a: &'a [f32],
+    m: usize,
+    mat: &'a [f32],
+    n: usize,
+    c0: usize,
+    nv: usize,
+}
+
+impl<S: pulp::Simd> SimdRows<'_, S> {
+    /// Samples `k0..k0 + kb` of the panel.
+    #[inline(always)]
+    fn block(&self, start: &[S::f32s; 32], k0: usize, kb: usize, out: &mut [f32]) {
+        let SimdRows { simd, a, m, mat, n, c0, nv } = *self;
+        let mut acc = [*start; MAX_DEPTH];
+        for r in 0..m {
+            let (row, _) = S::as_simd_f32s(&mat[r * n + c0..r * n + c0 + 32]);
+            for (kk, acc) in acc[..kb].iter_mut().enumerate() {
+                let av = simd.splat_f32s(a[(k0 + kk) * m + r]);
+                for (s, &w) in acc[..nv].iter_mut().zip(row) {
+                    *s = simd.mul_add_f32s(av, w, *s);
+                }
             }
         }
-        let ys = block::<T, N>(y_row, k);
-        for ((o, a), &y) in out_row[k..k + N].iter_mut().zip(acc).zip(ys) {
-            *o = a * (T::ONE - y * y);
+        for (kk, acc) in acc[..kb].iter().enumerate() {
+            let o = (k0 + kk) * n + c0;
+            let (o, _) = S::as_mut_simd_f32s(&mut out[o..o + 32]);
+            o.copy_from_slice(&acc[..nv]);
         }
-        k += N;
     }
-    k
+}
+
+/// `S[r][c] = Σ_k a[k][r] · c[k][c]` over the `batch` samples of the
+/// sample-major `a` (`B × m`) and `c` (`B × n`), summed from the first sample
+/// to the last; `out` (`m × n`, row-major) gets `S` added if `ADD`,
+/// otherwise overwritten with it. Column panels of 32 in `f32` vectors where
+/// `lanes` has them, then generic panels of 32, 8, 4 and 1.
+#[allow(clippy::too_many_arguments)] // The operands of one matrix kernel.
+#[inline(always)]
+fn outer<T: Real, S: pulp::Simd, const ADD: bool>(
+    lanes: Lanes<S>,
+    a: &[T],
+    m: usize,
+    c: &[T],
+    n: usize,
+    batch: usize,
+    out: &mut [T],
+) {
+    debug_assert_eq!(out.len(), m * n);
+    let mut c0 = 0;
+    if let Lanes::Simd(simd) = lanes
+        && let (Some(a), Some(c), Some(out)) = (T::as_f32(a), T::as_f32(c), T::as_f32_mut(out))
+    {
+        while c0 + 32 <= n {
+            simd_outer_panel::<S, ADD>(simd, a, m, c, n, batch, c0, out);
+            c0 += 32;
+        }
+    }
+    if lanes.fused() {
+        outer_generic::<T, true, ADD>(a, m, c, n, batch, c0, out);
+    } else {
+        outer_generic::<T, false, ADD>(a, m, c, n, batch, c0, out);
+    }
+}
+
+/// Generic panels of [`outer`] from column `c0`.
+#[allow(clippy::too_many_arguments)] // The operands of one matrix kernel.
+#[inline(always)]
+fn outer_generic<T: Real, const FMA: bool, const ADD: bool>(
+    a: &[T],
+    m: usize,
+    c: &[T],
+    n: usize,
+    batch: usize,
+    mut c0: usize,
+    out: &mut [T],
+) {
+    while c0 + 32 <= n {
+        outer_panel::<T, FMA, ADD, 32, 2>(a, m, c, n, batch, c0, out);
+        c0 += 32;
+    }
+    while c0 + 8 <= n {
+        outer_panel::<T, FMA, ADD, 8, 4>(a, m, c, n, batch, c0, out);
+        c0 += 8;
+    }
+    while c0 + 4 <= n {
+        outer_panel::<T, FMA, ADD, 4, 4>(a, m, c, n, batch, c0, out);
+        c0 += 4;
+    }
+    while c0 < n {
+        outer_panel::<T, FMA, ADD, 1, 8>(a, m, c, n, batch, c0, out);
+        c0 += 1;
+    }
+}
+
+/// Columns `c0..c0 + 32` of [`outer`] for `f32` in vectors of `S`, in the
+/// generic fused code's order.
+#[allow(clippy::too_many_arguments)] // The operands of one matrix kernel.
+#[inline(always)]
+fn simd_outer_panel<S: pulp::Simd, const ADD: bool>(
+    simd: S,
+    a: &[f32],
+    m: usize,
+    c: &[f32],
+    n: usize,
+    batch: usize,
+    c0: usize,
+    out: &mut [f32],
+) {
+    let nv = vectors_per_panel::<S>();
+    let depth = block_depth::<S>();
+    let mut r0 = 0;
+    while r0 < m {
+        let rb = if r0 + depth <= m { depth } else { 1 };
+        if rb == depth {
+            simd_outer_block::<S, ADD>(simd, a, m, c, n, batch, c0, r0, rb, nv, out);
+        } else {
+            simd_outer_block::<S, ADD>(simd, a, m, c, n, batch, c0, r0, 1, nv, out);
+        }
+        r0 += rb;
+    }
+}
+
+/// Rows `r0..r0 + rb` of [`simd_outer_panel`].
+#[allow(clippy::too_many_arguments)] // The operands of one matrix kernel.
+#[inline(always)]
+fn simd_outer_block<S: pulp::Simd, const ADD: bool>(
+    simd: S,
+    a: &[f32],
+    m: usize,
+    c: &[f32],
+    n: usize,
+    batch: usize,
+    c0: usize,
+    r0: usize,
+    rb: usize,
+    nv: usize,
+    out: &mut [f32],
+) {
+    let zero = simd.splat_f32s(0.0);
+    let mut acc = [[zero; 32]; MAX_DEPTH];
+    for k in 0..batch {
+        let (row, _) = S::as_simd_f32s(&c[k * n + c0..k * n + c0 + 32]);
+        for (rr, acc) in acc[..rb].iter_mut().enumerate() {
+            let av = simd.splat_f32s(a[k * m + r0 + rr]);
+            for (s, &cv) in acc[..nv].iter_mut().zip(row) {
+                *s = simd.mul_add_f32s(av, cv, *s);
+            }
+        }
+    }
+    for (rr, acc) in acc[..rb].iter().enumerate() {
+        let o = (r0 + rr) * n + c0;
+        let (o, _) = S::as_mut_simd_f32s(&mut out[o..o + 32]);
+        for (o, &s) in o.iter_mut().zip(&acc[..nv]) {
+            *o = if ADD { simd.add_f32s(*o, s) } else { s };
+        }
+    }
+}
+
+/// Columns `c0..c0 + N` of [`outer`]'s `S`, `R` rows at a time.
+#[inline(always)]
+fn outer_panel<T: Real, const FMA: bool, const ADD: bool, const N: usize, const R: usize>(
+    a: &[T],
+    m: usize,
+    c: &[T],
+    n: usize,
+    batch: usize,
+    c0: usize,
+    out: &mut [T],
+) {
+    let mut r = 0;
+    while r + R <= m {
+        outer_block::<T, FMA, ADD, N, R>(a, m, c, n, batch, c0, r, out);
+        r += R;
+    }
+    while r < m {
+        outer_block::<T, FMA, ADD, N, 1>(a, m, c, n, batch, c0, r, out);
+        r += 1;
+    }
+}
+
+/// Rows `r0..r0 + R`, columns `c0..c0 + N` of [`outer`]'s `S`, held in
+/// registers across the batch.
+#[allow(clippy::too_many_arguments)] // The operands of one matrix kernel.
+#[inline(always)]
+fn outer_block<T: Real, const FMA: bool, const ADD: bool, const N: usize, const R: usize>(
+    a: &[T],
+    m: usize,
+    c: &[T],
+    n: usize,
+    batch: usize,
+    c0: usize,
+    r0: usize,
+    out: &mut [T],
+) {
+    let mut acc = [[T::ZERO; N]; R];
+    for k in 0..batch {
+        let row = chunk::<T, N>(c, k * n + c0);
+        let a_k = chunk::<T, R>(a, k * m + r0);
+        for (acc, &av) in acc.iter_mut().zip(a_k) {
+            for (s, &cv) in acc.iter_mut().zip(row) {
+                *s = madd::<T, FMA>(av, cv, *s);
+            }
+        }
+    }
+    for (rr, acc) in acc.iter().enumerate() {
+        let o = chunk_mut::<T, N>(out, (r0 + rr) * n + c0);
+        for (o, &s) in o.iter_mut().zip(acc) {
+            *o = if ADD { *o + s } else { s };
+        }
+    }
+}
+
+/// `sums[c] += Σ_k d[k][c]` over the `batch` samples of the sample-major
+/// `d` (`B × n`), summed from the first sample to the last.
+#[inline(always)]
+fn column_sums<T: Real>(d: &[T], n: usize, batch: usize, sums: &mut [T]) {
+    debug_assert_eq!(sums.len(), n);
+    let mut c0 = 0;
+    while c0 + 8 <= n {
+        column_sums_panel::<T, 8>(d, n, batch, c0, sums);
+        c0 += 8;
+    }
+    while c0 < n {
+        column_sums_panel::<T, 1>(d, n, batch, c0, sums);
+        c0 += 1;
+    }
+}
+
+/// Columns `c0..c0 + N` of [`column_sums`].
+#[inline(always)]
+fn column_sums_panel<T: Real, const N: usize>(d: &[T], n: usize, batch: usize, c0: usize, sums: &mut [T]) {
+    let mut acc = [T::ZERO; N];
+    for k in 0..batch {
+        for (s, &v) in acc.iter_mut().zip(chunk::<T, N>(d, k * n + c0)) {
+            *s += v;
+        }
+    }
+    for (o, s) in chunk_mut::<T, N>(sums, c0).iter_mut().zip(acc) {
+        *o += s;
+    }
 }
 
 /// The `N` values of `v` from `start` as an array reference.
 #[inline(always)]
-fn block<T, const N: usize>(v: &[T], start: usize) -> &[T; N] {
-    v[start..].first_chunk::<N>().expect("callers only ask for blocks inside the row")
+fn chunk<T, const N: usize>(v: &[T], start: usize) -> &[T; N] {
+    v[start..].first_chunk::<N>().expect("kernels only ask for blocks inside their operands")
 }
 
-/// Number of partial sums in [`dot`] and [`sum`]: enough independent chains
-/// to fill two SSE registers.
-const LANES: usize = 8;
-
-/// `Σ_k a[k] · b[k]` with [`LANES`] interleaved partial sums (a fixed order
-/// for a given length, so results are deterministic) that vectorise.
-#[inline]
-fn dot<T: Real>(a: &[T], b: &[T]) -> T {
-    debug_assert_eq!(a.len(), b.len());
-    let mut acc = [T::ZERO; LANES];
-    let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (xa, xb) in ca.zip(cb) {
-        for ((s, &x), &y) in acc.iter_mut().zip(xa).zip(xb) {
-            *s += x * y;
-        }
-    }
-    let mut total = reduce(acc);
-    for (&x, &y) in ra.iter().zip(rb) {
-        total += x * y;
-    }
-    total
-}
-
-/// `Σ_k a[k]`, in the manner of [`dot`].
-#[inline]
-fn sum<T: Real>(a: &[T]) -> T {
-    let mut acc = [T::ZERO; LANES];
-    let chunks = a.chunks_exact(LANES);
-    let rest = chunks.remainder();
-    for xa in chunks {
-        for (s, &x) in acc.iter_mut().zip(xa) {
-            *s += x;
-        }
-    }
-    let mut total = reduce(acc);
-    for &x in rest {
-        total += x;
-    }
-    total
-}
-
-/// Pairwise sum of the partial sums.
+/// The `N` values of `v` from `start` as a mutable array reference.
 #[inline(always)]
-fn reduce<T: Real>(acc: [T; LANES]) -> T {
-    ((acc[0] + acc[4]) + (acc[2] + acc[6])) + ((acc[1] + acc[5]) + (acc[3] + acc[7]))
+fn chunk_mut<T, const N: usize>(v: &mut [T], start: usize) -> &mut [T; N] {
+    v[start..].first_chunk_mut::<N>().expect("kernels only ask for blocks inside their operands")
 }
 
 #[cfg(test)]
@@ -493,8 +880,89 @@ mod tests {
         }
     }
 
+    /// Forward output and gradient of `L = Σ c ⊙ output` on `kernel`.
+    fn pass<T: Real>(kernel: Kernel, mlp: &Mlp, params: &[T], input: &[T], c: &[T]) -> (Vec<T>, Vec<T>) {
+        let mut cache = MlpCache::with_kernel(kernel);
+        let out = mlp.forward(params, input, &mut cache).to_vec();
+        let mut grad = vec![T::ZERO; mlp.num_params()];
+        mlp.backward(params, &mut cache, c, &mut grad);
+        (out, grad)
+    }
+
+    /// The tolerance every kernel path meets against the portable one, for
+    /// outputs and gradients in `f32`: `|x − x_portable| ≤ KERNEL_TOL ·
+    /// (1 + |x_portable|)`. The paths differ only in fused rounding (one
+    /// rounding instead of two per product), a few `f32` ulps per value.
+    const KERNEL_TOL: f32 = 1e-5;
+
     #[test]
-    fn backward_matches_finite_differences_and_accumulates() {
+    fn every_kernel_path_agrees_with_the_portable_one() {
+        let mut rng = seed::rng(11, &[]);
+        // The policy and value shapes (also with the widest observation),
+        // and an odd shape that leaves every panel remainder.
+        for sizes in [&[7, 32, 32, 4][..], &[42, 32, 32, 1], &[5, 9, 6, 3], &[3, 64, 40, 33]] {
+            let mlp = Mlp::new(sizes);
+            let params: Vec<f32> = random_params(&mlp, &mut rng);
+            for batch in [32, 37, 1] {
+                let input: Vec<f32> = random_vec(batch * mlp.input_dim(), &mut rng);
+                let c: Vec<f32> = random_vec(batch * mlp.output_dim(), &mut rng);
+                let (out0, grad0) = pass(Kernel::PORTABLE, &mlp, &params, &input, &c);
+                let mut fused: Option<(Vec<f32>, Vec<f32>)> = None;
+                for kernel in Kernel::available() {
+                    let (out, grad) = pass(kernel, &mlp, &params, &input, &c);
+                    for (what, x, x0) in [("output", &out, &out0), ("gradient", &grad, &grad0)] {
+                        for (k, (a, b)) in x.iter().zip(x0.iter()).enumerate() {
+                            assert!(
+                                (a - b).abs() <= KERNEL_TOL * (1.0 + b.abs()),
+                                "{kernel} {sizes:?} batch {batch} {what} {k}: {a} vs portable {b}"
+                            );
+                        }
+                    }
+                    // Fused paths give the same bits as each other.
+                    if kernel.fused() {
+                        match &fused {
+                            Some(f) => assert_eq!((&out, &grad), (&f.0, &f.1), "{kernel} {sizes:?} batch {batch}"),
+                            None => fused = Some((out, grad)),
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn vector_kernels_equal_the_generic_fused_code_bitwise() {
+        // The explicit-vector f32 code against the generic code with the same
+        // fusion: the order of every sum is the same, so are the bits.
+        let mut rng = seed::rng(12, &[]);
+        for sizes in [&[7, 32, 32, 4][..], &[3, 64, 40, 33]] {
+            let mlp = Mlp::new(sizes);
+            let params: Vec<f32> = random_params(&mlp, &mut rng);
+            let input: Vec<f32> = random_vec(37 * mlp.input_dim(), &mut rng);
+            let c: Vec<f32> = random_vec(37 * mlp.output_dim(), &mut rng);
+            let generic = {
+                let mut cache = MlpCache::with_kernel(Kernel::PORTABLE);
+                ForwardOp { mlp: &mlp, params: &params, input: &input, cache: &mut cache }
+                    .run::<pulp::Scalar>(Lanes::Fused);
+                let mut grad = vec![0.0; mlp.num_params()];
+                BackwardOp { mlp: &mlp, params: &params, cache: &mut cache, d_output: &c, grad: &mut grad }
+                    .run::<pulp::Scalar>(Lanes::Fused);
+                (cache.output().to_vec(), grad)
+            };
+            for kernel in Kernel::available().into_iter().filter(|k| k.fused()) {
+                assert_eq!(pass(kernel, &mlp, &params, &input, &c), generic, "{kernel} {sizes:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn backward_matches_finite_differences_on_every_kernel_path() {
+        for kernel in Kernel::available() {
+            backward_matches_finite_differences_and_accumulates(kernel);
+        }
+    }
+
+    fn backward_matches_finite_differences_and_accumulates(kernel: Kernel) {
         let mut rng = seed::rng(5, &[]);
         let mlp = Mlp::new(&[5, 9, 6, 3]);
         let mut params: Vec<f64> = random_params(&mlp, &mut rng);
@@ -505,7 +973,7 @@ mod tests {
         let loss = |p: &[f64], cache: &mut MlpCache<f64>| -> f64 {
             mlp.forward(p, &input, cache).iter().zip(&c).map(|(o, c)| o * c).sum()
         };
-        let mut cache = MlpCache::new();
+        let mut cache = MlpCache::with_kernel(kernel);
         let mut grad = vec![0.0; mlp.num_params()];
         mlp.forward(&params, &input, &mut cache);
         mlp.backward(&params, &mut cache, &c, &mut grad);
@@ -518,7 +986,8 @@ mod tests {
             let down = loss(&params, &mut cache);
             params[k] = p0;
             let fd = (up - down) / (2.0 * h);
-            assert!((fd - grad[k]).abs() <= 1e-7 * (fd.abs() + grad[k].abs()) + 1e-9, "param {k}: {fd} vs {}", grad[k]);
+            let err = (fd - grad[k]).abs();
+            assert!(err <= 1e-7 * (fd.abs() + grad[k].abs()) + 1e-9, "{kernel} param {k}: {fd} vs {}", grad[k]);
         }
         // A second backward adds the same gradient again.
         let once = grad.clone();
@@ -542,7 +1011,7 @@ mod tests {
         mlp.backward(&params, &mut cache, &d_out, &mut grad);
         let pointers = |c: &MlpCache<f32>| {
             let mut p: Vec<*const f32> = c.acts.iter().map(|a| a.as_ptr()).collect();
-            p.extend([c.output.as_ptr(), c.delta.as_ptr(), c.delta_below.as_ptr()]);
+            p.extend([c.weights_t.as_ptr(), c.delta.as_ptr(), c.delta_below.as_ptr(), c.grad_t.as_ptr()]);
             p.sort();
             p
         };

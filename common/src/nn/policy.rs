@@ -6,6 +6,7 @@ use std::ops::Range;
 
 use serde::{Deserialize, Serialize};
 
+use super::kernel::Kernel;
 use super::mlp::{Mlp, MlpCache};
 use super::real::Real;
 use super::{ShapeError, check_len};
@@ -213,6 +214,17 @@ impl<T: Real> Policy<T> {
     /// The flat parameters: MLP, then `log_std`.
     pub fn params(&self) -> &[T] {
         &self.params
+    }
+
+    /// The kernel path the policy's passes run on ([`Kernel::active`]
+    /// unless changed).
+    pub fn kernel(&self) -> Kernel {
+        self.cache.kernel()
+    }
+
+    /// Runs later passes on `kernel`.
+    pub fn set_kernel(&mut self, kernel: Kernel) {
+        self.cache.set_kernel(kernel);
     }
 
     /// The flat parameters, for the optimiser.

@@ -271,9 +271,45 @@ fn max_with_grad<T: Real>(a: T, da: T, b: T, db: T) -> (T, T) {
 /// slices together, is at most `max_grad_norm`, and returns the norm before
 /// clipping, as `torch.nn.utils.clip_grad_norm_(agent.parameters(), ...)`:
 /// the scale is `max_grad_norm / (norm + 1e-6)` when below 1, otherwise the
-/// gradients are left as they are. The squares are summed in `f64`.
+/// gradients are left as they are.
+///
+/// The squares are summed in `f64`, in [`NORM_LANES`] interleaved partial
+/// sums (value `i` of the concatenation into sum `i mod NORM_LANES`) that
+/// are then added pairwise: a fixed order, so deterministic, that the
+/// compiler vectorises (one running sum was a latency-bound chain of 2 800
+/// dependent additions per minibatch).
 pub fn clip_grad_norm<T: Real>(grads: &mut [&mut [T]], max_grad_norm: f64) -> f64 {
-    let norm = grads.iter().flat_map(|g| g.iter()).map(|&g| g.to_f64() * g.to_f64()).sum::<f64>().sqrt();
+    let mut acc = [0.0f64; NORM_LANES];
+    let mut lane = 0;
+    for g in grads.iter() {
+        let mut values = g.iter();
+        // Finish the partial round the previous slice left.
+        while lane != 0 {
+            let Some(&v) = values.next() else { break };
+            acc[lane] += v.to_f64() * v.to_f64();
+            lane = (lane + 1) % NORM_LANES;
+        }
+        let rest = values.as_slice();
+        let chunks = rest.chunks_exact(NORM_LANES);
+        let tail = chunks.remainder();
+        for c in chunks {
+            for (a, &v) in acc.iter_mut().zip(c) {
+                *a += v.to_f64() * v.to_f64();
+            }
+        }
+        for &v in tail {
+            acc[lane] += v.to_f64() * v.to_f64();
+            lane = (lane + 1) % NORM_LANES;
+        }
+    }
+    let mut width = NORM_LANES;
+    while width > 1 {
+        width /= 2;
+        for i in 0..width {
+            acc[i] += acc[i + width];
+        }
+    }
+    let norm = acc[0].sqrt();
     let clip = max_grad_norm / (norm + 1e-6);
     if clip < 1.0 {
         let clip = T::from_f64(clip);
@@ -283,6 +319,9 @@ pub fn clip_grad_norm<T: Real>(grads: &mut [&mut [T]], max_grad_norm: f64) -> f6
     }
     norm
 }
+
+/// Partial sums of [`clip_grad_norm`] (a power of two).
+pub const NORM_LANES: usize = 8;
 
 #[cfg(test)]
 mod tests;

@@ -56,11 +56,28 @@ pub trait Real:
     fn sqrt(self) -> Self;
     /// Absolute value.
     fn abs(self) -> Self;
+    /// `self · a + b` with one rounding (a fused multiply-add). Only the
+    /// fused kernel paths call it: without FMA instructions it is a slow
+    /// library call.
+    fn mul_add(self, a: Self, b: Self) -> Self;
     /// One draw from the standard normal distribution, N(0, 1).
     fn sample_standard_normal(rng: &mut Rng) -> Self;
+    /// `x` as `f32` values if this type is `f32` (the explicit-vector
+    /// kernels are `f32` only), `None` otherwise.
+    fn as_f32(x: &[Self]) -> Option<&[f32]>;
+    /// The same for a mutable slice.
+    fn as_f32_mut(x: &mut [Self]) -> Option<&mut [f32]>;
 }
 
 impl Real for f32 {
+    #[inline(always)]
+    fn as_f32(x: &[Self]) -> Option<&[f32]> {
+        Some(x)
+    }
+    #[inline(always)]
+    fn as_f32_mut(x: &mut [Self]) -> Option<&mut [f32]> {
+        Some(x)
+    }
     const ZERO: Self = 0.0;
     const ONE: Self = 1.0;
     const MIN_POSITIVE: Self = f32::MIN_POSITIVE;
@@ -94,12 +111,24 @@ impl Real for f32 {
         f32::abs(self)
     }
     #[inline]
+    fn mul_add(self, a: Self, b: Self) -> Self {
+        f32::mul_add(self, a, b)
+    }
+    #[inline]
     fn sample_standard_normal(rng: &mut Rng) -> Self {
         rng.sample(StandardNormal)
     }
 }
 
 impl Real for f64 {
+    #[inline(always)]
+    fn as_f32(_: &[Self]) -> Option<&[f32]> {
+        None
+    }
+    #[inline(always)]
+    fn as_f32_mut(_: &mut [Self]) -> Option<&mut [f32]> {
+        None
+    }
     const ZERO: Self = 0.0;
     const ONE: Self = 1.0;
     const MIN_POSITIVE: Self = f64::MIN_POSITIVE;
@@ -131,6 +160,10 @@ impl Real for f64 {
     #[inline]
     fn abs(self) -> Self {
         f64::abs(self)
+    }
+    #[inline]
+    fn mul_add(self, a: Self, b: Self) -> Self {
+        f64::mul_add(self, a, b)
     }
     #[inline]
     fn sample_standard_normal(rng: &mut Rng) -> Self {

@@ -40,7 +40,13 @@ const DENOMINATOR: [f64; 4] =
 /// over every non-negative `f32` below 30 (the function is odd, and constant
 /// beyond the clamp); the unit test rechecks a dense grid. NaN stays NaN,
 /// ±∞ gives ±1, and small inputs keep full relative accuracy (`Q(0) ≈ α₁`).
-/// Costs ~2 ns per value on this machine against ~10 ns for `f32::tanh`.
+///
+/// The quotient avoids an `f64` division, which was a third of a
+/// vectorised PPO step (an `f64` divide handles half the lanes of an `f32`
+/// one, at several times the cost): `r₀ = P/Q` is taken in `f32`, good to
+/// ~2⁻²³, and one correction `r₀ + (xP − r₀Q)·(1/Q)` in `f64` squares that
+/// error away before the final rounding. No step is fused, so every kernel
+/// path gives the same bits.
 #[inline]
 pub fn fast_tanh(x: f32) -> f32 {
     let x = f64::from(x).clamp(-FAST_TANH_CLAMP, FAST_TANH_CLAMP);
@@ -53,7 +59,10 @@ pub fn fast_tanh(x: f32) -> f32 {
     for &b in &DENOMINATOR[1..] {
         q = q * x2 + b;
     }
-    (x * p / q) as f32
+    let num = x * p;
+    let inv_q = 1.0 / q as f32;
+    let r0 = f64::from(num as f32 * inv_q);
+    (r0 + (num - r0 * q) * f64::from(inv_q)) as f32
 }
 
 #[cfg(test)]

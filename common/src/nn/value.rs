@@ -3,6 +3,7 @@
 
 use std::f64::consts::SQRT_2;
 
+use super::kernel::Kernel;
 use super::mlp::{Mlp, MlpCache};
 use super::policy::HIDDEN;
 use super::real::Real;
@@ -69,6 +70,17 @@ impl<T: Real> Value<T> {
     /// The flat parameters.
     pub fn params(&self) -> &[T] {
         &self.params
+    }
+
+    /// The kernel path the value net's passes run on ([`Kernel::active`]
+    /// unless changed).
+    pub fn kernel(&self) -> Kernel {
+        self.cache.kernel()
+    }
+
+    /// Runs later passes on `kernel`.
+    pub fn set_kernel(&mut self, kernel: Kernel) {
+        self.cache.set_kernel(kernel);
     }
 
     /// The flat parameters, for the optimiser.

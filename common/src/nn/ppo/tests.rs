@@ -5,7 +5,7 @@
 use rand::RngExt;
 
 use super::*;
-use crate::nn::{Head, Policy, Value};
+use crate::nn::{Head, Kernel, Policy, Value};
 use crate::observation::BASE_OBS_DIM;
 use crate::seed::{self, Rng};
 
@@ -109,10 +109,19 @@ fn check_gradient_by_finite_differences(head: Head, clip_vloss: bool, seed: u64)
 }
 
 /// [`check_gradient_by_finite_differences`] for networks of `obs_dim`
-/// inputs.
+/// inputs, on every kernel path this CPU has.
 fn check_gradient_by_finite_differences_at(head: Head, clip_vloss: bool, obs_dim: usize, seed: u64) {
+    for kernel in Kernel::available() {
+        check_gradient_by_finite_differences_on(kernel, head, clip_vloss, obs_dim, seed);
+    }
+}
+
+/// [`check_gradient_by_finite_differences_at`] on one kernel path.
+fn check_gradient_by_finite_differences_on(kernel: Kernel, head: Head, clip_vloss: bool, obs_dim: usize, seed: u64) {
     let mut rng = seed::rng(seed, &[]);
     let (mut policy, mut value) = random_nets(head, obs_dim, &mut rng);
+    policy.set_kernel(kernel);
+    value.set_kernel(kernel);
     let batch = random_batch(&mut policy, &mut value, 24, &mut rng);
     let coefs = PpoCoefs { clip_vloss, ..COEFS };
 
@@ -131,7 +140,10 @@ fn check_gradient_by_finite_differences_at(head: Head, clip_vloss: bool, obs_dim
     let mut nonzero = 0;
     let mut check = |k: usize, fd: f64, analytic: f64, what: &str| {
         let err = (fd - analytic).abs();
-        assert!(err <= 1e-6 * (fd.abs() + analytic.abs()) + 1e-9, "{what} param {k}: fd {fd:e}, analytic {analytic:e}");
+        assert!(
+            err <= 1e-6 * (fd.abs() + analytic.abs()) + 1e-9,
+            "{kernel}: {what} param {k}: fd {fd:e}, analytic {analytic:e}"
+        );
         if analytic.abs() > 1e-6 {
             max_rel = max_rel.max(err / analytic.abs());
             nonzero += 1;
@@ -355,4 +367,29 @@ fn grad_norm_clip_rescales_above_and_leaves_below() {
     let norm = clip_grad_norm(&mut [&mut c[..], &mut d[..]], 0.5);
     assert!((norm - (0.01f64 + 0.04 + 0.0025).sqrt()).abs() < 1e-7);
     assert_eq!((c, d), (c0, d0));
+}
+
+#[test]
+fn grad_norm_sums_in_the_documented_order() {
+    // Slices whose lengths are not multiples of the lanes, as the policy's
+    // 1448 and the value net's 1345 are not both.
+    let mut rng = seed::rng(21, &[]);
+    let mut a: Vec<f32> = (0..1445).map(|_| f32::sample_standard_normal(&mut rng)).collect();
+    let mut b: Vec<f32> = (0..1347).map(|_| f32::sample_standard_normal(&mut rng)).collect();
+    // Value i of the concatenation goes to sum i mod NORM_LANES; then pairwise.
+    let mut acc = [0.0f64; NORM_LANES];
+    for (i, &g) in a.iter().chain(&b).enumerate() {
+        acc[i % NORM_LANES] += f64::from(g) * f64::from(g);
+    }
+    let mut width = NORM_LANES;
+    while width > 1 {
+        width /= 2;
+        for i in 0..width {
+            acc[i] += acc[i + width];
+        }
+    }
+    let naive = a.iter().chain(&b).map(|&g| f64::from(g) * f64::from(g)).sum::<f64>().sqrt();
+    let norm = clip_grad_norm(&mut [&mut a[..], &mut b[..]], 1e9);
+    assert_eq!(norm, acc[0].sqrt());
+    assert!((norm - naive).abs() < 1e-12 * naive);
 }
