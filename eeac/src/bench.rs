@@ -9,9 +9,18 @@
 //!   environments without and with actuator noise.
 //! * `policy/act256` and `policy/sample256` — batched inference of 256
 //!   observations: the mean, and a sampled action with its log-probability.
+//! * `cpu/fma-peak` — this core's peak `f32` multiply-add rate on the
+//!   network kernel path in use ([`fma_probe`]: 12 independent chains of
+//!   full vectors), GFLOP/s.
 //! * `learner/mb32` and `learner/mb512` — one PPO epoch over a 5000-sample
 //!   rollout (values, GAE, shuffled minibatches of forward + backward + Adam
 //!   for both networks), in samples per second per epoch.
+//! * `learner/gflops` — `learner/mb32` as dense arithmetic: each
+//!   sample-epoch costs the multiply-adds of both networks' forward pass,
+//!   weight gradients and back-propagated deltas ([`dense_flops_per_sample`],
+//!   15.0 kflop with the paper's networks; Adam, the loss and the rest come
+//!   on top uncounted), GFLOP/s; `learner/peak-fraction` is that over the
+//!   median `cpu/fma-peak`, in percent.
 //! * `grpc/ingest` — what the learner service accepts over loopback gRPC
 //!   from 4 synthetic actors streaming pre-built 5000-step chunks, edge
 //!   validation included, nothing trained: environment steps per second.
@@ -30,6 +39,12 @@
 //! * `train/shm`, `train/grpc` — the same run as a learner process and 2
 //!   actor processes over shared memory and over loopback gRPC (process
 //!   start-up included).
+//! * `train/actorsA/envsE` — `train/inproc` with `A` actor threads of `E`
+//!   environments each (1 and 2 actors, 10, 32 and 128 environments), so
+//!   `A·E·num_steps` samples per update: environment steps per second.
+//!
+//! The network kernel path (`EEAC_KERNEL`, by default the best this CPU
+//! has) is printed above the table.
 
 use std::time::Instant;
 
@@ -38,6 +53,7 @@ use eeac_actor::RolloutWorker;
 use eeac_common::Config;
 use eeac_common::agent::Agent;
 use eeac_common::env::{ACT_DIM, VecEnv};
+use eeac_common::nn::{Kernel, Mlp, fma_probe};
 use eeac_common::observation::BASE_OBS_DIM as OBS_DIM;
 use eeac_common::seed;
 use eeac_learner::Learner;
@@ -142,6 +158,17 @@ pub fn run(args: BenchArgs) -> Result<()> {
         })?;
     }
 
+    let kernel = Kernel::active();
+    bench.measure("cpu/fma-peak", "GFLOP/s", || {
+        let iterations = 20_000_000;
+        let t = Instant::now();
+        let (flops, checksum) = fma_probe(kernel, iterations);
+        let seconds = t.elapsed().as_secs_f64();
+        std::hint::black_box(checksum);
+        Ok(flops as f64 / seconds / 1e9)
+    })?;
+    let peak = bench.results.iter().find(|m| m.name == "cpu/fma-peak").map(|m| m.median);
+
     let config = Config::default();
     let mut policy = Agent::new(&config).policy;
     let obs: Vec<f32> = (0..256 * OBS_DIM).map(|k| ((k * 37) % 100) as f32 / 50.0 - 1.0).collect();
@@ -163,6 +190,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         Ok(400.0 * 256.0 / t.elapsed().as_secs_f64())
     })?;
 
+    let mut mb32_rounds = Vec::new();
     for (name, minibatch) in [("learner/mb32", 32usize), ("learner/mb512", 512)] {
         let mut config = Config::default();
         config.ppo.minibatch_size = minibatch;
@@ -174,8 +202,24 @@ pub fn run(args: BenchArgs) -> Result<()> {
             let mut learner = Learner::new(&config);
             let t = Instant::now();
             learner.update(std::slice::from_ref(&chunk))?;
-            Ok(chunk.steps() as f64 / t.elapsed().as_secs_f64())
+            let rate = chunk.steps() as f64 / t.elapsed().as_secs_f64();
+            if minibatch == 32 {
+                mb32_rounds.push(rate);
+            }
+            Ok(rate)
         })?;
+    }
+    if !mb32_rounds.is_empty() && bench.wanted("learner/gflops") {
+        let agent = Agent::new(&config);
+        let flops = dense_flops_per_sample(agent.policy.mlp()) + dense_flops_per_sample(agent.value.mlp());
+        let gflops: Vec<f64> = mb32_rounds.iter().map(|r| r * flops / 1e9).collect();
+        if let Some(peak) = peak {
+            let fraction = gflops.iter().map(|g| 100.0 * g / peak).collect();
+            bench.results.push(Measurement::of("learner/gflops", "GFLOP/s", gflops));
+            bench.results.push(Measurement::of("learner/peak-fraction", "% of cpu/fma-peak", fraction));
+        } else {
+            bench.results.push(Measurement::of("learner/gflops", "GFLOP/s", gflops));
+        }
     }
 
     {
@@ -224,9 +268,34 @@ pub fn run(args: BenchArgs) -> Result<()> {
         _ => launched(steps, false),
     })?;
 
+    // Actors × environments per actor, in turns as above.
+    let grid: [(&'static str, usize, usize); 6] = [
+        ("train/actors1/envs10", 1, 10),
+        ("train/actors1/envs32", 1, 32),
+        ("train/actors1/envs128", 1, 128),
+        ("train/actors2/envs10", 2, 10),
+        ("train/actors2/envs32", 2, 32),
+        ("train/actors2/envs128", 2, 128),
+    ];
+    let names: Vec<&'static str> = grid.iter().map(|g| g.0).collect();
+    bench.measure_together(&names, "env steps/s", |name| {
+        let (_, actors, envs) =
+            grid.iter().find(|g| g.0 == name).copied().ok_or_else(|| anyhow::anyhow!(name.to_owned()))?;
+        let mut config = config.clone();
+        config.run.actors = actors;
+        config.run.envs_per_actor = envs;
+        let dir = std::env::temp_dir().join(format!("eeac-bench-grid-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir)?;
+        let sps = crate::train::measure_inproc(&config, &dir);
+        let _ = std::fs::remove_dir_all(&dir);
+        sps
+    })?;
+
     if args.json {
         println!("{}", serde_json::to_string_pretty(&bench.results)?);
     } else {
+        println!("network kernel path: {kernel} (EEAC_KERNEL forces one)");
         println!("{:<22} {:>14} {:>26}  unit", "benchmark", "median", "range over rounds");
         for m in &bench.results {
             println!(
@@ -264,9 +333,17 @@ fn launched(steps: u64, shm: bool) -> Result<f64> {
     Ok(sps)
 }
 
-/// `12.3 M`, `456.7 k`, `35.2` (for microseconds).
+/// Floating-point operations of the dense layers of `mlp` for one sample
+/// of a training pass: the forward pass, the weight gradient and the delta
+/// passed to every layer but the first, 2 per multiply-add.
+fn dense_flops_per_sample(mlp: &Mlp) -> f64 {
+    let macs: usize = mlp.sizes().windows(2).enumerate().map(|(l, w)| w[0] * w[1] * if l == 0 { 2 } else { 3 }).sum();
+    2.0 * macs as f64
+}
+
+/// `12.3 M`, `456.7 k`, `35.2` (for microseconds and small rates).
 fn human(v: f64, unit: &str) -> String {
-    if unit == "µs" {
+    if unit == "µs" || v < 1e3 {
         format!("{v:.1}")
     } else if v >= 1e6 {
         format!("{:.2} M", v / 1e6)

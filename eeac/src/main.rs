@@ -31,6 +31,10 @@ fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .with_ansi(std::io::stderr().is_terminal())
         .init();
+    if let Err(err) = select_kernel(std::env::var("EEAC_KERNEL").ok().as_deref()) {
+        eprintln!("error: EEAC_KERNEL: {err}");
+        return ExitCode::from(2);
+    }
     let result = match cli.command {
         cli::Command::Eval(args) => eval::run(args),
         cli::Command::TunePid(args) => eval::tune(args),
@@ -50,6 +54,19 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// Fixes the network kernel path of the process: the one `EEAC_KERNEL`
+/// names (`portable`, `avx2`, `avx512`, `neon`), or the best this CPU has if
+/// it is unset or empty. Child processes (actors, learners) inherit the
+/// variable and so the path.
+fn select_kernel(name: Option<&str>) -> Result<(), eeac_common::nn::KernelError> {
+    use eeac_common::nn::Kernel;
+    let kernel = match name.map(str::trim) {
+        None | Some("") => Kernel::detect(),
+        Some(name) => Kernel::by_name(name)?,
+    };
+    Kernel::set_active(kernel)
 }
 
 #[cfg(test)]

@@ -94,6 +94,44 @@ fn same_seed_gives_bit_identical_checkpoints_and_another_seed_does_not() {
 }
 
 #[test]
+fn eeac_kernel_forces_a_path_and_each_path_reproduces_itself() {
+    let dir = scratch("train-kernel");
+    let config = tiny_config(&dir);
+    let train_on = |name: &str, kernel: &str| {
+        let out_dir = dir.join(name);
+        let out = eeac()
+            .env("EEAC_KERNEL", kernel)
+            .args(["train", "--quiet", "--steps", "2000", "--config", config.to_str().expect("utf-8"), "--out"])
+            .arg(&out_dir)
+            .output()
+            .expect("the eeac binary starts");
+        (out, out_dir.join("checkpoints/step-000002000.safetensors"))
+    };
+    let tensors = |path: &Path| {
+        Checkpoint::from_bytes(&std::fs::read(path).expect("checkpoint written")).expect("verifies").tensors
+    };
+    // A wrong name is refused before anything runs.
+    let (out, path) = train_on("bogus", "sse9");
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(stderr(&out).contains("unknown kernel path \"sse9\""), "{}", stderr(&out));
+    assert!(!path.exists());
+    // Portable twice: the same bits.
+    let (a, pa) = train_on("portable-a", "portable");
+    let (b, pb) = train_on("portable-b", "portable");
+    assert!(a.status.success() && b.status.success(), "{}{}", stderr(&a), stderr(&b));
+    assert_eq!(tensors(&pa), tensors(&pb));
+    // The best path of this CPU (the default) reproduces itself too; a fused
+    // one differs from portable in the last bits, which training amplifies.
+    let (c, pc) = train_on("best-a", "");
+    let (d, pd) = train_on("best-b", "");
+    assert!(c.status.success() && d.status.success(), "{}{}", stderr(&c), stderr(&d));
+    assert_eq!(tensors(&pc), tensors(&pd));
+    if eeac_common::nn::Kernel::detect().fused() {
+        assert_ne!(tensors(&pa), tensors(&pc));
+    }
+}
+
+#[test]
 fn checkpoint_round_trips_and_matches_numpy() {
     let dir = scratch("train-numpy");
     let out = train(&dir, "run", &["--steps", "2000"]);
@@ -260,10 +298,13 @@ fn bench_reports_every_benchmark() {
         [
             "env/vec256/physics",
             "env/vec256/full",
+            "cpu/fma-peak",
             "policy/act256",
             "policy/sample256",
             "learner/mb32",
             "learner/mb512",
+            "learner/gflops",
+            "learner/peak-fraction",
             "grpc/ingest",
             "shm/ingest",
             "shm/broadcast8/p50",
@@ -272,7 +313,13 @@ fn bench_reports_every_benchmark() {
             "os/wake8/p99",
             "train/inproc",
             "train/shm",
-            "train/grpc"
+            "train/grpc",
+            "train/actors1/envs10",
+            "train/actors1/envs32",
+            "train/actors1/envs128",
+            "train/actors2/envs10",
+            "train/actors2/envs32",
+            "train/actors2/envs128"
         ]
     );
     for m in v.as_array().expect("array") {

@@ -202,6 +202,71 @@ impl Default for Kernel {
     }
 }
 
+/// Independent accumulator chains of [`fma_probe`]: enough to cover the
+/// latency of two FMA pipes (4 cycles × 2) with room to spare, few enough
+/// for x86's 16 vector registers.
+const PROBE_CHAINS: usize = 12;
+
+/// A microbenchmark body for the peak floating-point rate of `kernel`: runs
+/// `iterations` rounds of [`PROBE_CHAINS`] independent `x ← x·a + b` chains
+/// on full `f32` vectors (fused on fused paths) and returns the number of
+/// floating-point operations done (2 per lane per multiply-add) and a
+/// checksum that keeps the work from being optimised away. The caller
+/// times it.
+pub fn fma_probe(kernel: Kernel, iterations: u64) -> (u64, f32) {
+    kernel.run(ProbeOp { iterations })
+}
+
+/// [`fma_probe`] as a kernel operation.
+struct ProbeOp {
+    iterations: u64,
+}
+
+impl KernelOp for ProbeOp {
+    type Output = (u64, f32);
+
+    #[inline(always)]
+    fn run<S: pulp::Simd>(self, lanes: Lanes<S>) -> (u64, f32) {
+        // a·x + b with a just below 1 and b tiny: the chains stay finite
+        // and normal for any number of rounds.
+        let (a, b) = (0.999_999_9f32, 1e-7f32);
+        match lanes {
+            Lanes::Simd(simd) => {
+                let (va, vb) = (simd.splat_f32s(a), simd.splat_f32s(b));
+                let mut acc = [simd.splat_f32s(1.0); PROBE_CHAINS];
+                for _ in 0..self.iterations {
+                    for x in &mut acc {
+                        *x = simd.mul_add_f32s(*x, va, vb);
+                    }
+                }
+                let lanes = S::F32_LANES;
+                let sum = acc.iter().map(first_lane::<S>).sum();
+                (2 * (lanes * PROBE_CHAINS) as u64 * self.iterations, sum)
+            }
+            _ => {
+                // Eight lanes per chain, which the compiler may or may not
+                // vectorise: what generic code gets.
+                let fused = lanes.fused();
+                let mut acc = [[1.0f32; 8]; PROBE_CHAINS];
+                for _ in 0..self.iterations {
+                    for x in acc.iter_mut().flatten() {
+                        *x = if fused { x.mul_add(a, b) } else { *x * a + b };
+                    }
+                }
+                let sum = acc.iter().flatten().sum();
+                (2 * (8 * PROBE_CHAINS) as u64 * self.iterations, sum)
+            }
+        }
+    }
+}
+
+/// The first lane of an `f32` vector of `S`.
+#[inline(always)]
+fn first_lane<S: pulp::Simd>(v: &S::f32s) -> f32 {
+    let lanes: &[f32] = pulp::bytemuck::cast_slice(std::slice::from_ref(v));
+    lanes[0]
+}
+
 /// How a kernel computes: the portable path's plain arithmetic, fused
 /// multiply-adds in generic code, or explicit `f32` vectors of the pulp
 /// instruction set `S` (generic fused code for everything else, such as
@@ -252,6 +317,17 @@ impl<O: KernelOp, S: pulp::Simd> pulp::NullaryFnOnce for Vectorized<O, S> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fma_probe_counts_its_operations() {
+        for k in Kernel::available() {
+            let (flops, sum) = fma_probe(k, 1000);
+            // 12 chains of whole vectors (at least 8 lanes), 2 flops each.
+            assert!(flops >= 2 * 12 * 8 * 1000 && flops % (2 * 12 * 1000) == 0, "{k}: {flops}");
+            // Each chain moves from 1 towards b / (1 − a) = 1 but stays finite.
+            assert!(sum.is_finite() && sum > 0.0, "{k}: {sum}");
+        }
+    }
 
     #[test]
     fn names_round_trip_and_unknown_names_are_refused() {

@@ -450,10 +450,7 @@ impl<T: Real> Rows<'_, T> {
         let (m, n) = (self.m, self.n);
         let mut acc = [[T::ZERO; N]; K];
         if let Some(init) = self.init {
-            let init = chunk::<T, N>(init, c0);
-            for a in &mut acc {
-                *a = *init;
-            }
+            acc.fill(*chunk::<T, N>(init, c0));
         }
         let a_rows: [&[T]; K] = std::array::from_fn(|kk| &self.a[(k0 + kk) * m..(k0 + kk + 1) * m]);
         for r in 0..m {

@@ -33,6 +33,17 @@
 //! approximation about five times faster than glibc's `tanhf`; the `f64` one
 //! is the exact `tanh`.
 //!
+//! # Kernel paths
+//!
+//! The dense passes and Adam run on a [`Kernel`] path picked at run time:
+//! `portable` everywhere, `avx2` or `avx512` where the CPU has them
+//! (explicit `f32` vectors, fused multiply-adds), `neon` on aarch64. One
+//! binary runs on any CPU of its architecture. The same path gives the same
+//! bits, every time; fused paths differ from `portable` in the last bits
+//! (see [`Kernel`] for what differs and the tolerance the tests hold them
+//! to). The process-wide path is [`Kernel::active`]; the `eeac` binary sets
+//! it from `EEAC_KERNEL`.
+//!
 //! # One PPO gradient step
 //!
 //! ```
@@ -76,7 +87,7 @@ mod tanh;
 mod value;
 
 pub use adam::{ADAM_BETA1, ADAM_BETA2, ADAM_EPS, Adam};
-pub use kernel::{KERNEL_NAMES, Kernel, KernelError};
+pub use kernel::{KERNEL_NAMES, Kernel, KernelError, fma_probe};
 pub use mlp::{Mlp, MlpCache};
 pub use policy::{
     HIDDEN, Head, MAX_POLICY_NUM_PARAMS, POLICY_INIT_GAINS, POLICY_NUM_PARAMS, Policy, SIGMOID_PREACT_LIMIT,
