@@ -15,7 +15,9 @@
 //! * `learner/mb32` and `learner/mb512` — one PPO epoch over a 5000-sample
 //!   rollout (values, GAE, shuffled minibatches of forward + backward + Adam
 //!   for both networks), in samples per second per epoch.
-//! * `learner/gflops` — `learner/mb32` as dense arithmetic: each
+//!   `learner/mb32` uses the learner's threads (2 on a machine with two
+//!   cores, `EEAC_LEARNER_THREADS` to force), `learner/mb32/1thread` one.
+//! * `learner/gflops` — `learner/mb32/1thread` (one core) as dense arithmetic: each
 //!   sample-epoch costs the multiply-adds of both networks' forward pass,
 //!   weight gradients and back-propagated deltas ([`dense_flops_per_sample`],
 //!   15.0 kflop with the paper's networks; Adam, the loss and the rest come
@@ -191,19 +193,24 @@ pub fn run(args: BenchArgs) -> Result<()> {
     })?;
 
     let mut mb32_rounds = Vec::new();
-    for (name, minibatch) in [("learner/mb32", 32usize), ("learner/mb512", 512)] {
+    let threads = eeac_learner::ppo::default_threads();
+    for (name, minibatch, threads) in
+        [("learner/mb32", 32usize, threads), ("learner/mb32/1thread", 32, 1), ("learner/mb512", 512, threads)]
+    {
         let mut config = Config::default();
         config.ppo.minibatch_size = minibatch;
         config.ppo.update_epochs = 1;
         let agent = Agent::new(&config);
         let mut worker = RolloutWorker::new(&config, 0, 10, 0, &agent.snapshot(0))?;
         let chunk = worker.collect()?;
+        let is_mb32 = name == "learner/mb32/1thread";
         bench.measure(name, "samples/s/epoch", || {
             let mut learner = Learner::new(&config);
+            learner.set_threads(threads);
             let t = Instant::now();
             learner.update(std::slice::from_ref(&chunk))?;
             let rate = chunk.steps() as f64 / t.elapsed().as_secs_f64();
-            if minibatch == 32 {
+            if is_mb32 {
                 mb32_rounds.push(rate);
             }
             Ok(rate)
@@ -295,7 +302,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     if args.json {
         println!("{}", serde_json::to_string_pretty(&bench.results)?);
     } else {
-        println!("network kernel path: {kernel} (EEAC_KERNEL forces one)");
+        println!("network kernel path: {kernel} (EEAC_KERNEL forces one); learner threads: {threads}");
         println!("{:<22} {:>14} {:>26}  unit", "benchmark", "median", "range over rounds");
         for m in &bench.results {
             println!(

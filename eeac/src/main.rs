@@ -35,6 +35,15 @@ fn main() -> ExitCode {
         eprintln!("error: EEAC_KERNEL: {err}");
         return ExitCode::from(2);
     }
+    match std::env::var("EEAC_LEARNER_THREADS").ok().as_deref().map(str::trim) {
+        None | Some("") => {}
+        Some("1") => eeac_learner::ppo::set_default_threads(1),
+        Some("2") => eeac_learner::ppo::set_default_threads(2),
+        Some(other) => {
+            eprintln!("error: EEAC_LEARNER_THREADS: {other:?} is not 1 or 2");
+            return ExitCode::from(2);
+        }
+    }
     let result = match cli.command {
         cli::Command::Eval(args) => eval::run(args),
         cli::Command::TunePid(args) => eval::tune(args),

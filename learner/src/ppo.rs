@@ -14,7 +14,10 @@ use eeac_common::Config;
 use eeac_common::agent::Agent;
 use eeac_common::checkpoint::{Checkpoint, CheckpointMeta};
 use eeac_common::env::ACT_DIM;
-use eeac_common::nn::{Minibatch, PpoCoefs, PpoLoss, clip_grad_norm};
+use std::sync::atomic::{AtomicU32, AtomicUsize, Ordering};
+use std::sync::{Mutex, MutexGuard, PoisonError, RwLock, RwLockReadGuard, RwLockWriteGuard};
+
+use eeac_common::nn::{Adam, Minibatch, Policy, PpoCoefs, PpoLoss, PpoLossStats, Value, clip_grad_norm};
 use eeac_common::rollout::{PolicySnapshot, TrajectoryChunk};
 use eeac_common::seed;
 use rand::seq::SliceRandom;
@@ -133,6 +136,28 @@ pub struct Learner {
     updates: u64,
     /// Batch buffers (`b_obs`, ...), reused between updates.
     batch: Batch,
+    /// Threads of the update: 1, or 2 with the value net on the second.
+    threads: usize,
+}
+
+/// The process-wide default of [`Learner::threads`] (0: automatic).
+static DEFAULT_THREADS: AtomicUsize = AtomicUsize::new(0);
+
+/// Sets the number of threads new learners update with: 1, or 2 (the value
+/// net's half of every minibatch on a second thread); 0 restores the
+/// automatic choice, 2 if the machine has two cores or more. The result is
+/// the same bit for bit either way.
+pub fn set_default_threads(threads: usize) {
+    DEFAULT_THREADS.store(threads.min(2), Ordering::Relaxed);
+}
+
+/// The number of threads new learners update with (see
+/// [`set_default_threads`]).
+pub fn default_threads() -> usize {
+    match DEFAULT_THREADS.load(Ordering::Relaxed) {
+        0 => std::thread::available_parallelism().map_or(1, |n| n.get()).min(2),
+        n => n,
+    }
 }
 
 /// The flattened rollout batch.
@@ -145,12 +170,55 @@ struct Batch {
     b_returns: Vec<f32>,
     b_values: Vec<f32>,
     /// Gathered minibatch.
-    mb_obs: Vec<f32>,
-    mb_actions: Vec<f32>,
-    mb_logprobs: Vec<f32>,
-    mb_advantages: Vec<f32>,
-    mb_returns: Vec<f32>,
-    mb_values: Vec<f32>,
+    mb: MinibatchBuffers,
+}
+
+/// One gathered minibatch (`b_obs[mb_inds]`, ...), owned.
+#[derive(Debug, Default)]
+struct MinibatchBuffers {
+    obs: Vec<f32>,
+    actions: Vec<f32>,
+    logprobs: Vec<f32>,
+    advantages: Vec<f32>,
+    returns: Vec<f32>,
+    values: Vec<f32>,
+}
+
+impl MinibatchBuffers {
+    /// Copies the samples `mb_inds` of `b` (observations `obs_dim` wide).
+    fn gather(&mut self, b: &Batch, obs_dim: usize, mb_inds: &[usize]) {
+        for v in [
+            &mut self.obs,
+            &mut self.actions,
+            &mut self.logprobs,
+            &mut self.advantages,
+            &mut self.returns,
+            &mut self.values,
+        ] {
+            v.clear();
+        }
+        let d = obs_dim;
+        for &i in mb_inds {
+            self.obs.extend_from_slice(&b.b_obs[i * d..(i + 1) * d]);
+            self.actions.extend_from_slice(&b.b_actions[i * ACT_DIM..(i + 1) * ACT_DIM]);
+            self.logprobs.push(b.b_logprobs[i]);
+            self.advantages.push(b.b_advantages[i]);
+            self.returns.push(b.b_returns[i]);
+            self.values.push(b.b_values[i]);
+        }
+    }
+
+    /// The minibatch as the loss takes it.
+    fn view(&self) -> Minibatch<'_> {
+        Minibatch {
+            b_obs: &self.obs,
+            b_actions: &self.actions,
+            b_logprobs: &self.logprobs,
+            b_advantages: &self.advantages,
+            b_returns: &self.returns,
+            b_values: &self.values,
+        }
+    }
 }
 
 impl Learner {
@@ -178,7 +246,18 @@ impl Learner {
             global_step,
             updates,
             batch: Batch::default(),
+            threads: default_threads(),
         }
+    }
+
+    /// Threads of the update (see [`set_default_threads`]).
+    pub fn threads(&self) -> usize {
+        self.threads
+    }
+
+    /// Updates with `threads` threads from now on (1 or 2; more count as 2).
+    pub fn set_threads(&mut self, threads: usize) {
+        self.threads = threads.clamp(1, 2);
     }
 
     /// The configuration of the run.
@@ -298,7 +377,11 @@ impl Learner {
         Ok(stats)
     }
 
-    /// The epochs of one update (CleanRL's inner loops).
+    /// The epochs of one update (CleanRL's inner loops), on one thread or,
+    /// with [`Learner::threads`] ≥ 2, with the value net's half of every
+    /// minibatch on a second thread. Both give the same bits: the two
+    /// networks' losses and gradients are independent until the global
+    /// gradient norm, which is taken on this thread in the same order.
     #[allow(clippy::too_many_arguments)]
     fn epochs(
         &mut self,
@@ -310,65 +393,49 @@ impl Learner {
         stats: &mut UpdateStats,
         minibatches: &mut usize,
     ) -> Result<()> {
-        for epoch in 0..ppo.update_epochs {
-            b_inds.shuffle(rng);
-            let mut epoch_kl = 0.0;
-            let mut epoch_mbs = 0usize;
-            for (m, mb_inds) in b_inds.chunks(ppo.minibatch_size).enumerate() {
-                self.gather(mb_inds);
-                let b = &self.batch;
-                let mb = Minibatch {
-                    b_obs: &b.mb_obs,
-                    b_actions: &b.mb_actions,
-                    b_logprobs: &b.mb_logprobs,
-                    b_advantages: &b.mb_advantages,
-                    b_returns: &b.mb_returns,
-                    b_values: &b.mb_values,
-                };
-                let s = self.loss.compute(
-                    &mut self.agent.policy,
-                    &mut self.agent.value,
-                    &mb,
-                    coefs,
-                    &mut self.grad_pi,
-                    &mut self.grad_v,
-                );
-                if !s.loss.is_finite() {
-                    return Err(LearnerError::Diverged { epoch, minibatch: m, what: "the loss" });
-                }
-                let norm = clip_grad_norm(&mut [&mut self.grad_pi[..], &mut self.grad_v[..]], ppo.max_grad_norm);
-                if !norm.is_finite() {
-                    return Err(LearnerError::Diverged { epoch, minibatch: m, what: "the gradient norm" });
-                }
-                self.agent.adam_policy.step(self.agent.policy.params_mut(), &self.grad_pi, lr);
-                if let Some(floor) = ppo.log_std_min {
-                    // Projected step: `log_std` never falls below the floor.
-                    let range = self.agent.policy.log_std_range();
-                    let floor = floor as f32;
-                    for s in &mut self.agent.policy.params_mut()[range] {
-                        *s = s.max(floor);
+        let obs_dim = self.agent.policy.obs_dim();
+        let Learner { agent, loss, grad_pi, grad_v, batch, threads, .. } = self;
+        let Agent { policy, value, adam_policy, adam_value, .. } = agent;
+        let mut mb = std::mem::take(&mut batch.mb);
+        let mut policy_side = PolicySide { policy, adam: adam_policy, grad: grad_pi, loss };
+        let mut value_side = ValueSide { value, adam: adam_value, grad: grad_v, loss: PpoLoss::new(), v_loss: 0.0 };
+        let outcome = if *threads >= 2 {
+            let shared = (RwLock::new(mb), Mutex::new(value_side), AtomicU32::new(IDLE));
+            let outcome = std::thread::scope(|scope| {
+                let (mb, value_side, phase) = (&shared.0, &shared.1, &shared.2);
+                scope.spawn(move || value_worker(mb, value_side, phase, coefs));
+                // Stops the worker however this thread leaves the loop.
+                let _stop = StopOnDrop(phase);
+                let mut step = |mb_inds: &[usize]| -> StepResult {
+                    write(mb).gather(batch, obs_dim, mb_inds);
+                    phase.store(GO, Ordering::Release);
+                    let s = policy_side.loss.policy_part(policy_side.policy, &read(mb).view(), coefs, policy_side.grad);
+                    if wait_for(phase, DONE) != DONE {
+                        return Err("the value worker");
                     }
-                }
-                self.agent.adam_value.step(self.agent.value.params_mut(), &self.grad_v, lr);
-                stats.value_loss += s.v_loss;
-                stats.policy_loss += s.pg_loss;
-                stats.entropy += s.entropy_loss;
-                stats.old_approx_kl += s.old_approx_kl;
-                stats.approx_kl += s.approx_kl;
-                stats.clipfrac += s.clipfrac;
-                stats.grad_norm += norm;
-                epoch_kl += s.approx_kl;
-                epoch_mbs += 1;
-                *minibatches += 1;
-            }
-            stats.epochs = epoch + 1;
-            if let Some(target) = ppo.target_kl
-                && epoch_kl / epoch_mbs.max(1) as f64 > target
-            {
-                break;
-            }
-        }
-        Ok(())
+                    let mut value_side = lock(value_side);
+                    let s = s.with_value_loss(value_side.v_loss, coefs);
+                    finish_step(ppo, lr, &mut policy_side, &mut value_side, s)
+                };
+                epoch_loop(ppo, rng, b_inds, stats, minibatches, &mut step)
+            });
+            let (m, v, _) = shared;
+            mb = m.into_inner().unwrap_or_else(PoisonError::into_inner);
+            drop(v);
+            outcome
+        } else {
+            let mut step = |mb_inds: &[usize]| -> StepResult {
+                mb.gather(batch, obs_dim, mb_inds);
+                let view = mb.view();
+                let s = policy_side.loss.policy_part(policy_side.policy, &view, coefs, policy_side.grad);
+                let v_loss = value_side.loss.value_part(value_side.value, &view, coefs, value_side.grad);
+                let s = s.with_value_loss(v_loss, coefs);
+                finish_step(ppo, lr, &mut policy_side, &mut value_side, s)
+            };
+            epoch_loop(ppo, rng, b_inds, stats, minibatches, &mut step)
+        };
+        batch.mb = mb;
+        outcome
     }
 
     /// Values, GAE and the flat batch from `chunks`.
@@ -420,26 +487,163 @@ impl Learner {
             b.b_values.extend_from_slice(&values);
         }
     }
+}
 
-    /// Copies the samples `mb_inds` into the minibatch buffers.
-    fn gather(&mut self, mb_inds: &[usize]) {
-        let b = &mut self.batch;
-        b.mb_obs.clear();
-        b.mb_actions.clear();
-        b.mb_logprobs.clear();
-        b.mb_advantages.clear();
-        b.mb_returns.clear();
-        b.mb_values.clear();
-        let d = self.agent.policy.obs_dim();
-        for &i in mb_inds {
-            b.mb_obs.extend_from_slice(&b.b_obs[i * d..(i + 1) * d]);
-            b.mb_actions.extend_from_slice(&b.b_actions[i * ACT_DIM..(i + 1) * ACT_DIM]);
-            b.mb_logprobs.push(b.b_logprobs[i]);
-            b.mb_advantages.push(b.b_advantages[i]);
-            b.mb_returns.push(b.b_returns[i]);
-            b.mb_values.push(b.b_values[i]);
+/// One minibatch step's stats and gradient norm, or what diverged.
+type StepResult = std::result::Result<(PpoLossStats, f64), &'static str>;
+
+/// The policy's state during an update.
+struct PolicySide<'a> {
+    policy: &'a mut Policy<f32>,
+    adam: &'a mut Adam<f32>,
+    grad: &'a mut [f32],
+    loss: &'a mut PpoLoss<f32>,
+}
+
+/// The value net's state during an update (the second thread's, if any).
+struct ValueSide<'a> {
+    value: &'a mut Value<f32>,
+    adam: &'a mut Adam<f32>,
+    grad: &'a mut [f32],
+    loss: PpoLoss<f32>,
+    /// The value loss of the last minibatch.
+    v_loss: f64,
+}
+
+/// Phases of the hand-off between the update thread and the value worker.
+const IDLE: u32 = 0;
+/// A minibatch is gathered: the worker may run the value half.
+const GO: u32 = 1;
+/// The worker has written the value gradient.
+const DONE: u32 = 2;
+/// The update is over (or failed): the worker returns.
+const STOP: u32 = 3;
+
+/// Sets [`STOP`] when dropped.
+struct StopOnDrop<'a>(&'a AtomicU32);
+
+impl Drop for StopOnDrop<'_> {
+    fn drop(&mut self) {
+        self.0.store(STOP, Ordering::Release);
+    }
+}
+
+/// Waits until `phase` is `want` or [`STOP`] and returns which. Spins
+/// first (a minibatch takes tens of microseconds, far below a futex
+/// wake-up), then yields the core so that a descheduled partner can run.
+fn wait_for(phase: &AtomicU32, want: u32) -> u32 {
+    let mut spins = 0u32;
+    loop {
+        let p = phase.load(Ordering::Acquire);
+        if p == want || p == STOP {
+            return p;
+        }
+        if spins < 20_000 {
+            spins += 1;
+            std::hint::spin_loop();
+        } else {
+            std::thread::yield_now();
         }
     }
+}
+
+/// The second thread: the value net's half of each minibatch.
+fn value_worker(mb: &RwLock<MinibatchBuffers>, side: &Mutex<ValueSide<'_>>, phase: &AtomicU32, coefs: &PpoCoefs) {
+    // A panic here must not leave the update thread waiting.
+    let _stop = StopOnDrop(phase);
+    while wait_for(phase, GO) == GO {
+        let mb = read(mb);
+        let mut side = lock(side);
+        let ValueSide { value, grad, loss, .. } = &mut *side;
+        side.v_loss = loss.value_part(value, &mb.view(), coefs, grad);
+        drop((mb, side));
+        // Only this thread moves GO on; the update thread may have stopped.
+        let _ = phase.compare_exchange(GO, DONE, Ordering::AcqRel, Ordering::Acquire);
+    }
+}
+
+/// The lock's data even if another thread panicked holding it (the update
+/// then fails through that panic anyway).
+fn lock<'a, T>(m: &'a Mutex<T>) -> MutexGuard<'a, T> {
+    m.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
+/// As [`lock`], for reading.
+fn read<'a, T>(m: &'a RwLock<T>) -> RwLockReadGuard<'a, T> {
+    m.read().unwrap_or_else(PoisonError::into_inner)
+}
+
+/// As [`lock`], for writing.
+fn write<'a, T>(m: &'a RwLock<T>) -> RwLockWriteGuard<'a, T> {
+    m.write().unwrap_or_else(PoisonError::into_inner)
+}
+
+/// The rest of one minibatch step once both halves of the loss are in:
+/// the global gradient-norm clip and Adam on both networks. Returns the
+/// stats and the gradient norm before clipping, or what diverged.
+fn finish_step(
+    ppo: &eeac_common::train::PpoConfig,
+    lr: f64,
+    pi: &mut PolicySide<'_>,
+    v: &mut ValueSide<'_>,
+    s: PpoLossStats,
+) -> StepResult {
+    if !s.loss.is_finite() {
+        return Err("the loss");
+    }
+    let norm = clip_grad_norm(&mut [&mut pi.grad[..], &mut v.grad[..]], ppo.max_grad_norm);
+    if !norm.is_finite() {
+        return Err("the gradient norm");
+    }
+    pi.adam.step(pi.policy.params_mut(), pi.grad, lr);
+    if let Some(floor) = ppo.log_std_min {
+        // Projected step: `log_std` never falls below the floor.
+        let range = pi.policy.log_std_range();
+        let floor = floor as f32;
+        for s in &mut pi.policy.params_mut()[range] {
+            *s = s.max(floor);
+        }
+    }
+    v.adam.step(v.value.params_mut(), v.grad, lr);
+    Ok((s, norm))
+}
+
+/// The epochs and minibatches of one update around `step`, which runs one
+/// minibatch (its indices) and returns its stats and gradient norm, or what
+/// diverged.
+fn epoch_loop(
+    ppo: &eeac_common::train::PpoConfig,
+    rng: &mut seed::Rng,
+    b_inds: &mut [usize],
+    stats: &mut UpdateStats,
+    minibatches: &mut usize,
+    step: &mut dyn FnMut(&[usize]) -> StepResult,
+) -> Result<()> {
+    for epoch in 0..ppo.update_epochs {
+        b_inds.shuffle(rng);
+        let mut epoch_kl = 0.0;
+        let mut epoch_mbs = 0usize;
+        for (m, mb_inds) in b_inds.chunks(ppo.minibatch_size).enumerate() {
+            let (s, norm) = step(mb_inds).map_err(|what| LearnerError::Diverged { epoch, minibatch: m, what })?;
+            stats.value_loss += s.v_loss;
+            stats.policy_loss += s.pg_loss;
+            stats.entropy += s.entropy_loss;
+            stats.old_approx_kl += s.old_approx_kl;
+            stats.approx_kl += s.approx_kl;
+            stats.clipfrac += s.clipfrac;
+            stats.grad_norm += norm;
+            epoch_kl += s.approx_kl;
+            epoch_mbs += 1;
+            *minibatches += 1;
+        }
+        stats.epochs = epoch + 1;
+        if let Some(target) = ppo.target_kl
+            && epoch_kl / epoch_mbs.max(1) as f64 > target
+        {
+            break;
+        }
+    }
+    Ok(())
 }
 
 /// `1 − Var(returns − values) / Var(returns)` (NaN when the returns are
@@ -710,6 +914,25 @@ mod tests {
         assert!((explained_variance(&[1.0, 2.0, 3.0], &[1.0, 2.0, 3.0]) - 1.0).abs() < 1e-12);
         assert!(explained_variance(&[0.0; 3], &[1.0, 2.0, 3.0]).abs() < 1e-12);
         assert!(explained_variance(&[0.0; 2], &[1.0, 1.0]).is_nan());
+    }
+
+    #[test]
+    fn two_threads_give_the_same_bits_as_one() {
+        let config = config();
+        let (mut one, mut two) = (Learner::new(&config), Learner::new(&config));
+        one.set_threads(1);
+        two.set_threads(2);
+        assert_eq!((one.threads(), two.threads()), (1, 2));
+        for version in 0..3 {
+            let c = chunk(&one, 0, version);
+            let (s1, s2) = (one.update(std::slice::from_ref(&c)).expect("update"), two.update(&[c]).expect("update"));
+            assert_eq!(s1, s2);
+            assert!(s1.grad_norm > 0.0 && s1.value_loss > 0.0);
+        }
+        let (a, b) = (one.agent(), two.agent());
+        assert_eq!(a.policy.params(), b.policy.params());
+        assert_eq!(a.value.params(), b.value.params());
+        assert_eq!((&a.adam_policy, &a.adam_value), (&b.adam_policy, &b.adam_value));
     }
 
     #[test]

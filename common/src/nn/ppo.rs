@@ -101,6 +101,11 @@ impl<T: Real> PpoLoss<T> {
     /// is NaN, the std is taken as 0, so the advantage becomes 0 rather than
     /// NaN.
     ///
+    /// The two networks' parts are independent: this is
+    /// [`PpoLoss::policy_part`] then [`PpoLoss::value_part`], which may as
+    /// well run on two threads (each with its own `PpoLoss`) with the same
+    /// result bit for bit.
+    ///
     /// # Panics
     /// If the minibatch slices do not describe the same `B ≥ 1` samples, or
     /// a gradient slice has the wrong length.
@@ -113,23 +118,39 @@ impl<T: Real> PpoLoss<T> {
         grad_policy: &mut [T],
         grad_value: &mut [T],
     ) -> PpoLossStats {
+        assert_eq!(value.mlp.input_dim(), policy.obs_dim(), "value and policy observation widths");
+        let stats = self.policy_part(policy, mb, coefs, grad_policy);
+        let v_loss = self.value_part(value, mb, coefs, grad_value);
+        stats.with_value_loss(v_loss, coefs)
+    }
+
+    /// The policy's half of [`PpoLoss::compute`]: the clipped surrogate and
+    /// the entropy bonus, with their gradient written into `grad_policy`.
+    /// The returned stats have `v_loss` 0 (see
+    /// [`PpoLossStats::with_value_loss`]).
+    ///
+    /// # Panics
+    /// If the minibatch's policy slices do not describe the same `B ≥ 1`
+    /// samples, or `grad_policy` has the wrong length.
+    pub fn policy_part(
+        &mut self,
+        policy: &mut Policy<T>,
+        mb: &Minibatch<'_, T>,
+        coefs: &PpoCoefs,
+        grad_policy: &mut [T],
+    ) -> PpoLossStats {
         let batch = mb.b_logprobs.len();
         assert!(batch > 0, "empty minibatch");
         assert_eq!(mb.b_obs.len(), batch * policy.obs_dim(), "b_obs length");
-        assert_eq!(value.mlp.input_dim(), policy.obs_dim(), "value and policy observation widths");
         assert_eq!(mb.b_actions.len(), batch * ACT_DIM, "b_actions length");
         assert_eq!(mb.b_advantages.len(), batch, "b_advantages length");
-        assert_eq!(mb.b_returns.len(), batch, "b_returns length");
-        assert_eq!(mb.b_values.len(), batch, "b_values length");
         assert_eq!(grad_policy.len(), policy.params.len(), "grad_policy length");
-        assert_eq!(grad_value.len(), value.params.len(), "grad_value length");
 
         let n = T::from_f64(batch as f64);
         let inv_n = T::ONE / n;
         let clip_coef = T::from_f64(coefs.clip_coef);
         let (ratio_lo, ratio_hi) = (T::ONE - clip_coef, T::ONE + clip_coef);
         let half = T::from_f64(0.5);
-
         // mb_advantages = (mb_advantages - mean) / (std + 1e-8), unbiased std.
         self.mb_advantages.clear();
         self.mb_advantages.extend_from_slice(mb.b_advantages);
@@ -210,6 +231,39 @@ impl<T: Real> PpoLoss<T> {
         grad_log_std.copy_from_slice(&g_log_std);
         policy.mlp.backward(&policy.params[..mlp_len], &mut policy.cache, &self.d_z, grad_mlp);
 
+        PpoLossStats {
+            loss: pg_loss - coefs.ent_coef * entropy_loss,
+            pg_loss,
+            v_loss: 0.0,
+            entropy_loss,
+            approx_kl: approx_kl / batch as f64,
+            old_approx_kl: old_approx_kl / batch as f64,
+            clipfrac: clipped as f64 / batch as f64,
+        }
+    }
+
+    /// The value net's half of [`PpoLoss::compute`]: returns the value loss
+    /// and writes the gradient of `vf_coef` times it into `grad_value`.
+    ///
+    /// # Panics
+    /// If `b_obs`, `b_returns` and `b_values` do not describe the same
+    /// `B ≥ 1` samples, or `grad_value` has the wrong length.
+    pub fn value_part(
+        &mut self,
+        value: &mut Value<T>,
+        mb: &Minibatch<'_, T>,
+        coefs: &PpoCoefs,
+        grad_value: &mut [T],
+    ) -> f64 {
+        let batch = mb.b_returns.len();
+        assert!(batch > 0, "empty minibatch");
+        assert_eq!(mb.b_obs.len(), batch * value.mlp.input_dim(), "b_obs length");
+        assert_eq!(mb.b_values.len(), batch, "b_values length");
+        assert_eq!(grad_value.len(), value.params.len(), "grad_value length");
+        let inv_n = T::ONE / T::from_f64(batch as f64);
+        let clip_coef = T::from_f64(coefs.clip_coef);
+        let half = T::from_f64(0.5);
+
         // Value loss.
         let vf_coef = T::from_f64(coefs.vf_coef);
         self.d_value.resize(batch, T::ZERO);
@@ -242,15 +296,15 @@ impl<T: Real> PpoLoss<T> {
         grad_value.fill(T::ZERO);
         value.mlp.backward(&value.params, &mut value.cache, &self.d_value, grad_value);
 
-        PpoLossStats {
-            loss: pg_loss - coefs.ent_coef * entropy_loss + coefs.vf_coef * v_loss,
-            pg_loss,
-            v_loss,
-            entropy_loss,
-            approx_kl: approx_kl / batch as f64,
-            old_approx_kl: old_approx_kl / batch as f64,
-            clipfrac: clipped as f64 / batch as f64,
-        }
+        v_loss
+    }
+}
+
+impl PpoLossStats {
+    /// These policy-part stats with the value part's `v_loss` added, as
+    /// [`PpoLoss::compute`] combines them.
+    pub fn with_value_loss(self, v_loss: f64, coefs: &PpoCoefs) -> PpoLossStats {
+        PpoLossStats { loss: self.loss + coefs.vf_coef * v_loss, v_loss, ..self }
     }
 }
 
