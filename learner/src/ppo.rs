@@ -140,24 +140,27 @@ pub struct Learner {
     threads: usize,
 }
 
-/// The process-wide default of [`Learner::threads`] (0: automatic).
-static DEFAULT_THREADS: AtomicUsize = AtomicUsize::new(0);
+/// The process-wide default of [`Learner::threads`].
+static DEFAULT_THREADS: AtomicUsize = AtomicUsize::new(1);
 
-/// Sets the number of threads new learners update with: 1, or 2 (the value
-/// net's half of every minibatch on a second thread); 0 restores the
-/// automatic choice, 2 if the machine has two cores or more. The result is
-/// the same bit for bit either way.
+/// Sets the number of threads new learners update with: 1 (the default),
+/// or 2, with the value net's half of every minibatch on a second thread.
+/// The result is the same bit for bit either way.
+///
+/// One is the default because two did not pay where it was measured: the
+/// hand-off happens every minibatch (tens of microseconds), so it pays
+/// only when the second core is idle at once; on a 2-core machine shared
+/// with other work (load average ~10), `learner/mb32` fell from 201 k to
+/// 20 k samples/s/epoch and end-to-end training 7× (see the README, "How
+/// far one learner goes").
 pub fn set_default_threads(threads: usize) {
-    DEFAULT_THREADS.store(threads.min(2), Ordering::Relaxed);
+    DEFAULT_THREADS.store(threads.clamp(1, 2), Ordering::Relaxed);
 }
 
 /// The number of threads new learners update with (see
 /// [`set_default_threads`]).
 pub fn default_threads() -> usize {
-    match DEFAULT_THREADS.load(Ordering::Relaxed) {
-        0 => std::thread::available_parallelism().map_or(1, |n| n.get()).min(2),
-        n => n,
-    }
+    DEFAULT_THREADS.load(Ordering::Relaxed)
 }
 
 /// The flattened rollout batch.

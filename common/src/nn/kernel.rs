@@ -228,33 +228,37 @@ impl KernelOp for ProbeOp {
     #[inline(always)]
     fn run<S: pulp::Simd>(self, lanes: Lanes<S>) -> (u64, f32) {
         // a·x + b with a just below 1 and b tiny: the chains stay finite
-        // and normal for any number of rounds.
-        let (a, b) = (0.999_999_9f32, 1e-7f32);
+        // and normal for any number of rounds. The operands are opaque to
+        // the optimiser, which would otherwise fold the constant chains.
+        let (a, b) = (std::hint::black_box(0.999_999_9f32), std::hint::black_box(1e-7f32));
+        let iterations = std::hint::black_box(self.iterations);
         match lanes {
             Lanes::Simd(simd) => {
                 let (va, vb) = (simd.splat_f32s(a), simd.splat_f32s(b));
-                let mut acc = [simd.splat_f32s(1.0); PROBE_CHAINS];
-                for _ in 0..self.iterations {
+                let mut acc: [S::f32s; PROBE_CHAINS] =
+                    std::array::from_fn(|i| simd.splat_f32s(std::hint::black_box(1.0 + i as f32)));
+                for _ in 0..iterations {
                     for x in &mut acc {
                         *x = simd.mul_add_f32s(*x, va, vb);
                     }
                 }
                 let lanes = S::F32_LANES;
                 let sum = acc.iter().map(first_lane::<S>).sum();
-                (2 * (lanes * PROBE_CHAINS) as u64 * self.iterations, sum)
+                (2 * (lanes * PROBE_CHAINS) as u64 * iterations, sum)
             }
             _ => {
                 // Eight lanes per chain, which the compiler may or may not
                 // vectorise: what generic code gets.
                 let fused = lanes.fused();
-                let mut acc = [[1.0f32; 8]; PROBE_CHAINS];
-                for _ in 0..self.iterations {
+                let mut acc: [[f32; 8]; PROBE_CHAINS] =
+                    std::array::from_fn(|i| [std::hint::black_box(1.0 + i as f32); 8]);
+                for _ in 0..iterations {
                     for x in acc.iter_mut().flatten() {
                         *x = if fused { x.mul_add(a, b) } else { *x * a + b };
                     }
                 }
                 let sum = acc.iter().flatten().sum();
-                (2 * (8 * PROBE_CHAINS) as u64 * self.iterations, sum)
+                (2 * (8 * PROBE_CHAINS) as u64 * iterations, sum)
             }
         }
     }
