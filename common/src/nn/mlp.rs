@@ -846,16 +846,22 @@ mod tests {
     #[test]
     fn forward_matches_naive_reference() {
         let mut rng = seed::rng(3, &[]);
-        let mlp = Mlp::new(&[5, 9, 6, 3]);
-        let params: Vec<f64> = random_params(&mlp, &mut rng);
-        let batch = 23;
-        let input: Vec<f64> = random_vec(batch * 5, &mut rng);
-        let mut cache = MlpCache::new();
-        let out = mlp.forward(&params, &input, &mut cache).to_vec();
-        for b in 0..batch {
-            let want = naive_forward(&mlp, &params, &input[b * 5..(b + 1) * 5]);
-            for (o, w) in out[b * 3..(b + 1) * 3].iter().zip(&want) {
-                assert!((o - w).abs() < 1e-12, "sample {b}: {o} vs {w}");
+        for sizes in [&[5, 9, 6, 3][..], &[7, 32, 32, 1], &[7, 32, 32, 4], &[3, 64, 40, 33]] {
+            let mlp = Mlp::new(sizes);
+            let (n_in, n_out) = (mlp.input_dim(), mlp.output_dim());
+            let params: Vec<f64> = random_params(&mlp, &mut rng);
+            for batch in [23, 1000] {
+                let input: Vec<f64> = random_vec(batch * n_in, &mut rng);
+                for kernel in Kernel::available() {
+                    let mut cache = MlpCache::with_kernel(kernel);
+                    let out = mlp.forward(&params, &input, &mut cache).to_vec();
+                    for b in 0..batch {
+                        let want = naive_forward(&mlp, &params, &input[b * n_in..(b + 1) * n_in]);
+                        for (o, w) in out[b * n_out..(b + 1) * n_out].iter().zip(&want) {
+                            assert!((o - w).abs() < 1e-12, "{kernel} {sizes:?} sample {b}: {o} vs {w}");
+                        }
+                    }
+                }
             }
         }
     }
