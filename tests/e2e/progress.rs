@@ -9,7 +9,8 @@ use std::process::Stdio;
 
 use crate::{eeac, scratch};
 
-/// Steps of the run: a few seconds of training in a debug build.
+/// Steps of the run: about a second of training in a debug build (at
+/// ~100 k steps/s), several progress intervals.
 const STEPS: u64 = 60_000;
 
 /// Trains over `transport` with stderr in a file and returns that file's
@@ -25,7 +26,7 @@ fn train_to_file(dir: &Path, transport: &str) -> String {
         .arg(&config)
         .arg("--out")
         .arg(dir.join("run"))
-        .env("EEAC_PROGRESS_INTERVAL_S", "0.3")
+        .env("EEAC_PROGRESS_INTERVAL_S", "0.1")
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(File::create(&log).expect("log file"))
