@@ -208,7 +208,7 @@ impl Default for Kernel {
 const PROBE_CHAINS: usize = 12;
 
 /// A microbenchmark body for the peak floating-point rate of `kernel`: runs
-/// `iterations` rounds of [`PROBE_CHAINS`] independent `x ← x·a + b` chains
+/// `iterations` rounds of 12 independent `x ← x·a + b` chains
 /// on full `f32` vectors (fused on fused paths) and returns the number of
 /// floating-point operations done (2 per lane per multiply-add) and a
 /// checksum that keeps the work from being optimised away. The caller
