@@ -850,7 +850,7 @@ mod tests {
             let mlp = Mlp::new(sizes);
             let (n_in, n_out) = (mlp.input_dim(), mlp.output_dim());
             let params: Vec<f64> = random_params(&mlp, &mut rng);
-            for batch in [23, 1000] {
+            for batch in [23, 1000, 5000] {
                 let input: Vec<f64> = random_vec(batch * n_in, &mut rng);
                 for kernel in Kernel::available() {
                     let mut cache = MlpCache::with_kernel(kernel);
