@@ -384,7 +384,39 @@ def check_k8s(binary, ports, strict):
     if not config_mount:
         problem("learner Job: --config is not on a mounted volume")
 
+    check_evaluator(binary, docs, host)
     check_sweep(binary, sweep_docs, collect)
+
+
+def check_evaluator(binary, docs, host):
+    """The live evaluator: eeac eval --follow of this learner, its output
+    on a claim of its own, TLS files and the token from Secrets."""
+    job = find(docs, "Job", "eeac-evaluator")
+    if not job:
+        return
+    check_job_common(job, "evaluator Job")
+    c = container(job, "evaluator")
+    args = eeac_args(c.get("command"), c.get("args"), "evaluator") or []
+    _, v = check_flags(binary, args, "evaluator Job")
+    if args[:1] != ["eval"] or "--follow" not in v:
+        problem("evaluator Job: does not run eeac eval --follow")
+    if v.get("--learner") != f"https://{host}":
+        problem(f"evaluator Job: follows {v.get('--learner')}, not https://{host}")
+    pod = job["spec"]["template"]["spec"]
+    vols = {x["name"]: x for x in pod["volumes"]}
+    mounts = {m["mountPath"]: m["name"] for m in c.get("volumeMounts", [])}
+    out = [m for m in mounts if str(v.get("--out", "")).startswith(m + "/")]
+    claim = vols.get(mounts[out[0]], {}).get("persistentVolumeClaim", {}).get("claimName") if out else None
+    if not claim or not find(docs, "PersistentVolumeClaim", claim):
+        problem("evaluator Job: --out is not on a persistent volume of the kustomization")
+    for flag in ("--tls-cert", "--tls-key", "--tls-ca"):
+        path = v.get(flag)
+        mount = [m for m in mounts if path and path.startswith(m + "/")]
+        if not mount or "secret" not in vols.get(mounts[mount[0]], {}):
+            problem(f"evaluator Job: {flag} {path} is not in a Secret volume")
+    token = [e for e in c.get("env", []) if e["name"] == "EEAC_AUTH_TOKEN"]
+    if not token or "secretKeyRef" not in token[0].get("valueFrom", {}):
+        problem("evaluator Job: the token is not from a Secret")
 
 
 def check_sweep(binary, docs, collect):

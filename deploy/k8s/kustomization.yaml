@@ -25,6 +25,7 @@ resources:
   - learner.yaml
   - service.yaml
   - actors.yaml
+  - evaluator.yaml
 configMapGenerator:
   - name: eeac-run
     files:
