@@ -49,7 +49,7 @@ pub enum Command {
         after_help = "Examples:\n  eeac status --learner http://127.0.0.1:50051\n  eeac status --json\n  eeac status --watch"
     )]
     Status(StatusArgs),
-    /// List or download a learner's checkpoints.
+    /// List or download a learner's checkpoints, or verify checkpoint files.
     #[command(subcommand)]
     Checkpoints(CheckpointsCommand),
     /// Evaluate every checkpoint of runs against the PID and draw the
@@ -352,6 +352,15 @@ pub struct StatusArgs {
 /// `eeac checkpoints` subcommands.
 #[derive(Debug, Subcommand)]
 pub enum CheckpointsCommand {
+    /// Verify checkpoint files on disk (format, metadata, SHA-256 digest,
+    /// and that a learner can resume from each); a directory stands for
+    /// every checkpoint in it. Fails when any does not verify or none is
+    /// found.
+    Verify {
+        /// Checkpoint files or directories (a run's `checkpoints/`).
+        #[arg(required = true, value_name = "PATH")]
+        paths: Vec<PathBuf>,
+    },
     /// List a learner's checkpoints.
     List {
         /// Learner URL.

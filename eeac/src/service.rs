@@ -3,6 +3,7 @@
 //! a learner process and actor processes of this same binary on this host.
 
 use std::io::{BufRead, BufReader};
+use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -243,10 +244,54 @@ pub fn status(args: StatusArgs) -> Result<()> {
     })
 }
 
+/// `eeac checkpoints verify`: loads every file (a directory stands for its
+/// checkpoints, leftover temporary files included, so a half-written one is
+/// reported), prints one line per file and fails if any is bad.
+fn verify_checkpoints(paths: &[PathBuf]) -> Result<()> {
+    let mut files = Vec::new();
+    for path in paths {
+        if path.is_dir() {
+            let mut entries: Vec<PathBuf> = std::fs::read_dir(path)
+                .with_context(|| format!("cannot read {}", path.display()))?
+                .map(|e| e.map(|e| e.path()))
+                .collect::<std::io::Result<_>>()
+                .with_context(|| format!("cannot read {}", path.display()))?;
+            entries.retain(|p| p.is_file());
+            entries.sort();
+            files.extend(entries);
+        } else {
+            files.push(path.clone());
+        }
+    }
+    if files.is_empty() {
+        bail!(
+            "no checkpoint files in {}",
+            paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
+        );
+    }
+    let mut bad = 0usize;
+    for file in &files {
+        let verdict =
+            store::load(file).and_then(|c| Learner::from_checkpoint(&c).map(|_| c.meta)).map_err(|e| e.to_string());
+        match verdict {
+            Ok(meta) => println!("ok   {}  step {} version {}", file.display(), meta.step, meta.policy_version),
+            Err(e) => {
+                bad += 1;
+                println!("BAD  {}  {e}", file.display());
+            }
+        }
+    }
+    if bad > 0 {
+        bail!("{bad} of {} checkpoint files do not verify", files.len());
+    }
+    Ok(())
+}
+
 /// Runs `eeac checkpoints`.
 pub fn checkpoints(cmd: CheckpointsCommand) -> Result<()> {
     runtime()?.block_on(async {
         match cmd {
+            CheckpointsCommand::Verify { paths } => verify_checkpoints(&paths),
             CheckpointsCommand::List { learner, json, auth_token } => {
                 let mut c = client(&learner, auth_token.as_deref()).await?;
                 let list = c.list_checkpoints(v1::ListCheckpointsRequest {}).await.context("ListCheckpoints")?.into_inner();

@@ -10,6 +10,7 @@ use prost::Message;
 fuzz_target!(|data: &[u8]| {
     let Ok(msg) = v1::PolicyParameters::decode(data) else { return };
     let Ok(snapshot) = PolicySnapshot::try_from(&msg) else { return };
-    let back = PolicySnapshot::try_from(&v1::PolicyParameters::from(&snapshot)).expect("an accepted snapshot re-encodes");
+    let back =
+        PolicySnapshot::try_from(&v1::PolicyParameters::from(&snapshot)).expect("an accepted snapshot re-encodes");
     assert_eq!(format!("{back:?}"), format!("{snapshot:?}"));
 });

@@ -5,8 +5,8 @@
 //! to the other field by field (little-endian, no padding), so every bit
 //! pattern of every header field is reachable without `unsafe`.
 
-use eeac_common::observation::MAX_OBS_DIM;
 use eeac_common::nn::MAX_POLICY_NUM_PARAMS;
+use eeac_common::observation::MAX_OBS_DIM;
 use eeac_shm::{ChunkHeader, ParamsMessage};
 
 /// Reads fixed-width little-endian fields; past the end it yields zeros.

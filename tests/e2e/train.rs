@@ -281,3 +281,33 @@ fn bench_reports_every_benchmark() {
         assert!(m["min"].as_f64() <= Some(median) && Some(median) <= m["max"].as_f64(), "{m}");
     }
 }
+
+#[test]
+fn checkpoints_verify_passes_good_files_and_names_each_bad_one() {
+    let dir = scratch("train-verify");
+    assert!(train(&dir, "run", &["--steps", "2000"]).status.success());
+    let ckpts = dir.join("run/checkpoints");
+    let ok = run(&["checkpoints", "verify", ckpts.to_str().expect("utf-8")]);
+    assert!(ok.status.success(), "{}", stderr(&ok));
+    let text = crate::stdout(&ok);
+    assert!(text.contains("ok ") && text.contains("step 2000"), "{text}");
+    // A torn write (half a file) and a flipped bit: both reported by name.
+    let good = std::fs::read(ckpts.join("step-000002000.safetensors")).expect("checkpoint");
+    std::fs::write(ckpts.join("torn.safetensors.tmp"), &good[..good.len() / 2]).expect("write");
+    let mut flipped = good.clone();
+    let last = flipped.len() - 1;
+    flipped[last] ^= 1;
+    let flipped_path = dir.join("flipped.safetensors");
+    std::fs::write(&flipped_path, &flipped).expect("write");
+    let bad = run(&["checkpoints", "verify", ckpts.to_str().expect("utf-8"), flipped_path.to_str().expect("utf-8")]);
+    assert!(!bad.status.success());
+    let text = crate::stdout(&bad);
+    assert!(text.contains("BAD") && text.contains("torn.safetensors.tmp"), "{text}");
+    assert!(text.contains("flipped.safetensors") && text.contains("checksum mismatch"), "{text}");
+    assert!(stderr(&bad).contains("2 of 3 checkpoint files do not verify"), "{}", stderr(&bad));
+    // Nothing to verify is an error, not a pass.
+    let empty = dir.join("empty");
+    std::fs::create_dir_all(&empty).expect("mkdir");
+    let none = run(&["checkpoints", "verify", empty.to_str().expect("utf-8")]);
+    assert!(!none.status.success() && stderr(&none).contains("no checkpoint files"), "{}", stderr(&none));
+}
