@@ -2,8 +2,7 @@
 //! collected by a rollout worker, the learner's first parameters and
 //! checkpoint, and the shipped configuration files.
 //!
-//! `cargo run --release --bin seeds -- fuzz/corpus` (from `fuzz/`:
-//! `cargo run --release --bin seeds -- corpus`).
+//! From `fuzz/`: `cargo run --example seeds -- corpus`.
 
 use std::fs;
 use std::path::{Path, PathBuf};
