@@ -67,7 +67,13 @@ pub fn values(field: &str, t: Option<&v1::Tensor>, shape: &[usize]) -> Result<Ve
     if t.shape != want {
         return Err(WireError::shape(field, format!("shape {:?}, expected {:?}", t.shape, want)));
     }
-    let n: usize = shape.iter().product();
+    // The shape comes from the sender's counts: a product or byte count
+    // that overflows is a refusal, not a wrapped length check.
+    let n = shape
+        .iter()
+        .try_fold(1usize, |acc, d| acc.checked_mul(*d))
+        .filter(|n| n.checked_mul(4).is_some())
+        .ok_or_else(|| WireError::shape(field, format!("shape {want:?} is too large")))?;
     if t.data.len() != n * 4 {
         return Err(WireError::shape(field, format!("{} bytes for {n} f32 values", t.data.len())));
     }
@@ -322,5 +328,34 @@ mod tests {
         p[0] = f32::INFINITY;
         nan.policy = Some(tensor(&p, &[p.len()]));
         assert!(PolicySnapshot::try_from(&nan).is_err());
+    }
+}
+
+#[cfg(test)]
+mod hostile_sizes {
+    use super::*;
+
+    /// Counts whose products overflow `usize` (2³² − 1 environments and
+    /// steps, a tensor claiming that many rows) are refused, not a panic or
+    /// a wrapped length check.
+    #[test]
+    fn overflowing_tensor_sizes_are_refused() {
+        let big = u32::MAX;
+        let n = u64::from(big) * u64::from(big);
+        for dim in [1u64, 7] {
+            let m = v1::TrajectoryChunk {
+                num_envs: big,
+                num_steps: big,
+                obs: Some(v1::Tensor { shape: vec![n, dim], data: vec![0; 16] }),
+                final_obs: Some(v1::Tensor { shape: vec![0, dim], data: vec![] }),
+                ..Default::default()
+            };
+            let e = TrajectoryChunk::try_from(m).expect_err("refused");
+            assert_eq!(e.field, "obs", "{e:?}");
+            assert!(e.reason.contains("too large"), "{e:?}");
+        }
+        let e = values("t", Some(&v1::Tensor { shape: vec![u64::MAX / 2], data: vec![] }), &[usize::MAX / 2])
+            .expect_err("refused");
+        assert!(e.reason.contains("too large"), "{e:?}");
     }
 }
