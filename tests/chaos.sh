@@ -60,7 +60,10 @@ fail() {
     exit 1
 }
 
-shm_files() { find /dev/shm /tmp/iceoryx2 -mindepth 1 ! -type d 2> /dev/null | sort; }
+# Every file but iceoryx2's machine-wide node counter (`iox2_*_node.<version>.global_mgmt`,
+# 16 bytes, created once per iceoryx2 version and kept on purpose: it belongs
+# to no node or service, and every iceoryx2 process on the box shares it).
+shm_files() { find /dev/shm /tmp/iceoryx2 -mindepth 1 ! -type d ! -name 'iox2_*_node.*.global_mgmt' 2> /dev/null | sort; }
 shm_files > "$dir/shm-before.txt"
 
 # Small environments: 3 actors x 2 envs x 250 steps = 1500 steps per update,
