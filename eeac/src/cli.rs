@@ -60,7 +60,7 @@ pub enum Command {
         after_help = "Examples:\n  eeac status --learner http://127.0.0.1:50051\n  eeac status --json\n  eeac status --watch"
     )]
     Status(StatusArgs),
-    /// List or download a learner's checkpoints.
+    /// List or download a learner's checkpoints, or verify checkpoint files.
     #[command(subcommand)]
     Checkpoints(CheckpointsCommand),
     /// Evaluate the checkpoints of runs and sweeps against the PID, draw the
@@ -535,6 +535,15 @@ pub struct HealthArgs {
 /// `eeac checkpoints` subcommands.
 #[derive(Debug, Subcommand)]
 pub enum CheckpointsCommand {
+    /// Verify checkpoint files on disk (format, metadata, SHA-256 digest,
+    /// and that a learner can resume from each); a directory stands for
+    /// every checkpoint in it. Fails when any does not verify or none is
+    /// found.
+    Verify {
+        /// Checkpoint files or directories (a run's `checkpoints/`).
+        #[arg(required = true, value_name = "PATH")]
+        paths: Vec<PathBuf>,
+    },
     /// List a learner's checkpoints.
     List {
         /// Learner URL.
