@@ -80,7 +80,7 @@ tls=(--tls-ca ca.crt --tls-cert client.crt --tls-key client.key)
 
 say "learner in $ns_learner, actors in $ns_a0 and $ns_a1"
 ip netns exec "$ns_learner" "$eeac" learner --listen 0.0.0.0:50051 --config run.toml --out run --no-shm --quiet \
-    --tls-cert learner.crt --tls-key learner.key --tls-ca ca.crt > learner.out 2> learner.err &
+    --linger-s 60 --tls-cert learner.crt --tls-key learner.key --tls-ca ca.crt > learner.out 2> learner.err &
 learner=$!
 pids+=("$learner")
 for _ in $(seq 100); do grep -q '^listening on' learner.out && break; sleep 0.1; done
@@ -124,12 +124,20 @@ cmp pulled.safetensors "run/checkpoints/step-$(printf '%09d' "$step").safetensor
     || fail "the pulled checkpoint differs from the learner's file"
 
 say "waiting for the run to finish"
-wait "$learner" || fail "the learner failed"
 wait "$actor0" || fail "actor 0 failed"
 wait "$actor1" || fail "actor 1 failed"
-pids=()
+wait_until 60 "s['phase'] == 'finished'" || fail "the learner did not finish"
 # While actor 0 was away updates had 500 steps, so the run ends on the first
 # update boundary at or past 300000.
 final=$(ls run/checkpoints | sed -n 's/^step-0*\([0-9][0-9]*\)\.safetensors$/\1/p' | sort -n | tail -n 1)
 [ "${final:-0}" -ge 300000 ] || fail "no final checkpoint (newest: ${final:-none})"
-say "local cluster rehearsal passed: $final steps over TLS across namespaces, a cut link survived, step $step pulled"
+say "the learner lingers (--linger-s): pulling the final checkpoint from $ns_client"
+ip netns exec "$ns_client" "$eeac" checkpoints pull --learner "$url" --step latest -o final.safetensors "${tls[@]}" \
+    2> pull.err || fail "the pull of the final checkpoint failed"
+[ "$(sed -n 's/^step \([0-9]*\):.*/\1/p' pull.err)" = "$final" ] || fail "the pull did not get step $final"
+cmp final.safetensors "run/checkpoints/step-$(printf '%09d' "$final").safetensors" \
+    || fail "the pulled final checkpoint differs from the learner's file"
+kill -INT "$learner"
+wait "$learner" || fail "the learner failed"
+pids=()
+say "local cluster rehearsal passed: $final steps over TLS across namespaces, a cut link survived, steps $step and $final pulled"

@@ -43,6 +43,10 @@ spec:
             - --config=/etc/eeac/run/run.toml
             - --actors=$(EEAC_ACTORS)
             - --resume-if-any
+            # After the run: 10 minutes to pull the final checkpoint over the
+            # Service (eeac checkpoints pull --step latest) and for the
+            # evaluator to finish, then the Job completes.
+            - --linger-s=600
             # Actors are on other pods: the shared-memory plane is of no use.
             - --no-shm
             - --tls-cert=/etc/eeac/tls/tls.crt

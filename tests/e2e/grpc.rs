@@ -415,3 +415,25 @@ fn a_resumed_run_whose_actor_died_starts_elastically_and_finishes_with_one() {
     assert!(last.exists(), "no final checkpoint at step {target}");
     drop(a0);
 }
+
+#[test]
+fn a_lingering_finished_learner_still_serves_its_final_checkpoint() {
+    let dir = scratch("grpc-linger");
+    let (mut learner, url) = start_learner(&dir, 4000, &["--linger-s", "60"]);
+    let _a0 = start_actor(&url, 0);
+    let _a1 = start_actor(&url, 1);
+    wait_for("the run to finish", || status(&url)["phase"] == "finished");
+    // Training is over, the process is still there and answers.
+    assert!(learner.0.try_wait().expect("wait").is_none(), "the learner did not linger");
+    let pulled = dir.join("final.safetensors");
+    let out =
+        run(&["checkpoints", "pull", "--learner", &url, "--step", "latest", "-o", pulled.to_str().expect("utf-8")]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stderr(&out).starts_with("step 4000:"), "{}", stderr(&out));
+    let served = std::fs::read(&pulled).expect("pulled file");
+    let on_disk = std::fs::read(dir.join("run/checkpoints/step-000004000.safetensors")).expect("final checkpoint");
+    assert_eq!(served, on_disk);
+    // An interrupt ends the linger at once.
+    interrupt(&learner.0);
+    assert!(exits_within(&mut learner, 20), "the lingering learner did not stop cleanly");
+}
