@@ -399,7 +399,7 @@ fn train_restarts_a_killed_actor_process_and_finishes() {
     let config = dir.join("tiny.toml");
     std::fs::write(&config, format!("{}straggler_deadline_s = 5.0\n", tiny_toml(4000))).expect("write config");
     let mut train = eeac()
-        .args(["train", "--quiet", "--steps", "300000", "--config"])
+        .args(["train", "--quiet", "--steps", "1500000", "--config"])
         .arg(&config)
         .arg("--out")
         .arg(dir.join("run"))
@@ -421,8 +421,8 @@ fn train_restarts_a_killed_actor_process_and_finishes() {
     let mut killed = None;
     for _ in 0..2 {
         let pid = wait_for_actor(killed);
-        // Let it join and train a little before it dies.
-        std::thread::sleep(Duration::from_secs(2));
+        // Let it join before it dies (the run must outlast both restarts).
+        std::thread::sleep(Duration::from_millis(500));
         let ok = std::process::Command::new("kill").args(["-9", &pid.to_string()]).status().expect("kill runs");
         assert!(ok.success());
         killed = Some(pid);
@@ -451,7 +451,7 @@ fn train_restarts_a_killed_actor_process_and_finishes() {
         .filter_map(|e| e.ok()?.file_name().to_str()?.strip_prefix("step-")?.strip_suffix(".safetensors")?.parse().ok())
         .max()
         .unwrap_or(0u64);
-    assert!((300_000..301_000).contains(&last), "final checkpoint at {last}; {err}");
+    assert!((1_500_000..1_501_000).contains(&last), "final checkpoint at {last}; {err}");
 }
 
 #[test]
