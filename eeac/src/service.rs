@@ -589,7 +589,7 @@ pub fn launch(args: RunArgs, shm: bool, follow: Option<Option<std::path::PathBuf
         bail!("the learner did not start ({status}); see its message above");
     };
     let url = format!("http://{addr}");
-    let spawn_actor = |id: usize| {
+    let mut spawn_actor = |id: usize| {
         let mut actor_cmd = Command::new(&exe);
         plaintext_env(&mut actor_cmd);
         actor_cmd
@@ -645,7 +645,6 @@ pub fn launch(args: RunArgs, shm: bool, follow: Option<Option<std::path::PathBuf
     let mut status_client = rt.block_on(client(&url, None, &plaintext)).ok();
     let mut forwarded = false;
     let mut actors = Supervisor::new(actors);
-    let mut start = |id: usize| spawn_actor(id);
     let learner_status = loop {
         if let Some(status) = learner.try_wait()? {
             break status;
@@ -667,7 +666,7 @@ pub fn launch(args: RunArgs, shm: bool, follow: Option<Option<std::path::PathBuf
         if !forwarded {
             // A crashed actor is restarted with backoff, up to a cap
             // (`supervise`); each event is said once.
-            for event in actors.poll(Instant::now(), &mut start)? {
+            for event in actors.poll(Instant::now(), &mut spawn_actor)? {
                 progress.println(&supervise::describe(&event));
             }
         }

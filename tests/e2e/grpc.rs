@@ -35,12 +35,19 @@ pub fn interrupt(child: &Child) {
 pub fn start_learner(dir: &Path, steps: u64, extra: &[&str]) -> (Proc, String) {
     let config = dir.join("small.toml");
     std::fs::write(&config, SMALL).expect("write config");
+    let config = config.to_str().expect("utf-8");
+    let steps = steps.to_string();
+    let args = [&["--steps", &steps, "--config", config][..], extra].concat();
+    spawn_learner("127.0.0.1:0", dir, &args)
+}
+
+/// Starts `eeac learner --listen <listen> --out <dir>/run` with `args`;
+/// returns it and its URL, read from its first line.
+pub fn spawn_learner(listen: &str, dir: &Path, args: &[&str]) -> (Proc, String) {
     let mut child = eeac()
-        .args(["learner", "--listen", "127.0.0.1:0", "--quiet", "--steps", &steps.to_string(), "--config"])
-        .arg(&config)
-        .arg("--out")
+        .args(["learner", "--listen", listen, "--quiet", "--out"])
         .arg(dir.join("run"))
-        .args(extra)
+        .args(args)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -348,20 +355,7 @@ fn a_resumed_run_whose_actor_died_starts_elastically_and_finishes_with_one() {
     // One port for both learners: the surviving actor reconnects to it.
     let port = std::net::TcpListener::bind("127.0.0.1:0").expect("bind").local_addr().expect("addr").port();
     let listen = format!("127.0.0.1:{port}");
-    let spawn_learner = |extra: &[&str]| {
-        let mut child = eeac()
-            .args(["learner", "--listen", &listen, "--quiet", "--out"])
-            .arg(dir.join("run"))
-            .args(extra)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("learner starts");
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().expect("stdout")).read_line(&mut line).expect("address line");
-        let addr = line.trim().strip_prefix("listening on ").unwrap_or_else(|| panic!("unexpected line {line:?}"));
-        (Proc(child), format!("http://{addr}"))
-    };
+    let spawn_learner = |args: &[&str]| spawn_learner(&listen, &dir, args);
     let config_arg = config.to_str().expect("utf-8");
     let (mut learner, url) = spawn_learner(&["--steps", "100000000", "--config", config_arg]);
     let a0 = start_actor(&url, 0);
