@@ -49,7 +49,6 @@ use eeac_common::Config;
 use eeac_common::rollout::{PolicySnapshot, TrajectoryChunk};
 use eeac_proto::v1;
 use eeac_proto::v1::learner_server::{Learner as LearnerRpc, LearnerServer};
-use sha2::{Digest, Sha256};
 use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
 
@@ -64,8 +63,6 @@ use crate::{Learner, store};
 pub const MAX_MESSAGE_BYTES: usize = eeac_proto::client::MAX_MESSAGE_BYTES;
 /// An actor not heard from for this long counts as disconnected.
 pub const QUIET_AFTER: Duration = Duration::from_secs(30);
-/// Checkpoint download chunk size, bytes.
-const CHECKPOINT_CHUNK: usize = 256 << 10;
 /// How often the shared-memory plane is tended (new subscribers, dead
 /// nodes).
 pub const TEND_EVERY: Duration = Duration::from_millis(250);
@@ -99,19 +96,6 @@ pub struct ServiceOptions {
     /// After training, keep serving while `WatchCheckpoints` streams are
     /// open (followers still downloading), for at most this long.
     pub follower_wait: Duration,
-}
-
-/// The checkpoints announced so far, for `WatchCheckpoints`: append-only,
-/// so every subscriber can send each entry exactly once, in order.
-#[derive(Clone, Debug, Default)]
-struct Ledger {
-    /// Every checkpoint announced, oldest first (a step appears again only
-    /// if its file was rewritten with other bytes).
-    checkpoints: Vec<v1::CheckpointInfo>,
-    /// Set once training is over.
-    end: Option<v1::RunEnd>,
-    /// Set when the server shuts down: open streams end.
-    closing: bool,
 }
 
 /// The parameters actors see.
@@ -207,27 +191,6 @@ struct Shared {
 impl Shared {
     fn state(&self) -> std::sync::MutexGuard<'_, State> {
         self.state.lock().expect("no handler panics while holding the state")
-    }
-
-    /// Announces the checkpoint file at `step` to `WatchCheckpoints`
-    /// subscribers, unless the same bytes were announced already. A file
-    /// that cannot be read or does not verify is not announced (and
-    /// logged): followers are only ever pointed at good files.
-    fn announce(&self, step: u64) {
-        let path = self.out.join("checkpoints").join(eeac_common::checkpoint::file_name(step));
-        match checkpoint_info(step, &path) {
-            Ok(info) => {
-                self.ledger.send_if_modified(|l| {
-                    let known =
-                        l.checkpoints.iter().rev().find(|c| c.step == step).is_some_and(|c| c.sha256 == info.sha256);
-                    if !known {
-                        l.checkpoints.push(info);
-                    }
-                    !known
-                });
-            }
-            Err(e) => tracing::warn!("checkpoint at step {step} not announced: {e}"),
-        }
     }
 
     fn reject(&self, kind: &'static str, message: String) -> Status {
@@ -576,23 +539,7 @@ impl LearnerRpc for Service {
         &self,
         _request: Request<v1::ListCheckpointsRequest>,
     ) -> std::result::Result<Response<v1::CheckpointList>, Status> {
-        let dir = self.0.out.join("checkpoints");
-        let list = tokio::task::spawn_blocking(move || -> Result<Vec<v1::CheckpointInfo>> {
-            let mut out = Vec::new();
-            for (step, path) in store::list(&dir)? {
-                let bytes = std::fs::read(&path).map_err(LearnerError::io("cannot read", &path))?;
-                // A corrupt file is listed (with policy version 0), as it
-                // always was: the list shows what is on disk.
-                let version =
-                    eeac_common::checkpoint::Checkpoint::from_bytes(&bytes).map_or(0, |c| c.meta.policy_version);
-                out.push(v1::CheckpointInfo { policy_version: version, ..file_info(step, &path, &bytes) });
-            }
-            Ok(out)
-        })
-        .await
-        .map_err(|e| Status::internal(e.to_string()))?
-        .map_err(|e| Status::internal(e.to_string()))?;
-        Ok(Response::new(v1::CheckpointList { checkpoints: list }))
+        self.0.list_checkpoints().await.map(Response::new)
     }
 
     type GetCheckpointStream = BoxStream<v1::CheckpointChunk>;
@@ -601,47 +548,7 @@ impl LearnerRpc for Service {
         &self,
         request: Request<v1::GetCheckpointRequest>,
     ) -> std::result::Result<Response<Self::GetCheckpointStream>, Status> {
-        let dir = self.0.out.join("checkpoints");
-        let which = request.into_inner().which;
-        let (step, bytes) = tokio::task::spawn_blocking(move || -> std::result::Result<(u64, Vec<u8>), Status> {
-            let path = match which {
-                Some(v1::get_checkpoint_request::Which::Step(step)) => {
-                    let list = store::list(&dir).map_err(|e| Status::internal(e.to_string()))?;
-                    list.into_iter()
-                        .find(|(s, _)| *s == step)
-                        .map(|(_, p)| p)
-                        .ok_or_else(|| Status::not_found(format!("no checkpoint at step {step}")))?
-                }
-                Some(v1::get_checkpoint_request::Which::Latest(_)) | None => {
-                    store::latest_valid(&dir)
-                        .map_err(|e| Status::internal(e.to_string()))?
-                        .ok_or_else(|| Status::not_found("no checkpoint yet"))?
-                        .0
-                }
-            };
-            // Never serve a corrupt file.
-            let checkpoint = store::load(&path).map_err(|e| Status::data_loss(e.to_string()))?;
-            let bytes = std::fs::read(&path).map_err(|e| Status::internal(e.to_string()))?;
-            Ok((checkpoint.meta.step, bytes))
-        })
-        .await
-        .map_err(|e| Status::internal(e.to_string()))??;
-        let sha = sha256_hex(&bytes);
-        let total = bytes.len() as u64;
-        let chunks: Vec<std::result::Result<v1::CheckpointChunk, Status>> = bytes
-            .chunks(CHECKPOINT_CHUNK)
-            .enumerate()
-            .map(|(i, data)| {
-                Ok(v1::CheckpointChunk {
-                    step,
-                    offset: (i * CHECKPOINT_CHUNK) as u64,
-                    total_size: total,
-                    sha256: if i == 0 { sha.clone() } else { String::new() },
-                    data: data.to_vec(),
-                })
-            })
-            .collect();
-        Ok(Response::new(Box::pin(tokio_stream::iter(chunks))))
+        self.0.get_checkpoint(request.into_inner().which).await.map(Response::new)
     }
 
     type WatchCheckpointsStream = BoxStream<v1::CheckpointEvent>;
@@ -650,97 +557,7 @@ impl LearnerRpc for Service {
         &self,
         request: Request<v1::WatchCheckpointsRequest>,
     ) -> std::result::Result<Response<Self::WatchCheckpointsStream>, Status> {
-        let after = request.into_inner().after_step;
-        let (tx, rx) = tokio::sync::mpsc::channel(16);
-        let ledger = self.0.ledger.subscribe();
-        let follower = FollowerGuard::new(self.0.clone());
-        tokio::spawn(announce_to(ledger, tx, after, self.0.run_id.clone(), follower));
-        Ok(Response::new(Box::pin(tokio_stream::wrappers::ReceiverStream::new(rx))))
-    }
-}
-
-/// Counts an open `WatchCheckpoints` stream while it lives.
-struct FollowerGuard(Arc<Shared>);
-
-impl FollowerGuard {
-    fn new(shared: Arc<Shared>) -> FollowerGuard {
-        shared.followers.fetch_add(1, Ordering::SeqCst);
-        FollowerGuard(shared)
-    }
-}
-
-impl Drop for FollowerGuard {
-    fn drop(&mut self) {
-        self.0.followers.fetch_sub(1, Ordering::SeqCst);
-    }
-}
-
-/// Feeds one `WatchCheckpoints` stream: every ledger entry after step
-/// `after`, in order, then the run's end; then waits for the client to
-/// close the stream (or the server to shut down). `follower` is held as
-/// long as the stream is fed.
-async fn announce_to<G: Send>(
-    mut ledger: tokio::sync::watch::Receiver<Ledger>,
-    tx: tokio::sync::mpsc::Sender<std::result::Result<v1::CheckpointEvent, Status>>,
-    after: u64,
-    run_id: String,
-    follower: G,
-) {
-    let _follower = follower;
-    let event = |e: v1::checkpoint_event::Event| Ok(v1::CheckpointEvent { run_id: run_id.clone(), event: Some(e) });
-    // Ledger entries already handled.
-    let mut seen = 0;
-    let mut ended = false;
-    loop {
-        let (new, end, closing) = {
-            let l = ledger.borrow_and_update();
-            (l.checkpoints[seen.min(l.checkpoints.len())..].to_vec(), l.end, l.closing)
-        };
-        if closing {
-            return;
-        }
-        seen += new.len();
-        for c in new.into_iter().filter(|c| c.step > after) {
-            if tx.send(event(v1::checkpoint_event::Event::Checkpoint(c))).await.is_err() {
-                return;
-            }
-        }
-        if let (Some(end), false) = (end, ended) {
-            ended = true;
-            if tx.send(event(v1::checkpoint_event::Event::RunEnd(end))).await.is_err() {
-                return;
-            }
-        }
-        tokio::select! {
-            changed = ledger.changed() => if changed.is_err() { return },
-            () = tx.closed() => return,
-        }
-    }
-}
-
-/// Size, SHA-256, policy version and write time of the checkpoint file at
-/// `path`, which must verify.
-fn checkpoint_info(step: u64, path: &std::path::Path) -> Result<v1::CheckpointInfo> {
-    let bytes = std::fs::read(path).map_err(LearnerError::io("cannot read", path))?;
-    let checkpoint = eeac_common::checkpoint::Checkpoint::from_bytes(&bytes)?;
-    Ok(v1::CheckpointInfo { policy_version: checkpoint.meta.policy_version, ..file_info(step, path, &bytes) })
-}
-
-/// What `ListCheckpoints` says of a file with `bytes` at `path` (policy
-/// version 0: not read).
-fn file_info(step: u64, path: &std::path::Path, bytes: &[u8]) -> v1::CheckpointInfo {
-    let written = std::fs::metadata(path)
-        .and_then(|m| m.modified())
-        .ok()
-        .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
-        .map_or(0.0, |d| d.as_secs_f64());
-    v1::CheckpointInfo {
-        step,
-        name: path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
-        size_bytes: bytes.len() as u64,
-        sha256: sha256_hex(bytes),
-        policy_version: 0,
-        written_unix_s: written,
+        Ok(Response::new(checkpoints::watch_checkpoints(&self.0, request.into_inner().after_step)))
     }
 }
 
@@ -773,11 +590,6 @@ fn metrics_snapshot(shared: &Shared) -> crate::metrics::Snapshot {
         checkpoint_age_s,
         phase: s.phase.to_owned(),
     }
-}
-
-/// Hex SHA-256 of `bytes`.
-pub fn sha256_hex(bytes: &[u8]) -> String {
-    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
 }
 
 /// The driver's view of the service.
@@ -898,14 +710,7 @@ impl Running {
         let (inbound_tx, inbound) = mpsc::sync_channel(config.run.actors.max(1) * 2 + 4);
         let (params, _) = tokio::sync::watch::channel(Published::NotYet);
         // The backlog of a resumed run: every file that verifies.
-        let mut backlog = Vec::new();
-        for (step, path) in store::list(&options.out.join("checkpoints"))? {
-            match checkpoint_info(step, &path) {
-                Ok(info) => backlog.push(info),
-                Err(e) => tracing::warn!("checkpoint at step {step} not announced: {e}"),
-            }
-        }
-        let (ledger, _) = tokio::sync::watch::channel(Ledger { checkpoints: backlog, ..Ledger::default() });
+        let (ledger, _) = tokio::sync::watch::channel(Ledger::of(&options.out.join("checkpoints"))?);
         let shm = if options.shm {
             eeac_shm::LearnerPlane::create(&options.run_id).map(Arc::new).map_err(|e| e.to_string())
         } else {
@@ -1053,7 +858,7 @@ impl Running {
     /// Stops the server, its runtime and the shm thread (`WatchCheckpoints`
     /// streams end).
     fn shut_down(self) {
-        self.shared.ledger.send_modify(|l| l.closing = true);
+        self.shared.close_ledger();
         drop(self.inbound);
         if let Some((thread, stop)) = self.shm_thread {
             stop.store(true, Ordering::SeqCst);
@@ -1130,7 +935,7 @@ pub fn serve(
     }
     running.end_training(phase);
     let completed = result.is_ok() && written.is_ok() && step >= config.run.total_steps;
-    running.shared.ledger.send_modify(|l| l.end = Some(v1::RunEnd { final_step: step, completed }));
+    running.shared.announce_end(step, completed);
     linger(&running.shared, options, stop, stopped);
     running.shut_down();
     let path = written?;
@@ -1142,74 +947,8 @@ mod shm_thread;
 use lifecycle::{linger, wait_for_actors};
 use shm_thread::shm_thread;
 
+mod checkpoints;
 mod ingest_bench;
+use checkpoints::Ledger;
+pub use checkpoints::sha256_hex;
 pub use ingest_bench::{measure_ingest, measure_shm_ingest};
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn info(step: u64, sha: &str) -> v1::CheckpointInfo {
-        v1::CheckpointInfo { step, sha256: sha.into(), ..v1::CheckpointInfo::default() }
-    }
-
-    type Events = tokio::sync::mpsc::Receiver<std::result::Result<v1::CheckpointEvent, Status>>;
-
-    /// The next event's step, or `None` for the run's end.
-    async fn next(rx: &mut Events) -> Option<u64> {
-        let e = rx.recv().await.expect("an event").expect("not an error");
-        assert_eq!(e.run_id, "r");
-        match e.event.expect("set") {
-            v1::checkpoint_event::Event::Checkpoint(c) => Some(c.step),
-            v1::checkpoint_event::Event::RunEnd(_) => None,
-        }
-    }
-
-    #[test]
-    fn a_subscriber_gets_the_backlog_after_its_step_then_each_new_entry_once_then_the_end() {
-        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().expect("runtime");
-        rt.block_on(async {
-            let backlog = vec![info(100, "a"), info(200, "b"), info(300, "c")];
-            let (ledger, _) = tokio::sync::watch::channel(Ledger { checkpoints: backlog, ..Ledger::default() });
-            let held = Arc::new(());
-            let (tx, mut rx) = tokio::sync::mpsc::channel(1);
-            let task = tokio::spawn(announce_to(ledger.subscribe(), tx, 100, "r".into(), held.clone()));
-            assert_eq!(next(&mut rx).await, Some(200));
-            assert_eq!(next(&mut rx).await, Some(300));
-            // Several entries while the subscriber is not reading (its
-            // buffer holds one): none is lost.
-            for step in [400, 500, 600] {
-                ledger.send_modify(|l| l.checkpoints.push(info(step, "x")));
-            }
-            ledger.send_modify(|l| l.end = Some(v1::RunEnd { final_step: 600, completed: true }));
-            for step in [400, 500, 600] {
-                assert_eq!(next(&mut rx).await, Some(step));
-            }
-            assert_eq!(next(&mut rx).await, None);
-            // After the end the stream stays open (the follower is still
-            // counted) until the server closes.
-            tokio::time::sleep(Duration::from_millis(50)).await;
-            assert!(!task.is_finished());
-            assert_eq!(Arc::strong_count(&held), 2);
-            ledger.send_modify(|l| l.closing = true);
-            task.await.expect("the feeder ends");
-            assert!(rx.recv().await.is_none(), "the stream ends");
-            assert_eq!(Arc::strong_count(&held), 1, "the follower is no longer counted");
-        });
-    }
-
-    #[test]
-    fn a_subscriber_that_goes_away_stops_its_feeder() {
-        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().expect("runtime");
-        rt.block_on(async {
-            let (ledger, _) = tokio::sync::watch::channel(Ledger::default());
-            let held = Arc::new(());
-            let (tx, rx) = tokio::sync::mpsc::channel(4);
-            let task = tokio::spawn(announce_to(ledger.subscribe(), tx, 0, "r".into(), held.clone()));
-            tokio::time::sleep(Duration::from_millis(20)).await;
-            drop(rx);
-            tokio::time::timeout(Duration::from_secs(5), task).await.expect("stops").expect("no panic");
-            assert_eq!(Arc::strong_count(&held), 1);
-        });
-    }
-}
