@@ -54,7 +54,6 @@ use tonic::{Request, Response, Status, Streaming};
 
 use crate::driver::{self, Inbound, LoopSummary, RecvError, Transport, UpdateReport};
 use crate::error::{LearnerError, Result};
-use crate::ppo::{Misfit, misfit};
 pub use crate::tls::ServerTls;
 use crate::{Learner, store};
 
@@ -66,9 +65,6 @@ pub const QUIET_AFTER: Duration = Duration::from_secs(30);
 /// How often the shared-memory plane is tended (new subscribers, dead
 /// nodes).
 pub const TEND_EVERY: Duration = Duration::from_millis(250);
-/// An shm actor whose node has not appeared this long after it registered
-/// counts as gone.
-const SHM_JOIN_GRACE: Duration = Duration::from_secs(10);
 
 /// How the service is reached and where it writes.
 #[derive(Clone, Debug)]
@@ -192,119 +188,6 @@ impl Shared {
     fn state(&self) -> std::sync::MutexGuard<'_, State> {
         self.state.lock().expect("no handler panics while holding the state")
     }
-
-    fn reject(&self, kind: &'static str, message: String) -> Status {
-        *self.state().rejected.entry(kind).or_insert(0) += 1;
-        Status::invalid_argument(message)
-    }
-
-    /// Edge validation of one gRPC chunk (see the module docs).
-    fn admit(&self, m: v1::TrajectoryChunk) -> std::result::Result<TrajectoryChunk, Status> {
-        // Unknown senders are refused before their message is decoded.
-        self.registered_envs(m.actor_id)?;
-        let chunk = TrajectoryChunk::try_from(m).map_err(|e| self.reject(e.kind, e.to_string()))?;
-        self.admit_chunk(chunk)
-    }
-
-    /// The env count `actor` registered, or the refusal of an unknown one.
-    fn registered_envs(&self, actor: u32) -> std::result::Result<usize, Status> {
-        // Take the value out first: the guard must be gone before `reject`
-        // locks the state again.
-        let envs = self.state().actors.get(&actor).map(|a| a.num_envs);
-        envs.ok_or_else(|| self.reject("unknown_actor", format!("unknown actor id {actor}: register first")))
-    }
-
-    /// The checks of a decoded chunk from any data plane, and the status
-    /// counters of an accepted one.
-    fn admit_chunk(&self, chunk: TrajectoryChunk) -> std::result::Result<TrajectoryChunk, Status> {
-        let actor = chunk.actor_id;
-        let envs = self.registered_envs(actor)?;
-        if chunk.num_envs != envs {
-            return Err(
-                self.reject("bad_shape", format!("chunk of {} envs; actor {actor} registered {envs}", chunk.num_envs))
-            );
-        }
-        let current = self.state().version;
-        match misfit(&chunk, &self.config, current) {
-            Some(m @ (Misfit::Steps { .. } | Misfit::ObsDim { .. })) => {
-                return Err(self.reject("bad_shape", m.to_string()));
-            }
-            Some(m @ Misfit::FutureVersion { .. }) => return Err(self.reject("future_version", m.to_string())),
-            None => {}
-        }
-        let mut s = self.state();
-        s.collected_steps += chunk.steps() as u64;
-        if let Some(a) = s.actors.get_mut(&actor) {
-            a.steps += chunk.steps() as u64;
-            a.lag = current - chunk.policy_version;
-            a.last_seen = Instant::now();
-            // Connected is not set here: a gRPC actor is connected while its
-            // parameter stream is open, an shm actor while its node is
-            // attached. A chunk still in flight from a killed actor must not
-            // bring it back (and keep its restarted successor from taking
-            // its id).
-            a.participating = true;
-        }
-        Ok(chunk)
-    }
-
-    /// The checks of an shm chunk's header, before its payload is copied:
-    /// an actor registered for shm, its env count, the run's step count and
-    /// the message size limit.
-    fn admit_shm_header(&self, h: &eeac_shm::ChunkHeader) -> std::result::Result<(), Status> {
-        let actor = h.actor_id;
-        let entry = self.state().actors.get(&actor).map(|a| (a.is_shm(), a.num_envs));
-        match entry {
-            Some((false, _)) => {
-                Err(self.reject("unknown_actor", format!("actor {actor} is not registered for shared memory")))
-            }
-            None => Err(self.reject("unknown_actor", format!("unknown actor id {actor}: register first"))),
-            Some((_, envs)) if h.num_envs as usize != envs => {
-                Err(self.reject("bad_shape", format!("chunk of {} envs; actor {actor} registered {envs}", h.num_envs)))
-            }
-            Some(_) if h.num_steps as usize != self.config.ppo.num_steps => Err(self.reject(
-                "bad_shape",
-                format!("chunk of {} steps; the run has {}", h.num_steps, self.config.ppo.num_steps),
-            )),
-            Some(_) if h.payload_words().is_none_or(|w| w.saturating_mul(4) > MAX_MESSAGE_BYTES) => {
-                Err(self.reject("oversized", format!("chunk from actor {actor} exceeds {MAX_MESSAGE_BYTES} bytes")))
-            }
-            Some(_) => Ok(()),
-        }
-    }
-
-    /// Marks shm actors connected while their node is attached and
-    /// disconnected once it is gone (see the module docs; a fresh
-    /// registration has [`SHM_JOIN_GRACE`] to appear).
-    fn note_shm_peers(&self, peers: &eeac_shm::Peers) {
-        let mut s = self.state();
-        let now = Instant::now();
-        for (id, a) in s.actors.iter_mut() {
-            if !a.is_shm() {
-                continue;
-            }
-            if peers.alive.contains(id) {
-                // Its node is there, so it is connected (again, if a partial
-                // listing or a slow start had counted it out).
-                a.shm_seen = true;
-                a.connected = true;
-                continue;
-            }
-            if !a.connected {
-                continue;
-            }
-            // Listed dead only counts for this registration once its node
-            // was seen alive (a killed predecessor with the same id shows as
-            // dead too); absent counts only if every node was identified.
-            let dead = a.shm_seen && peers.dead.contains(id);
-            let absent = peers.complete && (a.shm_seen || now.duration_since(a.registered) > SHM_JOIN_GRACE);
-            if dead || absent {
-                a.connected = false;
-                let how = if peers.dead.contains(id) { "its process died" } else { "it left" };
-                tracing::info!("shm actor {id} is gone: {how}");
-            }
-        }
-    }
 }
 
 /// The tonic service.
@@ -348,75 +231,7 @@ impl LearnerRpc for Service {
         &self,
         request: Request<v1::ActorHello>,
     ) -> std::result::Result<Response<v1::Assignment>, Status> {
-        let hello = request.into_inner();
-        if matches!(self.0.state().phase, "stopping" | "finished") {
-            return Err(Status::out_of_range("training has finished"));
-        }
-        let transport = v1::Transport::try_from(hello.transport).unwrap_or(v1::Transport::Unspecified);
-        let shm = if transport == v1::Transport::Shm {
-            let plane = self.0.shm.as_ref().map_err(|why| {
-                Status::failed_precondition(format!(
-                    "this learner has no shared-memory data plane ({why}); use --transport grpc"
-                ))
-            })?;
-            let ours = self.0.host_key.as_deref().unwrap_or("no host identity");
-            if self.0.host_key.as_deref() != Some(hello.host_key.as_str()) || hello.host_key.is_empty() {
-                return Err(Status::failed_precondition(format!(
-                    "actor host `{}` ({}) is not the learner's host ({ours}): shared memory works only on the \
-                     learner's host; use --transport grpc",
-                    hello.host,
-                    if hello.host_key.is_empty() { "no host identity" } else { &hello.host_key },
-                )));
-            }
-            // The actor taking its id back does not count against the limit.
-            if self.0.state().connected_shm_actors(hello.requested_id) >= eeac_shm::MAX_ACTORS {
-                return Err(Status::resource_exhausted(format!(
-                    "this learner serves at most {} shm actors; use --transport grpc for more",
-                    eeac_shm::MAX_ACTORS
-                )));
-            }
-            let names = plane.names();
-            Some(v1::ShmServices { trajectories: names.trajectories.clone(), parameters: names.parameters.clone() })
-        } else {
-            None
-        };
-        let num_envs = if hello.num_envs == 0 { self.0.config.run.envs_per_actor } else { hello.num_envs as usize };
-        if num_envs > 1 << 16 {
-            return Err(Status::invalid_argument(format!("num_envs {num_envs} is too large")));
-        }
-        let mut s = self.0.state();
-        let free = |s: &State, id: u32| s.actors.get(&id).is_none_or(|a| !a.connected);
-        let id = match hello.requested_id {
-            Some(id) if free(&s, id) => id,
-            Some(id) => return Err(Status::already_exists(format!("actor id {id} is held by a connected actor"))),
-            None => (0..).find(|id| free(&s, *id)).expect("some id is free"),
-        };
-        let previous_steps = s.actors.get(&id).map_or(0, |a| a.steps);
-        s.actors.insert(
-            id,
-            ActorEntry {
-                host: hello.host,
-                transport: if shm.is_some() { v1::Transport::Shm } else { v1::Transport::Grpc } as i32,
-                num_envs,
-                steps: previous_steps,
-                lag: 0,
-                last_seen: Instant::now(),
-                connected: true,
-                participating: true,
-                registered: Instant::now(),
-                shm_seen: false,
-            },
-        );
-        tracing::info!("actor {id} registered ({num_envs} envs, {})", if shm.is_some() { "shm" } else { "grpc" });
-        Ok(Response::new(v1::Assignment {
-            actor_id: id,
-            run_id: self.0.run_id.clone(),
-            config_toml: self.0.config_toml.clone(),
-            run_seed: self.0.config.run.seed,
-            policy_version: s.version,
-            num_envs: num_envs as u32,
-            shm,
-        }))
+        self.0.register(request.into_inner()).map(Response::new)
     }
 
     async fn push_trajectories(
@@ -846,6 +661,7 @@ mod shm_thread;
 use lifecycle::{linger, wait_for_actors};
 use shm_thread::shm_thread;
 
+mod admission;
 mod checkpoints;
 mod ingest_bench;
 mod status;

@@ -1,5 +1,6 @@
-//! The thread that receives shm actors' chunks and tends the plane (see the
-//! service's module docs).
+//! The thread that receives shm actors' chunks and tends the plane, and
+//! what tending tells about shm actors: whether each is still attached (see
+//! the service's module docs).
 
 use super::*;
 
@@ -53,6 +54,45 @@ fn shm_loop(shared: &Shared, plane: &eeac_shm::LearnerPlane, stop: &AtomicBool) 
             Err(e) => {
                 tracing::warn!("{e}");
                 std::thread::sleep(TEND_EVERY);
+            }
+        }
+    }
+}
+
+/// An shm actor whose node has not appeared this long after it registered
+/// counts as gone.
+const SHM_JOIN_GRACE: Duration = Duration::from_secs(10);
+
+impl Shared {
+    /// Marks shm actors connected while their node is attached and
+    /// disconnected once it is gone (see the service's module docs; a fresh
+    /// registration has [`SHM_JOIN_GRACE`] to appear).
+    fn note_shm_peers(&self, peers: &eeac_shm::Peers) {
+        let mut s = self.state();
+        let now = Instant::now();
+        for (id, a) in s.actors.iter_mut() {
+            if !a.is_shm() {
+                continue;
+            }
+            if peers.alive.contains(id) {
+                // Its node is there, so it is connected (again, if a partial
+                // listing or a slow start had counted it out).
+                a.shm_seen = true;
+                a.connected = true;
+                continue;
+            }
+            if !a.connected {
+                continue;
+            }
+            // Listed dead only counts for this registration once its node
+            // was seen alive (a killed predecessor with the same id shows as
+            // dead too); absent counts only if every node was identified.
+            let dead = a.shm_seen && peers.dead.contains(id);
+            let absent = peers.complete && (a.shm_seen || now.duration_since(a.registered) > SHM_JOIN_GRACE);
+            if dead || absent {
+                a.connected = false;
+                let how = if peers.dead.contains(id) { "its process died" } else { "it left" };
+                tracing::info!("shm actor {id} is gone: {how}");
             }
         }
     }
