@@ -42,17 +42,16 @@ use std::pin::Pin;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
-use std::task::{Context, Poll};
 use std::time::{Duration, Instant};
 
 use eeac_common::Config;
 use eeac_common::rollout::{PolicySnapshot, TrajectoryChunk};
 use eeac_proto::v1;
 use eeac_proto::v1::learner_server::{Learner as LearnerRpc, LearnerServer};
-use tokio_stream::{Stream, StreamExt};
+use tokio_stream::Stream;
 use tonic::{Request, Response, Status, Streaming};
 
-use crate::driver::{self, Inbound, LoopSummary, RecvError, Transport, UpdateReport};
+use crate::driver::{self, Inbound, LoopSummary, UpdateReport};
 use crate::error::{LearnerError, Result};
 pub use crate::tls::ServerTls;
 use crate::{Learner, store};
@@ -195,36 +194,6 @@ struct Service(Arc<Shared>);
 
 type BoxStream<T> = Pin<Box<dyn Stream<Item = std::result::Result<T, Status>> + Send + 'static>>;
 
-/// A parameter stream that marks its actor disconnected when dropped (the
-/// client went away).
-struct Tracked {
-    inner: BoxStream<v1::PolicyParameters>,
-    shared: Arc<Shared>,
-    actor: u32,
-    /// When the registration this stream belongs to was made: a stream of
-    /// an earlier session that closes late must not disconnect the actor's
-    /// new registration.
-    registered: Option<Instant>,
-}
-
-impl Stream for Tracked {
-    type Item = std::result::Result<v1::PolicyParameters, Status>;
-
-    fn poll_next(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Option<Self::Item>> {
-        self.inner.as_mut().poll_next(cx)
-    }
-}
-
-impl Drop for Tracked {
-    fn drop(&mut self) {
-        if let Some(a) = self.shared.state().actors.get_mut(&self.actor)
-            && Some(a.registered) == self.registered
-        {
-            a.connected = false;
-        }
-    }
-}
-
 #[tonic::async_trait]
 impl LearnerRpc for Service {
     async fn register(
@@ -238,48 +207,16 @@ impl LearnerRpc for Service {
         &self,
         request: Request<Streaming<v1::TrajectoryChunk>>,
     ) -> std::result::Result<Response<v1::PushSummary>, Status> {
-        let mut stream = request.into_inner();
-        let mut summary = v1::PushSummary::default();
-        while let Some(message) = stream.next().await {
-            let message = message.map_err(|e| {
-                if e.code() == tonic::Code::OutOfRange || e.code() == tonic::Code::ResourceExhausted {
-                    self.0.reject("oversized", format!("message too large: {}", e.message()))
-                } else {
-                    e
-                }
-            })?;
-            let chunk = self.0.admit(message)?;
-            let steps = chunk.steps() as u64;
-            let tx = self.0.inbound.clone();
-            let sent = tokio::task::spawn_blocking(move || tx.send(Inbound::Chunk(Box::new(chunk))).is_ok())
-                .await
-                .unwrap_or(false);
-            if !sent {
-                // The training loop is gone: nothing more is accepted.
-                return Err(Status::unavailable("training has finished"));
-            }
-            summary.accepted += 1;
-            summary.steps_accepted += steps;
-        }
-        Ok(Response::new(summary))
+        self.0.push_trajectories(request.into_inner()).await.map(Response::new)
     }
 
-    type WatchParametersStream = Tracked;
+    type WatchParametersStream = grpc_plane::Tracked;
 
     async fn watch_parameters(
         &self,
         request: Request<v1::WatchRequest>,
     ) -> std::result::Result<Response<Self::WatchParametersStream>, Status> {
-        let actor = request.into_inner().actor_id;
-        let registered = self.0.state().actors.get(&actor).map(|a| a.registered);
-        let rx = self.0.params.subscribe();
-        let inner = tokio_stream::wrappers::WatchStream::new(rx)
-            .take_while(|p| !matches!(p, Published::Finished))
-            .filter_map(|p| match p {
-                Published::Version(v) => Some(Ok((*v).clone())),
-                _ => None,
-            });
-        Ok(Response::new(Tracked { inner: Box::pin(inner), shared: self.0.clone(), actor, registered }))
+        Ok(Response::new(grpc_plane::watch_parameters(&self.0, request.into_inner().actor_id)))
     }
 
     async fn get_status(
@@ -320,57 +257,6 @@ impl LearnerRpc for Service {
         request: Request<v1::WatchCheckpointsRequest>,
     ) -> std::result::Result<Response<Self::WatchCheckpointsStream>, Status> {
         Ok(Response::new(checkpoints::watch_checkpoints(&self.0, request.into_inner().after_step)))
-    }
-}
-
-/// The driver's view of the service.
-struct Grpc {
-    shared: Arc<Shared>,
-    rx: mpsc::Receiver<Inbound>,
-}
-
-impl Transport for Grpc {
-    fn recv(&mut self, timeout: Duration) -> std::result::Result<Inbound, RecvError> {
-        match self.rx.recv_timeout(timeout) {
-            Ok(m) => Ok(m),
-            Err(mpsc::RecvTimeoutError::Timeout) => Err(RecvError::Timeout),
-            Err(mpsc::RecvTimeoutError::Disconnected) => Err(RecvError::Closed),
-        }
-    }
-
-    fn publish(&mut self, snapshot: PolicySnapshot) {
-        self.shared.state().version = snapshot.version;
-        self.shared.params.send_replace(Published::Version(Arc::new(v1::PolicyParameters::from(&snapshot))));
-        if let Ok(plane) = &self.shared.shm
-            && let Err(e) = plane.publish(&snapshot, false)
-        {
-            // Its shm actors will not see this version: stop waiting for
-            // them rather than hang the sync update.
-            tracing::error!("cannot publish version {} over shared memory: {e}", snapshot.version);
-            for a in self.shared.state().actors.values_mut().filter(|a| a.is_shm()) {
-                a.connected = false;
-            }
-        }
-        *self.shared.last.lock().expect("no panics while holding the snapshot") = Some(snapshot);
-    }
-
-    fn participants(&self) -> Vec<u32> {
-        let s = self.shared.state();
-        let now = Instant::now();
-        s.actors
-            .iter()
-            .filter(|(_, a)| a.connected && a.participating && now.duration_since(a.last_seen) < QUIET_AFTER)
-            .map(|(id, _)| *id)
-            .collect()
-    }
-
-    fn left_out(&mut self, actors: &[u32]) {
-        let mut s = self.shared.state();
-        for id in actors {
-            if let Some(a) = s.actors.get_mut(id) {
-                a.participating = false;
-            }
-        }
     }
 }
 
@@ -663,8 +549,11 @@ use shm_thread::shm_thread;
 
 mod admission;
 mod checkpoints;
+mod grpc_plane;
 mod ingest_bench;
 mod status;
+mod transport;
 use checkpoints::Ledger;
 pub use checkpoints::sha256_hex;
 pub use ingest_bench::{measure_ingest, measure_shm_ingest};
+use transport::Grpc;
