@@ -34,6 +34,24 @@
 //! carry a policy version that is not from the future. A refused chunk ends
 //! its stream with `INVALID_ARGUMENT` and is counted in the status by reason;
 //! over shm, where there is no stream to end, it is counted and logged.
+//!
+//! Where things are: this file holds [`ServiceOptions`], the state the
+//! handlers and the training loop share, and [`serve`], the run from start
+//! to end. Each concern has a file of its own under `service/`:
+//!
+//! | file | its one job |
+//! | --- | --- |
+//! | `rpc.rs` | the tonic `Learner` trait: each RPC handed to its concern |
+//! | `admission.rs` | registration and the edge validation of chunks from both planes |
+//! | `grpc_plane.rs` | `PushTrajectories` in, `WatchParameters` out |
+//! | `shm_thread.rs` | the thread receiving shm chunks and tending the plane |
+//! | `transport.rs` | the training loop's view: the queue, broadcast over both planes |
+//! | `status.rs` | `GetStatus`, the `/metrics` snapshot, `ReportEvaluation` |
+//! | `checkpoints.rs` | listing, download and `WatchCheckpoints` announcements |
+//! | `auth.rs` | the bearer-token check |
+//! | `server.rs` | starting and stopping the runtime, ports, servers and threads |
+//! | `lifecycle.rs` | waiting for actors before training, lingering after it |
+//! | `ingest_bench.rs` | the ingest benchmarks of `eeac bench` |
 
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
@@ -45,15 +63,35 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use eeac_common::Config;
-use eeac_common::rollout::{PolicySnapshot, TrajectoryChunk};
+use eeac_common::rollout::PolicySnapshot;
 use eeac_proto::v1;
 use tokio_stream::Stream;
 use tonic::Status;
 
 use crate::driver::{self, Inbound, LoopSummary, UpdateReport};
-use crate::error::{LearnerError, Result};
-pub use crate::tls::ServerTls;
+use crate::error::Result;
 use crate::{Learner, store};
+
+mod admission;
+mod auth;
+mod checkpoints;
+mod grpc_plane;
+mod ingest_bench;
+mod lifecycle;
+mod rpc;
+mod server;
+mod shm_thread;
+mod status;
+mod transport;
+
+pub use crate::tls::ServerTls;
+pub use checkpoints::sha256_hex;
+pub use ingest_bench::{measure_ingest, measure_shm_ingest};
+
+use checkpoints::Ledger;
+use lifecycle::{linger, wait_for_actors};
+use server::Running;
+use transport::Grpc;
 
 /// Largest message the service accepts, bytes (a chunk of 64 envs × 500
 /// steps is about 2.5 MB); clients use the same limit.
@@ -241,22 +279,3 @@ pub fn serve(
     let path = written?;
     Ok((result?, path))
 }
-
-mod lifecycle;
-mod shm_thread;
-use lifecycle::{linger, wait_for_actors};
-
-mod admission;
-mod auth;
-mod checkpoints;
-mod grpc_plane;
-mod ingest_bench;
-mod rpc;
-mod server;
-mod status;
-mod transport;
-use checkpoints::Ledger;
-pub use checkpoints::sha256_hex;
-pub use ingest_bench::{measure_ingest, measure_shm_ingest};
-use server::Running;
-use transport::Grpc;

@@ -2,7 +2,19 @@
 //! real service that only validates and queues, fed by synthetic actors,
 //! so the figure is the edge's capacity and not the learner's.
 
-use super::*;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use eeac_common::Config;
+use eeac_common::rollout::TrajectoryChunk;
+use eeac_proto::v1;
+
+use super::{MAX_MESSAGE_BYTES, Running, ServiceOptions};
+use crate::driver::Inbound;
+use crate::error::{LearnerError, Result};
+
 /// Ingest capacity over gRPC: `actors` synthetic clients each stream
 /// `chunks` copies of a pre-built valid chunk to a service that only
 /// validates and queues (nothing trains); returns environment steps per

@@ -1,9 +1,14 @@
 //! The two ends of a served run: waiting for the actors before training
 //! (elastic start) and lingering after it.
 
-use super::*;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
 
-/// Keeps the finished service answering (see [`serve`]): for
+use eeac_common::Config;
+
+use super::{ServiceOptions, Shared};
+
+/// Keeps the finished service answering (see [`super::serve`]): for
 /// `options.linger`, and while `WatchCheckpoints` streams are open for at
 /// most `options.follower_wait`. An interrupt that arrives now (`stop` set
 /// when it was not, `was_stopped`) ends the wait.

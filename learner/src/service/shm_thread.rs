@@ -2,7 +2,11 @@
 //! what tending tells about shm actors: whether each is still attached (see
 //! the service's module docs).
 
-use super::*;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use super::{Shared, TEND_EVERY};
+use crate::driver::Inbound;
 
 /// [`shm_loop`], and if it ends by a panic while training goes on, a
 /// failure for the training loop (which would otherwise wait for shm chunks
