@@ -92,7 +92,7 @@ impl Shared {
         Status::invalid_argument(message)
     }
 
-    /// Edge validation of one gRPC chunk (see the module docs).
+    /// Edge validation of one gRPC chunk (see the service's module docs).
     pub(super) fn admit(&self, m: v1::TrajectoryChunk) -> std::result::Result<TrajectoryChunk, Status> {
         // Unknown senders are refused before their message is decoded.
         self.registered_envs(m.actor_id)?;
