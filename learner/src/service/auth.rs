@@ -1,5 +1,6 @@
-//! The token check: with a token configured, every request must carry
-//! `authorization: Bearer <token>` (the health-only port has no check).
+//! The token check: with a token configured, every `Learner` request must
+//! carry `authorization: Bearer <token>` (the health service, on either
+//! port, has no check).
 
 use std::sync::Arc;
 
