@@ -233,6 +233,16 @@ mod tests {
     }
 
     #[test]
+    fn write_failure_cap_is_checked() {
+        let err = Config::from_toml_str("[run]\nmax_write_failures = 0\n").unwrap_err().to_string();
+        assert!(err.contains("run.max_write_failures") && err.contains("got 0"), "{err}");
+        let err = Config::from_toml_str("[run]\nmax_write_failures = -1\n").unwrap_err().to_string();
+        assert!(err.contains("max_write_failures"), "{err}");
+        let c = Config::from_toml_str("[run]\nmax_write_failures = 10\n").expect("valid");
+        assert_eq!(c.run.max_write_failures, 10);
+    }
+
+    #[test]
     fn wrong_type_is_named() {
         let err = Config::from_toml_str("[task]\nsuite = 3\n").unwrap_err().to_string();
         assert!(err.contains("suite"), "{err}");

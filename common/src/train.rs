@@ -220,6 +220,14 @@ pub struct RunConfig {
     pub start_deadline_s: f64,
     /// Fewest actors an elastic start trains with (1 ≤ it ≤ `actors`).
     pub min_actors: usize,
+    /// The learner stops with an error once a file of the run (the
+    /// checkpoints, `progress.csv`, the TensorBoard event file) has failed
+    /// this many write attempts in a row. A failed checkpoint leaves the
+    /// previous ones intact and is tried again at the next checkpoint; a
+    /// failed append is held in memory and tried again at the next
+    /// checkpoint boundary, so each file gets one attempt per checkpoint
+    /// interval.
+    pub max_write_failures: u32,
 }
 
 impl Default for RunConfig {
@@ -235,6 +243,7 @@ impl Default for RunConfig {
             straggler_deadline_s: 30.0,
             start_deadline_s: 60.0,
             min_actors: 1,
+            max_write_failures: 3,
         }
     }
 }
@@ -251,6 +260,7 @@ impl Validate for RunConfig {
         check_count(&join(key, "envs_per_actor"), self.envs_per_actor, 1 << 20)?;
         check_positive(&join(key, "straggler_deadline_s"), self.straggler_deadline_s)?;
         check_positive(&join(key, "start_deadline_s"), self.start_deadline_s)?;
+        check_count(&join(key, "max_write_failures"), self.max_write_failures as usize, 1_000_000)?;
         if self.min_actors == 0 || self.min_actors > self.actors {
             return Err(invalid(
                 &join(key, "min_actors"),

@@ -172,6 +172,11 @@ struct StatusJson {
     rejected: Vec<(String, u64)>,
     planned_actors: u32,
     started_with_actors: u32,
+    /// Failed write attempts of the run's files: the longest current run
+    /// of one file, all since the learner started, the newest message.
+    write_failures_in_a_row: u32,
+    write_failures_total: u64,
+    last_write_error: String,
     actors: Vec<ActorJson>,
     /// The newest evaluation a follower reported.
     latest_evaluation: Option<EvaluationJson>,
@@ -228,6 +233,9 @@ fn status_json(s: v1::Status) -> StatusJson {
         }),
         planned_actors: s.planned_actors,
         started_with_actors: s.started_with_actors,
+        write_failures_in_a_row: s.write_failures_in_a_row,
+        write_failures_total: s.write_failures_total,
+        last_write_error: s.last_write_error,
         actors: s
             .actors
             .into_iter()
@@ -269,6 +277,12 @@ fn print_status(s: &StatusJson) {
         println!(
             "  evaluated step {}: MAE {:.4} rad/s  motor change {:.2} RPM/step  shaft energy {:.2} J  ({} {} episodes)",
             e.step, e.mae_rad_s, e.mean_motor_delta_rpm, e.energy_mech_j, e.episodes, e.suite
+        );
+    }
+    if s.write_failures_total > 0 {
+        println!(
+            "  write failures {} in a row, {} in all; last: {}",
+            s.write_failures_in_a_row, s.write_failures_total, s.last_write_error
         );
     }
     let connected = s.actors.iter().filter(|a| a.connected).count();

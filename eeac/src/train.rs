@@ -59,9 +59,14 @@ pub fn run(args: TrainArgs) -> Result<()> {
 
     let mut learner = resumed.unwrap_or_else(|| Learner::new(&config));
     let outcome = train_inproc(&config, &mut learner, &out, &run_id, &stop, args.quiet);
-    // Whatever happened, keep the learner's state.
-    let final_path = store::write_atomic(&out.join("checkpoints"), &learner.checkpoint(&run_id))?;
+    // Whatever happened, keep the learner's state; but the loop's error
+    // comes first, since it says why the run stopped.
+    let written = store::write_atomic(&out.join("checkpoints"), &learner.checkpoint(&run_id));
+    if let (Err(_), Err(e)) = (&outcome, &written) {
+        eprintln!("warning: no final checkpoint: {e}");
+    }
     let summary = outcome?;
+    let final_path = written?;
     eprintln!(
         "trained {} steps in {:.1} s ({:.0} steps/s), policy version {}; final checkpoint {}",
         summary.steps,
@@ -162,7 +167,12 @@ fn train_inproc(
     let result = driver::run(config, learner, &mut transport, out, run_id, stop, &mut |r| {
         let ret = r.episodic_return.map_or_else(|| "-".to_owned(), |v| format!("{v:.2}"));
         let err = r.rate_error_rad_s.map_or_else(|| "-".to_owned(), |v| format!("{v:.3}"));
-        progress.update(r.stats.global_step, r.steps_per_s, &format!("return {ret}  rate error {err} rad/s"));
+        let writes = if r.writes.total > 0 {
+            format!("  write failures {} in a row, {} in all", r.writes.in_a_row, r.writes.total)
+        } else {
+            String::new()
+        };
+        progress.update(r.stats.global_step, r.steps_per_s, &format!("return {ret}  rate error {err} rad/s{writes}"));
     });
     progress.finish();
     board.close();

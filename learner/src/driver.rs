@@ -19,10 +19,10 @@
 //! column but `global_step` is a scalar of that name at step `global_step`,
 //! holding the number the CSV shows; empty cells are left out) and
 //! `checkpoints/` (atomic, at the first update boundary at or after each
-//! multiple of `run.checkpoint_every_steps`).
+//! multiple of `run.checkpoint_every_steps`). A write of any of them that
+//! fails does not stop training until it has failed
+//! `run.max_write_failures` times in a row ([`crate::run_files`]).
 
-use std::fs;
-use std::io::Write;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -32,8 +32,9 @@ use eeac_common::rollout::{PolicySnapshot, TrajectoryChunk};
 use eeac_common::train::SyncMode;
 
 use crate::error::{LearnerError, Result};
-use crate::tensorboard::EventWriter;
-use crate::{Learner, UpdateStats, store};
+use crate::run_files::RunFiles;
+pub use crate::run_files::WriteFailures;
+use crate::{Learner, UpdateStats};
 
 /// Column names of `progress.csv`.
 pub const PROGRESS_HEADER: &str = "global_step,policy_version,time_s,charts/SPS,charts/episodic_return,\
@@ -101,6 +102,8 @@ pub struct UpdateReport {
     pub checkpoint_step: Option<u64>,
     /// Wall time of the PPO update itself (not the gathering), s.
     pub update_s: f64,
+    /// Failed writes of the run's files so far.
+    pub writes: WriteFailures,
 }
 
 /// The end of a loop.
@@ -125,21 +128,7 @@ pub fn run(
     observe: &mut dyn FnMut(&UpdateReport),
 ) -> Result<LoopSummary> {
     let run = &config.run;
-    let io = LearnerError::io;
-    let ckpt_dir = out.join("checkpoints");
-    fs::create_dir_all(&ckpt_dir).map_err(io("cannot create", &ckpt_dir))?;
-    let progress_path = out.join("progress.csv");
-    let new_file = !progress_path.exists();
-    let file = fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&progress_path)
-        .map_err(io("cannot open", &progress_path))?;
-    let mut progress = std::io::BufWriter::new(file);
-    if new_file {
-        writeln!(progress, "{PROGRESS_HEADER}").map_err(io("cannot write", &progress_path))?;
-    }
-    let mut tb = EventWriter::create(&out.join("tb"))?;
+    let mut files = RunFiles::open(out, PROGRESS_HEADER, run.max_write_failures)?;
     let sync = run.mode == SyncMode::Sync;
     let deadline = Duration::from_secs_f64(run.straggler_deadline_s);
     let start = Instant::now();
@@ -237,18 +226,21 @@ pub fn run(
             ),
             checkpoint_step: None,
             update_s,
+            writes: WriteFailures::default(),
         };
         let row = progress_row(&report, elapsed);
-        writeln!(progress, "{row}").map_err(io("cannot write", &progress_path))?;
-        progress.flush().map_err(io("cannot write", &progress_path))?;
-        tb.scalars(learner.global_step(), &scalars_of_row(&row))?;
-        while learner.global_step() >= next_checkpoint {
-            store::write_atomic(&ckpt_dir, &learner.checkpoint(run_id))?;
-            report.checkpoint_step = Some(learner.global_step());
-            next_checkpoint += every;
+        files.log(&row, learner.global_step(), &scalars_of_row(&row))?;
+        if learner.global_step() >= next_checkpoint {
+            // Written or not, the next one is due at the next multiple.
+            if files.checkpoint(&learner.checkpoint(run_id))?.is_some() {
+                report.checkpoint_step = Some(learner.global_step());
+            }
+            next_checkpoint = (learner.global_step() / every + 1) * every;
         }
+        report.writes = files.failures();
         observe(&report);
     }
+    files.finish();
     Ok(LoopSummary { steps: learner.global_step() - start_step, seconds: start.elapsed().as_secs_f64() })
 }
 

@@ -32,6 +32,19 @@ pub enum LearnerError {
     /// not match, ...).
     #[error("TLS: {0}")]
     Tls(String),
+    /// A file of the run failed `run.max_write_failures` write attempts in
+    /// a row (see [`crate::run_files`]).
+    #[error(
+        "{what} failed {failures} write attempts in a row (run.max_write_failures = {failures}), the last with: {last}"
+    )]
+    TooManyWriteFailures {
+        /// Which file.
+        what: &'static str,
+        /// Failed attempts in a row.
+        failures: u32,
+        /// The last attempt's error.
+        last: String,
+    },
     /// A filesystem operation on the run directory failed. The OS error is
     /// part of the message and deliberately not a `source`, so a printed
     /// error chain names it once.

@@ -9,6 +9,7 @@ pub mod error;
 pub mod gae;
 pub mod metrics;
 pub mod ppo;
+pub mod run_files;
 pub mod service;
 pub mod store;
 pub mod tensorboard;

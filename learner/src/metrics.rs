@@ -23,6 +23,8 @@
 //! | `eeac_checkpoint_age_seconds` | gauge | age of the newest checkpoint file (absent before the first) |
 //! | `eeac_update_duration_seconds` | histogram | wall time of one PPO update |
 //! | `eeac_phase` | gauge, `phase` | 1 for the current phase |
+//! | `eeac_write_failures_total` | counter | failed write attempts of the run's files (checkpoints, `progress.csv`, TensorBoard) |
+//! | `eeac_write_failures_in_a_row` | gauge | the longest current run of failed attempts of one file (the learner stops at `run.max_write_failures`) |
 
 use std::convert::Infallible;
 use std::sync::Arc;
@@ -73,6 +75,10 @@ pub struct Snapshot {
     pub checkpoint_age_s: Option<f64>,
     /// The phase (`waiting_for_actors`, `training`, ...).
     pub phase: String,
+    /// Failed write attempts of the run's files.
+    pub write_failures: u64,
+    /// The longest current run of failed attempts of one file.
+    pub write_failures_in_a_row: u32,
 }
 
 /// What accumulates between scrapes.
@@ -149,6 +155,12 @@ impl Metrics {
         let phase = Family::<Vec<(&'static str, String)>, FloatGauge>::default();
         phase.get_or_create(&vec![("phase", s.phase.clone())]).set(1.0);
         r.register("phase", "1 for the learner's current phase", phase);
+        r.register("write_failures", "Failed write attempts of the run's files", counter(s.write_failures));
+        r.register(
+            "write_failures_in_a_row",
+            "The longest current run of failed write attempts of one run file",
+            gauge(f64::from(s.write_failures_in_a_row)),
+        );
         let mut text = String::new();
         // Writing into a String cannot fail.
         let _ = encode(&mut text, &r);
@@ -232,6 +244,8 @@ mod tests {
             checkpoint_step: 2000,
             checkpoint_age_s: Some(1.5),
             phase: "training".into(),
+            write_failures: 5,
+            write_failures_in_a_row: 2,
         };
         let text = m.render(&s);
         for line in [
@@ -253,6 +267,8 @@ mod tests {
             "eeac_update_duration_seconds_bucket{le=\"0.004\"} 1",
             "eeac_update_duration_seconds_bucket{le=\"0.512\"} 2",
             "eeac_phase{phase=\"training\"} 1.0",
+            "eeac_write_failures_total 5",
+            "eeac_write_failures_in_a_row 2.0",
         ] {
             assert!(text.lines().any(|l| l == line), "no line `{line}` in\n{text}");
         }

@@ -187,6 +187,8 @@ struct State {
     evaluation: Option<v1::Evaluation>,
     /// Actors connected when training started (0 while waiting).
     started_with_actors: usize,
+    /// Failed writes of the run's files.
+    writes: driver::WriteFailures,
 }
 
 impl State {
@@ -276,6 +278,10 @@ pub fn serve(
     running.shared.announce_end(step, completed);
     linger(&running.shared, options, stop, stopped);
     running.shut_down();
-    let path = written?;
-    Ok((result?, path))
+    // The loop's error first: it says why the run stopped.
+    if let (Err(_), Err(e)) = (&result, &written) {
+        tracing::warn!("no final checkpoint: {e}");
+    }
+    let summary = result?;
+    Ok((summary, written?))
 }

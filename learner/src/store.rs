@@ -6,6 +6,11 @@
 //! the new one, never a torn file under a checkpoint's name. Loads verify the
 //! digest (see `eeac_common::checkpoint`); [`latest_valid`] skips corrupt
 //! files with a warning instead of failing the run.
+//!
+//! A file a run appends to ([`AppendFile`]: `progress.csv`, TensorBoard
+//! event files) holds what it could not write yet in memory, and cuts a
+//! partly written append back off, so a failed append (a full disk) neither
+//! tears a row nor loses one, and a retry never doubles one.
 
 use std::fs;
 use std::io::Write;
@@ -49,6 +54,80 @@ pub fn write_atomic(dir: &Path, checkpoint: &Checkpoint) -> Result<PathBuf> {
     let path = dir.join(checkpoint::file_name(checkpoint.meta.step));
     write_bytes_atomic(&path, &checkpoint.to_bytes()?)?;
     Ok(path)
+}
+
+/// A file written by appending, that survives failed appends: bytes are
+/// queued ([`AppendFile::queue`]) and written by [`AppendFile::flush`]; a
+/// flush that fails cuts the file back to the end of the last flush that
+/// succeeded and keeps every queued byte for the next one. So the file only
+/// ever holds whole flushes, each once, in order.
+#[derive(Debug)]
+pub struct AppendFile {
+    /// The open file (append mode, so writes land at its end).
+    file: fs::File,
+    /// Its path, for errors.
+    path: PathBuf,
+    /// Its length after the last flush that succeeded, bytes.
+    committed: u64,
+    /// Queued bytes not yet written.
+    pending: Vec<u8>,
+    /// A failed append left bytes past `committed` that could not be cut
+    /// off yet.
+    torn: bool,
+}
+
+impl AppendFile {
+    /// Opens `path` for appending, creating it if needed (`create_new`:
+    /// refuse an existing file).
+    pub fn open(path: &Path, create_new: bool) -> Result<AppendFile> {
+        let mut options = fs::OpenOptions::new();
+        if create_new {
+            options.create_new(true);
+        } else {
+            options.create(true);
+        }
+        let file = options.append(true).open(path).map_err(LearnerError::io("cannot open", path))?;
+        let committed = file.metadata().map_err(LearnerError::io("cannot read", path))?.len();
+        Ok(AppendFile { file, path: path.to_path_buf(), committed, pending: Vec::new(), torn: false })
+    }
+
+    /// The file's path.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Adds `bytes` to what the next flush writes.
+    pub fn queue(&mut self, bytes: &[u8]) {
+        self.pending.extend_from_slice(bytes);
+    }
+
+    /// Queued bytes not yet written.
+    pub fn pending_bytes(&self) -> usize {
+        self.pending.len()
+    }
+
+    /// Writes everything queued, to the OS (no `fsync`). On failure the
+    /// file is cut back to where it was and the bytes stay queued.
+    pub fn flush(&mut self) -> Result<()> {
+        if self.torn {
+            // An earlier failed append could not be cut off: do it first.
+            self.file.set_len(self.committed).map_err(LearnerError::io("cannot cut back", &self.path))?;
+            self.torn = false;
+        }
+        if self.pending.is_empty() {
+            return Ok(());
+        }
+        if let Err(e) = self.file.write_all(&self.pending) {
+            // A short write may have left part of the queue: remove it, so
+            // the retry neither doubles nor tears it (shrinking needs no
+            // space).
+            self.torn = self.file.set_len(self.committed).is_err();
+            return Err(LearnerError::io("cannot write", &self.path)(e));
+        }
+        self.committed += self.pending.len() as u64;
+        self.pending.clear();
+        Ok(())
+    }
 }
 
 /// Checkpoint files in `dir` as `(step, path)`, oldest first. A missing
@@ -97,11 +176,87 @@ pub fn latest_valid(dir: &Path) -> Result<Option<(PathBuf, Checkpoint)>> {
     Ok(None)
 }
 
+/// A tiny filesystem for tests of full and read-only disks: a `tmpfs`
+/// mounted for the test's lifetime, where this process may mount one.
+#[cfg(test)]
+pub(crate) mod tiny_fs {
+    use std::path::{Path, PathBuf};
+    use std::process::Command;
+
+    /// A mounted `tmpfs`; unmounted and removed on drop.
+    pub struct TinyFs(PathBuf);
+
+    fn mount(args: &[&str], at: &Path) -> Result<(), String> {
+        let out = Command::new("mount").args(args).arg(at).output().map_err(|e| format!("no mount command: {e}"))?;
+        if out.status.success() {
+            Ok(())
+        } else {
+            Err(format!("cannot mount a tmpfs here: {}", String::from_utf8_lossy(&out.stderr).trim()))
+        }
+    }
+
+    impl TinyFs {
+        /// Mounts a `tmpfs` of `size` (`mount`'s syntax: `1m`) at a fresh
+        /// directory named after `name`, or says why it cannot.
+        pub fn mount(name: &str, size: &str) -> Result<TinyFs, String> {
+            let dir = std::env::temp_dir().join(format!("eeac-tinyfs-{}-{name}", std::process::id()));
+            std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
+            let options = format!("size={size}");
+            mount(&["-t", "tmpfs", "-o", &options, "tmpfs"], &dir).inspect_err(|_| {
+                let _ = std::fs::remove_dir(&dir);
+            })?;
+            Ok(TinyFs(dir))
+        }
+
+        /// Its mount point.
+        pub fn path(&self) -> &Path {
+            &self.0
+        }
+
+        /// Makes it read-only (`ro = true`) or writable again.
+        pub fn remount(&self, ro: bool) {
+            let options = if ro { "remount,ro" } else { "remount,rw" };
+            mount(&["-o", options], &self.0).expect("remount");
+        }
+
+        /// Fills it up with a file `filler`, so the next write that needs a
+        /// new page fails (`ENOSPC`).
+        pub fn fill(&self) {
+            use std::io::Write;
+            let mut f = std::fs::File::create(self.0.join("filler")).expect("create filler");
+            let page = [0u8; 4096];
+            while f.write_all(&page).is_ok() {}
+        }
+
+        /// Gives the space back.
+        pub fn unfill(&self) {
+            std::fs::remove_file(self.0.join("filler")).expect("remove filler");
+        }
+    }
+
+    impl Drop for TinyFs {
+        fn drop(&mut self) {
+            let _ = Command::new("umount").arg("-l").arg(&self.0).status();
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
+    use super::tiny_fs::TinyFs;
     use super::*;
     use crate::Learner;
     use eeac_common::Config;
+
+    /// Names in `dir` that are no checkpoint (temporary files left over).
+    fn strays(dir: &Path) -> Vec<String> {
+        fs::read_dir(dir)
+            .expect("dir")
+            .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+            .filter(|n| checkpoint::step_of_file_name(n).is_none() && n != "filler")
+            .collect()
+    }
 
     fn scratch(name: &str) -> PathBuf {
         let dir = std::env::temp_dir().join(format!("eeac-store-{}-{name}", std::process::id()));
@@ -145,5 +300,116 @@ mod tests {
     fn missing_directory_has_no_checkpoints() {
         assert!(list(&scratch("missing")).expect("lists").is_empty());
         assert!(latest_valid(&scratch("missing")).expect("lists").is_none());
+    }
+
+    #[test]
+    fn a_write_into_a_missing_directory_fails_cleanly() {
+        let dir = scratch("missing-dir");
+        let err = write_bytes_atomic(&dir.join("x.bin"), b"abc").expect_err("no directory");
+        assert!(err.to_string().contains("cannot create") && err.to_string().contains(".x.bin."), "{err}");
+        assert!(!dir.exists(), "nothing was created");
+        // A checkpoint directory that cannot be made (a file in the way).
+        fs::create_dir_all(&dir).expect("dir");
+        fs::write(dir.join("file"), b"").expect("file");
+        let err = write_atomic(&dir.join("file/checkpoints"), &checkpoint_at(1000)).expect_err("not a directory");
+        assert!(err.to_string().contains("cannot create"), "{err}");
+        fs::remove_dir_all(&dir).expect("cleanup");
+    }
+
+    #[test]
+    fn a_failed_write_into_a_read_only_directory_leaves_the_previous_checkpoint() {
+        let fs_ = match TinyFs::mount("store-ro", "1m") {
+            Ok(f) => f,
+            Err(why) => {
+                eprintln!("skipped: {why}");
+                return;
+            }
+        };
+        let dir = fs_.path().join("checkpoints");
+        write_atomic(&dir, &checkpoint_at(1000)).expect("writes");
+        let before = fs::read(dir.join(checkpoint::file_name(1000))).expect("read");
+        fs_.remount(true);
+        let err = write_atomic(&dir, &checkpoint_at(2000)).expect_err("read-only");
+        assert!(err.to_string().contains("Read-only file system"), "{err}");
+        // Rewriting the same step fails too and keeps the old bytes.
+        let mut other = checkpoint_at(1000);
+        other.meta.policy_version = 99;
+        assert!(write_atomic(&dir, &other).is_err());
+        fs_.remount(false);
+        assert!(strays(&dir).is_empty(), "{:?}", strays(&dir));
+        assert_eq!(fs::read(dir.join(checkpoint::file_name(1000))).expect("read"), before);
+        let (_, c) = latest_valid(&dir).expect("lists").expect("one");
+        assert_eq!((c.meta.step, c.meta.policy_version), (1000, checkpoint_at(1000).meta.policy_version));
+    }
+
+    #[test]
+    fn a_full_disk_fails_a_checkpoint_write_cleanly_and_space_coming_back_ends_it() {
+        let fs_ = match TinyFs::mount("store-full", "1m") {
+            Ok(f) => f,
+            Err(why) => {
+                eprintln!("skipped: {why}");
+                return;
+            }
+        };
+        let dir = fs_.path().join("checkpoints");
+        write_atomic(&dir, &checkpoint_at(1000)).expect("writes");
+        fs_.fill();
+        let err = write_atomic(&dir, &checkpoint_at(2000)).expect_err("full");
+        assert!(err.to_string().contains("No space left on device"), "{err}");
+        assert!(strays(&dir).is_empty(), "{:?}", strays(&dir));
+        let steps: Vec<u64> = list(&dir).expect("lists").into_iter().map(|(s, _)| s).collect();
+        assert_eq!(steps, [1000]);
+        assert_eq!(latest_valid(&dir).expect("lists").expect("one").1.meta.step, 1000);
+        fs_.unfill();
+        write_atomic(&dir, &checkpoint_at(2000)).expect("space is back");
+        assert_eq!(latest_valid(&dir).expect("lists").expect("one").1.meta.step, 2000);
+    }
+
+    #[test]
+    fn an_append_file_on_a_full_disk_keeps_rows_whole_and_writes_each_once_later() {
+        let fs_ = match TinyFs::mount("store-append", "1m") {
+            Ok(f) => f,
+            Err(why) => {
+                eprintln!("skipped: {why}");
+                return;
+            }
+        };
+        let path = fs_.path().join("log.csv");
+        let mut f = AppendFile::open(&path, false).expect("opens");
+        let row = |i: usize| format!("{i},{}\n", "x".repeat(150 + i % 7));
+        f.queue(row(0).as_bytes());
+        f.flush().expect("room");
+        fs_.fill();
+        // The file's last page fills; the append that needs the next fails.
+        let mut rows = 1;
+        let mut failed = false;
+        while !failed && rows < 200 {
+            f.queue(row(rows).as_bytes());
+            rows += 1;
+            failed = f.flush().is_err();
+        }
+        assert!(failed, "no append failed on a full disk");
+        // What is on disk is whole rows only, and the failed one is held.
+        let on_disk = fs::read_to_string(&path).expect("read");
+        let whole: String = (0..rows - 1).map(row).collect();
+        assert_eq!(on_disk, whole);
+        assert_eq!(f.pending_bytes(), row(rows - 1).len());
+        // More rows while failing: queued after it.
+        for _ in 0..3 {
+            f.queue(row(rows).as_bytes());
+            rows += 1;
+            assert!(f.flush().is_err());
+        }
+        assert_eq!(fs::read_to_string(&path).expect("read"), whole);
+        fs_.unfill();
+        f.flush().expect("space is back");
+        assert_eq!(f.pending_bytes(), 0);
+        assert_eq!(fs::read_to_string(&path).expect("read"), (0..rows).map(row).collect::<String>());
+        // A reopened file continues after them.
+        drop(f);
+        let mut f = AppendFile::open(&path, false).expect("reopens");
+        f.queue(row(rows).as_bytes());
+        f.flush().expect("room");
+        assert_eq!(fs::read_to_string(&path).expect("read"), (0..=rows).map(row).collect::<String>());
     }
 }

@@ -24,14 +24,14 @@
 //! (`syntaxdot-summary`), and the format is small: this module and the
 //! `crc32c` crate are all it takes.
 
-use std::fs::{self, File};
-use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::fs;
+use std::path::Path;
 use std::time::{SystemTime, UNIX_EPOCH};
 
 use prost::Message;
 
 use crate::error::{LearnerError, Result};
+use crate::store::AppendFile;
 
 /// `tensorflow.Event`.
 #[derive(Clone, PartialEq, Message)]
@@ -149,13 +149,14 @@ fn host_name() -> String {
     if name.is_empty() { "localhost".into() } else { name }
 }
 
-/// Appends events to one new event file.
+/// Appends events to one new event file. A write that fails (a full disk)
+/// leaves no torn record: its event stays queued and goes out, in order,
+/// with the next write or [`EventWriter::flush`] (see
+/// [`crate::store::AppendFile`]).
 #[derive(Debug)]
 pub struct EventWriter {
-    /// The open file.
-    file: File,
-    /// Its path, for errors.
-    path: PathBuf,
+    /// The event file.
+    file: AppendFile,
 }
 
 impl EventWriter {
@@ -165,41 +166,45 @@ impl EventWriter {
         fs::create_dir_all(dir).map_err(LearnerError::io("cannot create", dir))?;
         let now = now_s();
         let name = format!("events.out.tfevents.{}.{}.{}", now as u64, host_name(), std::process::id());
-        let path = dir.join(name);
-        let file = fs::OpenOptions::new()
-            .create_new(true)
-            .write(true)
-            .open(&path)
-            .map_err(LearnerError::io("cannot create", &path))?;
-        let mut writer = EventWriter { file, path };
+        let mut writer = EventWriter { file: AppendFile::open(&dir.join(name), true)? };
         writer.write(&Event { wall_time: now, step: 0, file_version: Some(FILE_VERSION.into()), summary: None })?;
         Ok(writer)
     }
 
     /// The event file's path.
     pub fn path(&self) -> &Path {
-        &self.path
+        self.file.path()
     }
 
-    /// Writes one event and flushes it to the OS, so TensorBoard sees it
-    /// while the run goes on.
+    /// Writes one event (and any still queued) to the OS, so TensorBoard
+    /// sees it while the run goes on.
     fn write(&mut self, event: &Event) -> Result<()> {
-        self.file.write_all(&frame(&event.encode_to_vec())).map_err(LearnerError::io("cannot write", &self.path))
+        self.file.queue(&frame(&event.encode_to_vec()));
+        self.file.flush()
+    }
+
+    /// Writes the events still queued after a failed write.
+    pub fn flush(&mut self) -> Result<()> {
+        self.file.flush()
+    }
+
+    /// Queues `values` (tag, value) at `step` as one event, written by the
+    /// next write or [`EventWriter::flush`].
+    pub fn queue_scalars(&mut self, step: u64, values: &[(&str, f64)]) {
+        let value = values
+            .iter()
+            .map(|&(tag, v)| SummaryValue { tag: tag.to_owned(), simple_value: Some(v as f32), image: None })
+            .collect();
+        let event =
+            Event { wall_time: now_s(), step: step as i64, file_version: None, summary: Some(Summary { value }) };
+        self.file.queue(&frame(&event.encode_to_vec()));
     }
 
     /// Writes `values` (tag, value) at `step` as one event; non-finite
     /// values are written too (TensorBoard shows them as NaN/∞).
     pub fn scalars(&mut self, step: u64, values: &[(&str, f64)]) -> Result<()> {
-        let value = values
-            .iter()
-            .map(|&(tag, v)| SummaryValue { tag: tag.to_owned(), simple_value: Some(v as f32), image: None })
-            .collect();
-        self.write(&Event {
-            wall_time: now_s(),
-            step: step as i64,
-            file_version: None,
-            summary: Some(Summary { value }),
-        })
+        self.queue_scalars(step, values);
+        self.file.flush()
     }
 
     /// Writes a PNG image of `width × height` pixels under `tag` at `step`.

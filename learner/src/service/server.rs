@@ -192,6 +192,7 @@ fn shared(
             lag: (0, 0.0, 0),
             evaluation: None,
             started_with_actors: 0,
+            writes: crate::driver::WriteFailures::default(),
         }),
         shm,
         host_key: eeac_shm::host_key(),

@@ -53,6 +53,9 @@ impl Shared {
             latest_evaluation: s.evaluation.clone(),
             planned_actors: u32::try_from(self.config.run.actors).unwrap_or(u32::MAX),
             started_with_actors: u32::try_from(s.started_with_actors).unwrap_or(u32::MAX),
+            write_failures_in_a_row: s.writes.in_a_row,
+            write_failures_total: s.writes.total,
+            last_write_error: s.writes.last_error.clone(),
         }
     }
 
@@ -84,6 +87,8 @@ impl Shared {
             checkpoint_step: s.latest_checkpoint,
             checkpoint_age_s,
             phase: s.phase.to_owned(),
+            write_failures: s.writes.total,
+            write_failures_in_a_row: s.writes.in_a_row,
         }
     }
 
@@ -105,6 +110,7 @@ impl Shared {
                 s.latest_checkpoint = c;
             }
             s.lag = r.lag;
+            s.writes.clone_from(&r.writes);
         }
         self.metrics.observe_update(r.update_s);
     }
