@@ -240,7 +240,6 @@ pub fn run(
         report.writes = files.failures();
         observe(&report);
     }
-    files.finish();
     Ok(LoopSummary { steps: learner.global_step() - start_step, seconds: start.elapsed().as_secs_f64() })
 }
 

@@ -35,7 +35,7 @@ pub enum LearnerError {
     /// A file of the run failed `run.max_write_failures` write attempts in
     /// a row (see [`crate::run_files`]).
     #[error(
-        "{what} failed {failures} write attempts in a row (run.max_write_failures = {failures}), the last with: {last}"
+        "writes of {what} failed {failures} times in a row (run.max_write_failures = {failures}); the last: {last}"
     )]
     TooManyWriteFailures {
         /// Which file.

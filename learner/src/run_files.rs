@@ -58,9 +58,9 @@ impl Kind {
     /// What the log and errors call it.
     fn name(self) -> &'static str {
         match self {
-            Kind::Checkpoint => "the checkpoints",
+            Kind::Checkpoint => "checkpoints",
             Kind::Progress => "progress.csv",
-            Kind::Events => "the TensorBoard event file",
+            Kind::Events => "TensorBoard events",
         }
     }
 }
@@ -80,6 +80,9 @@ pub struct RunFiles {
     limit: u32,
     /// Failed attempts in a row, by [`Kind`] (in declaration order).
     in_a_row: [u32; 3],
+    /// Whether each [`Kind`] was tried in this update already (one attempt
+    /// per file and update at most).
+    tried: [bool; 3],
     /// Failed attempts in all.
     total: u64,
     /// The newest failure's message.
@@ -108,6 +111,7 @@ impl RunFiles {
             events,
             limit,
             in_a_row: [0; 3],
+            tried: [false; 3],
             total: 0,
             last_error: String::new(),
         })
@@ -117,6 +121,7 @@ impl RunFiles {
     /// TensorBoard scalars at `step`. A file that is failing only queues
     /// them (see the module docs). Errs only when a file reaches the cap.
     pub fn log(&mut self, row: &str, step: u64, scalars: &[(&str, f64)]) -> Result<()> {
+        self.tried = [false; 3];
         self.progress.queue(format!("{row}\n").as_bytes());
         self.held_rows += 1;
         self.events.queue_scalars(step, scalars);
@@ -129,18 +134,21 @@ impl RunFiles {
         Ok(())
     }
 
-    /// At a checkpoint boundary: tries the failing appends again, then
-    /// writes `checkpoint`. Returns its path, or `None` if it could not be
+    /// At a checkpoint boundary, after [`RunFiles::log`]: tries the
+    /// failing appends again (unless `log` just did), then writes
+    /// `checkpoint`. Returns its path, or `None` if it could not be
     /// written (counted and logged). Errs only when a file reaches the cap.
     pub fn checkpoint(&mut self, checkpoint: &Checkpoint) -> Result<Option<PathBuf>> {
-        if self.failing(Kind::Progress) > 0 {
+        if self.failing(Kind::Progress) > 0 && !self.tried[Kind::Progress as usize] {
             self.flush_progress()?;
         }
-        if self.failing(Kind::Events) > 0 {
+        if self.failing(Kind::Events) > 0 && !self.tried[Kind::Events as usize] {
             self.flush_events()?;
         }
         let step = checkpoint.meta.step;
         let written = store::write_atomic(&self.checkpoints, checkpoint);
+        // The update is over: the next call may try every file again.
+        self.tried = [false; 3];
         self.attempt(
             Kind::Checkpoint,
             written,
@@ -148,13 +156,14 @@ impl RunFiles {
         )
     }
 
-    /// At the end of the loop: one last try of the failing appends; what
-    /// still cannot be written is lost, and logged as such.
-    pub fn finish(&mut self) {
+    /// At the end of the loop, however it ends: one last try of the
+    /// failing appends; what still cannot be written is lost, and logged as
+    /// such.
+    fn finish(&mut self) {
         if self.progress.flush().is_err() {
             tracing::error!(
-                "{} rows of {} could not be written and are lost",
-                self.held_rows,
+                "{} of {} could not be written and are lost",
+                rows(self.held_rows),
                 self.progress.path().display()
             );
         }
@@ -172,13 +181,14 @@ impl RunFiles {
         }
     }
 
+    /// Failed attempts in a row of `kind`.
     fn failing(&self, kind: Kind) -> u32 {
         self.in_a_row[kind as usize]
     }
 
     fn flush_progress(&mut self) -> Result<()> {
         let flushed = self.progress.flush();
-        let held = format!("{} rows held in memory", self.held_rows);
+        let held = format!("{} held in memory", rows(self.held_rows));
         if self.attempt(Kind::Progress, flushed, &held)?.is_some() {
             self.held_rows = 0;
         }
@@ -193,11 +203,12 @@ impl RunFiles {
     /// Counts and logs one write attempt of `kind`; `lost` says what a
     /// failure leaves undone. `Ok(None)` for a failure under the cap.
     fn attempt<T>(&mut self, kind: Kind, result: Result<T>, lost: &str) -> Result<Option<T>> {
+        self.tried[kind as usize] = true;
         let count = &mut self.in_a_row[kind as usize];
         match result {
             Ok(value) => {
                 if *count > 0 {
-                    tracing::warn!("{} written again after {} failed attempts", kind.name(), *count);
+                    tracing::warn!("{}: written again after {} failed attempts", kind.name(), *count);
                     *count = 0;
                 }
                 Ok(Some(value))
@@ -214,8 +225,8 @@ impl RunFiles {
                     });
                 }
                 tracing::error!(
-                    "cannot write {}: {e}; {lost}, trying again at the next checkpoint (failure {} in a row, the \
-                     learner stops at run.max_write_failures = {})",
+                    "{}: {e}; {lost}, trying again at the next checkpoint (failure {} in a row; the learner \
+                     stops at run.max_write_failures = {})",
                     kind.name(),
                     *count,
                     self.limit
@@ -223,6 +234,17 @@ impl RunFiles {
                 Ok(None)
             }
         }
+    }
+}
+
+/// "1 row", "2 rows".
+fn rows(n: usize) -> String {
+    format!("{n} {}", if n == 1 { "row" } else { "rows" })
+}
+
+impl Drop for RunFiles {
+    fn drop(&mut self) {
+        self.finish();
     }
 }
 
@@ -305,7 +327,10 @@ mod tests {
         fs_.fill();
         log_until_both_fail(&mut files, &mut next);
         checkpoint.meta.step = 4;
+        let total = files.failures().total;
         assert!(files.checkpoint(&checkpoint).expect("second failure").is_none());
+        // The append that failed in this very update is not tried twice.
+        assert_eq!(files.failures().total, total + 2);
         let err = files.checkpoint(&checkpoint).expect_err("the third failure in a row");
         assert!(matches!(err, LearnerError::TooManyWriteFailures { failures: 3, .. }), "{err}");
         let text = err.to_string();

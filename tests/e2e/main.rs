@@ -1,6 +1,7 @@
 //! End-to-end tests: they run the real `eeac` binary as a user would.
 
 mod cluster;
+mod disk;
 mod errors;
 mod eval;
 mod export;
