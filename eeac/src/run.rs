@@ -270,6 +270,12 @@ impl Progress {
     }
 }
 
+/// What the progress line adds once the learner has failed a write of a
+/// run file: "  write failures N in a row, M in all" (empty before).
+pub fn write_failures_note(in_a_row: u32, total: u64) -> String {
+    if total == 0 { String::new() } else { format!("  write failures {in_a_row} in a row, {total} in all") }
+}
+
 /// Evaluates the final policy beside the PID on the same episodes.
 pub fn report_final(config: &Config, agent: &Agent) -> Result<()> {
     let episodes = 20;

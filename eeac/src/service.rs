@@ -17,7 +17,9 @@ use eeac_proto::v1;
 use serde::Serialize;
 
 use crate::cli::{ActorArgs, CheckpointsCommand, ClientTlsArgs, HealthArgs, LearnerArgs, RunArgs, StatusArgs};
-use crate::run::{Cadence, Progress, create_run_dir, prepare, report_final, stop_flag, stop_on_interrupt};
+use crate::run::{
+    Cadence, Progress, create_run_dir, prepare, report_final, stop_flag, stop_on_interrupt, write_failures_note,
+};
 use crate::supervise::{self, Supervisor};
 
 /// Runs `eeac learner`.
@@ -698,11 +700,12 @@ pub fn launch(args: RunArgs, shm: bool, follow: Option<Option<std::path::PathBuf
         {
             let s = s.into_inner();
             let message = format!(
-                "{}  {} actors  return {:.2}  rate error {:.3} rad/s",
+                "{}  {} actors  return {:.2}  rate error {:.3} rad/s{}",
                 s.phase,
                 s.actors.iter().filter(|a| a.connected).count(),
                 s.recent_episode_return,
-                s.recent_rate_error_rad_s
+                s.recent_rate_error_rad_s,
+                write_failures_note(s.write_failures_in_a_row, s.write_failures_total)
             );
             progress.update(s.env_steps, s.trained_steps_per_s, &message);
         }

@@ -167,11 +167,7 @@ fn train_inproc(
     let result = driver::run(config, learner, &mut transport, out, run_id, stop, &mut |r| {
         let ret = r.episodic_return.map_or_else(|| "-".to_owned(), |v| format!("{v:.2}"));
         let err = r.rate_error_rad_s.map_or_else(|| "-".to_owned(), |v| format!("{v:.3}"));
-        let writes = if r.writes.total > 0 {
-            format!("  write failures {} in a row, {} in all", r.writes.in_a_row, r.writes.total)
-        } else {
-            String::new()
-        };
+        let writes = run::write_failures_note(r.writes.in_a_row, r.writes.total);
         progress.update(r.stats.global_step, r.steps_per_s, &format!("return {ret}  rate error {err} rad/s{writes}"));
     });
     progress.finish();
