@@ -234,10 +234,10 @@ mod tests {
 
     #[test]
     fn write_failure_cap_is_checked() {
-        let err = Config::from_toml_str("[run]\nmax_write_failures = 0\n").unwrap_err().to_string();
-        assert!(err.contains("run.max_write_failures") && err.contains("got 0"), "{err}");
-        let err = Config::from_toml_str("[run]\nmax_write_failures = -1\n").unwrap_err().to_string();
-        assert!(err.contains("max_write_failures"), "{err}");
+        for (value, want) in [("0", "must lie in [1, 1000000], got 0"), ("-1", "invalid value")] {
+            let err = Config::from_toml_str(&format!("[run]\nmax_write_failures = {value}\n")).unwrap_err().to_string();
+            assert!(err.contains("max_write_failures") && err.contains(want), "{err}");
+        }
         let c = Config::from_toml_str("[run]\nmax_write_failures = 10\n").expect("valid");
         assert_eq!(c.run.max_write_failures, 10);
     }

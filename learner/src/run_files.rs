@@ -273,13 +273,7 @@ mod tests {
 
     #[test]
     fn failed_writes_are_counted_retried_at_checkpoints_lose_no_row_and_stop_the_run_at_the_cap() {
-        let fs_ = match TinyFs::mount("run-files", "1m") {
-            Ok(f) => f,
-            Err(why) => {
-                eprintln!("skipped: {why}");
-                return;
-            }
-        };
+        let Some(fs_) = TinyFs::or_skip("run-files") else { return };
         let out = fs_.path();
         let mut files = RunFiles::open(out, "step,x", 3).expect("opens");
         let mut checkpoint = Learner::new(&Config::default()).checkpoint("t");

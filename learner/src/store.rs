@@ -208,6 +208,12 @@ pub(crate) mod tiny_fs {
             Ok(TinyFs(dir))
         }
 
+        /// A 1 MiB one, or `None` after printing why there is none (the
+        /// test is then skipped).
+        pub fn or_skip(name: &str) -> Option<TinyFs> {
+            TinyFs::mount(name, "1m").inspect_err(|why| eprintln!("skipped: {why}")).ok()
+        }
+
         /// Its mount point.
         pub fn path(&self) -> &Path {
             &self.0
@@ -318,13 +324,7 @@ mod tests {
 
     #[test]
     fn a_failed_write_into_a_read_only_directory_leaves_the_previous_checkpoint() {
-        let fs_ = match TinyFs::mount("store-ro", "1m") {
-            Ok(f) => f,
-            Err(why) => {
-                eprintln!("skipped: {why}");
-                return;
-            }
-        };
+        let Some(fs_) = TinyFs::or_skip("store-ro") else { return };
         let dir = fs_.path().join("checkpoints");
         write_atomic(&dir, &checkpoint_at(1000)).expect("writes");
         let before = fs::read(dir.join(checkpoint::file_name(1000))).expect("read");
@@ -344,13 +344,7 @@ mod tests {
 
     #[test]
     fn a_full_disk_fails_a_checkpoint_write_cleanly_and_space_coming_back_ends_it() {
-        let fs_ = match TinyFs::mount("store-full", "1m") {
-            Ok(f) => f,
-            Err(why) => {
-                eprintln!("skipped: {why}");
-                return;
-            }
-        };
+        let Some(fs_) = TinyFs::or_skip("store-full") else { return };
         let dir = fs_.path().join("checkpoints");
         write_atomic(&dir, &checkpoint_at(1000)).expect("writes");
         fs_.fill();
@@ -367,13 +361,7 @@ mod tests {
 
     #[test]
     fn an_append_file_on_a_full_disk_keeps_rows_whole_and_writes_each_once_later() {
-        let fs_ = match TinyFs::mount("store-append", "1m") {
-            Ok(f) => f,
-            Err(why) => {
-                eprintln!("skipped: {why}");
-                return;
-            }
-        };
+        let Some(fs_) = TinyFs::or_skip("store-append") else { return };
         let path = fs_.path().join("log.csv");
         let mut f = AppendFile::open(&path, false).expect("opens");
         let row = |i: usize| format!("{i},{}\n", "x".repeat(150 + i % 7));
