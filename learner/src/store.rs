@@ -219,10 +219,9 @@ pub(crate) mod tiny_fs {
             &self.0
         }
 
-        /// Makes it read-only (`ro = true`) or writable again.
-        pub fn remount(&self, ro: bool) {
-            let options = if ro { "remount,ro" } else { "remount,rw" };
-            mount(&["-o", options], &self.0).expect("remount");
+        /// Makes it read-only.
+        pub fn make_read_only(&self) {
+            mount(&["-o", "remount,ro"], &self.0).expect("remount read-only");
         }
 
         /// Fills it up with a file `filler`, so the next write that needs a
@@ -324,21 +323,44 @@ mod tests {
 
     #[test]
     fn a_failed_write_into_a_read_only_directory_leaves_the_previous_checkpoint() {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = |dir: &Path, m: u32| fs::set_permissions(dir, fs::Permissions::from_mode(m)).expect("chmod");
+        // Without the right to write (an unprivileged process): a directory
+        // without write permission.
+        let dir = scratch("read-only");
+        write_atomic(&dir, &checkpoint_at(1000)).expect("writes");
+        mode(&dir, 0o555);
+        let enforced = fs::File::create(dir.join("probe")).is_err();
+        let _ = fs::remove_file(dir.join("probe"));
+        if enforced {
+            refused_leaving_step_1000(&dir, "Permission denied");
+        }
+        mode(&dir, 0o755);
+        fs::remove_dir_all(&dir).expect("cleanup");
+        // With it (root): a file system mounted read-only.
+        if enforced {
+            return;
+        }
         let Some(fs_) = TinyFs::or_skip("store-ro") else { return };
         let dir = fs_.path().join("checkpoints");
         write_atomic(&dir, &checkpoint_at(1000)).expect("writes");
+        fs_.make_read_only();
+        refused_leaving_step_1000(&dir, "Read-only file system");
+    }
+
+    /// A write into `dir`, which holds the checkpoint of step 1000 and
+    /// cannot be written, fails with `why`, leaves nothing behind and keeps
+    /// that checkpoint, also when it would rewrite it.
+    fn refused_leaving_step_1000(dir: &Path, why: &str) {
         let before = fs::read(dir.join(checkpoint::file_name(1000))).expect("read");
-        fs_.remount(true);
-        let err = write_atomic(&dir, &checkpoint_at(2000)).expect_err("read-only");
-        assert!(err.to_string().contains("Read-only file system"), "{err}");
-        // Rewriting the same step fails too and keeps the old bytes.
+        let err = write_atomic(dir, &checkpoint_at(2000)).expect_err("cannot write");
+        assert!(err.to_string().contains(why), "{err}");
         let mut other = checkpoint_at(1000);
         other.meta.policy_version = 99;
-        assert!(write_atomic(&dir, &other).is_err());
-        fs_.remount(false);
-        assert!(strays(&dir).is_empty(), "{:?}", strays(&dir));
+        assert!(write_atomic(dir, &other).is_err());
+        assert!(strays(dir).is_empty(), "{:?}", strays(dir));
         assert_eq!(fs::read(dir.join(checkpoint::file_name(1000))).expect("read"), before);
-        let (_, c) = latest_valid(&dir).expect("lists").expect("one");
+        let (_, c) = latest_valid(dir).expect("lists").expect("one");
         assert_eq!((c.meta.step, c.meta.policy_version), (1000, checkpoint_at(1000).meta.policy_version));
     }
 
