@@ -197,7 +197,7 @@ impl RunFiles {
 
     fn flush_events(&mut self) -> Result<()> {
         let flushed = self.events.flush();
-        self.attempt(Kind::Events, flushed, "its events held in memory").map(|_| ())
+        self.attempt(Kind::Events, flushed, "the events held in memory").map(|_| ())
     }
 
     /// Counts and logs one write attempt of `kind`; `lost` says what a
