@@ -17,7 +17,9 @@ use eeac_proto::v1;
 use serde::Serialize;
 
 use crate::cli::{ActorArgs, CheckpointsCommand, ClientTlsArgs, HealthArgs, LearnerArgs, RunArgs, StatusArgs};
-use crate::run::{Cadence, Progress, create_run_dir, prepare, report_final, stop_flag, stop_on_interrupt};
+use crate::run::{
+    Cadence, Progress, create_run_dir, prepare, report_final, stop_flag, stop_on_interrupt, write_failures_note,
+};
 use crate::supervise::{self, Supervisor};
 
 /// Runs `eeac learner`.
@@ -172,6 +174,11 @@ struct StatusJson {
     rejected: Vec<(String, u64)>,
     planned_actors: u32,
     started_with_actors: u32,
+    /// Failed write attempts of the run's files: the longest current run
+    /// of one file, all since the learner started, the newest message.
+    write_failures_in_a_row: u32,
+    write_failures_total: u64,
+    last_write_error: String,
     actors: Vec<ActorJson>,
     /// The newest evaluation a follower reported.
     latest_evaluation: Option<EvaluationJson>,
@@ -228,6 +235,9 @@ fn status_json(s: v1::Status) -> StatusJson {
         }),
         planned_actors: s.planned_actors,
         started_with_actors: s.started_with_actors,
+        write_failures_in_a_row: s.write_failures_in_a_row,
+        write_failures_total: s.write_failures_total,
+        last_write_error: s.last_write_error,
         actors: s
             .actors
             .into_iter()
@@ -269,6 +279,12 @@ fn print_status(s: &StatusJson) {
         println!(
             "  evaluated step {}: MAE {:.4} rad/s  motor change {:.2} RPM/step  shaft energy {:.2} J  ({} {} episodes)",
             e.step, e.mae_rad_s, e.mean_motor_delta_rpm, e.energy_mech_j, e.episodes, e.suite
+        );
+    }
+    if s.write_failures_total > 0 {
+        println!(
+            "  write failures {} in a row, {} in all; last: {}",
+            s.write_failures_in_a_row, s.write_failures_total, s.last_write_error
         );
     }
     let connected = s.actors.iter().filter(|a| a.connected).count();
@@ -684,11 +700,12 @@ pub fn launch(args: RunArgs, shm: bool, follow: Option<Option<std::path::PathBuf
         {
             let s = s.into_inner();
             let message = format!(
-                "{}  {} actors  return {:.2}  rate error {:.3} rad/s",
+                "{}  {} actors  return {:.2}  rate error {:.3} rad/s{}",
                 s.phase,
                 s.actors.iter().filter(|a| a.connected).count(),
                 s.recent_episode_return,
-                s.recent_rate_error_rad_s
+                s.recent_rate_error_rad_s,
+                write_failures_note(s.write_failures_in_a_row, s.write_failures_total)
             );
             progress.update(s.env_steps, s.trained_steps_per_s, &message);
         }
