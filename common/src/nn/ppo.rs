@@ -333,45 +333,64 @@ fn max_with_grad<T: Real>(a: T, da: T, b: T, db: T) -> (T, T) {
 /// compiler vectorises (one running sum was a latency-bound chain of 2 800
 /// dependent additions per minibatch).
 pub fn clip_grad_norm<T: Real>(grads: &mut [&mut [T]], max_grad_norm: f64) -> f64 {
-    let mut acc = [0.0f64; NORM_LANES];
-    let mut lane = 0;
-    for g in grads.iter() {
-        let mut values = g.iter();
-        // Finish the partial round the previous slice left.
-        while lane != 0 {
-            let Some(&v) = values.next() else { break };
-            acc[lane] += v.to_f64() * v.to_f64();
-            lane = (lane + 1) % NORM_LANES;
-        }
-        let rest = values.as_slice();
-        let chunks = rest.chunks_exact(NORM_LANES);
-        let tail = chunks.remainder();
-        for c in chunks {
-            for (a, &v) in acc.iter_mut().zip(c) {
-                *a += v.to_f64() * v.to_f64();
+    super::Kernel::active().run(ClipOp { grads, max_grad_norm })
+}
+
+/// [`clip_grad_norm`] as a kernel operation: the loops are compiled with the
+/// path's vector instructions. Nothing is fused, so every path gives the
+/// same bits.
+struct ClipOp<'a, 'b, T> {
+    grads: &'a mut [&'b mut [T]],
+    max_grad_norm: f64,
+}
+
+impl<T: Real> super::kernel::KernelOp for ClipOp<'_, '_, T> {
+    type Output = f64;
+
+    #[inline(always)]
+    fn run<S: pulp::Simd>(self, _lanes: super::kernel::Lanes<S>) -> f64 {
+        let ClipOp { grads, max_grad_norm } = self;
+        let mut acc = [0.0f64; NORM_LANES];
+        // Lane of the next value of the concatenation.
+        let mut lane = 0;
+        for g in grads.iter() {
+            // Finish the round the previous slice left partial.
+            let head = ((NORM_LANES - lane) % NORM_LANES).min(g.len());
+            let (first, rest) = g.split_at(head);
+            for &v in first {
+                acc[lane] += v.to_f64() * v.to_f64();
+                lane = (lane + 1) % NORM_LANES;
+            }
+            let (rounds, tail) = rest.as_chunks::<NORM_LANES>();
+            for round in rounds {
+                for (a, &v) in acc.iter_mut().zip(round) {
+                    *a += v.to_f64() * v.to_f64();
+                }
+            }
+            for &v in tail {
+                acc[lane] += v.to_f64() * v.to_f64();
+                lane = (lane + 1) % NORM_LANES;
             }
         }
-        for &v in tail {
-            acc[lane] += v.to_f64() * v.to_f64();
-            lane = (lane + 1) % NORM_LANES;
+        let mut width = NORM_LANES;
+        while width > 1 {
+            width /= 2;
+            for i in 0..width {
+                acc[i] += acc[i + width];
+            }
         }
-    }
-    let mut width = NORM_LANES;
-    while width > 1 {
-        width /= 2;
-        for i in 0..width {
-            acc[i] += acc[i + width];
+        let norm = acc[0].sqrt();
+        let clip = max_grad_norm / (norm + 1e-6);
+        if clip < 1.0 {
+            let clip = T::from_f64(clip);
+            for g in grads.iter_mut() {
+                for v in g.iter_mut() {
+                    *v *= clip;
+                }
+            }
         }
+        norm
     }
-    let norm = acc[0].sqrt();
-    let clip = max_grad_norm / (norm + 1e-6);
-    if clip < 1.0 {
-        let clip = T::from_f64(clip);
-        for g in grads.iter_mut().flat_map(|g| g.iter_mut()) {
-            *g *= clip;
-        }
-    }
-    norm
 }
 
 /// Partial sums of [`clip_grad_norm`] (a power of two).
