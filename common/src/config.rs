@@ -177,6 +177,19 @@ mod tests {
         assert!(Config::preset("fast").expect_err("unknown").to_string().contains("gymfc-ppo"));
     }
 
+    /// The low-throttle PID reference of the README's results is the `iris`
+    /// PID with only its base duty moved.
+    #[test]
+    fn low_throttle_pid_reference_is_iris_with_another_throttle() {
+        let text = include_str!("../../configs/pid-low-throttle.toml");
+        let config = Config::from_toml_str(text).expect("pid-low-throttle.toml is valid");
+        let iris = crate::pid::PidGains::iris();
+        assert_eq!(config.pid.throttle, 0.3);
+        let moved = crate::pid::PidGains { name: iris.name.clone(), throttle: iris.throttle, ..config.pid.clone() };
+        assert_eq!(moved, iris);
+        assert_eq!(Config { pid: iris, ..config }, Config::default());
+    }
+
     #[test]
     fn defaults_validate_and_round_trip_through_toml() {
         let config = Config::default();
