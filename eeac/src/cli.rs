@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
+use eeac_learner::service::ServeLimits;
 
 /// Train and evaluate energy-efficient quadcopter attitude controllers.
 #[derive(Debug, Parser)]
@@ -398,6 +399,51 @@ pub struct LearnerArgs {
     /// --follow`) are still connected, for at most this many seconds.
     #[arg(long, value_name = "S", default_value_t = 60.0, value_parser = seconds)]
     pub follower_wait_s: f64,
+    /// Bounds on what clients may hold of the learner's ports.
+    #[command(flatten)]
+    pub limits: ServeLimitsArgs,
+}
+
+/// Bounds on connections and idle peers of `eeac learner` (its service and
+/// health ports); see the README's "Serving under load".
+#[derive(Debug, Args)]
+pub struct ServeLimitsArgs {
+    /// Most TCP connections open at once per port; more are closed at once
+    /// (lowered to fit the open-file limit, less 256 kept for files).
+    #[arg(long, value_name = "N", default_value_t = ServeLimits::default().max_connections, value_parser = connections)]
+    pub max_connections: usize,
+    /// Most concurrent calls (HTTP/2 streams) on one connection; a client
+    /// over it waits for one of its calls to end.
+    #[arg(long, value_name = "N", default_value_t = ServeLimits::default().max_streams_per_connection, value_parser = clap::value_parser!(u32).range(1..=10_000))]
+    pub max_streams_per_connection: u32,
+    /// A connection that sends nothing for this many seconds after it was
+    /// accepted is closed.
+    #[arg(long, value_name = "S", default_value_t = ServeLimits::default().handshake_timeout.as_secs_f64(), value_parser = positive_seconds)]
+    pub handshake_timeout_s: f64,
+    /// Seconds between the learner's HTTP/2 pings on each connection.
+    #[arg(long, value_name = "S", default_value_t = ServeLimits::default().http2_keepalive_interval.as_secs_f64(), value_parser = positive_seconds)]
+    pub keepalive_s: f64,
+    /// A ping not answered within this many seconds closes the connection
+    /// (a vanished peer, a stopped process).
+    #[arg(long, value_name = "S", default_value_t = ServeLimits::default().http2_keepalive_timeout.as_secs_f64(), value_parser = positive_seconds)]
+    pub keepalive_timeout_s: f64,
+}
+
+/// A connection count: 1 to a million.
+fn connections(text: &str) -> Result<usize, String> {
+    match text.trim().parse::<usize>() {
+        Ok(n @ 1..=1_000_000) => Ok(n),
+        _ => Err(format!("`{text}` is not a count of connections from 1 to 1000000")),
+    }
+}
+
+/// A duration flag that must be more than 0 (at most a day).
+fn positive_seconds(text: &str) -> Result<f64, String> {
+    let s = seconds(text)?;
+    if s <= 0.0 {
+        return Err(format!("{s} s must be more than 0"));
+    }
+    Ok(s)
 }
 
 /// A duration flag: a finite number of seconds, at least 0 and at most a

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use eeac_actor::remote::{self, RemoteOptions, SentCounters};
-use eeac_learner::service::{ServerTls, ServiceOptions, serve, sha256_hex};
+use eeac_learner::service::{ServeLimits, ServerTls, ServiceOptions, serve, sha256_hex};
 use eeac_learner::{Learner, store};
 use eeac_proto::v1;
 use serde::Serialize;
@@ -41,6 +41,14 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
         }),
         linger: Duration::from_secs_f64(args.linger_s),
         follower_wait: Duration::from_secs_f64(args.follower_wait_s),
+        limits: ServeLimits {
+            max_connections: args.limits.max_connections,
+            max_streams_per_connection: args.limits.max_streams_per_connection,
+            handshake_timeout: Duration::from_secs_f64(args.limits.handshake_timeout_s),
+            http2_keepalive_interval: Duration::from_secs_f64(args.limits.keepalive_s),
+            http2_keepalive_timeout: Duration::from_secs_f64(args.limits.keepalive_timeout_s),
+            ..ServeLimits::default()
+        },
     };
     if options.tls.is_none() && !options.listen.ip().is_loopback() {
         tracing::warn!(
@@ -198,6 +206,9 @@ struct ActorJson {
     lag: u64,
     last_seen_s_ago: f64,
     connected: bool,
+    /// Missed a sync update's straggler deadline; not waited for until it
+    /// sends again.
+    left_out: bool,
 }
 
 fn status_json(s: v1::Status) -> StatusJson {
@@ -242,6 +253,7 @@ fn status_json(s: v1::Status) -> StatusJson {
                 lag: a.lag,
                 last_seen_s_ago: a.last_seen_s_ago,
                 connected: a.connected,
+                left_out: a.left_out,
             })
             .collect(),
     }
@@ -282,13 +294,13 @@ fn print_status(s: &StatusJson) {
     };
     println!("  actors {connected} connected of {} planned{short}", s.planned_actors);
     println!(
-        "  {:>4}  {:<16} {:<9} {:>12} {:>5} {:>10}  connected",
+        "  {:>4}  {:<16} {:<9} {:>12} {:>5} {:>10}  connected  left out",
         "id", "host", "transport", "steps", "lag", "seen (s)"
     );
     for a in &s.actors {
         println!(
-            "  {:>4}  {:<16} {:<9} {:>12} {:>5} {:>10.1}  {}",
-            a.id, a.host, a.transport, a.steps, a.lag, a.last_seen_s_ago, a.connected
+            "  {:>4}  {:<16} {:<9} {:>12} {:>5} {:>10.1}  {:<9}  {}",
+            a.id, a.host, a.transport, a.steps, a.lag, a.last_seen_s_ago, a.connected, a.left_out
         );
     }
 }

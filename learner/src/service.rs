@@ -78,6 +78,8 @@ mod checkpoints;
 mod grpc_plane;
 mod ingest_bench;
 mod lifecycle;
+pub mod limits;
+mod listing;
 mod rpc;
 mod server;
 mod shm_thread;
@@ -87,6 +89,7 @@ mod transport;
 pub use crate::tls::ServerTls;
 pub use checkpoints::sha256_hex;
 pub use ingest_bench::{measure_ingest, measure_shm_ingest};
+pub use limits::ServeLimits;
 
 use checkpoints::Ledger;
 use lifecycle::{linger, wait_for_actors};
@@ -128,6 +131,8 @@ pub struct ServiceOptions {
     /// After training, keep serving while `WatchCheckpoints` streams are
     /// open (followers still downloading), for at most this long.
     pub follower_wait: Duration,
+    /// Bounds on connections, streams and idle peers ([`limits`]).
+    pub limits: ServeLimits,
 }
 
 /// The parameters actors see.
@@ -218,6 +223,8 @@ struct Shared {
     ledger: tokio::sync::watch::Sender<Ledger>,
     /// Open `WatchCheckpoints` streams.
     followers: AtomicUsize,
+    /// What `ListCheckpoints` knows of each file ([`listing`]).
+    listing: Arc<listing::Listing>,
 }
 
 impl Shared {

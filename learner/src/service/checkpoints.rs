@@ -74,23 +74,9 @@ impl Shared {
 
     /// `ListCheckpoints`: every checkpoint file on disk, oldest first.
     pub(super) async fn list_checkpoints(&self) -> std::result::Result<v1::CheckpointList, Status> {
-        let dir = self.out.join("checkpoints");
-        let list = tokio::task::spawn_blocking(move || -> Result<Vec<v1::CheckpointInfo>> {
-            let mut out = Vec::new();
-            for (step, path) in store::list(&dir)? {
-                let bytes = std::fs::read(&path).map_err(LearnerError::io("cannot read", &path))?;
-                // A corrupt file is listed (with policy version 0), as it
-                // always was: the list shows what is on disk.
-                let version =
-                    eeac_common::checkpoint::Checkpoint::from_bytes(&bytes).map_or(0, |c| c.meta.policy_version);
-                out.push(v1::CheckpointInfo { policy_version: version, ..file_info(step, &path, &bytes) });
-            }
-            Ok(out)
-        })
-        .await
-        .map_err(|e| Status::internal(e.to_string()))?
-        .map_err(|e| Status::internal(e.to_string()))?;
-        Ok(v1::CheckpointList { checkpoints: list })
+        // From the per-file cache, one call at a time ([`super::listing`]).
+        let list = self.listing.list_async(self.out.join("checkpoints")).await;
+        Ok(v1::CheckpointList { checkpoints: list.map_err(|e| Status::internal(e.to_string()))? })
     }
 
     /// `GetCheckpoint`: the file at a step (or the newest that verifies) in
@@ -227,7 +213,7 @@ fn checkpoint_info(step: u64, path: &Path) -> Result<v1::CheckpointInfo> {
 
 /// What `ListCheckpoints` says of a file with `bytes` at `path` (policy
 /// version 0: not read).
-fn file_info(step: u64, path: &Path, bytes: &[u8]) -> v1::CheckpointInfo {
+pub(super) fn file_info(step: u64, path: &Path, bytes: &[u8]) -> v1::CheckpointInfo {
     let written = std::fs::metadata(path)
         .and_then(|m| m.modified())
         .ok()

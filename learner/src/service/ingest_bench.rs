@@ -11,7 +11,7 @@ use eeac_common::Config;
 use eeac_common::rollout::TrajectoryChunk;
 use eeac_proto::v1;
 
-use super::{MAX_MESSAGE_BYTES, Running, ServiceOptions};
+use super::{MAX_MESSAGE_BYTES, Running, ServeLimits, ServiceOptions};
 use crate::driver::Inbound;
 use crate::error::{LearnerError, Result};
 
@@ -160,6 +160,7 @@ impl IngestBench {
             metrics_listen: None,
             linger: Duration::ZERO,
             follower_wait: Duration::ZERO,
+            limits: ServeLimits::default(),
         };
         let mut config = config.clone();
         config.run.actors = actors;

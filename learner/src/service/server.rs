@@ -13,13 +13,12 @@ use std::time::{Duration, Instant};
 use eeac_common::Config;
 use eeac_proto::v1::learner_server::LearnerServer;
 use tokio::sync::oneshot;
-use tonic::transport::server::TcpIncoming;
 
 use super::auth::Auth;
 use super::checkpoints::Ledger;
 use super::rpc::Service;
 use super::shm_thread::shm_thread;
-use super::{MAX_MESSAGE_BYTES, Published, ServerTls, ServiceOptions, Shared, State};
+use super::{MAX_MESSAGE_BYTES, Published, ServeLimits, ServerTls, ServiceOptions, Shared, State};
 use crate::driver::Inbound;
 use crate::error::{LearnerError, Result};
 use crate::store;
@@ -50,7 +49,7 @@ impl Running {
     pub(super) fn start(config: &Config, counters: (u64, u64, u64), options: &ServiceOptions) -> Result<Running> {
         let io = |action| LearnerError::io(action, &options.out);
         // TLS material is checked before anything starts.
-        let mut builder = tonic::transport::Server::builder();
+        let mut builder = options.limits.apply(tonic::transport::Server::builder());
         if let Some(tls) = options.tls.as_ref().map(ServerTls::config).transpose()? {
             builder = builder.tls_config(tls).map_err(|e| LearnerError::Tls(e.to_string()))?;
         }
@@ -84,7 +83,8 @@ impl Running {
         };
         let (shutdown, shutdown_rx) = oneshot::channel::<()>();
         let auth = Auth::new(options.auth_token.as_deref());
-        let server = runtime.spawn(serve_rpc(shared.clone(), builder, auth, listeners, shutdown_rx));
+        let limits = options.limits.clone();
+        let server = runtime.spawn(serve_rpc(shared.clone(), builder, auth, listeners, limits, shutdown_rx));
         Ok(Running { shared, inbound, runtime, server, shutdown, addr, shm_thread })
     }
 
@@ -199,6 +199,7 @@ fn shared(
         metrics: crate::metrics::Metrics::new(),
         ledger,
         followers: AtomicUsize::new(0),
+        listing: Arc::default(),
     })
 }
 
@@ -209,14 +210,15 @@ async fn serve_rpc(
     mut builder: tonic::transport::Server,
     auth: Auth,
     listeners: Listeners,
+    limits: ServeLimits,
     shutdown: oneshot::Receiver<()>,
 ) -> std::io::Result<()> {
-    let incoming = incoming(listeners.service)?;
+    let incoming = limits.incoming(tokio::net::TcpListener::from_std(listeners.service)?, "gRPC");
     let (health_reporter, health) = tonic_health::server::health_reporter();
     health_reporter.set_serving::<LearnerServer<Service>>().await;
     // Held while the service serves: dropping them stops the other ports.
     let metrics_shutdown = listeners.metrics.map(|l| serve_metrics(l, shared.clone())).transpose()?;
-    let health_shutdown = listeners.health.map(|l| serve_health(l, &health_reporter)).transpose()?;
+    let health_shutdown = listeners.health.map(|l| serve_health(l, &health_reporter, &limits)).transpose()?;
     let svc = LearnerServer::new(Service(shared))
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
@@ -249,22 +251,19 @@ fn serve_metrics(listener: std::net::TcpListener, shared: Arc<Shared>) -> std::i
 fn serve_health(
     listener: std::net::TcpListener,
     reporter: &tonic_health::server::HealthReporter,
+    limits: &ServeLimits,
 ) -> std::io::Result<oneshot::Sender<()>> {
     let (tx, rx) = oneshot::channel::<()>();
     let only_health = tonic_health::pb::health_server::HealthServer::new(
         tonic_health::server::HealthService::from_health_reporter(reporter.clone()),
     );
-    tokio::spawn(tonic::transport::Server::builder().add_service(only_health).serve_with_incoming_shutdown(
-        incoming(listener)?,
-        async {
-            let _ = rx.await;
-        },
-    ));
+    tokio::spawn(
+        limits.apply(tonic::transport::Server::builder()).add_service(only_health).serve_with_incoming_shutdown(
+            limits.incoming(tokio::net::TcpListener::from_std(listener)?, "health"),
+            async {
+                let _ = rx.await;
+            },
+        ),
+    );
     Ok(tx)
-}
-
-/// The connections `listener` accepts, with `TCP_NODELAY`: without it unary
-/// calls wait ~40 ms for Nagle's algorithm.
-fn incoming(listener: std::net::TcpListener) -> std::io::Result<TcpIncoming> {
-    Ok(TcpIncoming::from(tokio::net::TcpListener::from_std(listener)?).with_nodelay(Some(true)))
 }

@@ -27,6 +27,7 @@ impl Shared {
                 lag: a.lag,
                 last_seen_s_ago: now.duration_since(a.last_seen).as_secs_f64(),
                 connected: a.connected && now.duration_since(a.last_seen) < QUIET_AFTER,
+                left_out: !a.participating,
             })
             .collect();
         let uptime = self.started.elapsed().as_secs_f64();
