@@ -42,13 +42,6 @@ fn cpu_s(pid: u32) -> f64 {
     ticks.iter().sum::<f64>() / 100.0
 }
 
-/// The soft limit on open files of this process.
-fn open_file_limit() -> Option<usize> {
-    let text = std::fs::read_to_string("/proc/self/limits").ok()?;
-    let line = text.lines().find(|l| l.starts_with("Max open files"))?;
-    line.trim_start_matches("Max open files").split_whitespace().next()?.parse().ok()
-}
-
 /// Lowers the calling thread's CPU priority to the least (threads it
 /// starts inherit it); false where `renice` is not available.
 fn lowest_priority_for_this_thread() -> bool {
@@ -109,7 +102,7 @@ fn span(rows: &[(u64, f64)], from: u64, to: u64) -> (u64, f64) {
 
 #[test]
 fn status_calls_from_64_clients_and_500_idle_connections_do_not_stall_training() {
-    let Some(files) = open_file_limit() else {
+    let Some(files) = eeac_learner::service::limits::open_file_limit() else {
         eprintln!("skipped: the open-file limit cannot be read from /proc/self/limits");
         return;
     };
