@@ -115,7 +115,9 @@ fn status_calls_from_64_clients_and_500_idle_connections_do_not_stall_training()
     }
     let dir = scratch("load");
     let config = dir.join("load.toml");
-    std::fs::write(&config, SMALL.replace("checkpoint_every_steps = 2000", "checkpoint_every_steps = 10000"))
+    // Checkpoints at the default interval, 100 000 steps: about 15 files to
+    // list by the end.
+    std::fs::write(&config, SMALL.replace("checkpoint_every_steps = 2000", "checkpoint_every_steps = 100000"))
         .expect("write config");
     // Warm-up, the phases (each may overrun by a poll), then the idle part
     // and the rest of the run.
