@@ -78,7 +78,12 @@ fn a_stopped_actor_is_left_out_and_taken_back(transport: &str, keepalive: bool) 
     assert!(went_on.elapsed() < Duration::from_secs_f64(4.0 * deadline_s), "updates still wait for the stopped actor");
     let s = status(&url);
     let a = actor(&s, 1);
-    assert!(a["left_out"] == true || (keepalive && a["connected"] == false), "{s}");
+    if keepalive {
+        assert_eq!(a["connected"], false, "{s}");
+    } else {
+        // Its connection or node is still there: left out, not gone.
+        assert_eq!((a["left_out"].clone(), a["connected"].clone()), (true.into(), true.into()), "{s}");
+    }
     assert_eq!(a["steps"].as_u64(), Some(frozen), "a stopped actor's steps moved: {s}");
     let quiet_s = if keepalive { 1.0 } else { deadline_s };
     assert!(a["last_seen_s_ago"].as_f64().is_some_and(|t| t >= quiet_s), "{s}");
