@@ -190,6 +190,18 @@ mod tests {
         assert_eq!(Config { pid: iris, ..config }, Config::default());
     }
 
+    /// `configs/eeac-integral.toml` is the `eeac` preset with only the error
+    /// integral added.
+    #[test]
+    fn eeac_integral_is_the_eeac_preset_with_a_small_integral() {
+        let text = include_str!("../../configs/eeac-integral.toml");
+        let config = Config::from_toml_str(text).expect("eeac-integral.toml is valid");
+        assert!(config.obs.error_integral);
+        assert_eq!(config.obs.integral_limit_rad, 0.05);
+        let eeac = Config::preset("eeac").expect("eeac preset");
+        assert_eq!(Config { obs: eeac.obs.clone(), ..config }, eeac);
+    }
+
     #[test]
     fn defaults_validate_and_round_trip_through_toml() {
         let config = Config::default();
