@@ -236,8 +236,12 @@ fn a_stopped_learner_reports_143_and_resumes_when_restarted() {
         let out = status_with(&url, &[]);
         out.status.success() && stdout(&out).contains("waiting_for_actors")
     });
-    crate::grpc::interrupt(&second.0);
-    let _ = second.0.wait();
+    // SIGTERM, not SIGINT: a shell started with SIGINT ignored (any
+    // background job of a non-interactive shell, e.g. a CI step run with
+    // `&`) cannot trap it, so the wrapper would never pass it on.
+    let term = std::process::Command::new("kill").args(["-TERM", &second.0.id().to_string()]).status();
+    assert!(term.expect("kill runs").success());
+    assert_eq!(second.0.wait().expect("wrapper exits").code(), Some(143));
     let mut err = String::new();
     std::io::Read::read_to_string(&mut second.0.stderr.take().expect("stderr"), &mut err).expect("stderr");
     assert!(err.contains("resuming from") && err.contains("step-000000000"), "{err}");
