@@ -221,8 +221,7 @@ fn a_stopped_learner_reports_143_and_resumes_when_restarted() {
     // eeac write a checkpoint and exit 0, which the wrapper reports as 143.
     let (mut first, line) = restartable_learner(&dir, &["--resume-if-any"]);
     assert!(line.starts_with("listening on "), "{line:?}");
-    let term = std::process::Command::new("kill").args(["-TERM", &first.0.id().to_string()]).status();
-    assert!(term.expect("kill runs").success());
+    crate::grpc::signal(first.0.id(), "TERM");
     let status = first.0.wait().expect("wrapper exits");
     assert_eq!(status.code(), Some(143), "the wrapper must report a stop as 143");
     let ckpt = dir.join("run/checkpoints/step-000000000.safetensors");
@@ -239,8 +238,7 @@ fn a_stopped_learner_reports_143_and_resumes_when_restarted() {
     // SIGTERM, not SIGINT: a shell started with SIGINT ignored (any
     // background job of a non-interactive shell, e.g. a CI step run with
     // `&`) cannot trap it, so the wrapper would never pass it on.
-    let term = std::process::Command::new("kill").args(["-TERM", &second.0.id().to_string()]).status();
-    assert!(term.expect("kill runs").success());
+    crate::grpc::signal(second.0.id(), "TERM");
     assert_eq!(second.0.wait().expect("wrapper exits").code(), Some(143));
     let mut err = String::new();
     std::io::Read::read_to_string(&mut second.0.stderr.take().expect("stderr"), &mut err).expect("stderr");

@@ -6,7 +6,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use crate::grpc::{Proc, SMALL, exits_within, spawn_learner, start_actor_over, status, wait_for};
+use crate::grpc::{SMALL, exits_within, signal, spawn_learner, start_actor_over, status, wait_for};
 use crate::{run, scratch, stderr, stdout};
 
 /// A `tmpfs` mounted at a directory; unmounted on drop.
@@ -46,12 +46,6 @@ impl Drop for Mounted {
     }
 }
 
-/// Sends `SIG<name>` to `p`.
-fn signal(p: &Proc, name: &str) {
-    let ok = Command::new("kill").args([&format!("-{name}"), &p.0.id().to_string()]).status().expect("kill runs");
-    assert!(ok.success(), "kill -{name}");
-}
-
 /// Every file in `dir` verifies as a checkpoint, and nothing else is there.
 fn all_verify(dir: &Path) {
     let out = run(&["checkpoints", "verify", dir.to_str().expect("utf-8")]);
@@ -89,8 +83,8 @@ fn a_full_disk_is_reported_corrupts_nothing_recovers_and_stops_the_run_after_the
         at(&s, "write_failures_in_a_row") >= 2 && at(&s, "write_failures_total") >= 3
     });
     // Hold the actors while looking, so the run does not reach the cap.
-    signal(&a0, "STOP");
-    signal(&a1, "STOP");
+    signal(a0.0.id(), "STOP");
+    signal(a1.0.id(), "STOP");
     let s = status(&url);
     assert!(at(&s, "env_steps") > before, "training stopped: {s}");
     assert!(s["last_write_error"].as_str().is_some_and(|e| e.contains("No space left on device")), "{s}");
@@ -101,8 +95,8 @@ fn a_full_disk_is_reported_corrupts_nothing_recovers_and_stops_the_run_after_the
 
     // Space comes back: checkpoints resume, and the held rows are written.
     tiny.unfill();
-    signal(&a0, "CONT");
-    signal(&a1, "CONT");
+    signal(a0.0.id(), "CONT");
+    signal(a1.0.id(), "CONT");
     wait_for("a new checkpoint", || {
         let s = status(&url);
         at(&s, "latest_checkpoint_step") > stuck && at(&s, "write_failures_in_a_row") == 0

@@ -27,8 +27,15 @@ impl Drop for Proc {
 }
 
 pub fn interrupt(child: &Child) {
-    let ok = std::process::Command::new("kill").args(["-INT", &child.id().to_string()]).status().expect("kill runs");
-    assert!(ok.success());
+    signal(child.id(), "INT");
+}
+
+/// Sends `SIG<name>` (`INT`, `TERM`, `STOP`, `CONT`, `9`, ...) to process
+/// `pid` with kill(1), and checks that kill succeeded.
+pub fn signal(pid: u32, name: &str) {
+    let ok =
+        std::process::Command::new("kill").args([&format!("-{name}"), &pid.to_string()]).status().expect("kill runs");
+    assert!(ok.success(), "kill -{name} {pid} failed");
 }
 
 /// Starts `eeac learner` on a free port; returns it and its URL.

@@ -6,17 +6,8 @@
 
 use std::time::{Duration, Instant};
 
-use crate::grpc::{Proc, SMALL, exits_within, spawn_learner, start_actor_over, status, wait_for};
+use crate::grpc::{SMALL, exits_within, signal, spawn_learner, start_actor_over, status, wait_for};
 use crate::scratch;
-
-/// Sends `signal` (`STOP`, `CONT`) to `child` with kill(1).
-fn signal(child: &Proc, signal: &str) {
-    let ok = std::process::Command::new("kill")
-        .args([&format!("-{signal}"), &child.0.id().to_string()])
-        .status()
-        .expect("kill runs");
-    assert!(ok.success(), "kill -{signal} failed");
-}
 
 /// Actor `id`'s row of a status.
 fn actor(s: &serde_json::Value, id: u64) -> serde_json::Value {
@@ -52,7 +43,7 @@ fn a_stopped_actor_is_left_out_and_taken_back(transport: &str, keepalive: bool) 
     wait_for("training with both actors", || status(&url)["env_steps"].as_u64().unwrap_or(0) >= 3000);
     assert_eq!(actor(&status(&url), 1)["transport"], transport);
 
-    signal(&a1, "STOP");
+    signal(a1.0.id(), "STOP");
     let stopped = Instant::now();
     if keepalive {
         // Its connection closes before the straggler deadline: it is no
@@ -90,7 +81,7 @@ fn a_stopped_actor_is_left_out_and_taken_back(transport: &str, keepalive: bool) 
     assert!(actor(&s, 0)["steps"].as_u64() > Some(frozen), "{s}");
 
     // Continued, it is waited for again and contributes to every update.
-    signal(&a1, "CONT");
+    signal(a1.0.id(), "CONT");
     wait_for("actor 1 taken back", || {
         let a = actor(&status(&url), 1);
         a["left_out"] == false && a["connected"] == true && a["steps"].as_u64() > Some(frozen)

@@ -221,9 +221,7 @@ fn interrupt_writes_a_final_checkpoint_and_exits_cleanly() {
         assert!(Instant::now() < deadline, "training did not start");
         std::thread::sleep(Duration::from_millis(50));
     }
-    let status =
-        std::process::Command::new("kill").args(["-INT", &child.id().to_string()]).status().expect("kill runs");
-    assert!(status.success());
+    crate::grpc::interrupt(&child);
     let output = child.wait_with_output().expect("eeac exits");
     assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
     let rows = progress_rows(&out.join("progress.csv"));
@@ -423,8 +421,7 @@ fn train_restarts_a_killed_actor_process_and_finishes() {
         let pid = wait_for_actor(killed);
         // Let it join before it dies (the run must outlast both restarts).
         std::thread::sleep(Duration::from_millis(500));
-        let ok = std::process::Command::new("kill").args(["-9", &pid.to_string()]).status().expect("kill runs");
-        assert!(ok.success());
+        crate::grpc::signal(pid, "9");
         killed = Some(pid);
     }
     let deadline = Instant::now() + Duration::from_secs(240);
