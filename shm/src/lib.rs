@@ -63,7 +63,7 @@ use eeac_common::rollout::{PolicySnapshot, TrajectoryChunk};
 use eeac_proto::convert::WireError;
 use iceoryx2::identifiers::UniquePublisherId;
 use iceoryx2::node::NodeView;
-use iceoryx2::port::listener::Listener;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -277,6 +277,13 @@ impl Services {
 /// `timeout` and drains again. A zero timeout only takes what is pending:
 /// iceoryx2 turns the timeout into the socket's receive timeout, where zero
 /// means "wait forever".
+///
+/// A wait cut short by a signal counts as an early wake-up, not an error:
+/// the receive fails with `EINTR` when any handled signal arrives, and
+/// after `SIGSTOP` and `SIGCONT` even with no handler (signal(7),
+/// "Interruption of system calls and library functions by stop signals").
+/// A stopped and continued process must keep its session; callers that
+/// stop on a signal check their own flag between waits.
 fn drain_or_wait<T>(
     listener: &Listener<Ipc>,
     timeout: Duration,
@@ -289,8 +296,10 @@ fn drain_or_wait<T>(
         return Ok(first);
     }
     let waited = if timeout.is_zero() { listener.try_wait(|_| {}) } else { listener.timed_wait(|_| {}, timeout) };
-    waited.map_err(failed(what))?;
-    drain()
+    match waited {
+        Ok(_) | Err(ListenerWaitError::InterruptSignal) => drain(),
+        Err(e) => Err(failed(what)(e)),
+    }
 }
 
 /// The result of opening `service`, with "it does not exist" (`missing`

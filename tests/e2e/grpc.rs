@@ -82,6 +82,20 @@ pub fn start_actor_over(url: &str, id: u32, transport: &str) -> Proc {
     )
 }
 
+/// [`start_actor_over`], with the actor's standard error written to `log`
+/// (for tests that show it when they fail).
+pub fn start_actor_logged(url: &str, id: u32, transport: &str, log: &Path) -> Proc {
+    let file = std::fs::File::create(log).expect("create the actor's log");
+    Proc(
+        eeac()
+            .args(["actor", "--learner", url, "--transport", transport, "--id", &id.to_string()])
+            .stdout(Stdio::null())
+            .stderr(file)
+            .spawn()
+            .expect("actor starts"),
+    )
+}
+
 pub fn status(url: &str) -> serde_json::Value {
     let out = run(&["status", "--learner", url, "--json"]);
     assert!(out.status.success(), "{}", stderr(&out));

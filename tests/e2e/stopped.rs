@@ -6,7 +6,7 @@
 
 use std::time::{Duration, Instant};
 
-use crate::grpc::{SMALL, exits_within, signal, spawn_learner, start_actor_over, status, wait_for};
+use crate::grpc::{SMALL, exits_within, signal, spawn_learner, start_actor_logged, status, wait_for};
 use crate::scratch;
 
 /// Actor `id`'s row of a status.
@@ -38,8 +38,11 @@ fn a_stopped_actor_is_left_out_and_taken_back(transport: &str, keepalive: bool) 
     }
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
     let (mut learner, url) = spawn_learner("127.0.0.1:0", &dir, &args);
-    let _a0 = start_actor_over(&url, 0, transport);
-    let a1 = start_actor_over(&url, 1, transport);
+    let _a0 = start_actor_logged(&url, 0, transport, &dir.join("actor-0.log"));
+    let log = dir.join("actor-1.log");
+    let a1 = start_actor_logged(&url, 1, transport, &log);
+    // The stopped actor's log, for the failure messages.
+    let said = || std::fs::read_to_string(&log).unwrap_or_default();
     wait_for("training with both actors", || status(&url)["env_steps"].as_u64().unwrap_or(0) >= 3000);
     assert_eq!(actor(&status(&url), 1)["transport"], transport);
 
@@ -73,7 +76,7 @@ fn a_stopped_actor_is_left_out_and_taken_back(transport: &str, keepalive: bool) 
         assert_eq!(a["connected"], false, "{s}");
     } else {
         // Its connection or node is still there: left out, not gone.
-        assert_eq!((a["left_out"].clone(), a["connected"].clone()), (true.into(), true.into()), "{s}");
+        assert_eq!((a["left_out"].clone(), a["connected"].clone()), (true.into(), true.into()), "{s}\n{}", said());
     }
     assert_eq!(a["steps"].as_u64(), Some(frozen), "a stopped actor's steps moved: {s}");
     let quiet_s = if keepalive { 1.0 } else { deadline_s };
@@ -86,15 +89,22 @@ fn a_stopped_actor_is_left_out_and_taken_back(transport: &str, keepalive: bool) 
         let a = actor(&status(&url), 1);
         a["left_out"] == false && a["connected"] == true && a["steps"].as_u64() > Some(frozen)
     });
+    // Without keepalive pings it kept its session: the stop interrupted its wait for parameters
+    // (signal(7): such waits fail with EINTR after a stop and continue),
+    // which is a wake-up, not the end of the session.
+    // With the pings timing out, the session ends by design.
+    if !keepalive {
+        assert!(!said().contains("session ended"), "the stopped actor lost its session:\n{}", said());
+    }
     let s = status(&url);
     let (updates, back) = (s["updates"].as_u64().expect("updates"), actor(&s, 1)["steps"].as_u64().expect("steps"));
     wait_for("4 updates with actor 1", || status(&url)["updates"].as_u64().unwrap_or(0) >= updates + 4);
     let s = status(&url);
     let a = actor(&s, 1);
-    assert_eq!((a["left_out"].clone(), a["connected"].clone()), (false.into(), true.into()), "{s}");
+    assert_eq!((a["left_out"].clone(), a["connected"].clone()), (false.into(), true.into()), "{s}\n{}", said());
     // At most one of its chunks after the pause can be stale; the others
     // were of the current version.
-    assert!(a["steps"].as_u64().expect("steps") >= back + 3 * 500, "actor 1 is not contributing: {s}");
+    assert!(a["steps"].as_u64().expect("steps") >= back + 3 * 500, "actor 1 is not contributing: {s}\n{}", said());
     assert!(exits_within(&mut learner, 180), "the run did not finish");
     let rows = std::fs::read_to_string(dir.join("run/progress.csv")).expect("progress");
     let last: u64 = rows.lines().last().and_then(|r| r.split(',').next()?.parse().ok()).expect("a last row");
