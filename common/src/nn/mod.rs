@@ -93,7 +93,9 @@ pub use policy::{
     HIDDEN, Head, MAX_POLICY_NUM_PARAMS, POLICY_INIT_GAINS, POLICY_NUM_PARAMS, Policy, SIGMOID_PREACT_LIMIT,
     gaussian_entropy, gaussian_log_prob, obs_dim_of_policy, policy_num_params,
 };
-pub use ppo::{Minibatch, NORM_LANES, PpoCoefs, PpoLoss, PpoLossStats, clip_grad_norm};
+pub use ppo::{
+    Minibatch, NORM_LANES, PpoCoefs, PpoLoss, PpoLossStats, clip_grad_norm, grad_sum_of_squares, scale_gradients,
+};
 pub use real::Real;
 pub use tanh::{FAST_TANH_CLAMP, fast_tanh};
 pub use value::{VALUE_INIT_GAINS, VALUE_NUM_PARAMS, Value, value_num_params};

@@ -327,50 +327,57 @@ fn max_with_grad<T: Real>(a: T, da: T, b: T, db: T) -> (T, T) {
 /// the scale is `max_grad_norm / (norm + 1e-6)` when below 1, otherwise the
 /// gradients are left as they are.
 ///
-/// The squares are summed in `f64`, in [`NORM_LANES`] interleaved partial
-/// sums (value `i` of the concatenation into sum `i mod NORM_LANES`) that
+/// The norm is `sqrt(s₀ + s₁ + …)` with `sᵢ` the [`grad_sum_of_squares`] of
+/// slice `i`, added in slice order starting from 0, and each slice is then
+/// scaled by [`scale_gradients`]. That is exactly what two threads that
+/// each own one network compute when they exchange their sums, so an
+/// update gives the same bits on one thread or two.
+pub fn clip_grad_norm<T: Real>(grads: &mut [&mut [T]], max_grad_norm: f64) -> f64 {
+    let squares = grads.iter().fold(0.0, |total, g| total + grad_sum_of_squares(g));
+    let norm = squares.sqrt();
+    for g in grads.iter_mut() {
+        scale_gradients(g, norm, max_grad_norm);
+    }
+    norm
+}
+
+/// The sum of the squares of `grad`, in `f64`, in [`NORM_LANES`]
+/// interleaved partial sums (value `i` into sum `i mod NORM_LANES`) that
 /// are then added pairwise: a fixed order, so deterministic, that the
 /// compiler vectorises (one running sum was a latency-bound chain of 2 800
-/// dependent additions per minibatch).
-pub fn clip_grad_norm<T: Real>(grads: &mut [&mut [T]], max_grad_norm: f64) -> f64 {
-    super::Kernel::active().run(ClipOp { grads, max_grad_norm })
+/// dependent additions per minibatch). Nothing is fused, so every kernel
+/// path gives the same bits.
+pub fn grad_sum_of_squares<T: Real>(grad: &[T]) -> f64 {
+    super::Kernel::active().run(SumOfSquares(grad))
 }
 
-/// [`clip_grad_norm`] as a kernel operation: the loops are compiled with the
-/// path's vector instructions. Nothing is fused, so every path gives the
-/// same bits.
-struct ClipOp<'a, 'b, T> {
-    grads: &'a mut [&'b mut [T]],
-    max_grad_norm: f64,
+/// Scales `grad` by `max_grad_norm / (norm + 1e-6)` if that is below 1
+/// (the clip of [`clip_grad_norm`] for a `norm` taken over all the
+/// gradients); otherwise leaves it as it is.
+pub fn scale_gradients<T: Real>(grad: &mut [T], norm: f64, max_grad_norm: f64) {
+    let clip = max_grad_norm / (norm + 1e-6);
+    if clip < 1.0 {
+        super::Kernel::active().run(Scale { grad, by: T::from_f64(clip) });
+    }
 }
 
-impl<T: Real> super::kernel::KernelOp for ClipOp<'_, '_, T> {
+/// [`grad_sum_of_squares`] as a kernel operation.
+struct SumOfSquares<'a, T>(&'a [T]);
+
+impl<T: Real> super::kernel::KernelOp for SumOfSquares<'_, T> {
     type Output = f64;
 
     #[inline(always)]
     fn run<S: pulp::Simd>(self, _lanes: super::kernel::Lanes<S>) -> f64 {
-        let ClipOp { grads, max_grad_norm } = self;
         let mut acc = [0.0f64; NORM_LANES];
-        // Lane of the next value of the concatenation.
-        let mut lane = 0;
-        for g in grads.iter() {
-            // Finish the round the previous slice left partial.
-            let head = ((NORM_LANES - lane) % NORM_LANES).min(g.len());
-            let (first, rest) = g.split_at(head);
-            for &v in first {
-                acc[lane] += v.to_f64() * v.to_f64();
-                lane = (lane + 1) % NORM_LANES;
+        let (rounds, tail) = self.0.as_chunks::<NORM_LANES>();
+        for round in rounds {
+            for (a, &v) in acc.iter_mut().zip(round) {
+                *a += v.to_f64() * v.to_f64();
             }
-            let (rounds, tail) = rest.as_chunks::<NORM_LANES>();
-            for round in rounds {
-                for (a, &v) in acc.iter_mut().zip(round) {
-                    *a += v.to_f64() * v.to_f64();
-                }
-            }
-            for &v in tail {
-                acc[lane] += v.to_f64() * v.to_f64();
-                lane = (lane + 1) % NORM_LANES;
-            }
+        }
+        for (a, &v) in acc.iter_mut().zip(tail) {
+            *a += v.to_f64() * v.to_f64();
         }
         let mut width = NORM_LANES;
         while width > 1 {
@@ -379,21 +386,28 @@ impl<T: Real> super::kernel::KernelOp for ClipOp<'_, '_, T> {
                 acc[i] += acc[i + width];
             }
         }
-        let norm = acc[0].sqrt();
-        let clip = max_grad_norm / (norm + 1e-6);
-        if clip < 1.0 {
-            let clip = T::from_f64(clip);
-            for g in grads.iter_mut() {
-                for v in g.iter_mut() {
-                    *v *= clip;
-                }
-            }
-        }
-        norm
+        acc[0]
     }
 }
 
-/// Partial sums of [`clip_grad_norm`] (a power of two).
+/// The multiplication of [`scale_gradients`] as a kernel operation.
+struct Scale<'a, T> {
+    grad: &'a mut [T],
+    by: T,
+}
+
+impl<T: Real> super::kernel::KernelOp for Scale<'_, T> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run<S: pulp::Simd>(self, _lanes: super::kernel::Lanes<S>) {
+        for v in self.grad.iter_mut() {
+            *v *= self.by;
+        }
+    }
+}
+
+/// Partial sums of [`grad_sum_of_squares`] (a power of two).
 pub const NORM_LANES: usize = 8;
 
 #[cfg(test)]

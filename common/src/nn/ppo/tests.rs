@@ -376,20 +376,45 @@ fn grad_norm_sums_in_the_documented_order() {
     let mut rng = seed::rng(21, &[]);
     let mut a: Vec<f32> = (0..1445).map(|_| f32::sample_standard_normal(&mut rng)).collect();
     let mut b: Vec<f32> = (0..1347).map(|_| f32::sample_standard_normal(&mut rng)).collect();
-    // Value i of the concatenation goes to sum i mod NORM_LANES; then pairwise.
-    let mut acc = [0.0f64; NORM_LANES];
-    for (i, &g) in a.iter().chain(&b).enumerate() {
-        acc[i % NORM_LANES] += f64::from(g) * f64::from(g);
-    }
-    let mut width = NORM_LANES;
-    while width > 1 {
-        width /= 2;
-        for i in 0..width {
-            acc[i] += acc[i + width];
+    // Value i of a slice goes to sum i mod NORM_LANES, then pairwise; the
+    // slices' sums are added in order.
+    let reference = |g: &[f32]| {
+        let mut acc = [0.0f64; NORM_LANES];
+        for (i, &g) in g.iter().enumerate() {
+            acc[i % NORM_LANES] += f64::from(g) * f64::from(g);
         }
-    }
+        let mut width = NORM_LANES;
+        while width > 1 {
+            width /= 2;
+            for i in 0..width {
+                acc[i] += acc[i + width];
+            }
+        }
+        acc[0]
+    };
+    let (sa, sb) = (reference(&a), reference(&b));
+    assert_eq!(grad_sum_of_squares(&a), sa);
+    assert_eq!(grad_sum_of_squares(&b), sb);
     let naive = a.iter().chain(&b).map(|&g| f64::from(g) * f64::from(g)).sum::<f64>().sqrt();
     let norm = clip_grad_norm(&mut [&mut a[..], &mut b[..]], 1e9);
-    assert_eq!(norm, acc[0].sqrt());
+    assert_eq!(norm, (0.0 + sa + sb).sqrt());
     assert!((norm - naive).abs() < 1e-12 * naive);
+}
+
+#[test]
+fn the_clip_taken_one_slice_at_a_time_equals_the_joint_one_bitwise() {
+    let mut rng = seed::rng(22, &[]);
+    let a: Vec<f32> = (0..1448).map(|_| f32::sample_standard_normal(&mut rng)).collect();
+    let b: Vec<f32> = (0..1345).map(|_| f32::sample_standard_normal(&mut rng)).collect();
+    let (mut ja, mut jb) = (a.clone(), b.clone());
+    let joint = clip_grad_norm(&mut [&mut ja[..], &mut jb[..]], 0.5);
+    // As two threads do it: each its own sum, one shared norm, each its own
+    // scale.
+    let norm = (grad_sum_of_squares(&a) + grad_sum_of_squares(&b)).sqrt();
+    let (mut sa, mut sb) = (a, b);
+    scale_gradients(&mut sa, norm, 0.5);
+    scale_gradients(&mut sb, norm, 0.5);
+    assert_eq!(norm.to_bits(), joint.to_bits());
+    assert!(sa.iter().zip(&ja).chain(sb.iter().zip(&jb)).all(|(x, y)| x.to_bits() == y.to_bits()));
+    assert!(joint > 0.5, "the clip scaled nothing ({joint})");
 }
