@@ -15,9 +15,10 @@
 //! * `learner/mb32` and `learner/mb512` — one PPO epoch over a 5000-sample
 //!   rollout (values, GAE, shuffled minibatches of forward + backward + Adam
 //!   for both networks), in samples per second per epoch.
-//!   `learner/mb32` uses the learner's threads (1 unless
-//!   `EEAC_LEARNER_THREADS=2`), `learner/mb32/2threads` two.
-//! * `learner/gflops` — `learner/mb32` on one thread (one core) as dense arithmetic: each
+//!   `learner/mb32` uses the learner's threads (two on a machine with two
+//!   cores or more, unless `EEAC_LEARNER_THREADS` says otherwise),
+//!   `learner/mb32/1thread` one and `learner/mb32/2threads` two.
+//! * `learner/gflops` — `learner/mb32/1thread` (one core) as dense arithmetic: each
 //!   sample-epoch costs the multiply-adds of both networks' forward pass,
 //!   weight gradients and back-propagated deltas ([`dense_flops_per_sample`],
 //!   15.0 kflop with the paper's networks; Adam, the loss and the rest come
@@ -241,16 +242,19 @@ pub fn run(args: BenchArgs) -> Result<()> {
 
     let mut mb32_rounds = Vec::new();
     let threads = eeac_learner::ppo::default_threads();
-    for (name, minibatch, threads) in
-        [("learner/mb32", 32usize, threads), ("learner/mb32/2threads", 32, 2), ("learner/mb512", 512, threads)]
-    {
+    for (name, minibatch, threads) in [
+        ("learner/mb32", 32usize, threads),
+        ("learner/mb32/1thread", 32, 1),
+        ("learner/mb32/2threads", 32, 2),
+        ("learner/mb512", 512, threads),
+    ] {
         let mut config = Config::default();
         config.ppo.minibatch_size = minibatch;
         config.ppo.update_epochs = 1;
         let agent = Agent::new(&config);
         let mut worker = RolloutWorker::new(&config, 0, 10, 0, &agent.snapshot(0))?;
         let chunk = worker.collect()?;
-        let is_mb32 = name == "learner/mb32" && threads == 1;
+        let is_mb32 = name == "learner/mb32/1thread";
         bench.measure(name, "samples/s/epoch", || {
             let mut learner = Learner::new(&config);
             learner.set_threads(threads);

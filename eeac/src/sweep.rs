@@ -750,6 +750,10 @@ struct Shared<'a> {
     episodes: usize,
     /// Set by Ctrl-C: take no new task, kill training children.
     stop: &'a AtomicBool,
+    /// Learner threads of each training: 1 when several run at once (each
+    /// then has a core, and a second learner thread would only compete),
+    /// else the process default.
+    learner_threads: usize,
 }
 
 /// Runs `eeac sweep`.
@@ -820,6 +824,7 @@ pub fn run(args: SweepArgs) -> Result<()> {
         select: args.select,
         episodes,
         stop: &stop,
+        learner_threads: if jobs > 1 { 1 } else { eeac_learner::ppo::default_threads() },
     };
     let mut failures: Vec<String> = Vec::new();
     let mut interrupted = 0usize;
@@ -1063,6 +1068,7 @@ fn train(shared: &Shared, point: &Point, seed: u64, run_dir: &Path) -> Result<bo
     let mut child = Command::new(&shared.exe)
         .arg("train")
         .args(["--transport", "inproc", "--quiet", "--seed", &seed.to_string()])
+        .env("EEAC_LEARNER_THREADS", shared.learner_threads.to_string())
         .arg("--config")
         .arg(&config)
         .arg("--out")

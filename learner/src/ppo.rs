@@ -14,8 +14,7 @@ use eeac_common::Config;
 use eeac_common::agent::Agent;
 use eeac_common::checkpoint::{Checkpoint, CheckpointMeta};
 use eeac_common::env::ACT_DIM;
-use std::sync::atomic::{AtomicU32, AtomicUsize, Ordering};
-use std::sync::{Mutex, MutexGuard, PoisonError, RwLock, RwLockReadGuard, RwLockWriteGuard};
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use eeac_common::nn::{Adam, Minibatch, Policy, PpoCoefs, PpoLoss, PpoLossStats, Value, clip_grad_norm};
 use eeac_common::rollout::{PolicySnapshot, TrajectoryChunk};
@@ -25,6 +24,8 @@ use rand::seq::SliceRandom;
 
 use crate::error::{LearnerError, Result};
 use crate::gae::{self, GaeInput};
+
+mod split;
 
 /// Stream index of the minibatch shuffles.
 pub const SHUFFLE_STREAM: u64 = 0x5BF1;
@@ -139,21 +140,38 @@ pub struct Learner {
     batch: Batch,
     /// Threads of the update: 1, or 2 with the value net on the second.
     threads: usize,
+    /// Updates to run on one thread before two are tried again (after an
+    /// update that had to fall back to one, see `split`).
+    split_backoff: u32,
+    /// Fallbacks in a row.
+    split_failures: u32,
+    /// Updates that ran on two threads from start to end.
+    split_updates: u64,
+    /// Slept waits after which an update falls back to one thread
+    /// ([`split::MAX_SLEEPS`]; tests change it).
+    split_max_sleeps: u32,
+    /// Tests: fall back to one thread at this minibatch of every update.
+    split_fallback_at: Option<usize>,
 }
 
-/// The process-wide default of [`Learner::threads`].
-static DEFAULT_THREADS: AtomicUsize = AtomicUsize::new(1);
+/// The process-wide default of [`Learner::threads`]; 0 until set or first
+/// read.
+static DEFAULT_THREADS: AtomicUsize = AtomicUsize::new(0);
 
-/// Sets the number of threads new learners update with: 1 (the default),
-/// or 2, with the value net's half of every minibatch on a second thread.
-/// The result is the same bit for bit either way.
+/// Sets the number of threads new learners update with: 1, or 2, with the
+/// value net on a second thread (`split`). The result is the same bit for
+/// bit either way.
 ///
-/// One is the default because two did not pay where it was measured: the
-/// hand-off happens every minibatch (tens of microseconds), so it pays
-/// only when the second core is idle at once; on a 2-core machine shared
-/// with other work (load average ~10), `learner/mb32` fell from 201 k to
-/// 20 k samples/s/epoch and end-to-end training 7× (see the README, "How
-/// far one learner goes").
+/// Unless set, it is 2 on a machine with two or more cores and 1 on one
+/// core. Two pay when the second core is free during the update, as it is
+/// in a sync run, whose actors wait for the new policy meanwhile: 1.4×
+/// end to end on the 2-core machine of the README's "How far one learner
+/// goes". When the second core is busy, two threads would cost a wake-up
+/// per minibatch (two runs side by side on 2 cores, each on two threads,
+/// trained 12× slower), so an update that finds its partner thread off its
+/// core finishes on one thread, and the learner stays on one for a while.
+/// `eeac sweep` runs its trainings on one thread each when it runs several
+/// at once. `EEAC_LEARNER_THREADS=1|2` sets it for a process.
 pub fn set_default_threads(threads: usize) {
     DEFAULT_THREADS.store(threads.clamp(1, 2), Ordering::Relaxed);
 }
@@ -161,7 +179,16 @@ pub fn set_default_threads(threads: usize) {
 /// The number of threads new learners update with (see
 /// [`set_default_threads`]).
 pub fn default_threads() -> usize {
-    DEFAULT_THREADS.load(Ordering::Relaxed)
+    match DEFAULT_THREADS.load(Ordering::Relaxed) {
+        0 => {
+            let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
+            let threads = cores.clamp(1, 2);
+            // A concurrent `set_default_threads` wins.
+            let _ = DEFAULT_THREADS.compare_exchange(0, threads, Ordering::Relaxed, Ordering::Relaxed);
+            DEFAULT_THREADS.load(Ordering::Relaxed)
+        }
+        n => n,
+    }
 }
 
 /// The flattened rollout batch.
@@ -251,6 +278,11 @@ impl Learner {
             updates,
             batch: Batch::default(),
             threads: default_threads(),
+            split_backoff: 0,
+            split_failures: 0,
+            split_updates: 0,
+            split_max_sleeps: split::MAX_SLEEPS,
+            split_fallback_at: None,
         }
     }
 
@@ -262,6 +294,21 @@ impl Learner {
     /// Updates with `threads` threads from now on (1 or 2; more count as 2).
     pub fn set_threads(&mut self, threads: usize) {
         self.threads = threads.clamp(1, 2);
+    }
+
+    /// Updates so far that ran on two threads from start to end (the rest
+    /// ran on one, or fell back to one part-way, see [`set_default_threads`]).
+    pub fn split_updates(&self) -> u64 {
+        self.split_updates
+    }
+
+    /// Tests: whether an update on two threads may fall back to one
+    /// (timing decides, so a test that counts two-thread updates turns it
+    /// off), and a minibatch at which every update falls back.
+    #[cfg(test)]
+    fn set_split_fallback(&mut self, on_sleeps: bool, at: Option<usize>) {
+        self.split_max_sleeps = if on_sleeps { split::MAX_SLEEPS } else { u32::MAX };
+        self.split_fallback_at = at;
     }
 
     /// The configuration of the run.
@@ -404,36 +451,96 @@ impl Learner {
     ) -> Result<()> {
         let obs_dim = self.agent.policy.obs_dim();
         let critic_inputs = self.config.obs.critic_inputs();
-        let Learner { agent, loss, grad_pi, grad_v, batch, threads, .. } = self;
+        let Learner {
+            agent,
+            loss,
+            grad_pi,
+            grad_v,
+            batch,
+            threads,
+            split_backoff,
+            split_failures,
+            split_updates,
+            split_max_sleeps,
+            split_fallback_at,
+            ..
+        } = self;
         let Agent { policy, value, adam_policy, adam_value, .. } = agent;
         let mut mb = std::mem::take(&mut batch.mb);
         let mut policy_side = PolicySide { policy, adam: adam_policy, grad: grad_pi, loss, critic_inputs };
-        let mut value_side = ValueSide { value, adam: adam_value, grad: grad_v, loss: PpoLoss::new(), v_loss: 0.0 };
-        let outcome = if *threads >= 2 {
-            let shared = (RwLock::new(mb), Mutex::new(value_side), AtomicU32::new(IDLE));
-            let outcome = std::thread::scope(|scope| {
-                let (mb, value_side, phase) = (&shared.0, &shared.1, &shared.2);
-                scope.spawn(move || value_worker(mb, value_side, phase, coefs));
-                // Stops the worker however this thread leaves the loop.
-                let _stop = StopOnDrop(phase);
-                let mut step = |mb_inds: &[usize]| -> StepResult {
-                    write(mb).gather(batch, obs_dim, mb_inds);
-                    phase.store(GO, Ordering::Release);
-                    let s = policy_side.loss.policy_part(policy_side.policy, &read(mb).view(), coefs, policy_side.grad);
-                    if wait_for(phase, DONE) != DONE {
-                        return Err("the value worker");
-                    }
-                    let mut value_side = lock(value_side);
-                    let s = s.with_value_loss(value_side.v_loss, coefs);
-                    finish_step(ppo, lr, &mut policy_side, &mut value_side, s)
+        let mut value_side = ValueSide { value, adam: adam_value, grad: grad_v, loss: PpoLoss::new() };
+        let outcome = if *threads >= 2 && *split_backoff == 0 {
+            let exchange = split::Exchange::default();
+            let batch = &*batch;
+            let (outcome, fell_back) = std::thread::scope(|scope| {
+                let x = &exchange;
+                let max_grad_norm = ppo.max_grad_norm;
+                let worker = scope.spawn(move || {
+                    split::value_thread(x, &mut value_side, batch, obs_dim, coefs, max_grad_norm, lr);
+                    value_side
+                });
+                // Stops the value thread if this one leaves early.
+                let guard = split::StopOnDrop::new(x);
+                let mut main = split::MainSide {
+                    x,
+                    pi: policy_side,
+                    mb: std::mem::take(&mut mb),
+                    batch,
+                    obs_dim,
+                    max_grad_norm,
+                    log_std_min: ppo.log_std_min,
+                    lr,
+                    sent: 0,
+                    pending: None,
                 };
-                epoch_loop(ppo, rng, b_inds, stats, minibatches, &mut step)
+                let mut worker = Some(worker);
+                // The value net, once handed back.
+                let mut alone: Option<ValueSide<'_>> = None;
+                let mut done = 0usize;
+                let mut step = |mb_inds: &[usize]| -> StepResult {
+                    let forced = *split_fallback_at == Some(done);
+                    done += 1;
+                    if alone.is_none() && (x.sleeps() > *split_max_sleeps || forced) {
+                        // The partner keeps losing its core: finish on this
+                        // thread, with the same bits.
+                        main.finish();
+                        let handle = worker.take().expect("the value thread runs until handed back");
+                        alone = Some(handle.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic)));
+                    }
+                    match alone.as_mut() {
+                        None => main.step(mb_inds, coefs),
+                        Some(v) => {
+                            main.mb.gather(batch, obs_dim, mb_inds);
+                            let view = main.mb.view();
+                            let s = main.pi.loss.policy_part(main.pi.policy, &view, coefs, main.pi.grad);
+                            let v_loss = v.loss.value_part(v.value, &view, coefs, v.grad);
+                            finish_step(ppo, lr, &mut main.pi, v, s.with_value_loss(v_loss, coefs))
+                        }
+                    }
+                };
+                let outcome = epoch_loop(ppo, rng, b_inds, stats, minibatches, &mut step);
+                let fell_back = alone.is_some();
+                if outcome.is_ok() {
+                    if !fell_back {
+                        main.finish();
+                    }
+                    guard.disarm();
+                }
+                mb = main.mb;
+                (outcome, fell_back)
             });
-            let (m, v, _) = shared;
-            mb = m.into_inner().unwrap_or_else(PoisonError::into_inner);
-            drop(v);
+            // After a fallback, one thread for 2, 4, ... 64 updates before
+            // two are tried again.
+            if fell_back {
+                *split_failures = (*split_failures + 1).min(6);
+                *split_backoff = 1 << *split_failures;
+            } else {
+                *split_failures = 0;
+            }
+            *split_updates += u64::from(!fell_back);
             outcome
         } else {
+            *split_backoff = split_backoff.saturating_sub(1);
             let mut step = |mb_inds: &[usize]| -> StepResult {
                 mb.gather(batch, obs_dim, mb_inds);
                 let view = mb.view();
@@ -518,76 +625,6 @@ struct ValueSide<'a> {
     adam: &'a mut Adam<f32>,
     grad: &'a mut [f32],
     loss: PpoLoss<f32>,
-    /// The value loss of the last minibatch.
-    v_loss: f64,
-}
-
-/// Phases of the hand-off between the update thread and the value worker.
-const IDLE: u32 = 0;
-/// A minibatch is gathered: the worker may run the value half.
-const GO: u32 = 1;
-/// The worker has written the value gradient.
-const DONE: u32 = 2;
-/// The update is over (or failed): the worker returns.
-const STOP: u32 = 3;
-
-/// Sets [`STOP`] when dropped.
-struct StopOnDrop<'a>(&'a AtomicU32);
-
-impl Drop for StopOnDrop<'_> {
-    fn drop(&mut self) {
-        self.0.store(STOP, Ordering::Release);
-    }
-}
-
-/// Waits until `phase` is `want` or [`STOP`] and returns which. Spins
-/// first (a minibatch takes tens of microseconds, far below a futex
-/// wake-up), then yields the core so that a descheduled partner can run.
-fn wait_for(phase: &AtomicU32, want: u32) -> u32 {
-    let mut spins = 0u32;
-    loop {
-        let p = phase.load(Ordering::Acquire);
-        if p == want || p == STOP {
-            return p;
-        }
-        if spins < 20_000 {
-            spins += 1;
-            std::hint::spin_loop();
-        } else {
-            std::thread::yield_now();
-        }
-    }
-}
-
-/// The second thread: the value net's half of each minibatch.
-fn value_worker(mb: &RwLock<MinibatchBuffers>, side: &Mutex<ValueSide<'_>>, phase: &AtomicU32, coefs: &PpoCoefs) {
-    // A panic here must not leave the update thread waiting.
-    let _stop = StopOnDrop(phase);
-    while wait_for(phase, GO) == GO {
-        let mb = read(mb);
-        let mut side = lock(side);
-        let ValueSide { value, grad, loss, .. } = &mut *side;
-        side.v_loss = loss.value_part(value, &mb.view(), coefs, grad);
-        drop((mb, side));
-        // Only this thread moves GO on; the update thread may have stopped.
-        let _ = phase.compare_exchange(GO, DONE, Ordering::AcqRel, Ordering::Acquire);
-    }
-}
-
-/// The lock's data even if another thread panicked holding it (the update
-/// then fails through that panic anyway).
-fn lock<'a, T>(m: &'a Mutex<T>) -> MutexGuard<'a, T> {
-    m.lock().unwrap_or_else(PoisonError::into_inner)
-}
-
-/// As [`lock`], for reading.
-fn read<'a, T>(m: &'a RwLock<T>) -> RwLockReadGuard<'a, T> {
-    m.read().unwrap_or_else(PoisonError::into_inner)
-}
-
-/// As [`lock`], for writing.
-fn write<'a, T>(m: &'a RwLock<T>) -> RwLockWriteGuard<'a, T> {
-    m.write().unwrap_or_else(PoisonError::into_inner)
 }
 
 /// The rest of one minibatch step once both halves of the loss are in:
@@ -610,8 +647,16 @@ fn finish_step(
     if !norm.is_finite() {
         return Err("the gradient norm");
     }
+    policy_adam_step(pi, ppo.log_std_min, lr);
+    v.adam.step(v.value.params_mut(), v.grad, lr);
+    Ok((s, norm))
+}
+
+/// The policy's Adam step on its (clipped) gradient, with the projections
+/// that follow it.
+fn policy_adam_step(pi: &mut PolicySide<'_>, log_std_min: Option<f64>, lr: f64) {
     pi.adam.step(pi.policy.params_mut(), pi.grad, lr);
-    if let Some(floor) = ppo.log_std_min {
+    if let Some(floor) = log_std_min {
         // Projected step: `log_std` never falls below the floor.
         let range = pi.policy.log_std_range();
         let floor = floor as f32;
@@ -622,8 +667,6 @@ fn finish_step(
     // Projection: Adam's update of a zero-gradient weight is zero, but the
     // invariant should not rest on that.
     pi.policy.blind_inputs(pi.critic_inputs.clone());
-    v.adam.step(v.value.params_mut(), v.grad, lr);
-    Ok((s, norm))
 }
 
 /// The epochs and minibatches of one update around `step`, which runs one
@@ -936,8 +979,15 @@ mod tests {
 
     #[test]
     fn a_diverging_update_restores_every_parameter() {
+        for threads in [1, 2] {
+            a_diverging_update_restores_every_parameter_on(threads);
+        }
+    }
+
+    fn a_diverging_update_restores_every_parameter_on(threads: usize) {
         let config = config();
         let mut learner = Learner::new(&config);
+        learner.set_threads(threads);
         let before = (learner.agent().policy.params().to_vec(), learner.agent().value.params().to_vec());
         let mut c = chunk(&learner, 0, 0);
         // Finite but huge: the loss overflows to infinity a few minibatches in.
@@ -1020,10 +1070,9 @@ mod tests {
         assert!(explained_variance(&[0.0; 2], &[1.0, 1.0]).is_nan());
     }
 
-    #[test]
-    fn two_threads_give_the_same_bits_as_one() {
-        let config = config();
-        let (mut one, mut two) = (Learner::new(&config), Learner::new(&config));
+    /// Trains `one` (1 thread) and `two` on the same 3 chunks and checks
+    /// that they end with the same bits.
+    fn same_bits(mut one: Learner, mut two: Learner) -> Learner {
         one.set_threads(1);
         two.set_threads(2);
         assert_eq!((one.threads(), two.threads()), (1, 2));
@@ -1037,6 +1086,41 @@ mod tests {
         assert_eq!(a.policy.params(), b.policy.params());
         assert_eq!(a.value.params(), b.value.params());
         assert_eq!((&a.adam_policy, &a.adam_value), (&b.adam_policy, &b.adam_value));
+        assert_eq!(one.split_updates(), 0);
+        two
+    }
+
+    #[test]
+    fn two_threads_give_the_same_bits_as_one() {
+        let config = config();
+        let mut two = Learner::new(&config);
+        two.set_split_fallback(false, None);
+        let two = same_bits(Learner::new(&config), two);
+        assert_eq!(two.split_updates(), 3, "every update ran on two threads");
+    }
+
+    #[test]
+    fn two_threads_that_fall_back_to_one_part_way_give_the_same_bits() {
+        let config = config();
+        // Each update has 5 epochs of 8 minibatches: fall back in the
+        // first epoch, at the first minibatch of the second, and before the
+        // first minibatch.
+        for at in [3, 8, 0] {
+            let mut two = Learner::new(&config);
+            two.set_split_fallback(false, Some(at));
+            let two = same_bits(Learner::new(&config), two);
+            assert_eq!(two.split_updates(), 0, "fallback at {at}");
+            // After the first fallback the next 2 updates ran on one
+            // thread, so only one update tried two.
+            assert_eq!((two.split_failures, two.split_backoff), (1, 0), "fallback at {at}");
+        }
+        // A target KL that stops the epochs early, on two threads.
+        let mut early = config.clone();
+        early.ppo.target_kl = Some(1e-9);
+        let mut two = Learner::new(&early);
+        two.set_split_fallback(false, None);
+        let two = same_bits(Learner::new(&early), two);
+        assert_eq!(two.split_updates(), 3);
     }
 
     #[test]

@@ -51,10 +51,16 @@ pub fn start_learner(dir: &Path, steps: u64, extra: &[&str]) -> (Proc, String) {
 /// Starts `eeac learner --listen <listen> --out <dir>/run` with `args`;
 /// returns it and its URL, read from its first line.
 pub fn spawn_learner(listen: &str, dir: &Path, args: &[&str]) -> (Proc, String) {
+    spawn_learner_with_env(listen, dir, args, &[])
+}
+
+/// [`spawn_learner`] with environment variables `env` set for the learner.
+pub fn spawn_learner_with_env(listen: &str, dir: &Path, args: &[&str], env: &[(&str, &str)]) -> (Proc, String) {
     let mut child = eeac()
         .args(["learner", "--listen", listen, "--quiet", "--out"])
         .arg(dir.join("run"))
         .args(args)
+        .envs(env.iter().copied())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()

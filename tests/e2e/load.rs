@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use eeac_proto::v1;
 
-use crate::grpc::{Proc, SMALL, client, exits_within, spawn_learner, start_actor_over};
+use crate::grpc::{Proc, SMALL, client, exits_within, spawn_learner_with_env, start_actor_over};
 use crate::scratch;
 
 /// Concurrent status clients.
@@ -122,10 +122,15 @@ fn status_calls_from_64_clients_and_500_idle_connections_do_not_stall_training()
     // Warm-up, the phases (each may overrun by a poll), then the idle part
     // and the rest of the run.
     let total = 10_000 + 4 * BLOCKS as u64 * (PHASE + 5_000) + 300_000;
-    let (mut learner, url) = spawn_learner(
+    // One learner thread: what is measured is the cost of answering, and a
+    // second update thread would contend with the load generator for the
+    // other core (the learner then falls back to one thread by itself, but
+    // part-way through an update, which is not what this test is about).
+    let (mut learner, url) = spawn_learner_with_env(
         "127.0.0.1:0",
         &dir,
         &["--steps", &total.to_string(), "--config", config.to_str().expect("utf-8")],
+        &[("EEAC_LEARNER_THREADS", "1")],
     );
     let learner_pid = learner.0.id();
     let _actors: Vec<Proc> = (0..2).map(|id| start_actor_over(&url, id, "grpc")).collect();

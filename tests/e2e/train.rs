@@ -339,6 +339,7 @@ fn bench_reports_every_benchmark() {
             "policy/act256",
             "policy/sample256",
             "learner/mb32",
+            "learner/mb32/1thread",
             "learner/mb32/2threads",
             "learner/mb512",
             "learner/gflops",
