@@ -152,7 +152,15 @@ pub struct Learner {
     split_max_sleeps: u32,
     /// Tests: fall back to one thread at this minibatch of every update.
     split_fallback_at: Option<usize>,
+    /// A copy of the value net for the second thread's half of the
+    /// rollout values (parameters refreshed at each update; its own
+    /// activation buffers).
+    value_twin: Option<Value<f32>>,
 }
+
+/// Rollout values are taken on two threads (with [`Learner::threads`] 2)
+/// for chunks of at least twice this many samples.
+const MIN_HALF_ROWS: usize = 128;
 
 /// The process-wide default of [`Learner::threads`]; 0 until set or first
 /// read.
@@ -283,6 +291,7 @@ impl Learner {
             split_updates: 0,
             split_max_sleeps: split::MAX_SLEEPS,
             split_fallback_at: None,
+            value_twin: None,
         }
     }
 
@@ -563,11 +572,28 @@ impl Learner {
         {
             v.clear();
         }
+        let two = self.threads >= 2;
         for c in chunks {
             let (n, t_max) = (c.num_envs, c.num_steps);
             let steps = c.steps();
             let mut values = vec![0.0f32; steps];
-            self.agent.value.forward(&c.obs, &mut values);
+            if two && steps >= 2 * MIN_HALF_ROWS {
+                // Each value depends on its own observation only (the
+                // forward pass gives the same bits in any batch), so the
+                // two halves can be taken apart.
+                let value = &mut self.agent.value;
+                let twin = self.value_twin.get_or_insert_with(|| value.clone());
+                twin.params_mut().copy_from_slice(value.params());
+                let half = steps / 2;
+                let (obs_a, obs_b) = c.obs.split_at(half * c.obs_dim);
+                let (values_a, values_b) = values.split_at_mut(half);
+                std::thread::scope(|scope| {
+                    scope.spawn(|| twin.forward(obs_b, values_b));
+                    value.forward(obs_a, values_a);
+                });
+            } else {
+                self.agent.value.forward(&c.obs, &mut values);
+            }
             let mut next_values = vec![0.0f32; steps];
             let mut boot = vec![0.0f32; n];
             self.agent.value.forward(&c.next_obs, &mut boot);
