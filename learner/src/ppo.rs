@@ -7,8 +7,9 @@
 //! Determinism: chunks are taken in the order given (the caller sorts them
 //! by actor id), minibatch order comes from
 //! `seed::derive(run_seed, &[SHUFFLE_STREAM, update])`, and every reduction
-//! runs in a fixed order on one thread, so the same chunks give the same
-//! parameters bit for bit.
+//! runs in a fixed order, so the same chunks give the same parameters bit
+//! for bit, on one thread or on two (`split`: the value net on the second,
+//! the default on a machine with two cores; see [`set_default_threads`]).
 
 use eeac_common::Config;
 use eeac_common::agent::Agent;
@@ -443,10 +444,12 @@ impl Learner {
     }
 
     /// The epochs of one update (CleanRL's inner loops), on one thread or,
-    /// with [`Learner::threads`] ≥ 2, with the value net's half of every
-    /// minibatch on a second thread. Both give the same bits: the two
-    /// networks' losses and gradients are independent until the global
-    /// gradient norm, which is taken on this thread in the same order.
+    /// with [`Learner::threads`] ≥ 2 and no back-off pending, with the
+    /// value net on a second thread for the whole update (`split`), which
+    /// may hand it back part-way. All give the same bits: the two
+    /// networks' losses, gradients and Adam steps are independent, and the
+    /// global gradient norm is `sqrt(0 + s_pi + s_v)` from each network's
+    /// own sum of squares on every path.
     #[allow(clippy::too_many_arguments)]
     fn epochs(
         &mut self,
