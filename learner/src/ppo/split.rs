@@ -277,3 +277,64 @@ impl MainSide<'_, '_> {
         self.apply_pending();
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_wait_longer_than_the_spin_sleeps_and_is_woken_by_the_publish() {
+        let (handoff, stop, sleeps) = (Handoff::default(), AtomicBool::new(false), AtomicU32::new(0));
+        std::thread::scope(|scope| {
+            scope.spawn(|| {
+                std::thread::sleep(Duration::from_millis(20));
+                handoff.publish(1);
+            });
+            let start = Instant::now();
+            assert!(handoff.wait(1, &stop, &sleeps));
+            // Woken by the publish, not by the 5 ms timeouts piling up
+            // long after it.
+            assert!(start.elapsed() < Duration::from_secs(2), "{:?}", start.elapsed());
+        });
+        assert_eq!(sleeps.load(Ordering::Relaxed), 1);
+        // Already there: no wait, no sleep.
+        assert!(handoff.wait(1, &stop, &sleeps));
+        assert_eq!(sleeps.load(Ordering::Relaxed), 1);
+    }
+
+    #[test]
+    fn a_stop_ends_a_wait_that_nothing_would_end() {
+        let (handoff, stop, sleeps) = (Handoff::default(), AtomicBool::new(false), AtomicU32::new(0));
+        std::thread::scope(|scope| {
+            scope.spawn(|| {
+                std::thread::sleep(Duration::from_millis(20));
+                stop.store(true, Ordering::SeqCst);
+            });
+            assert!(!handoff.wait(1, &stop, &sleeps));
+        });
+    }
+
+    #[test]
+    fn many_hand_offs_in_both_directions_lose_no_wake_up() {
+        // Ping-pong 2000 times; every 100th turn the answer comes late, so
+        // the waiter has gone to sleep.
+        let (ping, pong, stop, sleeps) =
+            (Handoff::default(), Handoff::default(), AtomicBool::new(false), AtomicU32::new(0));
+        std::thread::scope(|scope| {
+            scope.spawn(|| {
+                for k in 1..=2000u64 {
+                    assert!(ping.wait(k, &stop, &sleeps));
+                    if k % 100 == 0 {
+                        std::thread::sleep(Duration::from_millis(1));
+                    }
+                    pong.publish(k);
+                }
+            });
+            for k in 1..=2000u64 {
+                ping.publish(k);
+                assert!(pong.wait(k, &stop, &sleeps));
+            }
+        });
+        assert!(sleeps.load(Ordering::Relaxed) >= 10, "the late answers were waited for asleep");
+    }
+}
