@@ -135,6 +135,12 @@ pub fn run(
     let start_step = learner.global_step();
     let every = run.checkpoint_every_steps;
     let mut next_checkpoint = (learner.global_step() / every + 1) * every;
+    tracing::info!(
+        "updating on {} thread{} (network kernel path {})",
+        learner.threads(),
+        if learner.threads() == 1 { "" } else { "s" },
+        eeac_common::nn::Kernel::active()
+    );
     transport.publish(learner.snapshot());
 
     while learner.global_step() < run.total_steps && !stop.load(Ordering::SeqCst) {
