@@ -599,8 +599,11 @@ impl VecEnv {
     fn advance_memory(&mut self, e: usize, error_rad_s: [f64; 3]) {
         if self.p.obs.error_integral {
             let limit = self.p.obs.integral_limit_rad;
+            let band = self.p.obs.integral_band_rad_s.unwrap_or(f64::INFINITY);
             for a in 0..3 {
-                self.integral[a][e] = (self.integral[a][e] + error_rad_s[a] * self.p.dt).clamp(-limit, limit);
+                if error_rad_s[a].abs() <= band {
+                    self.integral[a][e] = (self.integral[a][e] + error_rad_s[a] * self.p.dt).clamp(-limit, limit);
+                }
             }
         }
         let h = self.p.obs.history;

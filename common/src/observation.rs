@@ -10,7 +10,7 @@
 //! |---|---|---|
 //! | `0..3` | always | rate error `Ω* − Ω_gyro`, rad/s |
 //! | `3..7` | always | rotor speed / ω_max |
-//! | next 3 | `error_integral` | `∫(Ω* − Ω_gyro) dt` per axis, rad, clamped to ±`integral_limit_rad` |
+//! | next 3 | `error_integral` | `∫(Ω* − Ω_gyro) dt` per axis, rad, clamped to ±`integral_limit_rad` (integrating only while the error is within ±`integral_band_rad_s`, if set) |
 //! | next 4 | `previous_action` | the duty the policy asked for at the previous step, clipped to [0, 1] (0 at reset) |
 //! | next `7·history` | `history > 0` | the paper's 7 values of the `history` previous steps, newest first (copies of the first observation at reset) |
 //! | last 4 | `critic_actuator_noise` | the actuator noise applied at the last step, per motor (duty units; 0 without noise): **seen by the value net only** |
@@ -22,7 +22,13 @@
 //! controller see and reject. Its anti-windup is a clamp: the integral of
 //! each axis stays inside ±`integral_limit_rad` (as the PID's integrator
 //! clamp does), so a long saturated transient cannot wind it up beyond what
-//! the policy has learned to read.
+//! the policy has learned to read. A clamp also ends the integral's action
+//! once it is reached: the input stops changing, and a policy can then hold
+//! a steady offset that the integral no longer reports (README, "Where the
+//! remaining error is"). `integral_band_rad_s` adds the other common
+//! anti-windup, conditional integration: an axis integrates only while its
+//! error is inside the band, so large transients and noise bursts do not
+//! wind it up and the clamp can be wider.
 //!
 //! Everything the policy reads is what a flight controller itself has
 //! (gyro, its own ESC commands, its own memory); none of it reveals the
@@ -72,6 +78,10 @@ pub struct ObsConfig {
     pub error_integral: bool,
     /// Anti-windup: each axis of the integral is clamped to ± this, rad.
     pub integral_limit_rad: f64,
+    /// Conditional integration, a second anti-windup: an axis integrates
+    /// only while its measured rate error is within ± this, rad/s (`None`:
+    /// always).
+    pub integral_band_rad_s: Option<f64>,
     /// Append the previous commanded duty (4 values).
     pub previous_action: bool,
     /// Append the paper's 7 values of this many previous steps.
@@ -86,6 +96,7 @@ impl Default for ObsConfig {
         ObsConfig {
             error_integral: false,
             integral_limit_rad: 0.5,
+            integral_band_rad_s: None,
             previous_action: false,
             history: 0,
             critic_actuator_noise: false,
@@ -138,6 +149,9 @@ impl ObsConfig {
 impl Validate for ObsConfig {
     fn validate(&self, key: &str) -> Result<()> {
         check_positive(&join(key, "integral_limit_rad"), self.integral_limit_rad)?;
+        if let Some(band) = self.integral_band_rad_s {
+            check_positive(&join(key, "integral_band_rad_s"), band)?;
+        }
         if self.history > MAX_HISTORY {
             return Err(Error::ConfigInvalid {
                 key: join(key, "history"),

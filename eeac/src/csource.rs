@@ -148,10 +148,23 @@ fn stateful(model: &PolicyModel) -> Stateful {
             "    /* Integral of the rate error, rad, per axis (double, as the simulator keeps it). */\n    double error_integral_rad[3];\n",
         );
         let lim = o.integral_limit_rad;
-        let _ = write!(
-            later,
-            "        for (k = 0; k < 3; ++k) {{\n            double v = state->error_integral_rad[k] + (double)base_obs[k] * EEAC_POLICY_DT_S;\n            state->error_integral_rad[k] = v < -{lim:?} ? -{lim:?} : (v > {lim:?} ? {lim:?} : v);\n        }}\n"
+        let integrate = format!(
+            "double v = state->error_integral_rad[k] + (double)base_obs[k] * EEAC_POLICY_DT_S;\n            state->error_integral_rad[k] = v < -{lim:?} ? -{lim:?} : (v > {lim:?} ? {lim:?} : v);"
         );
+        match o.integral_band_rad_s {
+            None => {
+                let _ = write!(later, "        for (k = 0; k < 3; ++k) {{\n            {integrate}\n        }}\n");
+            }
+            Some(band) => {
+                // Conditional integration: only while the error is inside
+                // the band (no libm: two comparisons).
+                let integrate = integrate.replace("\n            ", "\n                ");
+                let _ = write!(
+                    later,
+                    "        for (k = 0; k < 3; ++k) {{\n            if ((double)base_obs[k] >= -{band:?} && (double)base_obs[k] <= {band:?}) {{\n                {integrate}\n            }}\n        }}\n"
+                );
+            }
+        }
         let _ = write!(
             assemble,
             "    for (k = 0; k < 3; ++k) {{\n        obs[{at} + k] = (float)state->error_integral_rad[k];\n    }}\n"

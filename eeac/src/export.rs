@@ -172,9 +172,13 @@ impl PolicyModel {
                 .to_owned(),
         ];
         if let Some(at) = o.integral_at() {
+            let band = match o.integral_band_rad_s {
+                None => String::new(),
+                Some(b) => format!(", on each axis only while |obs[k]| <= {b} rad/s (otherwise it is kept)"),
+            };
             lines.push(format!(
                 "obs[{at}:{}]: error integral, rad: 0 at the first step of an episode, then each step \
-                 integral = clamp(integral + obs[0:3] * {} s, -{lim}, {lim}) with this step's rate error",
+                 integral = clamp(integral + obs[0:3] * {} s, -{lim}, {lim}) with this step's rate error{band}",
                 at + 3,
                 self.dt_s,
                 lim = o.integral_limit_rad

@@ -58,6 +58,9 @@ fn trained_with_trace(dir: &Path, name: &str, obs_toml: &str) -> (PathBuf, PathB
 /// previous duty, two past frames: 28 values).
 const PAPER: &str = "";
 const EXTENDED: &str = "[obs]\nerror_integral = true\nprevious_action = true\nhistory = 2\n";
+/// The integral with conditional integration: it integrates an axis only
+/// while its error is within 1 rad/s (10 values).
+const BANDED: &str = "[obs]\nerror_integral = true\nintegral_limit_rad = 0.2\nintegral_band_rad_s = 1.0\n";
 /// A critic-only input (the actuator noise state, 4 values) that the
 /// exports leave out: the trace has 11 columns, the model 7 inputs.
 const CRITIC: &str = "[obs]\ncritic_actuator_noise = true\n";
@@ -219,7 +222,9 @@ fn max_error(got: &[[f64; 4]], want: &[[f64; 4]]) -> f64 {
 #[test]
 fn c_export_compiles_and_matches_the_trace() {
     let dir = scratch("export-c");
-    for (name, obs) in [("paper", PAPER), ("extended", EXTENDED), ("critic", CRITIC), ("linear", LINEAR)] {
+    for (name, obs) in
+        [("paper", PAPER), ("extended", EXTENDED), ("banded", BANDED), ("critic", CRITIC), ("linear", LINEAR)]
+    {
         let (run_dir, trace) = trained_with_trace(&dir, name, obs);
         let source = dir.join(format!("{name}/eeac_policy.c"));
         export(&run_dir, "c", &source);
@@ -239,16 +244,19 @@ fn c_export_compiles_and_matches_the_trace() {
         let err = max_error(&drive(&dir, &binary, &obs_rows, false), &want);
         eprintln!("{name}: eeac_policy on {} trace observations: max |C - eeac| = {err:.2e}", obs_rows.len());
         assert!(err <= TOLERANCE, "{name}: C differs from eeac by {err}");
-        if name == "extended" {
+        if name == "extended" || name == "banded" {
             // eeac_policy_step sees only the 7 base values and rebuilds the
-            // integral, the previous duty and the history itself.
+            // integral (with its band, if any), the previous duty and the
+            // history itself.
             assert!(header.contains("eeac_policy_state") && header.contains("#define EEAC_POLICY_DT_S 0.001"));
             let err = max_error(&drive(&dir, &binary, &obs_rows, true), &want);
             eprintln!("{name}: eeac_policy_step from the base observation: max |C - eeac| = {err:.2e}");
             assert!(err <= TOLERANCE, "eeac_policy_step differs from eeac by {err}");
             // The state matters: the same policy without it goes wrong.
-            let stateless: Vec<Vec<f32>> =
-                obs_rows.iter().map(|o| o[..7].iter().copied().chain(std::iter::repeat_n(0.0, 21)).collect()).collect();
+            let stateless: Vec<Vec<f32>> = obs_rows
+                .iter()
+                .map(|o| o[..7].iter().copied().chain(std::iter::repeat_n(0.0, o.len() - 7)).collect())
+                .collect();
             let err = max_error(&drive(&dir, &binary, &stateless, false), &want);
             assert!(err > 1e-3, "the extensions made no difference ({err})");
         } else {

@@ -363,6 +363,34 @@ fn error_integral_is_the_clamped_sum_of_measured_errors() {
 }
 
 #[test]
+fn a_band_integrates_an_axis_only_while_its_error_is_inside_it() {
+    let (limit, band) = (0.2, 1.0);
+    let obs = ObsConfig {
+        error_integral: true,
+        integral_limit_rad: limit,
+        integral_band_rad_s: Some(band),
+        ..Default::default()
+    };
+    let mut env = Env::new(&extended_config(obs), 9);
+    let mut reference = [0.0f64; 3];
+    let (mut held, mut moved) = (0, 0);
+    for k in 0..999 {
+        let step = env.step(some_actions(1, k).try_into().expect("four actions")).expect("step");
+        for a in 0..3 {
+            let error = step.info.target_rad_s[a] - step.info.gyro_rad_s[a];
+            if error.abs() <= band {
+                reference[a] = (reference[a] + error * 0.001).clamp(-limit, limit);
+                moved += 1;
+            } else {
+                held += 1;
+            }
+            assert_eq!(step.obs[7 + a], reference[a] as f32, "step {k} axis {a}");
+        }
+    }
+    assert!(held > 0 && moved > 0, "the band held {held} and let through {moved} axis-steps");
+}
+
+#[test]
 fn previous_action_is_the_clipped_command_and_history_the_past_frames() {
     let config = extended_config(ObsConfig { previous_action: true, history: 2, ..Default::default() });
     let mut env = Env::new(&config, 5);
