@@ -186,13 +186,36 @@ fn respond(request: &Request<Incoming>, render: &dyn Fn() -> String) -> Response
     response
 }
 
-/// Serves `GET /metrics` on `listener` until `shutdown` resolves.
+/// How many connections the endpoint keeps open at once, and for how long
+/// each: the port shares the learner's file descriptors with the gRPC
+/// server, so idle or slow clients must not pile up.
+#[derive(Clone, Copy, Debug)]
+pub struct EndpointLimits {
+    /// Open connections at most; one more is closed as soon as it is
+    /// accepted.
+    pub connections: usize,
+    /// A connection is closed this long after it was accepted, whatever it
+    /// is doing (a scrape takes milliseconds).
+    pub lifetime: std::time::Duration,
+}
+
+impl Default for EndpointLimits {
+    /// 16 connections, 10 s each: a few scrapers and a curl or two.
+    fn default() -> Self {
+        EndpointLimits { connections: 16, lifetime: std::time::Duration::from_secs(10) }
+    }
+}
+
+/// Serves `GET /metrics` on `listener` until `shutdown` resolves, within
+/// `limits`.
 pub async fn serve(
     listener: tokio::net::TcpListener,
     render: Arc<dyn Fn() -> String + Send + Sync>,
+    limits: EndpointLimits,
     shutdown: impl std::future::Future<Output = ()>,
 ) {
     tokio::pin!(shutdown);
+    let open = Arc::new(tokio::sync::Semaphore::new(limits.connections));
     loop {
         tokio::select! {
             accepted = listener.accept() => {
@@ -203,15 +226,24 @@ pub async fn serve(
                         continue;
                     }
                 };
+                let Ok(permit) = open.clone().try_acquire_owned() else {
+                    tracing::debug!("metrics endpoint: {} connections open, closing a new one", limits.connections);
+                    drop(stream);
+                    continue;
+                };
                 let render = render.clone();
                 tokio::spawn(async move {
+                    let _permit = permit;
                     let service = hyper::service::service_fn(move |request: Request<Incoming>| {
                         let response = respond(&request, &*render);
                         async move { Ok::<_, Infallible>(response) }
                     });
                     let io = hyper_util::rt::TokioIo::new(stream);
-                    if let Err(e) = hyper::server::conn::http1::Builder::new().serve_connection(io, service).await {
-                        tracing::debug!("metrics endpoint: {e}");
+                    let connection = hyper::server::conn::http1::Builder::new().serve_connection(io, service);
+                    match tokio::time::timeout(limits.lifetime, connection).await {
+                        Ok(Err(e)) => tracing::debug!("metrics endpoint: {e}"),
+                        Err(_) => tracing::debug!("metrics endpoint: a connection outlived {:?}", limits.lifetime),
+                        Ok(Ok(())) => {}
                     }
                 });
             }
@@ -277,5 +309,67 @@ mod tests {
         let text = m.render(&Snapshot { checkpoint_age_s: None, ..s });
         assert!(!text.contains("eeac_checkpoint_age_seconds"), "{text}");
         assert!(text.trim_end().ends_with("# EOF"), "{text}");
+    }
+
+    /// A plain HTTP/1.1 `GET /metrics` on a fresh connection to `addr`;
+    /// the response, or the error.
+    fn scrape(addr: std::net::SocketAddr) -> std::io::Result<String> {
+        use std::io::{Read, Write};
+        let mut c = std::net::TcpStream::connect(addr)?;
+        c.set_read_timeout(Some(std::time::Duration::from_secs(5)))?;
+        c.write_all(b"GET /metrics HTTP/1.1\r\nhost: x\r\nconnection: close\r\n\r\n")?;
+        let mut text = String::new();
+        c.read_to_string(&mut text)?;
+        Ok(text)
+    }
+
+    /// Whether the server closed `c` (a read returns end of file or an
+    /// error within `within`) rather than keeping it open.
+    fn closed_by_server(c: &mut std::net::TcpStream, within: std::time::Duration) -> bool {
+        use std::io::Read;
+        c.set_read_timeout(Some(within)).expect("timeout");
+        let mut byte = [0u8; 1];
+        match c.read(&mut byte) {
+            Ok(0) => true,
+            Ok(_) => false,
+            Err(e) => !matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut),
+        }
+    }
+
+    #[test]
+    fn the_endpoint_caps_open_connections_and_closes_old_ones() {
+        let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().expect("rt");
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+        let addr = listener.local_addr().expect("address");
+        listener.set_nonblocking(true).expect("nonblocking");
+        let limits = EndpointLimits { connections: 4, lifetime: std::time::Duration::from_millis(800) };
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        runtime.spawn(async move {
+            let listener = tokio::net::TcpListener::from_std(listener).expect("tokio listener");
+            serve(listener, Arc::new(|| "eeac_up 1\n".to_owned()), limits, async {
+                let _ = stopped.await;
+            })
+            .await;
+        });
+        assert!(scrape(addr).expect("scrape").contains("eeac_up 1"));
+        // Four idle connections fill the endpoint: a fifth is closed at once
+        // and a scrape gets no answer ...
+        let mut idle: Vec<_> = (0..4).map(|_| std::net::TcpStream::connect(addr).expect("connect")).collect();
+        std::thread::sleep(std::time::Duration::from_millis(100));
+        let mut fifth = std::net::TcpStream::connect(addr).expect("the kernel accepts it");
+        assert!(closed_by_server(&mut fifth, std::time::Duration::from_millis(500)), "a fifth connection stayed open");
+        assert!(scrape(addr).map_or(true, |t| !t.contains("eeac_up")), "answered beyond the cap");
+        // ... until the idle ones reach their lifetime and are closed.
+        for c in &mut idle {
+            assert!(closed_by_server(c, std::time::Duration::from_secs(3)), "an idle connection outlived its lifetime");
+        }
+        assert!(scrape(addr).expect("scrape after").contains("eeac_up 1"));
+        // Dropping the idle connections frees the slots as well.
+        let idle: Vec<_> = (0..4).map(|_| std::net::TcpStream::connect(addr).expect("connect")).collect();
+        std::thread::sleep(std::time::Duration::from_millis(100));
+        drop(idle);
+        std::thread::sleep(std::time::Duration::from_millis(100));
+        assert!(scrape(addr).expect("scrape after closing").contains("eeac_up 1"));
+        let _ = stop.send(());
     }
 }

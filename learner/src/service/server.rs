@@ -241,7 +241,7 @@ fn serve_metrics(listener: std::net::TcpListener, shared: Arc<Shared>) -> std::i
     let (tx, rx) = oneshot::channel::<()>();
     let listener = tokio::net::TcpListener::from_std(listener)?;
     let render = Arc::new(move || shared.metrics.render(&shared.metrics_snapshot()));
-    tokio::spawn(crate::metrics::serve(listener, render, async {
+    tokio::spawn(crate::metrics::serve(listener, render, crate::metrics::EndpointLimits::default(), async {
         let _ = rx.await;
     }));
     Ok(tx)
