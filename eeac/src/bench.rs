@@ -18,6 +18,12 @@
 //!   `learner/mb32` uses the learner's threads (two on a machine with two
 //!   cores or more, unless `EEAC_LEARNER_THREADS` says otherwise),
 //!   `learner/mb32/1thread` one and `learner/mb32/2threads` two.
+//! * `learner/steady` — what a training run's updates see: a learner that
+//!   has done one update does [`STEADY_UPDATES`] more with the paper's
+//!   hyperparameters (two 5000-sample chunks, 5 epochs, minibatch 32, the
+//!   learner's threads), in samples per second per epoch; its fifth is the
+//!   learner's ceiling in environment steps per second. `learner/mb32`
+//!   times single updates of fresh learners, and reads lower.
 //! * `learner/gflops` — `learner/mb32/1thread` (one core) as dense arithmetic: each
 //!   sample-epoch costs the multiply-adds of both networks' forward pass,
 //!   weight gradients and back-propagated deltas ([`dense_flops_per_sample`],
@@ -68,11 +74,15 @@ use eeac_common::agent::Agent;
 use eeac_common::env::{ACT_DIM, VecEnv};
 use eeac_common::nn::{Kernel, Mlp, fma_probe};
 use eeac_common::observation::BASE_OBS_DIM as OBS_DIM;
+use eeac_common::rollout::TrajectoryChunk;
 use eeac_common::seed;
 use eeac_learner::Learner;
 use serde::Serialize;
 
 use crate::cli::BenchArgs;
+
+/// Timed updates of `learner/steady` after its warm-up update.
+const STEADY_UPDATES: usize = 3;
 
 /// One benchmark's result.
 #[derive(Debug, Serialize)]
@@ -265,6 +275,27 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 mb32_rounds.push(rate);
             }
             Ok(rate)
+        })?;
+    }
+    {
+        // The paper's hyperparameters as a training run has them: updates of
+        // 2 x 5000 samples, 5 epochs, on one learner that is already warm.
+        let config = Config::default();
+        let agent = Agent::new(&config);
+        let chunks =
+            [0, 1].map(|id| RolloutWorker::new(&config, id, 10, 0, &agent.snapshot(0)).and_then(|mut w| w.collect()));
+        let [a, b] = chunks;
+        let chunks = [a?, b?];
+        let samples: usize = chunks.iter().map(TrajectoryChunk::steps).sum();
+        let epochs = config.ppo.update_epochs as f64;
+        bench.measure("learner/steady", "samples/s/epoch", || {
+            let mut learner = Learner::new(&config);
+            learner.update(&chunks)?;
+            let t = Instant::now();
+            for _ in 0..STEADY_UPDATES {
+                learner.update(&chunks)?;
+            }
+            Ok(STEADY_UPDATES as f64 * samples as f64 * epochs / t.elapsed().as_secs_f64())
         })?;
     }
     if !mb32_rounds.is_empty() && bench.wanted("learner/gflops") {

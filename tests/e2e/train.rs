@@ -342,6 +342,7 @@ fn bench_reports_every_benchmark() {
             "learner/mb32/1thread",
             "learner/mb32/2threads",
             "learner/mb512",
+            "learner/steady",
             "learner/gflops",
             "learner/peak-fraction",
             "grpc/ingest",
