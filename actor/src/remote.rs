@@ -156,7 +156,13 @@ pub fn run(options: &RemoteOptions, stop: Arc<AtomicBool>) -> Result<(), ActorEr
         if stop.load(Ordering::SeqCst) {
             return Ok(());
         }
-        match session(&runtime, options, &mut worker, &stop) {
+        // Whether this session got as far as registering: a TLS or
+        // certificate mismatch fails before that, so only then does a
+        // closed connection earn the TLS hint (a session that ran and then
+        // lost its connection, to a ping timeout or a restarting learner,
+        // does not).
+        let mut registered = false;
+        match session(&runtime, options, &mut worker, &stop, &mut registered) {
             Ok(SessionEnd::Finished) | Ok(SessionEnd::Stopped) => return Ok(()),
             // Registration after the end of training.
             Err(ActorError::Rpc(s)) if s.code() == tonic::Code::OutOfRange => return Ok(()),
@@ -164,7 +170,7 @@ pub fn run(options: &RemoteOptions, stop: Arc<AtomicBool>) -> Result<(), ActorEr
             Err(e) if is_refusal(&e) => return Err(e),
             Err(e) => {
                 let hint = match &e {
-                    ActorError::Rpc(s) => eeac_proto::client::closed_hint(s).map(|h| format!(" ({h})")),
+                    ActorError::Rpc(s) if !registered => eeac_proto::client::closed_hint(s).map(|h| format!(" ({h})")),
                     _ => None,
                 };
                 tracing::warn!(
@@ -249,11 +255,14 @@ impl Rollout {
     }
 }
 
+/// One session: registration, then the data plane until it ends. Sets
+/// `registered` once the learner has accepted the registration.
 fn session(
     runtime: &tokio::runtime::Runtime,
     options: &RemoteOptions,
     worker: &mut Kept,
     stop: &Arc<AtomicBool>,
+    registered: &mut bool,
 ) -> Result<SessionEnd, ActorError> {
     let (client, assignment) = runtime.block_on(async {
         let mut client = connect(&options.learner, options.auth_token.as_deref(), &options.tls).await?;
@@ -270,6 +279,7 @@ fn session(
         let assignment = client.register(hello).await?.into_inner();
         Ok::<_, ActorError>((client, assignment))
     })?;
+    *registered = true;
     tracing::info!("registered as actor {} of run {}", assignment.actor_id, assignment.run_id);
     match options.plane {
         Plane::Grpc => runtime.block_on(grpc_session(client, &assignment, worker, stop, &options.sent)),

@@ -92,8 +92,12 @@ fn a_stopped_actor_is_left_out_and_taken_back(transport: &str, keepalive: bool) 
     // Without keepalive pings it kept its session: the stop interrupted its wait for parameters
     // (signal(7): such waits fail with EINTR after a stop and continue),
     // which is a wake-up, not the end of the session.
-    // With the pings timing out, the session ends by design.
-    if !keepalive {
+    // With the pings timing out, the session ends by design, and the actor
+    // says so without blaming TLS: it had registered over this very URL.
+    if keepalive {
+        assert!(said().contains("session ended"), "no word of the lost session:\n{}", said());
+        assert!(!said().contains("https://"), "a TLS hint for a lost connection:\n{}", said());
+    } else {
         assert!(!said().contains("session ended"), "the stopped actor lost its session:\n{}", said());
     }
     let s = status(&url);
