@@ -523,10 +523,7 @@ impl Learner {
                         None => main.step(mb_inds, coefs),
                         Some(v) => {
                             main.mb.gather(batch, obs_dim, mb_inds);
-                            let view = main.mb.view();
-                            let s = main.pi.loss.policy_part(main.pi.policy, &view, coefs, main.pi.grad);
-                            let v_loss = v.loss.value_part(v.value, &view, coefs, v.grad);
-                            finish_step(ppo, lr, &mut main.pi, v, s.with_value_loss(v_loss, coefs))
+                            one_thread_step(ppo, coefs, lr, &main.mb, &mut main.pi, v)
                         }
                     }
                 };
@@ -555,11 +552,7 @@ impl Learner {
             *split_backoff = split_backoff.saturating_sub(1);
             let mut step = |mb_inds: &[usize]| -> StepResult {
                 mb.gather(batch, obs_dim, mb_inds);
-                let view = mb.view();
-                let s = policy_side.loss.policy_part(policy_side.policy, &view, coefs, policy_side.grad);
-                let v_loss = value_side.loss.value_part(value_side.value, &view, coefs, value_side.grad);
-                let s = s.with_value_loss(v_loss, coefs);
-                finish_step(ppo, lr, &mut policy_side, &mut value_side, s)
+                one_thread_step(ppo, coefs, lr, &mb, &mut policy_side, &mut value_side)
             };
             epoch_loop(ppo, rng, b_inds, stats, minibatches, &mut step)
         };
@@ -654,6 +647,21 @@ struct ValueSide<'a> {
     adam: &'a mut Adam<f32>,
     grad: &'a mut [f32],
     loss: PpoLoss<f32>,
+}
+
+/// One minibatch step on this thread, both networks, on the gathered `mb`.
+fn one_thread_step(
+    ppo: &eeac_common::train::PpoConfig,
+    coefs: &PpoCoefs,
+    lr: f64,
+    mb: &MinibatchBuffers,
+    pi: &mut PolicySide<'_>,
+    v: &mut ValueSide<'_>,
+) -> StepResult {
+    let view = mb.view();
+    let s = pi.loss.policy_part(pi.policy, &view, coefs, pi.grad);
+    let v_loss = v.loss.value_part(v.value, &view, coefs, v.grad);
+    finish_step(ppo, lr, pi, v, s.with_value_loss(v_loss, coefs))
 }
 
 /// The rest of one minibatch step once both halves of the loss are in:
