@@ -282,10 +282,8 @@ pub fn run(args: BenchArgs) -> Result<()> {
         // 2 x 5000 samples, 5 epochs, on one learner that is already warm.
         let config = Config::default();
         let agent = Agent::new(&config);
-        let chunks =
-            [0, 1].map(|id| RolloutWorker::new(&config, id, 10, 0, &agent.snapshot(0)).and_then(|mut w| w.collect()));
-        let [a, b] = chunks;
-        let chunks = [a?, b?];
+        let collect = |id| RolloutWorker::new(&config, id, 10, 0, &agent.snapshot(0))?.collect();
+        let chunks = [collect(0)?, collect(1)?];
         let samples: usize = chunks.iter().map(TrajectoryChunk::steps).sum();
         let epochs = config.ppo.update_epochs as f64;
         bench.measure("learner/steady", "samples/s/epoch", || {

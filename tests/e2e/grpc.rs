@@ -78,25 +78,21 @@ fn start_actor(url: &str, id: u32) -> Proc {
 
 /// Starts `eeac actor` with data plane `transport`.
 pub fn start_actor_over(url: &str, id: u32, transport: &str) -> Proc {
-    Proc(
-        eeac()
-            .args(["actor", "--learner", url, "--transport", transport, "--id", &id.to_string()])
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("actor starts"),
-    )
+    spawn_actor(url, id, transport, Stdio::piped())
 }
 
 /// [`start_actor_over`], with the actor's standard error written to `log`
 /// (for tests that show it when they fail).
 pub fn start_actor_logged(url: &str, id: u32, transport: &str, log: &Path) -> Proc {
-    let file = std::fs::File::create(log).expect("create the actor's log");
+    spawn_actor(url, id, transport, std::fs::File::create(log).expect("create the actor's log").into())
+}
+
+fn spawn_actor(url: &str, id: u32, transport: &str, stderr: Stdio) -> Proc {
     Proc(
         eeac()
             .args(["actor", "--learner", url, "--transport", transport, "--id", &id.to_string()])
             .stdout(Stdio::null())
-            .stderr(file)
+            .stderr(stderr)
             .spawn()
             .expect("actor starts"),
     )
