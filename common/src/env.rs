@@ -387,7 +387,7 @@ impl VecEnv {
                     self.history[at + k] = self.obs[base + k];
                 }
             }
-            self.write_extensions(e);
+            self.write_extensions(e, gyro);
         }
     }
 
@@ -556,7 +556,7 @@ impl VecEnv {
             o[3 + i] = (self.rotor[i][e] / self.p.omega_max) as f32;
         }
         if dim > BASE_OBS_DIM {
-            self.write_extensions(e);
+            self.write_extensions(e, gyro);
         }
     }
 
@@ -564,7 +564,7 @@ impl VecEnv {
     /// state (integral, previous action, history, the critic-only noise
     /// state: the OU value applied at the last step, μ at reset).
     #[inline]
-    fn write_extensions(&mut self, e: usize) {
+    fn write_extensions(&mut self, e: usize, gyro: [f64; 3]) {
         let dim = self.p.obs_dim;
         let o = &mut self.obs[e * dim..(e + 1) * dim];
         if let Some(at) = self.p.obs.integral_at() {
@@ -575,6 +575,11 @@ impl VecEnv {
         if let Some(at) = self.p.obs.previous_action_at() {
             for i in 0..4 {
                 o[at + i] = self.prev_action[i][e];
+            }
+        }
+        if let Some(at) = self.p.obs.measured_rate_at() {
+            for a in 0..3 {
+                o[at + a] = gyro[a] as f32;
             }
         }
         let h = self.p.obs.history;

@@ -12,6 +12,7 @@
 //! | `3..7` | always | rotor speed / ω_max |
 //! | next 3 | `error_integral` | `∫(Ω* − Ω_gyro) dt` per axis, rad, clamped to ±`integral_limit_rad` (integrating only while the error is within ±`integral_band_rad_s`, if set) |
 //! | next 4 | `previous_action` | the duty the policy asked for at the previous step, clipped to [0, 1] (0 at reset) |
+//! | next 3 | `measured_rate` | the gyro's body rate `Ω_gyro`, rad/s (the same reading the rate error is taken from) |
 //! | next `7·history` | `history > 0` | the paper's 7 values of the `history` previous steps, newest first (copies of the first observation at reset) |
 //! | last 4 | `critic_actuator_noise` | the actuator noise applied at the last step, per motor (duty units; 0 without noise): **seen by the value net only** |
 //!
@@ -29,6 +30,13 @@
 //! anti-windup, conditional integration: an axis integrates only while its
 //! error is inside the band, so large transients and noise bursts do not
 //! wind it up and the clamp can be wider.
+//!
+//! `measured_rate` gives the policy the gyro reading itself, which the rate
+//! error alone does not reveal: holding a rate on two axes at once takes a
+//! steady torque `Ω × JΩ` (with Iris's inertia, 0.026 kg·m² · Ω_y · Ω_z on
+//! roll: 0.65 N·m at 5 rad/s on pitch and yaw), which a policy that knows
+//! `Ω` can supply directly instead of waiting for an integral to build it.
+//! Measured, it did not help (README, "What it took").
 //!
 //! Everything the policy reads is what a flight controller itself has
 //! (gyro, its own ESC commands, its own memory); none of it reveals the
@@ -66,9 +74,9 @@ pub const MAX_HISTORY: usize = 4;
 pub const CRITIC_NOISE_DIM: usize = 4;
 
 /// Longest observation any configuration can give:
-/// 7 + 3 (integral) + 4 (previous action) + 7 · [`MAX_HISTORY`] + 4
-/// (critic-only noise state).
-pub const MAX_OBS_DIM: usize = BASE_OBS_DIM + 3 + 4 + BASE_OBS_DIM * MAX_HISTORY + CRITIC_NOISE_DIM;
+/// 7 + 3 (integral) + 4 (previous action) + 3 (measured rate) + 7 ·
+/// [`MAX_HISTORY`] + 4 (critic-only noise state).
+pub const MAX_OBS_DIM: usize = BASE_OBS_DIM + 3 + 4 + 3 + BASE_OBS_DIM * MAX_HISTORY + CRITIC_NOISE_DIM;
 
 /// The `[obs]` section.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -84,6 +92,8 @@ pub struct ObsConfig {
     pub integral_band_rad_s: Option<f64>,
     /// Append the previous commanded duty (4 values).
     pub previous_action: bool,
+    /// Append the measured body rate (3 values, rad/s).
+    pub measured_rate: bool,
     /// Append the paper's 7 values of this many previous steps.
     pub history: usize,
     /// Append the actuator noise state (4 values) for the value net only;
@@ -98,6 +108,7 @@ impl Default for ObsConfig {
             integral_limit_rad: 0.5,
             integral_band_rad_s: None,
             previous_action: false,
+            measured_rate: false,
             history: 0,
             critic_actuator_noise: false,
         }
@@ -110,6 +121,7 @@ impl ObsConfig {
         BASE_OBS_DIM
             + if self.error_integral { 3 } else { 0 }
             + if self.previous_action { 4 } else { 0 }
+            + if self.measured_rate { 3 } else { 0 }
             + BASE_OBS_DIM * self.history
             + self.critic_dim()
     }
@@ -137,6 +149,13 @@ impl ObsConfig {
     /// Offset of the previous action in the vector, if present.
     pub fn previous_action_at(&self) -> Option<usize> {
         self.previous_action.then_some(BASE_OBS_DIM + if self.error_integral { 3 } else { 0 })
+    }
+
+    /// Offset of the measured body rate in the vector, if present.
+    pub fn measured_rate_at(&self) -> Option<usize> {
+        self.measured_rate.then_some(
+            BASE_OBS_DIM + if self.error_integral { 3 } else { 0 } + if self.previous_action { 4 } else { 0 },
+        )
     }
 
     /// Offset of the history frames in the vector (meaningful when
@@ -173,17 +192,23 @@ mod tests {
         let all = ObsConfig { error_integral: true, previous_action: true, history: 2, ..Default::default() };
         assert_eq!(all.dim(), 7 + 3 + 4 + 14);
         assert_eq!((all.integral_at(), all.previous_action_at(), all.history_at()), (Some(7), Some(10), 14));
+        let rate = ObsConfig { error_integral: true, measured_rate: true, history: 1, ..Default::default() };
+        assert_eq!((rate.dim(), rate.measured_rate_at(), rate.history_at()), (7 + 3 + 3 + 7, Some(10), 13));
+        let all_four = ObsConfig { measured_rate: true, ..all.clone() };
+        assert_eq!((all_four.measured_rate_at(), all_four.history_at(), all_four.dim()), (Some(14), 17, 31));
+        assert_eq!(paper.measured_rate_at(), None);
         let prev_only = ObsConfig { previous_action: true, ..Default::default() };
         assert_eq!((prev_only.dim(), prev_only.previous_action_at()), (11, Some(7)));
         let most = ObsConfig {
             error_integral: true,
             previous_action: true,
+            measured_rate: true,
             history: MAX_HISTORY,
             critic_actuator_noise: true,
             ..Default::default()
         };
         assert_eq!(most.dim(), MAX_OBS_DIM);
-        assert_eq!((most.history_at(), most.policy_inputs(), most.critic_inputs()), (14, 0..42, 42..46));
+        assert_eq!((most.history_at(), most.policy_inputs(), most.critic_inputs()), (17, 0..45, 45..49));
         let critic = ObsConfig { critic_actuator_noise: true, ..Default::default() };
         assert_eq!((critic.dim(), critic.policy_inputs(), critic.critic_inputs()), (11, 0..7, 7..11));
         assert!(paper.critic_inputs().is_empty());

@@ -190,6 +190,13 @@ impl PolicyModel {
                 at + 4
             ));
         }
+        if let Some(at) = o.measured_rate_at() {
+            lines.push(format!(
+                "obs[{at}:{}]: the gyro's body rate, roll, pitch, yaw (rad/s, body frame FRD): the reading obs[0:3] \
+                 is taken from",
+                at + 3
+            ));
+        }
         if o.history > 0 {
             let at = o.history_at();
             lines.push(format!(
@@ -269,6 +276,13 @@ pub fn run(args: ExportArgs) -> Result<()> {
     };
     let source = path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned());
     let model = PolicyModel::from_checkpoint(&checkpoint, &source)?;
+    if matches!(args.format, ExportFormat::C) && model.obs.measured_rate {
+        bail!(
+            "a policy trained with obs.measured_rate cannot be exported as C: eeac_policy_step builds the \
+             observation from the rate error and the rotor speeds alone; export it as ONNX, which takes the whole \
+             observation"
+        );
+    }
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
@@ -380,5 +394,9 @@ pub(crate) mod tests {
         assert!(layout.contains("obs[7:10]: error integral") && layout.contains("0.001 s"), "{layout}");
         assert!(layout.contains("obs[10:14]: the duty this model returned"), "{layout}");
         assert!(layout.contains("obs[14:28]: obs[0:7] of the 2 previous steps"), "{layout}");
+        m.obs.measured_rate = true;
+        let layout = m.obs_layout();
+        assert!(layout.contains("obs[14:17]: the gyro's body rate"), "{layout}");
+        assert!(layout.contains("obs[17:31]: obs[0:7] of the 2 previous steps"), "{layout}");
     }
 }

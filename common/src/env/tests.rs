@@ -413,6 +413,34 @@ fn previous_action_is_the_clipped_command_and_history_the_past_frames() {
 }
 
 #[test]
+fn measured_rate_is_the_gyro_reading_between_the_integral_and_the_history() {
+    let obs = ObsConfig { error_integral: true, measured_rate: true, history: 1, ..Default::default() };
+    let mut config = extended_config(obs);
+    // A noisy gyro, so that its reading and the true rate differ.
+    config.sim.gyro = crate::noise::GyroNoise::adis16448();
+    let mut env = Env::new(&config, 6);
+    assert_eq!(env.obs_dim(), 7 + 3 + 3 + 7);
+    // At reset the reading is the one the first rate error was taken from.
+    let (first, target) = (env.observation().to_vec(), env.target_rad_s());
+    for a in 0..3 {
+        let gyro = target[a] - f64::from(first[a]);
+        assert!((f64::from(first[10 + a]) - gyro).abs() < 1e-5 * (1.0 + target[a].abs()), "axis {a}");
+    }
+    let mut differs = false;
+    for k in 0..300 {
+        let before = env.observation()[..7].to_vec();
+        let step = env.step(some_actions(1, k).try_into().expect("four actions")).expect("step");
+        for a in 0..3 {
+            assert_eq!(step.obs[10 + a], step.info.gyro_rad_s[a] as f32, "step {k} axis {a}");
+            assert_eq!(step.obs[a], (step.info.target_rad_s[a] - step.info.gyro_rad_s[a]) as f32);
+            differs |= step.info.gyro_rad_s[a] != step.info.omega_rad_s[a];
+        }
+        assert_eq!(&step.obs[13..20], &before[..], "the history follows the rate, step {k}");
+    }
+    assert!(differs, "the gyro never differed from the true rate");
+}
+
+#[test]
 fn critic_tail_is_the_applied_actuator_noise_and_zero_without_it() {
     let obs = ObsConfig { history: 1, critic_actuator_noise: true, ..Default::default() };
     let mut config = extended_config(obs.clone());
@@ -448,8 +476,13 @@ fn critic_tail_is_the_applied_actuator_noise_and_zero_without_it() {
 
 #[test]
 fn extended_observations_and_cont_suite_agree_between_batch_and_single_envs() {
-    let mut config =
-        extended_config(ObsConfig { error_integral: true, previous_action: true, history: 1, ..Default::default() });
+    let mut config = extended_config(ObsConfig {
+        error_integral: true,
+        previous_action: true,
+        measured_rate: true,
+        history: 1,
+        ..Default::default()
+    });
     config.task.suite = Suite::Cont;
     config.task.cont_episode_s = 0.6;
     config.actuator_noise.enabled = true;
