@@ -42,6 +42,15 @@
 //! `Suite::ALL` and actuator noise off and on set on top, and the point's PID
 //! runs on exactly the same episodes.
 //!
+//! The evaluation episodes are the **base configuration's** `[task]`, for
+//! every point: a grid key under `task.` (in `[set]` or a point) shapes the
+//! training task only. A point trained on 0.5 s `ep` episodes, or on a `cont`
+//! suite with other holds, is therefore compared with the others, and with
+//! the PID, on the same 1 s `ep` episodes and the same `cont` episodes,
+//! rather than on its own. The point's other sections (airframe, gyro,
+//! actuator noise parameters, ...) stay its own: they describe the vehicle
+//! the controller is for.
+//!
 //! Seeds: evaluation episodes come from `eval::evaluate` with seed
 //! [`EVAL_SEED`], validation episodes with [`VALIDATION_SEED`]; episode `i`
 //! is seeded with `seed::derive(seed, &[EVAL_STREAM, i])`. Training seeds
@@ -110,7 +119,7 @@ use eeac_common::config::PRESETS;
 use eeac_common::eval::{self, Controller};
 use eeac_common::metrics::Summary;
 use eeac_common::pid::PidController;
-use eeac_common::task::Suite;
+use eeac_common::task::{Suite, TaskConfig};
 use eeac_learner::store;
 use indicatif::{ProgressBar, ProgressStyle};
 use plotters::coord::Shift;
@@ -276,6 +285,8 @@ struct Grid {
     table: Table,
     /// Every point, numbered.
     points: Vec<Point>,
+    /// The base configuration's task: what every point is evaluated on.
+    eval_task: TaskConfig,
 }
 
 impl Grid {
@@ -327,7 +338,8 @@ impl Grid {
                 .with_context(|| format!("point {index} ({}) is not a valid configuration", spec.name))?;
             points.push(Point { index, name: spec.name, keys: spec.keys, config });
         }
-        Ok(Grid { text: text.to_owned(), table, points })
+        let eval_task = point_config(&base, &[]).context("the base is not a valid configuration")?.task;
+        Ok(Grid { text: text.to_owned(), table, points, eval_task })
     }
 }
 
@@ -744,6 +756,8 @@ struct Shared<'a> {
     exe: PathBuf,
     /// The points.
     points: &'a [Point],
+    /// The task every point is evaluated on (the base's).
+    eval_task: &'a TaskConfig,
     /// Checkpoint selection.
     select: Select,
     /// Episodes per evaluation.
@@ -821,6 +835,7 @@ pub fn run(args: SweepArgs) -> Result<()> {
         out,
         exe: std::env::current_exe().context("cannot find the eeac binary to train with")?,
         points: &grid.points,
+        eval_task: &grid.eval_task,
         select: args.select,
         episodes,
         stop: &stop,
@@ -1161,6 +1176,7 @@ fn evaluate_run(shared: &Shared, point: &Point, seed: u64, run_dir: &Path) -> Re
     for &suite in Suite::ALL.iter() {
         for noise in [false, true] {
             let mut on = config.clone();
+            on.task = shared.eval_task.clone();
             on.task.suite = suite;
             on.actuator_noise.set_for_evaluation(noise);
             let mut pid = PidController::new(on.pid.clone(), on.sim.dt_s);
@@ -1475,7 +1491,8 @@ fn summary_markdown(
     let _ = writeln!(
         md,
         "# Sweep {title}\n\n{} points; {episodes} evaluation episodes per suite and actuator noise (seed {EVAL_SEED}), \
-         the same for the policy and the PID; checkpoint selection `{select}` (`best`: lowest MAE over the last \
+         the same for the policy and the PID and for every point (the base configuration's `[task]`: task keys of \
+         the grid shape training only); checkpoint selection `{select}` (`best`: lowest MAE over the last \
          {BEST_OF_LAST} checkpoints on validation episodes of seed {VALIDATION_SEED}). Policy values are the mean ± \
          sample standard deviation over seeds; the PID does not depend on the seed.\n",
         points.len()

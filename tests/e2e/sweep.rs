@@ -12,6 +12,8 @@ use crate::{run, scratch, stderr};
 
 /// Two points (one named, one from an axis) of a few thousand steps: 2
 /// actors × 2 envs × 500 steps = 2000 steps per update, a checkpoint at each.
+/// The named point also trains on 0.5 s `ep` episodes, which must not change
+/// the episodes it is evaluated on.
 const TINY_GRID: &str = r#"
 base = "eeac"
 steps = 4000
@@ -24,7 +26,7 @@ steps = 4000
 "reward.alpha" = [5.0]
 [[point]]
 name = "no-ou"
-set = { "actuator_noise.enabled" = false }
+set = { "actuator_noise.enabled" = false, "task.ep_episode_s" = 0.5 }
 "#;
 
 fn sweep(dir: &Path, grid: &str, extra: &[&str]) -> std::process::Output {
@@ -121,6 +123,17 @@ fn tiny_sweep_trains_evaluates_summarises_and_resumes_without_redoing_anything()
                 };
                 assert_eq!(pid("1"), pid("2"), "the PID does not depend on the seed ({point}, {suite:?}, {noise})");
             }
+        }
+    }
+    // Every point is evaluated on the base's episodes: the PID flies the same
+    // way for the point trained on 0.5 s `ep` episodes and for the other (only
+    // the reward, whose alpha is the point's own, differs).
+    let flown: Vec<&str> = METRICS.into_iter().filter(|m| *m != "mean_reward").collect();
+    for r in rows.iter().filter(|r| r["point"] == "0" && r["controller"] == "pid") {
+        let key = (&"1".to_owned(), &r["seed"], &r["suite"], &r["actuator_noise"], &r["controller"]);
+        let other = cells[&key];
+        for m in &flown {
+            assert_eq!(r[*m], other[*m], "{m}: {r:?} against {other:?}");
         }
     }
     for file in ["sweep.toml", "points.csv", "summary.md", "mae-energy.png", "mae-energy.svg"] {
