@@ -20,7 +20,7 @@ const CLIENTS: usize = 64;
 const PAUSE: Duration = Duration::from_millis(400);
 /// Rounds per client at most, and how long the load may last at most.
 const MAX_ROUNDS: u64 = 5_000;
-const MAX_LOAD: Duration = Duration::from_secs(240);
+const MAX_LOAD: Duration = Duration::from_secs(600);
 /// Environment steps per phase (30 updates of 1000 steps, a third of a
 /// second at 90 000 steps/s).
 const PHASE: u64 = 30_000;
@@ -31,6 +31,8 @@ const BLOCKS: usize = 10;
 const MARGIN: u64 = 5_000;
 /// Idle connections in the last part.
 const IDLE: usize = 500;
+/// How long a loaded phase may wait for every client's round in it.
+const LOADED_PHASE_WAIT: Duration = Duration::from_secs(60);
 
 /// CPU seconds process `pid` has used (user and system), from
 /// `/proc/<pid>/stat` at 100 ticks a second.
@@ -119,9 +121,10 @@ fn status_calls_from_64_clients_and_500_idle_connections_do_not_stall_training()
     // list by the end.
     std::fs::write(&config, SMALL.replace("checkpoint_every_steps = 2000", "checkpoint_every_steps = 100000"))
         .expect("write config");
-    // Warm-up, the phases (each may overrun by a poll), then the idle part
-    // and the rest of the run.
-    let total = 10_000 + 4 * BLOCKS as u64 * (PHASE + 5_000) + 300_000;
+    // Warm-up, the phases (each may overrun by a poll, and a loaded one may
+    // be drawn out until its calls have come, by as much again), then the
+    // idle part and the rest of the run.
+    let total = 10_000 + 4 * BLOCKS as u64 * (PHASE + 5_000) + 2 * BLOCKS as u64 * PHASE + 300_000;
     // One learner thread: what is measured is the cost of answering, and a
     // second update thread would contend with the load generator for the
     // other core (the learner then falls back to one thread by itself, but
@@ -220,9 +223,18 @@ fn status_calls_from_64_clients_and_500_idle_connections_do_not_stall_training()
         loaded.store(load, Ordering::SeqCst);
         let (from, cpu, calls, t) =
             (wait_steps(0), cpu_s(learner_pid), tally.calls.load(Ordering::SeqCst), Instant::now());
-        let to = wait_steps(from + PHASE);
+        let mut to = wait_steps(from + PHASE);
+        // A loaded phase lasts until the clients have made CLIENTS calls in
+        // it (about what a third of a second of polling gives): the load
+        // generator runs at the lowest priority, and on a busy machine of two
+        // cores it can be kept off the CPU for the third of a second that
+        // PHASE steps take.
+        let deadline = Instant::now() + LOADED_PHASE_WAIT;
+        while load && tally.calls.load(Ordering::SeqCst) - calls < CLIENTS as u64 {
+            assert!(Instant::now() < deadline, "fewer than {CLIENTS} calls in {LOADED_PHASE_WAIT:?} of a loaded phase");
+            to = wait_steps(to + 1000);
+        }
         let (cpu, calls) = (cpu_s(learner_pid) - cpu, tally.calls.load(Ordering::SeqCst) - calls);
-        assert!(!load || calls > 0, "no calls in a loaded phase");
         let seconds = t.elapsed().as_secs_f64();
         phases.push(Phase { load, from: from + MARGIN, to: to - MARGIN, steps: to - from, cpu, calls, seconds });
     }
