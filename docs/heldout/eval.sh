@@ -7,10 +7,10 @@
 # SWEEP_POINT_DIR is a point's directory of an `eeac sweep` (its runs s1, s2,
 # s3). Every run is evaluated on 20 episodes of seed SEED, on `ep`, `step`
 # and `hold`, actuator noise off and on; the PID on the same episodes. A run
-# flies in its own configuration with the default `[task]` (as `eeac sweep`
-# evaluates): a run trained on other episodes (0.5 s `ep`, say) is scored on
-# the same episodes as every other. One
-# row per evaluation: name, training seed, suite, noise, controller, MAE
+# flies in its own configuration with the default `[task]` (`--default-task`,
+# as `eeac sweep` evaluates): a run trained on other episodes (0.5 s `ep`,
+# say) is scored on the same episodes as every other. One row per
+# evaluation: name, training seed, suite, noise, controller, MAE
 # (rad/s), shaft energy (J per episode), mean motor change (RPM/step).
 set -euo pipefail
 seed=$1 out=$2
@@ -23,21 +23,13 @@ row() { # name training-seed suite noise controller-args...
     "$eeac" eval "$@" --suite "$suite" --actuator-noise "$noise" --episodes 20 --seed "$seed" --json |
         python3 -c "import json, sys; m = json.load(sys.stdin)['summary']; print('$name,$s,$suite,$noise,$kind,%f,%f,%f' % (m['mae_rad_s'], m['energy_mech_j'], m['mean_motor_delta_rpm']))" >>"$out"
 }
-# The run's configuration without its [task] section, which then takes the
-# defaults: the benchmark's episodes.
-benchmark_config() { # run-dir out-file
-    awk '/^\[/ { skip = ($0 == "[task]" || index($0, "[task.") == 1) } !skip' "$1/config.toml" >"$2"
-}
-tmp=$(mktemp -d)
-trap 'rm -rf "$tmp"' EXIT
 echo "name,seed,suite,noise,controller,mae,energy,dmotor" >"$out"
 for suite in ep step hold; do
     for noise in off on; do
         row PID 0 "$suite" "$noise" --controller pid
         for point in "$@"; do
             for run in "${point#*=}"/s*; do
-                benchmark_config "$run" "$tmp/config.toml"
-                row "${point%%=*}" "${run##*/s}" "$suite" "$noise" --controller latest --run "$run" --config "$tmp/config.toml"
+                row "${point%%=*}" "${run##*/s}" "$suite" "$noise" --controller latest --run "$run" --default-task
             done
         done
     done

@@ -194,6 +194,12 @@ pub struct EvalArgs {
     /// changed).
     #[arg(long, value_enum)]
     pub suite: Option<SuiteArg>,
+    /// Fly the default `[task]` (the suites as `configs/default.toml` defines
+    /// them, as `eeac sweep` scores every point) instead of the
+    /// configuration's: a run trained on other episodes (0.5 s `ep`, say) is
+    /// then scored on the same episodes as every other.
+    #[arg(long)]
+    pub default_task: bool,
     /// Number of episodes.
     #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u32).range(1..=100_000))]
     pub episodes: u32,

@@ -9,6 +9,7 @@ use eeac_common::agent::{Agent, PolicyController};
 use eeac_common::eval::{self, ConstantController, Controller, TraceRow};
 use eeac_common::metrics::Summary;
 use eeac_common::pid::{PidController, PidGains};
+use eeac_common::task::TaskConfig;
 use eeac_common::validate::Preset;
 use eeac_learner::store;
 use serde::Serialize;
@@ -58,6 +59,9 @@ pub fn run(args: EvalArgs) -> Result<()> {
         (Some((_, c)), None) => Agent::from_checkpoint(c)?.1,
         _ => load_config(&args.config)?,
     };
+    if args.default_task {
+        config.task = TaskConfig::default();
+    }
     if let Some(suite) = args.suite {
         config.task.suite = suite.suite();
     }

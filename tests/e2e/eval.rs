@@ -93,6 +93,24 @@ fn eval_step_writes_trace_csv_and_plots() {
 }
 
 #[test]
+fn default_task_flies_the_benchmark_episodes_whatever_the_configuration_says() {
+    let dir = scratch("default-task");
+    let config = dir.join("short.toml");
+    std::fs::write(&config, "[task]\nep_episode_s = 0.5\n").expect("write config");
+    let trace_rows = |extra: &[&str]| {
+        let csv = dir.join("ep.csv");
+        let mut args = vec!["eval", "--config", config.to_str().expect("utf-8"), "--suite", "ep", "--episodes", "1"];
+        args.extend_from_slice(extra);
+        args.extend_from_slice(&["--trace", csv.to_str().expect("utf-8")]);
+        let out = run(&args);
+        assert!(out.status.success(), "{}", stderr(&out));
+        std::fs::read_to_string(&csv).expect("trace written").lines().count() - 1
+    };
+    assert_eq!(trace_rows(&[]), 500, "the configuration's 0.5 s episodes");
+    assert_eq!(trace_rows(&["--default-task"]), 1000, "the default 1 s episodes");
+}
+
+#[test]
 fn bad_configuration_fails_naming_the_key() {
     let dir = scratch("badconfig");
     for (text, needle) in [
