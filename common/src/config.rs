@@ -202,6 +202,22 @@ mod tests {
         assert_eq!(Config { obs: eeac.obs.clone(), ..config }, eeac);
     }
 
+    /// `configs/eeac-low-energy.toml` is the `eeac` preset with the small
+    /// integral, a starting duty of 0.3 and 0.5 s training episodes, and
+    /// nothing else.
+    #[test]
+    fn eeac_low_energy_is_the_eeac_preset_with_three_changes() {
+        let text = include_str!("../../configs/eeac-low-energy.toml");
+        let config = Config::from_toml_str(text).expect("eeac-low-energy.toml is valid");
+        assert!(config.obs.error_integral);
+        assert_eq!(config.obs.integral_limit_rad, 0.05);
+        assert_eq!(config.ppo.initial_mean_duty, Some(0.3));
+        assert_eq!(config.task.ep_episode_s, 1.0 / 2.0);
+        let eeac = Config::preset("eeac").expect("eeac preset");
+        let ppo = crate::train::PpoConfig { initial_mean_duty: None, ..config.ppo.clone() };
+        assert_eq!(Config { obs: eeac.obs.clone(), task: eeac.task.clone(), ppo, ..config }, eeac);
+    }
+
     #[test]
     fn defaults_validate_and_round_trip_through_toml() {
         let config = Config::default();

@@ -42,6 +42,10 @@ POINTS = [
     ("intepisode-10m", "eeac+int0.05+ep0.5s", "+ integral 0.05, 0.5 s episodes", PAPER_METHOD, False),
     ("intepisode-10m", "eeac+int0.05+ep0.75s", "+ integral 0.05, 0.75 s episodes", PAPER_METHOD, False),
     ("intepisode-10m", "eeac+int0.05+ep0.5s+mb8", "+ integral 0.05, 0.5 s episodes, minibatch 8", PAPER_METHOD, False),
+    ("intenergy-10m", "int0.05+duty0.3", "+ integral 0.05, duty 0.3", PAPER_METHOD, False),
+    ("intenergy-10m", "int0.05+duty0.3+ep0.5s", "eeac-low-energy", PAPER_METHOD, True),
+    ("intenergy-alpha-10m", "int0.05+duty0.3+ep0.5s+alpha4", "eeac-low-energy, α 4", PAPER_METHOD, False),
+    ("intenergy-alpha-10m", "int0.05+duty0.3+ep0.5s+alpha5", "eeac-low-energy, α 5", PAPER_METHOD, False),
     ("rate-10m", "eeac+rate", "+ measured rate", PAPER_METHOD, False),
     ("rate-10m", "eeac+int0.05+rate", "+ integral 0.05, measured rate", PAPER_METHOD, False),
     ("width64-10m/eeac", "eeac", "64-wide layers", PAPER_METHOD, False),
@@ -85,7 +89,10 @@ def main():
                         label=family if first else None)
             first = False
             if note:
-                ax.annotate(label, (e, m), textcoords="offset points", xytext=(6, 5), fontsize=8)
+                # Labels to the upper right, except where the points crowd.
+                below = label == "eeac-low-energy"
+                ax.annotate(label, (e, m), textcoords="offset points", xytext=(-4, -12) if below else (6, 5),
+                            ha="right" if below else "left", fontsize=8)
     pe = [p[2] for p in PID_BASE]
     pm = [p[1] / PID_BASE[0][1] for p in PID_BASE]
     ax.plot(pe, pm, "D-", color="black", ms=5, lw=1, label="PID (iris gains) at base duty 0.5, 0.4, 0.3, 0.25")
