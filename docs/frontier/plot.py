@@ -46,6 +46,7 @@ POINTS = [
     ("intenergy-10m", "int0.05+duty0.3+ep0.5s", "eeac-low-energy", PAPER_METHOD, True),
     ("intenergy-alpha-10m", "int0.05+duty0.3+ep0.5s+alpha4", "eeac-low-energy, α 4", PAPER_METHOD, False),
     ("intenergy-alpha-10m", "int0.05+duty0.3+ep0.5s+alpha5", "eeac-low-energy, α 5", PAPER_METHOD, False),
+    ("intenergy-episode-10m", "int0.05+duty0.3+ep0.75s", "+ integral 0.05, duty 0.3, 0.75 s episodes", PAPER_METHOD, False),
     ("rate-10m", "eeac+rate", "+ measured rate", PAPER_METHOD, False),
     ("rate-10m", "eeac+int0.05+rate", "+ integral 0.05, measured rate", PAPER_METHOD, False),
     ("width64-10m/eeac", "eeac", "64-wide layers", PAPER_METHOD, False),
