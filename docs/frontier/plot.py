@@ -47,6 +47,8 @@ POINTS = [
     ("intenergy-alpha-10m", "int0.05+duty0.3+ep0.5s+alpha4", "eeac-low-energy, α 4", PAPER_METHOD, False),
     ("intenergy-alpha-10m", "int0.05+duty0.3+ep0.5s+alpha5", "eeac-low-energy, α 5", PAPER_METHOD, False),
     ("intenergy-episode-10m", "int0.05+duty0.3+ep0.75s", "+ integral 0.05, duty 0.3, 0.75 s episodes", PAPER_METHOD, False),
+    ("intenergy-more-10m", "int0.05+duty0.3+ep0.6s", "+ integral 0.05, duty 0.3, 0.6 s episodes", PAPER_METHOD, False),
+    ("intenergy-more-10m", "int0.05+duty0.25+ep0.5s", "+ integral 0.05, duty 0.25, 0.5 s episodes", PAPER_METHOD, False),
     ("rate-10m", "eeac+rate", "+ measured rate", PAPER_METHOD, False),
     ("rate-10m", "eeac+int0.05+rate", "+ integral 0.05, measured rate", PAPER_METHOD, False),
     ("width64-10m/eeac", "eeac", "64-wide layers", PAPER_METHOD, False),
