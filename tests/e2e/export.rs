@@ -72,7 +72,15 @@ const LINEAR: &str = "linear head";
 
 /// Exports the newest checkpoint of `run_dir` in `format` to `out`.
 fn export(run_dir: &Path, format: &str, out: &Path) {
-    let result = run(&[
+    let result = try_export(run_dir, format, out);
+    assert!(result.status.success(), "{}", stderr(&result));
+    assert!(stdout(&result).contains("tensors_sha256"), "{}", stdout(&result));
+}
+
+/// `eeac export --controller latest --run RUN_DIR --format FORMAT -o OUT`,
+/// whatever its outcome.
+fn try_export(run_dir: &Path, format: &str, out: &Path) -> std::process::Output {
+    run(&[
         "export",
         "--controller",
         "latest",
@@ -82,9 +90,7 @@ fn export(run_dir: &Path, format: &str, out: &Path) {
         format,
         "-o",
         out.to_str().expect("utf-8"),
-    ]);
-    assert!(result.status.success(), "{}", stderr(&result));
-    assert!(stdout(&result).contains("tensors_sha256"), "{}", stdout(&result));
+    ])
 }
 
 /// A trace's observation columns and commanded actions (clipped to [0, 1],
@@ -294,18 +300,7 @@ fn export_refuses_what_it_cannot_export_and_writes_nothing() {
     // The C step function cannot supply the gyro's rate: refused, and nothing
     // is written (not even the output's directory).
     let (rate_dir, _) = trained_with_trace(&dir, "rate", RATE);
-    let c_out = dir.join("rate-c/policy.c");
-    let out = run(&[
-        "export",
-        "--controller",
-        "latest",
-        "--run",
-        rate_dir.to_str().expect("utf-8"),
-        "--format",
-        "c",
-        "-o",
-        c_out.to_str().expect("utf-8"),
-    ]);
+    let out = try_export(&rate_dir, "c", &dir.join("rate-c/policy.c"));
     assert!(!out.status.success());
     assert!(stderr(&out).contains("obs.measured_rate") && stderr(&out).contains("ONNX"), "{}", stderr(&out));
     assert!(!dir.join("rate-c").exists(), "nothing is written on failure");
