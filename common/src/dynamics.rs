@@ -110,6 +110,20 @@ pub fn rotor_speed_after(airframe: &Airframe, omega0: f64, omega_ref: f64, t: f6
     omega_ref + (omega0 - omega_ref) * (-t / tau).exp()
 }
 
+/// The duty that explains a rotor going from `omega0` to `omega1` in one
+/// step of `dt` s: the inverse of [`rotor_speed_after`] over one step,
+/// `ω_ref = ω₀ + (ω₁ − ω₀)/(1 − e^{−dt/τ})` with τ chosen by the direction
+/// the rotor moved, divided by ω_max. Exact for any duty in [0, 1] (the
+/// rotor then stays inside `[0, ω_max]`, so the end-of-step clamp does not
+/// act); a controller with rotor-speed telemetry and the motor's two time
+/// constants computes the same number.
+#[inline]
+pub fn implied_duty(airframe: &Airframe, omega0: f64, omega1: f64, dt: f64) -> f64 {
+    let tau = if omega1 > omega0 { airframe.motor_time_constant_up_s } else { airframe.motor_time_constant_down_s };
+    let reach = -(-dt / tau).exp_m1();
+    (omega0 + (omega1 - omega0) / reach) / airframe.max_rotor_speed_rad_s
+}
+
 /// Precomputed constants of one rig-mode step: the fast kernel.
 #[derive(Clone, Debug)]
 pub struct RigKernel {

@@ -17,7 +17,7 @@
 //! 5. the gyro reads the rates; the observation is
 //!    `(Ω* − Ω_gyro, ω/ω_max)` as f32 (GymFC's `AttFC_GyroErr-MotorVel_M4`),
 //!    followed by the optional extensions of [`crate::observation`] (error
-//!    integral, previous action, history);
+//!    integral, previous action, measured rate, duty residual, history);
 //! 6. an episode at its length is *truncated*; one whose rates exceed the
 //!    optional limit (or went non-finite) is *terminated*. Either way the
 //!    last observation goes to `final_obs` (for the truncation bootstrap)
@@ -31,8 +31,9 @@ use rand::RngExt;
 use rand::SeedableRng;
 use rand_distr::StandardNormal;
 
+use crate::airframe::Airframe;
 use crate::config::Config;
-use crate::dynamics::{RigKernel, RigidBodyModel, RigidBodyState, SimMode, rotate_attitude};
+use crate::dynamics::{self, RigKernel, RigidBodyModel, RigidBodyState, SimMode, rotate_attitude};
 use crate::error::{Error, Result};
 use crate::noise::{ActuatorNoiseConfig, GyroDiscrete};
 use crate::observation::{BASE_OBS_DIM, ObsConfig};
@@ -74,6 +75,9 @@ pub struct StepInfo {
 struct Params {
     /// Rig-mode physics.
     kernel: RigKernel,
+    /// The airframe (its motor time constants invert the rotor lag for
+    /// `obs.duty_residual`).
+    airframe: Airframe,
     /// Free-mode physics (the reference model); `None` in rig mode.
     free: Option<RigidBodyModel>,
     /// Step counts of the task.
@@ -111,6 +115,7 @@ impl Params {
         let rate_scale = config.task.target_limit_rad_s.iter().copied().fold(0.0, f64::max);
         Params {
             kernel: RigKernel::new(sim),
+            airframe: sim.airframe.clone(),
             free: (sim.mode == SimMode::Free).then(|| RigidBodyModel::new(sim)),
             schedule: Schedule::new(&config.task, sim.dt_s),
             omega_max,
@@ -159,6 +164,8 @@ pub struct VecEnv {
     integral: [Vec<f64>; 3],
     /// Duty the policy asked for at the previous step, clipped, `[motor][env]`.
     prev_action: [Vec<f32>; 4],
+    /// Implied minus commanded duty of the last step, `[motor][env]`.
+    residual: [Vec<f32>; 4],
     /// Past base observations `[env][frame][BASE_OBS_DIM]`, newest first.
     history: Vec<f32>,
     /// OU noise state `[motor][env]`.
@@ -211,6 +218,7 @@ impl VecEnv {
             next_change: vec![0; n],
             integral: std::array::from_fn(|_| zeros()),
             prev_action: std::array::from_fn(|_| vec![0.0; n]),
+            residual: std::array::from_fn(|_| vec![0.0; n]),
             history: vec![0.0; n * p.obs.history * BASE_OBS_DIM],
             ou: std::array::from_fn(|_| zeros()),
             ou_on: vec![true; n],
@@ -344,6 +352,7 @@ impl VecEnv {
             self.rotor[i][e] = self.p.initial_rotor_rad_s;
             self.ou[i][e] = self.p.ou.as_ref().map_or(0.0, |ou| ou.mu);
             self.prev_action[i][e] = 0.0;
+            self.residual[i][e] = 0.0;
         }
         if let Some((rest_probability, rate_limit)) = self.p.random_start {
             let rng = &mut self.rngs[e];
@@ -424,7 +433,7 @@ impl VecEnv {
     /// Action + OU noise, clipped, to rotor references.
     fn apply_actions(&mut self, actions: &[f32]) {
         let omega_max = self.p.omega_max;
-        if self.p.obs.previous_action {
+        if self.p.obs.previous_action || self.p.obs.duty_residual {
             for e in 0..self.n {
                 for i in 0..ACT_DIM {
                     self.prev_action[i][e] = actions[e * ACT_DIM + i].clamp(0.0, 1.0);
@@ -582,6 +591,11 @@ impl VecEnv {
                 o[at + a] = gyro[a] as f32;
             }
         }
+        if let Some(at) = self.p.obs.duty_residual_at() {
+            for i in 0..4 {
+                o[at + i] = self.residual[i][e];
+            }
+        }
         let h = self.p.obs.history;
         if h > 0 {
             let at = self.p.obs.history_at();
@@ -670,6 +684,12 @@ impl VecEnv {
             self.targets[e * segments] = self.p.schedule.draw_target(&mut self.rngs[e]);
             let hold = self.p.schedule.draw_hold_steps(&mut self.rngs[e]).unwrap_or(0);
             self.next_change[e] = steps + hold;
+        }
+        if self.p.obs.duty_residual {
+            for i in 0..4 {
+                let implied = dynamics::implied_duty(&self.p.airframe, rotor_before[i], rotor_after[i], self.p.dt);
+                self.residual[i][e] = (implied - f64::from(self.prev_action[i][e])) as f32;
+            }
         }
         if self.p.obs_dim > BASE_OBS_DIM {
             let target = self.target_rad_s(e);

@@ -13,6 +13,7 @@
 //! | next 3 | `error_integral` | `∫(Ω* − Ω_gyro) dt` per axis, rad, clamped to ±`integral_limit_rad` (integrating only while the error is within ±`integral_band_rad_s`, if set) |
 //! | next 4 | `previous_action` | the duty the policy asked for at the previous step, clipped to [0, 1] (0 at reset) |
 //! | next 3 | `measured_rate` | the gyro's body rate `Ω_gyro`, rad/s (the same reading the rate error is taken from) |
+//! | next 4 | `duty_residual` | per motor, the duty the rotor's last step implies minus the duty commanded for it, clipped to [0, 1] (0 at reset) |
 //! | next `7·history` | `history > 0` | the paper's 7 values of the `history` previous steps, newest first (copies of the first observation at reset) |
 //! | last 4 | `critic_actuator_noise` | the actuator noise applied at the last step, per motor (duty units; 0 without noise): **seen by the value net only** |
 //!
@@ -38,9 +39,22 @@
 //! `Ω` can supply directly instead of waiting for an integral to build it.
 //! Measured, it did not help (README, "What it took").
 //!
+//! `duty_residual` is an estimate of what the actuator did to the last
+//! command. From the rotor speeds before and after a step and the motor's
+//! two time constants, the first-order lag inverts exactly
+//! ([`crate::dynamics::implied_duty`]) to the duty the rotor was actually
+//! driven with; the residual is that minus the duty commanded. Without
+//! actuator noise it is 0 (to rounding); with the paper's OU noise it is the
+//! noise itself, clipped where `a + n` left [0, 1]. The noise changes slowly
+//! (time constant ≈ 0.67 s), so last step's residual is a good guess of this
+//! step's, and a policy can subtract it from its command instead of leaving
+//! an integral to find the bias. A flight controller with ESC rotor-speed
+//! telemetry computes the same number from its own commands.
+//!
 //! Everything the policy reads is what a flight controller itself has
-//! (gyro, its own ESC commands, its own memory); none of it reveals the
-//! actuator noise directly. A caller that runs an exported policy keeps the
+//! (gyro, its own ESC commands, ESC rotor-speed telemetry, its own
+//! memory); none of it reads the actuator noise from the simulator
+//! (`duty_residual` infers its effect from those). A caller that runs an exported policy keeps the
 //! same state: the integral, the last command and the last `history` frames.
 //!
 //! # Critic-only inputs
@@ -74,9 +88,9 @@ pub const MAX_HISTORY: usize = 4;
 pub const CRITIC_NOISE_DIM: usize = 4;
 
 /// Longest observation any configuration can give:
-/// 7 + 3 (integral) + 4 (previous action) + 3 (measured rate) + 7 ·
-/// [`MAX_HISTORY`] + 4 (critic-only noise state).
-pub const MAX_OBS_DIM: usize = BASE_OBS_DIM + 3 + 4 + 3 + BASE_OBS_DIM * MAX_HISTORY + CRITIC_NOISE_DIM;
+/// 7 + 3 (integral) + 4 (previous action) + 3 (measured rate) + 4 (duty
+/// residual) + 7 · [`MAX_HISTORY`] + 4 (critic-only noise state).
+pub const MAX_OBS_DIM: usize = BASE_OBS_DIM + 3 + 4 + 3 + 4 + BASE_OBS_DIM * MAX_HISTORY + CRITIC_NOISE_DIM;
 
 /// The `[obs]` section.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -94,6 +108,8 @@ pub struct ObsConfig {
     pub previous_action: bool,
     /// Append the measured body rate (3 values, rad/s).
     pub measured_rate: bool,
+    /// Append the duty residual of the last step (4 values).
+    pub duty_residual: bool,
     /// Append the paper's 7 values of this many previous steps.
     pub history: usize,
     /// Append the actuator noise state (4 values) for the value net only;
@@ -109,6 +125,7 @@ impl Default for ObsConfig {
             integral_band_rad_s: None,
             previous_action: false,
             measured_rate: false,
+            duty_residual: false,
             history: 0,
             critic_actuator_noise: false,
         }
@@ -122,6 +139,7 @@ impl ObsConfig {
             + if self.error_integral { 3 } else { 0 }
             + if self.previous_action { 4 } else { 0 }
             + if self.measured_rate { 3 } else { 0 }
+            + if self.duty_residual { 4 } else { 0 }
             + BASE_OBS_DIM * self.history
             + self.critic_dim()
     }
@@ -155,6 +173,16 @@ impl ObsConfig {
     pub fn measured_rate_at(&self) -> Option<usize> {
         self.measured_rate.then_some(
             BASE_OBS_DIM + if self.error_integral { 3 } else { 0 } + if self.previous_action { 4 } else { 0 },
+        )
+    }
+
+    /// Offset of the duty residual in the vector, if present.
+    pub fn duty_residual_at(&self) -> Option<usize> {
+        self.duty_residual.then_some(
+            BASE_OBS_DIM
+                + if self.error_integral { 3 } else { 0 }
+                + if self.previous_action { 4 } else { 0 }
+                + if self.measured_rate { 3 } else { 0 },
         )
     }
 
@@ -197,18 +225,24 @@ mod tests {
         let all_four = ObsConfig { measured_rate: true, ..all.clone() };
         assert_eq!((all_four.measured_rate_at(), all_four.history_at(), all_four.dim()), (Some(14), 17, 31));
         assert_eq!(paper.measured_rate_at(), None);
+        let residual = ObsConfig { error_integral: true, duty_residual: true, history: 1, ..Default::default() };
+        assert_eq!((residual.dim(), residual.duty_residual_at(), residual.history_at()), (7 + 3 + 4 + 7, Some(10), 14));
+        let all_five = ObsConfig { duty_residual: true, ..all_four.clone() };
+        assert_eq!((all_five.duty_residual_at(), all_five.history_at(), all_five.dim()), (Some(17), 21, 35));
+        assert_eq!(paper.duty_residual_at(), None);
         let prev_only = ObsConfig { previous_action: true, ..Default::default() };
         assert_eq!((prev_only.dim(), prev_only.previous_action_at()), (11, Some(7)));
         let most = ObsConfig {
             error_integral: true,
             previous_action: true,
             measured_rate: true,
+            duty_residual: true,
             history: MAX_HISTORY,
             critic_actuator_noise: true,
             ..Default::default()
         };
         assert_eq!(most.dim(), MAX_OBS_DIM);
-        assert_eq!((most.history_at(), most.policy_inputs(), most.critic_inputs()), (17, 0..45, 45..49));
+        assert_eq!((most.history_at(), most.policy_inputs(), most.critic_inputs()), (21, 0..49, 49..53));
         let critic = ObsConfig { critic_actuator_noise: true, ..Default::default() };
         assert_eq!((critic.dim(), critic.policy_inputs(), critic.critic_inputs()), (11, 0..7, 7..11));
         assert!(paper.critic_inputs().is_empty());

@@ -58,6 +58,9 @@ pub struct PolicyModel {
     /// The control period the policy was trained at (the simulator step), s;
     /// the error integral of the observation integrates over it.
     pub dt_s: f64,
+    /// The airframe's motor time constants, rising and falling, s: the
+    /// duty residual of the observation inverts the rotor lag with them.
+    pub motor_time_constants_s: [f64; 2],
     /// The MLP, input first; every layer but the last is followed by tanh.
     pub layers: Vec<Layer>,
     /// The normalisation, if the run normalised observations.
@@ -118,6 +121,10 @@ impl PolicyModel {
             head: agent.policy.head(),
             obs: config.obs.clone(),
             dt_s: config.sim.dt_s,
+            motor_time_constants_s: [
+                config.sim.airframe.motor_time_constant_up_s,
+                config.sim.airframe.motor_time_constant_down_s,
+            ],
             layers,
             norm,
             step: checkpoint.meta.step,
@@ -195,6 +202,21 @@ impl PolicyModel {
                 "obs[{at}:{}]: the gyro's body rate, roll, pitch, yaw (rad/s, body frame FRD): the reading obs[0:3] \
                  is taken from",
                 at + 3
+            ));
+        }
+        if let Some(at) = o.duty_residual_at() {
+            let reach = |tau: f64| -(-self.dt_s / tau).exp_m1();
+            lines.push(format!(
+                "obs[{at}:{}]: duty residual per motor (0 at the first step): u - c, where c is the duty this model \
+                 returned at the previous step clipped to [0, 1], and u = r0 + (r1 - r0) / k the duty that explains \
+                 the rotor's move from r0 (the previous step's obs[3:7]) to r1 (this step's), with k = {} when \
+                 r1 > r0 and {} otherwise (1 - exp(-dt/tau) for the motor time constants {} s rising, {} s \
+                 falling)",
+                at + 4,
+                reach(self.motor_time_constants_s[0]),
+                reach(self.motor_time_constants_s[1]),
+                self.motor_time_constants_s[0],
+                self.motor_time_constants_s[1],
             ));
         }
         if o.history > 0 {
@@ -276,12 +298,19 @@ pub fn run(args: ExportArgs) -> Result<()> {
     };
     let source = path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned());
     let model = PolicyModel::from_checkpoint(&checkpoint, &source)?;
-    if matches!(args.format, ExportFormat::C) && model.obs.measured_rate {
-        bail!(
-            "a policy trained with obs.measured_rate cannot be exported as C: eeac_policy_step builds the \
-             observation from the rate error and the rotor speeds alone; export it as ONNX, which takes the whole \
-             observation"
-        );
+    if matches!(args.format, ExportFormat::C) {
+        let keys: Vec<&str> =
+            [(model.obs.measured_rate, "obs.measured_rate"), (model.obs.duty_residual, "obs.duty_residual")]
+                .into_iter()
+                .filter_map(|(on, key)| on.then_some(key))
+                .collect();
+        if !keys.is_empty() {
+            bail!(
+                "a policy trained with {} cannot be exported as C: eeac_policy_step builds the observation from \
+                 the rate error and the rotor speeds alone; export it as ONNX, which takes the whole observation",
+                keys.join(" and ")
+            );
+        }
     }
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
@@ -359,6 +388,7 @@ pub(crate) mod tests {
             head: if sigmoid { Head::Sigmoid } else { Head::Linear },
             obs: ObsConfig::default(),
             dt_s: 0.001,
+            motor_time_constants_s: [0.0125, 0.025],
             layers,
             norm: norm.then(|| Norm { mean: vec![0.1; 7], inv_std: vec![2.0; 7], clip: 10.0 }),
             step: 1234,
@@ -398,5 +428,10 @@ pub(crate) mod tests {
         let layout = m.obs_layout();
         assert!(layout.contains("obs[14:17]: the gyro's body rate"), "{layout}");
         assert!(layout.contains("obs[17:31]: obs[0:7] of the 2 previous steps"), "{layout}");
+        m.obs.duty_residual = true;
+        let layout = m.obs_layout();
+        assert!(layout.contains("obs[17:21]: duty residual per motor"), "{layout}");
+        assert!(layout.contains("k = 0.0768") && layout.contains("and 0.0392"), "{layout}");
+        assert!(layout.contains("obs[21:35]: obs[0:7] of the 2 previous steps"), "{layout}");
     }
 }

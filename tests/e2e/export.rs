@@ -58,8 +58,9 @@ fn trained_with_trace(dir: &Path, name: &str, obs_toml: &str) -> (PathBuf, PathB
 /// previous duty, two past frames: 28 values).
 const PAPER: &str = "";
 const EXTENDED: &str = "[obs]\nerror_integral = true\nprevious_action = true\nhistory = 2\n";
-/// The integral and the gyro's rate (13 values): ONNX only.
-const RATE: &str = "[obs]\nerror_integral = true\nmeasured_rate = true\n";
+/// The integral, the gyro's rate and the duty residual (17 values): ONNX
+/// only.
+const RATE: &str = "[obs]\nerror_integral = true\nmeasured_rate = true\nduty_residual = true\n";
 /// The integral with conditional integration: it integrates an axis only
 /// while its error is within 1 rad/s (10 values).
 const BANDED: &str = "[obs]\nerror_integral = true\nintegral_limit_rad = 0.2\nintegral_band_rad_s = 1.0\n";
@@ -141,7 +142,7 @@ fn onnx_export_matches_the_trace_in_onnxruntime() {
         ("extended", EXTENDED, 28),
         ("critic", CRITIC, 11),
         ("linear", LINEAR, 7),
-        ("rate", RATE, 13),
+        ("rate", RATE, 17),
     ] {
         let (run_dir, trace) = trained_with_trace(&dir, name, obs);
         let model = dir.join(format!("{name}.onnx"));
@@ -297,12 +298,14 @@ fn export_refuses_what_it_cannot_export_and_writes_nothing() {
         assert!(!out.status.success(), "{args:?} succeeded");
         assert!(stderr(&out).contains(needle), "{args:?}: {}", stderr(&out));
     }
-    // The C step function cannot supply the gyro's rate: refused, and nothing
-    // is written (not even the output's directory).
+    // The C step function cannot supply the gyro's rate or the duty
+    // residual: refused, and nothing is written (not even the output's
+    // directory).
     let (rate_dir, _) = trained_with_trace(&dir, "rate", RATE);
     let out = try_export(&rate_dir, "c", &dir.join("rate-c/policy.c"));
     assert!(!out.status.success());
-    assert!(stderr(&out).contains("obs.measured_rate") && stderr(&out).contains("ONNX"), "{}", stderr(&out));
+    let said = stderr(&out);
+    assert!(said.contains("obs.measured_rate and obs.duty_residual") && said.contains("ONNX"), "{said}");
     assert!(!dir.join("rate-c").exists(), "nothing is written on failure");
     // A corrupt checkpoint is refused by its digest.
     let ckpt = run_dir.join("checkpoints/step-000002000.safetensors");

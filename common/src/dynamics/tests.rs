@@ -53,6 +53,34 @@ fn motor_step_reaches_63_percent_at_one_time_constant() {
     assert!((1.0 - rotor[0] / w_max - rise).abs() < 1e-12, "{}", rotor[0] / w_max);
 }
 
+/// `implied_duty` inverts one kernel step: from the rotor speeds before and
+/// after, it recovers the duty held over the step, rising and falling, at
+/// the ends of the range and when the rotor does not move.
+#[test]
+fn implied_duty_recovers_the_duty_of_one_kernel_step() {
+    let sim = SimConfig::default();
+    let k = RigKernel::new(&sim);
+    let a = &sim.airframe;
+    let w_max = a.max_rotor_speed_rad_s;
+    let mut rng = seed::rng(7, &[]);
+    let mut cases: Vec<([f64; 4], [f64; 4])> = vec![
+        ([0.0; 4], [0.0, 1.0, 0.5, 0.25]),
+        ([w_max; 4], [0.0, 1.0, 0.999, 0.3]),
+        ([0.4 * w_max; 4], [0.4, 0.4, 0.4, 0.4]),
+    ];
+    for _ in 0..200 {
+        cases.push((std::array::from_fn(|_| rng.random::<f64>() * w_max), std::array::from_fn(|_| rng.random())));
+    }
+    for (before, duty) in cases {
+        let (mut omega, mut rotor) = ([0.0; 3], before);
+        k.step(&mut omega, &mut rotor, &duty.map(|u| u * w_max));
+        for i in 0..4 {
+            let got = implied_duty(a, before[i], rotor[i], sim.dt_s);
+            assert!((got - duty[i]).abs() < 1e-9, "motor {i}: {before:?} -> {rotor:?} under {duty:?} gave {got}");
+        }
+    }
+}
+
 /// §7.3: the paper's six-row motor table gives the stated rate signs.
 #[test]
 fn paper_motor_table_gives_stated_rate_signs() {

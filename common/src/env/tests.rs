@@ -440,6 +440,45 @@ fn measured_rate_is_the_gyro_reading_between_the_integral_and_the_history() {
     assert!(differs, "the gyro never differed from the true rate");
 }
 
+/// `duty_residual` is what the actuator added to the command, read back
+/// from the rotor speeds: with the OU noise on, the applied duty minus the
+/// commanded one (both clipped); without it, zero. Free flight steps the
+/// rotors by the same law, so the estimate holds there too.
+#[test]
+fn duty_residual_is_the_applied_minus_the_commanded_duty() {
+    for (noise, mode) in [(true, SimMode::Rig), (false, SimMode::Rig), (true, SimMode::Free)] {
+        let obs = ObsConfig { error_integral: true, duty_residual: true, history: 1, ..Default::default() };
+        let mut config = extended_config(obs);
+        config.actuator_noise.enabled = noise;
+        config.sim.mode = mode;
+        config.task.ep_episode_s = 0.25;
+        let mut env = Env::new(&config, 11);
+        assert_eq!(env.obs_dim(), 7 + 3 + 4 + 7);
+        assert_eq!(&env.observation()[10..14], &[0.0; 4], "zero at reset");
+        let (mut largest, mut resets) = (0.0f64, 0);
+        for k in 0..600 {
+            let action: [f32; 4] = some_actions(1, k).try_into().expect("four actions");
+            let step = env.step(action).expect("step");
+            for i in 0..4 {
+                let want = step.info.applied_action[i] - f64::from(action[i].clamp(0.0, 1.0));
+                let got = f64::from(step.obs[10 + i]);
+                assert!((got - want).abs() < 1e-5, "{noise} {mode:?} step {k} motor {i}: {got} against {want}");
+                largest = largest.max(want.abs());
+            }
+            if step.truncated {
+                resets += 1;
+                assert_eq!(&env.observation()[10..14], &[0.0; 4], "zero again after the reset");
+            }
+        }
+        assert_eq!(resets, 2);
+        if noise {
+            assert!(largest > 0.1, "the noise never showed: {largest}");
+        } else {
+            assert!(largest < 1e-12, "no noise, yet {largest}");
+        }
+    }
+}
+
 #[test]
 fn critic_tail_is_the_applied_actuator_noise_and_zero_without_it() {
     let obs = ObsConfig { history: 1, critic_actuator_noise: true, ..Default::default() };
@@ -480,6 +519,7 @@ fn extended_observations_and_cont_suite_agree_between_batch_and_single_envs() {
         error_integral: true,
         previous_action: true,
         measured_rate: true,
+        duty_residual: true,
         history: 1,
         ..Default::default()
     });
