@@ -190,16 +190,19 @@ mod tests {
         assert_eq!(Config { pid: iris, ..config }, Config::default());
     }
 
-    /// `configs/eeac-integral.toml` is the `eeac` preset with only the error
-    /// integral added.
+    /// `configs/eeac-integral.toml` is the `eeac` preset with the small
+    /// error integral, 0.5 s training episodes and γ 0.985, and nothing else.
     #[test]
     fn eeac_integral_is_the_eeac_preset_with_a_small_integral() {
         let text = include_str!("../../configs/eeac-integral.toml");
         let config = Config::from_toml_str(text).expect("eeac-integral.toml is valid");
         assert!(config.obs.error_integral);
         assert_eq!(config.obs.integral_limit_rad, 0.05);
+        assert_eq!(config.task.ep_episode_s, 1.0 / 2.0);
+        assert_eq!(config.ppo.gamma, 0.985);
         let eeac = Config::preset("eeac").expect("eeac preset");
-        assert_eq!(Config { obs: eeac.obs.clone(), ..config }, eeac);
+        let ppo = crate::train::PpoConfig { gamma: eeac.ppo.gamma, ..config.ppo.clone() };
+        assert_eq!(Config { obs: eeac.obs.clone(), task: eeac.task.clone(), ppo, ..config }, eeac);
     }
 
     /// `configs/eeac-low-energy.toml` is the `eeac` preset with the small

@@ -1,10 +1,11 @@
 #!/usr/bin/env python3
-"""Draws every 10 M-step, 3-seed sweep point of docs/sweeps on one MAE-energy
-plane, next to the PID and the PID moved to lower base duties.
+"""Draws every 10 M-step sweep point of docs/sweeps (3 training seeds; 5 in
+intgamma-10m) on one MAE-energy plane, next to the PID and the PID moved to
+lower base duties.
 
     python3 docs/frontier/plot.py            # needs matplotlib
 
-Each point is the mean over its 3 training seeds of the final checkpoint's
+Each point is the mean over its training seeds of the final checkpoint's
 `ep` MAE and shaft energy (actuator noise off, the sweeps' 20 episodes of
 seed 1 000 003), divided by the PID's on the same episodes; the bars are one
 sample standard deviation. Writes frontier.png, frontier.svg and
@@ -42,6 +43,9 @@ POINTS = [
     ("intepisode-10m", "eeac+int0.05+ep0.5s", "+ integral 0.05, 0.5 s episodes", PAPER_METHOD, False),
     ("intepisode-10m", "eeac+int0.05+ep0.75s", "+ integral 0.05, 0.75 s episodes", PAPER_METHOD, False),
     ("intepisode-10m", "eeac+int0.05+ep0.5s+mb8", "+ integral 0.05, 0.5 s episodes, minibatch 8", PAPER_METHOD, False),
+    ("intgamma-10m", "+ep0.5s+gamma0.985", "eeac-integral", PAPER_METHOD, True),
+    ("intgamma-10m", "+ep0.5s+gamma0.98", "+ integral 0.05, 0.5 s episodes, γ 0.98", PAPER_METHOD, False),
+    ("intgamma-10m", "+ep0.5s+gamma0.985+duty0.3", "+ integral 0.05, duty 0.3, 0.5 s episodes, γ 0.985", PAPER_METHOD, False),
     ("intenergy-10m", "int0.05+duty0.3", "+ integral 0.05, duty 0.3", PAPER_METHOD, False),
     ("intenergy-10m", "int0.05+duty0.3+ep0.5s", "eeac-low-energy", PAPER_METHOD, True),
     ("intenergy-alpha-10m", "int0.05+duty0.3+ep0.5s+alpha4", "eeac-low-energy, α 4", PAPER_METHOD, False),
@@ -109,7 +113,7 @@ def main():
     ax.set_ylim(0.78, 2.1)
     ax.set_xlabel("shaft energy per ep episode / PID's (log scale)")
     ax.set_ylabel("ep MAE / PID's (actuator noise off)")
-    ax.set_title("10 M steps, 3 training seeds per point (mean ± std), sweep episodes of seed 1 000 003")
+    ax.set_title("10 M steps, 3-5 training seeds per point (mean ± std), sweep episodes of seed 1 000 003")
     ax.legend(loc="upper right", fontsize=8)
     ax.grid(True, lw=0.3)
     fig.tight_layout()
