@@ -130,6 +130,18 @@ impl Default for TaskConfig {
     }
 }
 
+impl TaskConfig {
+    /// Length of one episode of the configured suite, s.
+    pub fn episode_s(&self) -> f64 {
+        match self.suite {
+            Suite::Ep => self.ep_episode_s,
+            Suite::Step => self.step_episode_s,
+            Suite::Hold => self.hold_episode_s,
+            Suite::Cont => self.cont_episode_s,
+        }
+    }
+}
+
 impl Validate for TaskConfig {
     fn validate(&self, key: &str) -> Result<()> {
         for (axis, limit) in ["roll", "pitch", "yaw"].iter().zip(self.target_limit_rad_s) {
@@ -252,6 +264,12 @@ mod tests {
         assert_eq!(s.segments(), 3);
         let s = Schedule::new(&TaskConfig::default(), 0.001);
         assert_eq!((s.episode_steps, s.segments()), (1000, 1));
+        // The length the schedule counts is the one `episode_s` reports.
+        for suite in Suite::ALL {
+            let task = TaskConfig { suite, ep_episode_s: 0.5, ..Default::default() };
+            let steps = Schedule::new(&task, 0.001).episode_steps;
+            assert!((f64::from(steps) * 0.001 - task.episode_s()).abs() < 1e-12, "{}", suite.name());
+        }
     }
 
     #[test]

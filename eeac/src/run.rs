@@ -18,6 +18,7 @@ use eeac_common::agent::{Agent, PolicyController};
 use eeac_common::eval;
 use eeac_common::metrics::Summary;
 use eeac_common::pid::PidController;
+use eeac_common::task::TaskConfig;
 use eeac_common::validate::Validate;
 use eeac_learner::{Learner, store};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -276,23 +277,38 @@ pub fn write_failures_note(in_a_row: u32, total: u64) -> String {
     if total == 0 { String::new() } else { format!("  write failures {in_a_row} in a row, {total} in all") }
 }
 
-/// Evaluates the final policy beside the PID on the same episodes.
+/// Evaluates the final policy beside the PID on the same episodes: on the
+/// run's own `[task]`, and, when that differs from the default one, on the
+/// default `[task]` too — the episodes `eeac sweep` and `eeac eval
+/// --default-task` score every controller on, so that a run trained on
+/// other episodes (0.5 s `ep` episodes, say) is also reported on the common
+/// benchmark.
 pub fn report_final(config: &Config, agent: &Agent) -> Result<()> {
     let episodes = 20;
     let seed = 12345;
-    let mut policy = PolicyController::new(agent);
-    let trained = Summary::of(&eval::evaluate(config, &mut policy, episodes, seed, None)?);
-    let mut pid = PidController::new(config.pid.clone(), config.sim.dt_s);
-    let baseline = Summary::of(&eval::evaluate(config, &mut pid, episodes, seed, None)?);
-    eprintln!(
-        "final policy on {episodes} ep-suite episodes (actuator noise {}): MAE {:.3} rad/s, motor change {:.2} RPM/step; \
-         PID on the same episodes: MAE {:.3} rad/s, motor change {:.2} RPM/step",
-        if config.actuator_noise.enabled { "on" } else { "off" },
-        trained.mae_rad_s,
-        trained.mean_motor_delta_rpm,
-        baseline.mae_rad_s,
-        baseline.mean_motor_delta_rpm
-    );
+    let noise = if config.actuator_noise.enabled { "on" } else { "off" };
+    let default_task = TaskConfig::default();
+    let mut tasks = vec![(config.task.clone(), "the run's [task]")];
+    if config.task != default_task {
+        tasks.push((default_task, "the default [task], as eeac sweep and eeac eval --default-task score it"));
+    }
+    for (task, which) in tasks {
+        let flown = Config { task, ..config.clone() };
+        let mut policy = PolicyController::new(agent);
+        let trained = Summary::of(&eval::evaluate(&flown, &mut policy, episodes, seed, None)?);
+        let mut pid = PidController::new(flown.pid.clone(), flown.sim.dt_s);
+        let baseline = Summary::of(&eval::evaluate(&flown, &mut pid, episodes, seed, None)?);
+        eprintln!(
+            "final policy on {episodes} `{}` episodes of {} s ({which}; actuator noise {noise}): MAE {:.3} rad/s, \
+             motor change {:.2} RPM/step; PID on the same episodes: MAE {:.3} rad/s, motor change {:.2} RPM/step",
+            flown.task.suite.name(),
+            flown.task.episode_s(),
+            trained.mae_rad_s,
+            trained.mean_motor_delta_rpm,
+            baseline.mae_rad_s,
+            baseline.mean_motor_delta_rpm
+        );
+    }
     Ok(())
 }
 

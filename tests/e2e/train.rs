@@ -81,6 +81,35 @@ fn tiny_run_writes_progress_and_checkpoints_and_learns_its_value() {
 }
 
 #[test]
+fn closing_evaluation_names_its_episodes_and_adds_the_default_task() {
+    let dir = scratch("train-closing");
+    let config = tiny_config(&dir);
+    let args = |out: &str, extra: &[&str]| -> Vec<String> {
+        let mut a: Vec<String> = ["train", "--config", config.to_str().expect("utf-8"), "--steps", "2000", "--out"]
+            .map(str::to_owned)
+            .to_vec();
+        a.push(dir.join(out).to_str().expect("utf-8").to_owned());
+        a.extend(extra.iter().map(|s| (*s).to_owned()));
+        a
+    };
+    let said = |a: Vec<String>| {
+        let out = run(&a.iter().map(String::as_str).collect::<Vec<_>>());
+        assert!(out.status.success(), "{}", stderr(&out));
+        stderr(&out)
+    };
+    // The tiny run trains on 0.25 s episodes: the closing evaluation flies
+    // those, and the default task's 1 s ones as well.
+    let own = said(args("short", &[]));
+    assert!(own.contains("final policy on 20 `ep` episodes of 0.25 s (the run's [task]"), "{own}");
+    assert!(own.contains("final policy on 20 `ep` episodes of 1 s (the default [task]"), "{own}");
+    // On the default task there is one line.
+    std::fs::write(&config, tiny_toml(4000).replace("ep_episode_s = 0.25", "ep_episode_s = 1.0")).expect("write");
+    let default = said(args("default", &[]));
+    assert_eq!(default.matches("final policy on").count(), 1, "{default}");
+    assert!(default.contains("episodes of 1 s (the run's [task]"), "{default}");
+}
+
+#[test]
 fn same_seed_gives_bit_identical_checkpoints_and_another_seed_does_not() {
     let dir = scratch("train-repro");
     for (name, seed) in [("a", "9"), ("b", "9"), ("c", "10")] {
