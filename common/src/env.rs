@@ -13,7 +13,8 @@
 //!    (the paper's algorithm 1, line 7); rotor references are `u·ω_max`;
 //! 3. the physics advances one `dt` (rig kernel, or the reference model in
 //!    free mode);
-//! 4. reward from the true rates and the rotor speeds before and after;
+//! 4. reward from the true rates and the rotor speeds before and after
+//!    (less the optional shaft-power term of [`crate::reward`]);
 //! 5. the gyro reads the rates; the observation is
 //!    `(Ω* − Ω_gyro, ω/ω_max)` as f32 (GymFC's `AttFC_GyroErr-MotorVel_M4`),
 //!    followed by the optional extensions of [`crate::observation`] (error
@@ -647,10 +648,12 @@ impl VecEnv {
         let terms = reward::eeac_terms(error, &rotor_before, &rotor_after, self.p.omega_max, self.p.rate_scale);
         let r_eeac = reward::eeac(terms, self.p.reward.alpha);
         let r_gymfc = reward::gymfc(error);
-        self.reward[e] = match self.p.reward.kind {
+        let beta = self.p.reward.power_weight;
+        let power = if beta > 0.0 { beta * reward::power_fraction(&rotor_after, self.p.omega_max) } else { 0.0 };
+        self.reward[e] = (match self.p.reward.kind {
             RewardKind::Eeac => r_eeac,
             RewardKind::Gymfc => r_gymfc,
-        } as f32;
+        } - power) as f32;
 
         let gyro = self.read_gyro(e);
         self.step_count[e] += 1;

@@ -15,6 +15,15 @@
 //!
 //! Both use the true body rates, not the gyro measurement: the reward scores
 //! what the airframe did; the observation carries what the sensor saw.
+//!
+//! Optionally, either reward is charged for the rotors' shaft power:
+//! `r −= β·mean_i (ω'_i/ω_max)³` (`reward.power_weight` = β, 0 by default
+//! and in every preset). A rotor's drag torque grows with ω² and its shaft
+//! power with ω³, so the term is the shaft power as a fraction of all four
+//! rotors at full speed. It is not in the paper: neither of its terms
+//! charges the rotors' common speed, which makes no torque in rig mode and
+//! sets most of the energy (README, "What it took"), and this term is the
+//! measured answer to what charging it does.
 
 use serde::{Deserialize, Serialize};
 
@@ -48,17 +57,21 @@ pub struct RewardConfig {
     /// for 4 % more MAE (0.748 → 0.776 rad/s); α = 30 costs 44 % MAE and
     /// α = 100 stops tracking.
     pub alpha: f64,
+    /// Weight β of the optional shaft-power term `β·mean_i (ω_i/ω_max)³`,
+    /// subtracted from the reward of either kind; 0 (off) by default.
+    pub power_weight: f64,
 }
 
 impl Default for RewardConfig {
     fn default() -> Self {
-        RewardConfig { kind: RewardKind::Eeac, alpha: 10.0 }
+        RewardConfig { kind: RewardKind::Eeac, alpha: 10.0, power_weight: 0.0 }
     }
 }
 
 impl Validate for RewardConfig {
     fn validate(&self, key: &str) -> Result<()> {
-        check_non_negative(&join(key, "alpha"), self.alpha)
+        check_non_negative(&join(key, "alpha"), self.alpha)?;
+        check_non_negative(&join(key, "power_weight"), self.power_weight)
     }
 }
 
@@ -93,6 +106,13 @@ pub fn eeac(terms: EeacTerms, alpha: f64) -> f64 {
     -(alpha * terms.rotor_change + terms.rate_error)
 }
 
+/// The shaft-power fraction `mean_i (ω_i/ω_max)³` of the rotor speeds
+/// `rotor` (rad/s): 1 with every rotor at full speed.
+#[inline]
+pub fn power_fraction(rotor: &[f64; 4], omega_max: f64) -> f64 {
+    rotor.iter().map(|w| (w / omega_max).powi(3)).sum::<f64>() / 4.0
+}
+
 /// GymFC's reward `−clip(Σ|e| / (3·2π), 0, 1)`.
 #[inline]
 pub fn gymfc(rate_error_rad_s: [f64; 3]) -> f64 {
@@ -120,6 +140,15 @@ mod tests {
         let w = [500.0; 4];
         assert_eq!(eeac(eeac_terms([0.0; 3], &w, &w, 1100.0, 6.0), 3.0), 0.0);
         assert_eq!(gymfc([0.0; 3]), 0.0);
+    }
+
+    #[test]
+    fn power_fraction_is_the_mean_cube_of_the_speed_fraction() {
+        assert_eq!(power_fraction(&[1100.0; 4], 1100.0), 1.0);
+        assert_eq!(power_fraction(&[0.0; 4], 1100.0), 0.0);
+        // (0.5³ + 0.25³ + 0 + 1) / 4.
+        let want = (0.125 + 0.015625 + 1.0) / 4.0;
+        assert!((power_fraction(&[500.0, 250.0, 0.0, 1000.0], 1000.0) - want).abs() < 1e-15);
     }
 
     #[test]

@@ -547,6 +547,33 @@ fn extended_observations_and_cont_suite_agree_between_batch_and_single_envs() {
     assert_eq!(ended, 2 * seeds.len());
 }
 
+/// `reward.power_weight` charges each step `β·mean_i (ω_i/ω_max)³` of the
+/// rotor speeds after it, on either reward kind, and changes nothing else.
+#[test]
+fn power_weight_charges_the_shaft_power_fraction_and_nothing_else() {
+    for kind in [RewardKind::Eeac, RewardKind::Gymfc] {
+        let mut plain = Config::default();
+        plain.reward.kind = kind;
+        plain.actuator_noise.enabled = true;
+        let mut charged = plain.clone();
+        charged.reward.power_weight = 0.7;
+        let (mut a, mut b) = (Env::new(&plain, 9), Env::new(&charged, 9));
+        let omega_max = plain.sim.airframe.max_rotor_speed_rad_s;
+        let mut largest = 0.0f64;
+        for k in 0..1200 {
+            let action: [f32; 4] = some_actions(1, k).try_into().expect("four actions");
+            let (sa, sb) = (a.step(action).expect("step"), b.step(action).expect("step"));
+            assert_eq!((&sa.obs, sa.info, sa.truncated), (&sb.obs, sb.info, sb.truncated), "step {k}");
+            let w = sa.info.rotor_after_rad_s;
+            let cube = w.iter().map(|x| (x / omega_max).powi(3)).sum::<f64>() / 4.0;
+            let got = f64::from(sa.reward) - f64::from(sb.reward);
+            assert!((got - 0.7 * cube).abs() < 1e-6, "{kind:?} step {k}: {got} against {}", 0.7 * cube);
+            largest = largest.max(got);
+        }
+        assert!(largest > 0.05, "the rotors never ran fast enough to show the charge: {largest}");
+    }
+}
+
 #[test]
 fn actuator_noise_can_be_drawn_per_episode() {
     let mut config = Config::default();
