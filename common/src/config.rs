@@ -205,6 +205,17 @@ mod tests {
         assert_eq!(Config { obs: eeac.obs.clone(), task: eeac.task.clone(), ppo, ..config }, eeac);
     }
 
+    /// `configs/eeac-power.toml` is `configs/eeac-integral.toml` with the
+    /// shaft-power charge, and nothing else.
+    #[test]
+    fn eeac_power_is_eeac_integral_with_a_power_charge() {
+        let config = Config::from_toml_str(include_str!("../../configs/eeac-power.toml")).expect("valid");
+        let integral = Config::from_toml_str(include_str!("../../configs/eeac-integral.toml")).expect("valid");
+        assert_eq!(config.reward.power_weight, 0.03);
+        assert_eq!(integral.reward.power_weight, 0.0);
+        assert_eq!(Config { reward: integral.reward.clone(), ..config }, integral);
+    }
+
     /// `configs/eeac-low-energy.toml` is the `eeac` preset with the small
     /// integral, a starting duty of 0.3 and 0.5 s training episodes, and
     /// nothing else.

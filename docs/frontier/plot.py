@@ -1,7 +1,9 @@
 #!/usr/bin/env python3
 """Draws every 10 M-step sweep point of docs/sweeps (3 training seeds; 5 in
 intgamma-10m) on one MAE-energy plane, next to the PID and the PID moved to
-lower base duties.
+lower base duties. The paper's method and gymfc-ppo are drawn beside the
+points that leave it: a shaft-power charge in the reward, and the widened
+sigmoid of a diagnostic build (docs/sweeps/widehead-3m).
 
     python3 docs/frontier/plot.py            # needs matplotlib
 
@@ -26,6 +28,9 @@ SWEEPS = os.path.join(HERE, "..", "sweeps")
 # (sweep directory, point name in its results.csv, label, family, annotate?)
 PAPER_METHOD = "sigmoid head, OU noise, eeac reward (the paper's method)"
 GYMFC = "linear head, no OU noise, gymfc reward (gymfc-ppo)"
+POWER = "the paper's method + a shaft-power charge (reward.power_weight; not the paper's reward)"
+GYMFC_POWER = "gymfc-ppo + integral 0.02 + a shaft-power charge"
+WIDE = "sigmoid widened to (-0.25, 1.25), OU noise, eeac reward (a diagnostic build)"
 POINTS = [
     ("presets-10m", "paper", "paper", PAPER_METHOD, True),
     ("balanced-10m", "lr3e-4+std0.25+alpha3", "eeac", PAPER_METHOD, True),
@@ -63,6 +68,13 @@ POINTS = [
     ("gymfc-int-10m", "gymfc-ppo+int0.05", "gymfc-ppo + integral 0.05", GYMFC, False),
     ("final-10m", "gymfc-ppo+std1", "gymfc-ppo, std 1", GYMFC, False),
     ("width64-10m/gymfc-ppo", "gymfc-ppo", "gymfc-ppo, 64-wide", GYMFC, False),
+    ("power-10m", "+power0.01", "eeac-integral + power 0.01", POWER, False),
+    ("power-10m", "+power0.03", "eeac-power", POWER, True),
+    ("gymfc-power-10m", "+power0.01", "gymfc-ppo + power 0.01", GYMFC_POWER, False),
+    ("gymfc-power-10m", "+power0.03", "gymfc-ppo + power 0.03", GYMFC_POWER, True),
+    ("widehead-10m", "eeac", "widened head", WIDE, False),
+    ("widehead-10m", "eeac+duty0.3", "widened head, duty 0.3", WIDE, False),
+    ("widehead-10m", "eeac-integral", "widened head, eeac-integral settings", WIDE, False),
 ]
 # The PID's gains around lower base duties (configs/pid-low-throttle.toml,
 # the same episodes; README, "Where the goal sits"): base duty, MAE, energy.
@@ -85,7 +97,13 @@ def main():
     ax.add_patch(plt.Rectangle((0.45, 0.8), 0.25, 0.2, color="tab:green", alpha=0.15, lw=0))
     ax.text(0.47, 0.83, "the goal:\nMAE ≤ PID,\nenergy ≤ 0.7 × PID", fontsize=8, color="darkgreen")
     rows = []
-    for family, color, marker in [(PAPER_METHOD, "tab:blue", "o"), (GYMFC, "tab:orange", "s")]:
+    for family, color, marker in [
+        (PAPER_METHOD, "tab:blue", "o"),
+        (GYMFC, "tab:orange", "s"),
+        (POWER, "tab:purple", "^"),
+        (GYMFC_POWER, "tab:red", "v"),
+        (WIDE, "tab:gray", "P"),
+    ]:
         first = True
         for sweep, name, label, fam, note in POINTS:
             if fam != family:
@@ -97,7 +115,7 @@ def main():
             first = False
             if note:
                 # Labels to the upper right, except where the points crowd.
-                below = label == "eeac-low-energy"
+                below = label in ("eeac-low-energy", "gymfc-ppo + power 0.03")
                 ax.annotate(label, (e, m), textcoords="offset points", xytext=(-4, -12) if below else (6, 5),
                             ha="right" if below else "left", fontsize=8)
     pe = [p[2] for p in PID_BASE]
