@@ -117,6 +117,8 @@ fn bad_configuration_fails_naming_the_key() {
         ("[sim]\ndt = 0.001\n", "unknown field `dt`"),
         ("[sim]\ndt_s = nan\n", "sim.dt_s"),
         ("[reward]\nalpha = -1.0\n", "reward.alpha"),
+        ("[reward]\npower_weight = nan\n", "reward.power_weight"),
+        ("[obs]\nduty_residual = 1\n", "duty_residual"),
         ("[actuator_noise]\nsigma = inf\n", "actuator_noise.sigma"),
         ("pid = \"fast\"\n", "fast"),
     ] {
