@@ -75,6 +75,8 @@ POINTS = [
     ("widehead-10m", "eeac", "widened head", WIDE, False),
     ("widehead-10m", "eeac+duty0.3", "widened head, duty 0.3", WIDE, False),
     ("widehead-10m", "eeac-integral", "widened head, eeac-integral settings", WIDE, False),
+    ("widehead-power-10m", "widened+power0.01", "widened head, eeac-integral settings, power 0.01", WIDE, False),
+    ("widehead-power-10m", "widened+power0.03", "widened head, eeac-integral settings, power 0.03", WIDE, False),
 ]
 # The PID's gains around lower base duties (configs/pid-low-throttle.toml,
 # the same episodes; README, "Where the goal sits"): base duty, MAE, energy.
