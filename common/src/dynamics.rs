@@ -120,8 +120,14 @@ pub fn rotor_speed_after(airframe: &Airframe, omega0: f64, omega_ref: f64, t: f6
 #[inline]
 pub fn implied_duty(airframe: &Airframe, omega0: f64, omega1: f64, dt: f64) -> f64 {
     let tau = if omega1 > omega0 { airframe.motor_time_constant_up_s } else { airframe.motor_time_constant_down_s };
-    let reach = -(-dt / tau).exp_m1();
-    (omega0 + (omega1 - omega0) / reach) / airframe.max_rotor_speed_rad_s
+    (omega0 + (omega1 - omega0) / lag_reach(dt, tau)) / airframe.max_rotor_speed_rad_s
+}
+
+/// The share of the gap to its reference that a rotor with time constant
+/// `tau` closes over `dt` s, `1 − e^{−dt/τ}`.
+#[inline]
+pub fn lag_reach(dt: f64, tau: f64) -> f64 {
+    -(-dt / tau).exp_m1()
 }
 
 /// Precomputed constants of one rig-mode step: the fast kernel.

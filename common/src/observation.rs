@@ -87,6 +87,10 @@ pub const MAX_HISTORY: usize = 4;
 /// Critic-only values `critic_actuator_noise` appends: one per motor.
 pub const CRITIC_NOISE_DIM: usize = 4;
 
+/// Number of fixed-width extensions (integral, previous action, measured
+/// rate, duty residual).
+const FIXED_EXTENSIONS: usize = 4;
+
 /// Longest observation any configuration can give:
 /// 7 + 3 (integral) + 4 (previous action) + 3 (measured rate) + 4 (duty
 /// residual) + 7 · [`MAX_HISTORY`] + 4 (critic-only noise state).
@@ -135,13 +139,25 @@ impl Default for ObsConfig {
 impl ObsConfig {
     /// Length of the observation vector.
     pub fn dim(&self) -> usize {
-        BASE_OBS_DIM
-            + if self.error_integral { 3 } else { 0 }
-            + if self.previous_action { 4 } else { 0 }
-            + if self.measured_rate { 3 } else { 0 }
-            + if self.duty_residual { 4 } else { 0 }
-            + BASE_OBS_DIM * self.history
-            + self.critic_dim()
+        self.start_of(FIXED_EXTENSIONS) + BASE_OBS_DIM * self.history + self.critic_dim()
+    }
+
+    /// The fixed-width extensions in their order in the vector — the
+    /// integral, the previous action, the measured rate, the duty residual
+    /// — each as whether it is on and its width.
+    fn fixed_extensions(&self) -> [(bool, usize); FIXED_EXTENSIONS] {
+        [(self.error_integral, 3), (self.previous_action, 4), (self.measured_rate, 3), (self.duty_residual, 4)]
+    }
+
+    /// Where the `k`-th fixed-width extension starts (or would start): after
+    /// the paper's 7 values and the extensions before it that are on.
+    fn start_of(&self, k: usize) -> usize {
+        BASE_OBS_DIM + self.fixed_extensions()[..k].iter().filter(|(on, _)| *on).map(|(_, w)| w).sum::<usize>()
+    }
+
+    /// Offset of the `k`-th fixed-width extension, if it is on.
+    fn offset_of(&self, k: usize) -> Option<usize> {
+        self.fixed_extensions()[k].0.then(|| self.start_of(k))
     }
 
     /// Number of critic-only values at the end of the vector.
@@ -161,29 +177,22 @@ impl ObsConfig {
 
     /// Offset of the integral in the vector, if present.
     pub fn integral_at(&self) -> Option<usize> {
-        self.error_integral.then_some(BASE_OBS_DIM)
+        self.offset_of(0)
     }
 
     /// Offset of the previous action in the vector, if present.
     pub fn previous_action_at(&self) -> Option<usize> {
-        self.previous_action.then_some(BASE_OBS_DIM + if self.error_integral { 3 } else { 0 })
+        self.offset_of(1)
     }
 
     /// Offset of the measured body rate in the vector, if present.
     pub fn measured_rate_at(&self) -> Option<usize> {
-        self.measured_rate.then_some(
-            BASE_OBS_DIM + if self.error_integral { 3 } else { 0 } + if self.previous_action { 4 } else { 0 },
-        )
+        self.offset_of(2)
     }
 
     /// Offset of the duty residual in the vector, if present.
     pub fn duty_residual_at(&self) -> Option<usize> {
-        self.duty_residual.then_some(
-            BASE_OBS_DIM
-                + if self.error_integral { 3 } else { 0 }
-                + if self.previous_action { 4 } else { 0 }
-                + if self.measured_rate { 3 } else { 0 },
-        )
+        self.offset_of(3)
     }
 
     /// Offset of the history frames in the vector (meaningful when

@@ -205,7 +205,7 @@ impl PolicyModel {
             ));
         }
         if let Some(at) = o.duty_residual_at() {
-            let reach = |tau: f64| -(-self.dt_s / tau).exp_m1();
+            let reach = |tau: f64| eeac_common::dynamics::lag_reach(self.dt_s, tau);
             lines.push(format!(
                 "obs[{at}:{}]: duty residual per motor (0 at the first step): u - c, where c is the duty this model \
                  returned at the previous step clipped to [0, 1], and u = r0 + (r1 - r0) / k the duty that explains \
