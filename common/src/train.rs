@@ -104,6 +104,18 @@ pub struct PpoConfig {
     /// 0.1). Both scales reach a similar policy by 10 M steps; 0.1 gets there
     /// 3 M steps sooner. See the README's learning section for the numbers.
     pub reward_scale: f64,
+    /// Weight `λ_T` of the CAPS temporal smoothness term, the mean distance
+    /// between the policy's mean actions at consecutive steps of an episode
+    /// (`nn::CapsLoss`); 0 (the default) turns it off.
+    pub caps_temporal_weight: f64,
+    /// Weight `λ_S` of the CAPS spatial smoothness term, the mean distance
+    /// between the mean actions of a state and of a perturbed copy of it;
+    /// 0 (the default) turns it off.
+    pub caps_spatial_weight: f64,
+    /// Standard deviation `σ` of the spatial term's perturbation, in the
+    /// units of the policy's input: standard deviations of each observation
+    /// value when `obs_norm` is on.
+    pub caps_spatial_std: f64,
 }
 
 impl Default for PpoConfig {
@@ -130,6 +142,9 @@ impl Default for PpoConfig {
             initial_mean_duty: None,
             log_std_min: None,
             reward_scale: 0.1,
+            caps_temporal_weight: 0.0,
+            caps_spatial_weight: 0.0,
+            caps_spatial_std: 0.1,
         }
     }
 }
@@ -147,6 +162,9 @@ impl Validate for PpoConfig {
         check_non_negative(&join(key, "ent_coef"), self.ent_coef)?;
         check_non_negative(&join(key, "vf_coef"), self.vf_coef)?;
         check_positive(&join(key, "max_grad_norm"), self.max_grad_norm)?;
+        check_non_negative(&join(key, "caps_temporal_weight"), self.caps_temporal_weight)?;
+        check_non_negative(&join(key, "caps_spatial_weight"), self.caps_spatial_weight)?;
+        check_positive(&join(key, "caps_spatial_std"), self.caps_spatial_std)?;
         if let Some(kl) = self.target_kl {
             check_positive(&join(key, "target_kl"), kl)?;
         }

@@ -17,7 +17,10 @@ use eeac_common::checkpoint::{Checkpoint, CheckpointMeta};
 use eeac_common::env::ACT_DIM;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use eeac_common::nn::{Adam, Minibatch, Policy, PpoCoefs, PpoLoss, PpoLossStats, Value, clip_grad_norm};
+use eeac_common::nn::{
+    Adam, CapsBatch, CapsCoefs, CapsLoss, CapsStats, Minibatch, Policy, PpoCoefs, PpoLoss, PpoLossStats, Real, Value,
+    clip_grad_norm,
+};
 use eeac_common::rollout::{PolicySnapshot, TrajectoryChunk};
 use eeac_common::seed;
 use eeac_common::train::AdvNormScope;
@@ -28,8 +31,14 @@ use crate::gae::{self, GaeInput};
 
 mod split;
 
+#[cfg(test)]
+mod caps_tests;
+
 /// Stream index of the minibatch shuffles.
 pub const SHUFFLE_STREAM: u64 = 0x5BF1;
+
+/// Stream index of the CAPS spatial term's perturbations.
+pub const CAPS_STREAM: u64 = 0xCA95;
 
 /// What one update did, named as CleanRL logs it.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -62,6 +71,12 @@ pub struct UpdateStats {
     pub epochs: usize,
     /// Mean policy standard deviation after the update.
     pub mean_std: f64,
+    /// `losses/caps_temporal`: the CAPS temporal term `L_T`, mean over
+    /// minibatches (0 when off).
+    pub caps_temporal: f64,
+    /// `losses/caps_spatial`: the CAPS spatial term `L_S`, mean over
+    /// minibatches (0 when off).
+    pub caps_spatial: f64,
 }
 
 /// Why a valid chunk does not fit the run at the current policy version.
@@ -127,6 +142,8 @@ pub struct Learner {
     agent: Agent,
     /// Loss scratch space.
     loss: PpoLoss<f32>,
+    /// CAPS regulariser scratch space.
+    caps_loss: CapsLoss<f32>,
     /// Policy gradient buffer.
     grad_pi: Vec<f32>,
     /// Value gradient buffer.
@@ -209,6 +226,12 @@ struct Batch {
     b_advantages: Vec<f32>,
     b_returns: Vec<f32>,
     b_values: Vec<f32>,
+    /// The observation after each sample's step, for the CAPS temporal
+    /// term (empty when it is off).
+    b_next_obs: Vec<f32>,
+    /// 1 where `b_next_obs` is a state of the same episode, 0 where the
+    /// episode ended at the sample's step (empty when the term is off).
+    b_next_valid: Vec<f32>,
     /// Gathered minibatch.
     mb: MinibatchBuffers,
 }
@@ -222,6 +245,13 @@ struct MinibatchBuffers {
     advantages: Vec<f32>,
     returns: Vec<f32>,
     values: Vec<f32>,
+    /// CAPS: `b_next_obs[mb_inds]` (empty when the temporal term is off).
+    next_obs: Vec<f32>,
+    /// CAPS: `b_next_valid[mb_inds]`.
+    next_valid: Vec<f32>,
+    /// CAPS: the observations plus their perturbation (empty when the
+    /// spatial term is off).
+    noisy_obs: Vec<f32>,
 }
 
 impl MinibatchBuffers {
@@ -245,6 +275,36 @@ impl MinibatchBuffers {
             self.advantages.push(b.b_advantages[i]);
             self.returns.push(b.b_returns[i]);
             self.values.push(b.b_values[i]);
+        }
+    }
+
+    /// The CAPS inputs of the samples `mb_inds`, after [`Self::gather`]:
+    /// their next observations, and their observations perturbed by
+    /// `N(0, caps.spatial_std²)` drawn from `caps.rng` in sample order.
+    fn gather_caps(&mut self, b: &Batch, obs_dim: usize, mb_inds: &[usize], caps: &mut Caps<'_>) {
+        for v in [&mut self.next_obs, &mut self.next_valid, &mut self.noisy_obs] {
+            v.clear();
+        }
+        let d = obs_dim;
+        if caps.coefs.temporal_weight > 0.0 {
+            for &i in mb_inds {
+                self.next_obs.extend_from_slice(&b.b_next_obs[i * d..(i + 1) * d]);
+                self.next_valid.push(b.b_next_valid[i]);
+            }
+        }
+        if caps.coefs.spatial_weight > 0.0 {
+            let std = caps.spatial_std;
+            self.noisy_obs.extend(self.obs.iter().map(|&x| x + std * f32::sample_standard_normal(&mut caps.rng)));
+        }
+    }
+
+    /// The CAPS regulariser's view of the gathered minibatch.
+    fn caps_view(&self) -> CapsBatch<'_> {
+        CapsBatch {
+            b_obs: &self.obs,
+            b_next_obs: &self.next_obs,
+            b_next_valid: &self.next_valid,
+            b_noisy_obs: &self.noisy_obs,
         }
     }
 
@@ -282,6 +342,7 @@ impl Learner {
             grad_v: vec![0.0; agent.value.params().len()],
             agent,
             loss: PpoLoss::new(),
+            caps_loss: CapsLoss::new(),
             version,
             global_step,
             updates,
@@ -427,6 +488,8 @@ impl Learner {
             &mut stats.approx_kl,
             &mut stats.clipfrac,
             &mut stats.grad_norm,
+            &mut stats.caps_temporal,
+            &mut stats.caps_spatial,
         ] {
             *v /= k;
         }
@@ -463,9 +526,11 @@ impl Learner {
     ) -> Result<()> {
         let obs_dim = self.agent.policy.obs_dim();
         let critic_inputs = self.config.obs.critic_inputs();
+        let caps_rng = seed::rng(self.config.run.seed, &[CAPS_STREAM, self.updates]);
         let Learner {
             agent,
             loss,
+            caps_loss,
             grad_pi,
             grad_v,
             batch,
@@ -479,12 +544,19 @@ impl Learner {
         } = self;
         let Agent { policy, value, adam_policy, adam_value, .. } = agent;
         let mut mb = std::mem::take(&mut batch.mb);
-        let mut policy_side = PolicySide { policy, adam: adam_policy, grad: grad_pi, loss, critic_inputs };
+        let caps = Caps {
+            coefs: CapsCoefs { temporal_weight: ppo.caps_temporal_weight, spatial_weight: ppo.caps_spatial_weight },
+            spatial_std: ppo.caps_spatial_std as f32,
+            rng: caps_rng,
+            loss: caps_loss,
+            sums: CapsStats::default(),
+        };
+        let mut policy_side = PolicySide { policy, adam: adam_policy, grad: grad_pi, loss, critic_inputs, caps };
         let mut value_side = ValueSide { value, adam: adam_value, grad: grad_v, loss: PpoLoss::new() };
         let outcome = if *threads >= 2 && *split_backoff == 0 {
             let exchange = split::Exchange::default();
             let batch = &*batch;
-            let (outcome, fell_back) = std::thread::scope(|scope| {
+            let (outcome, fell_back, caps_sums) = std::thread::scope(|scope| {
                 let x = &exchange;
                 let max_grad_norm = ppo.max_grad_norm;
                 let worker = scope.spawn(move || {
@@ -522,7 +594,7 @@ impl Learner {
                     match alone.as_mut() {
                         None => main.step(mb_inds, coefs),
                         Some(v) => {
-                            main.mb.gather(batch, obs_dim, mb_inds);
+                            gather_policy(&mut main.mb, batch, obs_dim, mb_inds, &mut main.pi.caps);
                             one_thread_step(ppo, coefs, lr, &main.mb, &mut main.pi, v)
                         }
                     }
@@ -536,7 +608,7 @@ impl Learner {
                     guard.disarm();
                 }
                 mb = main.mb;
-                (outcome, fell_back)
+                (outcome, fell_back, main.pi.caps.sums)
             });
             // After a fallback, one thread for 2, 4, ... 64 updates before
             // two are tried again.
@@ -547,15 +619,18 @@ impl Learner {
                 *split_failures = 0;
             }
             *split_updates += u64::from(!fell_back);
-            outcome
+            (outcome, caps_sums)
         } else {
             *split_backoff = split_backoff.saturating_sub(1);
             let mut step = |mb_inds: &[usize]| -> StepResult {
-                mb.gather(batch, obs_dim, mb_inds);
+                gather_policy(&mut mb, batch, obs_dim, mb_inds, &mut policy_side.caps);
                 one_thread_step(ppo, coefs, lr, &mb, &mut policy_side, &mut value_side)
             };
-            epoch_loop(ppo, rng, b_inds, stats, minibatches, &mut step)
+            (epoch_loop(ppo, rng, b_inds, stats, minibatches, &mut step), policy_side.caps.sums)
         };
+        let (outcome, caps_sums) = outcome;
+        stats.caps_temporal += caps_sums.temporal;
+        stats.caps_spatial += caps_sums.spatial;
         batch.mb = mb;
         outcome
     }
@@ -568,6 +643,9 @@ impl Learner {
         {
             v.clear();
         }
+        b.b_next_obs.clear();
+        b.b_next_valid.clear();
+        let caps_temporal = self.config.ppo.caps_temporal_weight > 0.0;
         let two = self.threads >= 2;
         for c in chunks {
             let (n, t_max) = (c.num_envs, c.num_steps);
@@ -624,6 +702,24 @@ impl Learner {
             b.b_advantages.extend_from_slice(&adv);
             b.b_returns.extend_from_slice(&ret);
             b.b_values.extend_from_slice(&values);
+            if caps_temporal {
+                // The state after step (t, e) is row (t + 1, e), or the
+                // chunk's next observation after its last step; a step that
+                // ended its episode has none the policy acted in.
+                let d = c.obs_dim;
+                for t in 0..t_max {
+                    for e in 0..n {
+                        let i = t * n + e;
+                        let next = if t + 1 < t_max {
+                            &c.obs[(i + n) * d..(i + n + 1) * d]
+                        } else {
+                            &c.next_obs[e * d..(e + 1) * d]
+                        };
+                        b.b_next_obs.extend_from_slice(next);
+                        b.b_next_valid.push(if c.terminated[i] || c.truncated[i] { 0.0 } else { 1.0 });
+                    }
+                }
+            }
         }
     }
 }
@@ -639,6 +735,45 @@ struct PolicySide<'a> {
     loss: &'a mut PpoLoss<f32>,
     /// Inputs the policy must not read (`obs.critic_actuator_noise`).
     critic_inputs: std::ops::Range<usize>,
+    /// The CAPS regulariser of the policy loss.
+    caps: Caps<'a>,
+}
+
+/// The CAPS regulariser during an update: its settings, its perturbation
+/// stream and its running sums.
+struct Caps<'a> {
+    coefs: CapsCoefs,
+    /// `ppo.caps_spatial_std`.
+    spatial_std: f32,
+    /// Perturbations of the spatial term, drawn on the policy's thread in
+    /// minibatch order, so one thread and two draw the same.
+    rng: seed::Rng,
+    loss: &'a mut CapsLoss<f32>,
+    /// The terms summed over the update's minibatches.
+    sums: CapsStats,
+}
+
+/// Gathers the samples `mb_inds` for the policy's side: the PPO inputs and,
+/// when the regulariser is on, its inputs.
+fn gather_policy(mb: &mut MinibatchBuffers, b: &Batch, obs_dim: usize, mb_inds: &[usize], caps: &mut Caps<'_>) {
+    mb.gather(b, obs_dim, mb_inds);
+    if caps.coefs.is_on() {
+        mb.gather_caps(b, obs_dim, mb_inds, caps);
+    }
+}
+
+/// The policy's part of one minibatch's loss: the PPO surrogate and entropy
+/// (`PpoLoss::policy_part`), then the CAPS terms, whose gradient is added to
+/// the policy's and whose weighted sum is added to the loss.
+fn policy_loss(pi: &mut PolicySide<'_>, mb: &MinibatchBuffers, coefs: &PpoCoefs) -> PpoLossStats {
+    let mut s = pi.loss.policy_part(pi.policy, &mb.view(), coefs, pi.grad);
+    if pi.caps.coefs.is_on() {
+        let caps = pi.caps.loss.add_gradient(pi.policy, &mb.caps_view(), &pi.caps.coefs, pi.grad);
+        s.loss += caps.weighted(&pi.caps.coefs);
+        pi.caps.sums.temporal += caps.temporal;
+        pi.caps.sums.spatial += caps.spatial;
+    }
+    s
 }
 
 /// The value net's state during an update (the second thread's, if any).
@@ -658,9 +793,8 @@ fn one_thread_step(
     pi: &mut PolicySide<'_>,
     v: &mut ValueSide<'_>,
 ) -> StepResult {
-    let view = mb.view();
-    let s = pi.loss.policy_part(pi.policy, &view, coefs, pi.grad);
-    let v_loss = v.loss.value_part(v.value, &view, coefs, v.grad);
+    let s = policy_loss(pi, mb, coefs);
+    let v_loss = v.loss.value_part(v.value, &mb.view(), coefs, v.grad);
     finish_step(ppo, lr, pi, v, s.with_value_loss(v_loss, coefs))
 }
 

@@ -78,6 +78,7 @@
 //! ```
 
 mod adam;
+mod caps;
 mod kernel;
 mod mlp;
 mod policy;
@@ -87,6 +88,7 @@ mod tanh;
 mod value;
 
 pub use adam::{ADAM_BETA1, ADAM_BETA2, ADAM_EPS, Adam};
+pub use caps::{CapsBatch, CapsCoefs, CapsLoss, CapsStats};
 pub use kernel::{KERNEL_NAMES, Kernel, KernelError, fma_probe};
 pub use mlp::{Mlp, MlpCache};
 pub use policy::{

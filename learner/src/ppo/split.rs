@@ -248,9 +248,9 @@ impl MainSide<'_, '_> {
     pub(super) fn step(&mut self, indices: &[usize], coefs: &PpoCoefs) -> StepResult {
         self.send(indices);
         self.apply_pending();
-        self.mb.gather(self.batch, self.obs_dim, indices);
+        super::gather_policy(&mut self.mb, self.batch, self.obs_dim, indices, &mut self.pi.caps);
         let pi = &mut self.pi;
-        let s: PpoLossStats = pi.loss.policy_part(pi.policy, &self.mb.view(), coefs, pi.grad);
+        let s: PpoLossStats = super::policy_loss(pi, &self.mb, coefs);
         pi.policy.mask_input_grads(pi.grad, pi.critic_inputs.clone());
         let policy_squares = grad_sum_of_squares(pi.grad);
         if !self.x.to_main.wait(self.sent, &self.x.stop, &self.x.sleeps) || self.x.stop.load(Ordering::SeqCst) {
