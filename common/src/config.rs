@@ -132,6 +132,7 @@ pub const PRESETS: &[(&str, &str)] = &[
     ("eeac", include_str!("../../configs/eeac.toml")),
     ("paper", include_str!("../../configs/paper.toml")),
     ("gymfc-ppo", include_str!("../../configs/gymfc-ppo.toml")),
+    ("best", include_str!("../../configs/best.toml")),
 ];
 
 #[cfg(test)]
@@ -175,6 +176,20 @@ mod tests {
             assert_eq!((c.run.total_steps, c.run.checkpoint_every_steps), (10_000_000, 100_000));
         }
         assert!(Config::preset("fast").expect_err("unknown").to_string().contains("gymfc-ppo"));
+    }
+
+    /// `best` is `gymfc-ppo` with the levers its header names, and nothing
+    /// else: a change of a lever is a change of this test.
+    #[test]
+    fn best_is_gymfc_ppo_with_its_named_levers() {
+        let best = Config::preset("best").expect("best preset");
+        let mut want = Config::preset("gymfc-ppo").expect("gymfc-ppo preset");
+        want.obs.error_integral = true;
+        want.obs.integral_limit_rad = 0.02;
+        want.reward.power_weight = 0.03;
+        want.run.total_steps = 100_000_000;
+        assert_eq!(best, want);
+        assert!(best.ppo.anneal_lr, "the learning rate anneals over the whole budget");
     }
 
     /// The low-throttle PID reference of the README's results is the `iris`
