@@ -186,7 +186,7 @@ mod tests {
         let mut want = Config::preset("gymfc-ppo").expect("gymfc-ppo preset");
         want.obs.error_integral = true;
         want.obs.integral_limit_rad = 0.02;
-        want.reward.power_weight = 0.03;
+        want.reward.power_weight = 0.05;
         want.run.total_steps = 100_000_000;
         assert_eq!(best, want);
         assert!(best.ppo.anneal_lr, "the learning rate anneals over the whole budget");
