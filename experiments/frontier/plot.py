@@ -1,0 +1,150 @@
+#!/usr/bin/env python3
+"""Draws every 10 M-step sweep point of experiments (3 training seeds; 5 in
+intgamma-10m) on one MAE-energy plane, next to the PID and the PID moved to
+lower base duties. The paper's method and gymfc-ppo are drawn beside the
+points that leave it: a shaft-power charge in the reward, and the widened
+sigmoid of a diagnostic build (experiments/widehead-3m).
+
+    python3 experiments/frontier/plot.py            # needs matplotlib
+
+Each point is the mean over its training seeds of the final checkpoint's
+`ep` MAE and shaft energy (actuator noise off, the sweeps' 20 episodes of
+seed 1 000 003), divided by the PID's on the same episodes; the bars are one
+sample standard deviation. Writes frontier.png, frontier.svg and
+frontier.csv beside this script.
+"""
+import csv
+import os
+import statistics
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+SWEEPS = os.path.join(HERE, "..", "sweeps")
+
+# (sweep directory, point name in its results.csv, label, family, annotate?)
+PAPER_METHOD = "sigmoid head, OU noise, eeac reward (the paper's method)"
+GYMFC = "linear head, no OU noise, gymfc reward (gymfc-ppo)"
+POWER = "the paper's method + a shaft-power charge (reward.power_weight; not the paper's reward)"
+GYMFC_POWER = "gymfc-ppo + integral 0.02 + a shaft-power charge"
+WIDE = "sigmoid widened to (-0.25, 1.25), OU noise, eeac reward (a diagnostic build)"
+POINTS = [
+    ("presets-10m", "paper", "paper", PAPER_METHOD, True),
+    ("balanced-10m", "lr3e-4+std0.25+alpha3", "eeac", PAPER_METHOD, True),
+    ("presets-10m", "lr3e-4+std0.5+alpha1", "std 0.5, α 1", PAPER_METHOD, False),
+    ("presets-10m", "lr3e-4+std0.5+alpha3", "std 0.5, α 3", PAPER_METHOD, False),
+    ("intsmall-10m", "eeac+int0.05", "+ integral 0.05", PAPER_METHOD, True),
+    ("intsmall-10m", "eeac+int0.1", "+ integral 0.1", PAPER_METHOD, False),
+    ("intband-10m", "int0.2+band1", "+ integral 0.2, band 1", PAPER_METHOD, False),
+    ("integral-10m", "eeac+int2", "+ integral 2", PAPER_METHOD, False),
+    ("integral-10m", "eeac+int2+prev+hist1", "+ integral 2, prev., 1 frame", PAPER_METHOD, False),
+    ("final-10m", "eeac+prev+hist1", "+ prev., 1 frame", PAPER_METHOD, False),
+    ("intmore-10m", "eeac+envs5", "+ 5 envs/actor", PAPER_METHOD, False),
+    ("intmore-10m", "eeac+int0.05+envs5", "+ integral 0.05, 5 envs/actor", PAPER_METHOD, False),
+    ("intmore-10m", "eeac+int0.05+mb8", "+ integral 0.05, minibatch 8", PAPER_METHOD, True),
+    ("intepisode-10m", "eeac+int0.05+ep0.5s", "+ integral 0.05, 0.5 s episodes", PAPER_METHOD, False),
+    ("intepisode-10m", "eeac+int0.05+ep0.75s", "+ integral 0.05, 0.75 s episodes", PAPER_METHOD, False),
+    ("intepisode-10m", "eeac+int0.05+ep0.5s+mb8", "+ integral 0.05, 0.5 s episodes, minibatch 8", PAPER_METHOD, False),
+    ("intgamma-10m", "+ep0.5s+gamma0.985", "eeac-integral", PAPER_METHOD, True),
+    ("intgamma-10m", "+ep0.5s+gamma0.98", "+ integral 0.05, 0.5 s episodes, γ 0.98", PAPER_METHOD, False),
+    ("intgamma-10m", "+ep0.5s+gamma0.985+duty0.3", "+ integral 0.05, duty 0.3, 0.5 s episodes, γ 0.985", PAPER_METHOD, False),
+    ("intenergy-10m", "int0.05+duty0.3", "+ integral 0.05, duty 0.3", PAPER_METHOD, False),
+    ("intenergy-10m", "int0.05+duty0.3+ep0.5s", "eeac-low-energy", PAPER_METHOD, True),
+    ("intenergy-alpha-10m", "int0.05+duty0.3+ep0.5s+alpha4", "eeac-low-energy, α 4", PAPER_METHOD, False),
+    ("intenergy-alpha-10m", "int0.05+duty0.3+ep0.5s+alpha5", "eeac-low-energy, α 5", PAPER_METHOD, False),
+    ("intenergy-episode-10m", "int0.05+duty0.3+ep0.75s", "+ integral 0.05, duty 0.3, 0.75 s episodes", PAPER_METHOD, False),
+    ("intenergy-more-10m", "int0.05+duty0.3+ep0.6s", "+ integral 0.05, duty 0.3, 0.6 s episodes", PAPER_METHOD, False),
+    ("intenergy-more-10m", "int0.05+duty0.25+ep0.5s", "+ integral 0.05, duty 0.25, 0.5 s episodes", PAPER_METHOD, False),
+    ("rate-10m", "eeac+rate", "+ measured rate", PAPER_METHOD, False),
+    ("rate-10m", "eeac+int0.05+rate", "+ integral 0.05, measured rate", PAPER_METHOD, False),
+    ("width64-10m/eeac", "eeac", "64-wide layers", PAPER_METHOD, False),
+    ("width64-10m/eeac", "eeac+int0.05", "64-wide + integral 0.05", PAPER_METHOD, False),
+    ("presets-10m", "gymfc-ppo+lr3e-4+std0.5", "gymfc-ppo", GYMFC, True),
+    ("gymfc-int-10m", "gymfc-ppo", "gymfc-ppo (rerun)", GYMFC, False),
+    ("gymfc-int-10m", "gymfc-ppo+int0.02", "gymfc-ppo + integral 0.02", GYMFC, True),
+    ("gymfc-int-10m", "gymfc-ppo+int0.05", "gymfc-ppo + integral 0.05", GYMFC, False),
+    ("final-10m", "gymfc-ppo+std1", "gymfc-ppo, std 1", GYMFC, False),
+    ("width64-10m/gymfc-ppo", "gymfc-ppo", "gymfc-ppo, 64-wide", GYMFC, False),
+    ("power-10m", "+power0.01", "eeac-integral + power 0.01", POWER, False),
+    ("power-10m", "+power0.03", "eeac-power", POWER, True),
+    ("gymfc-power-10m", "+power0.01", "gymfc-ppo + power 0.01", GYMFC_POWER, False),
+    ("gymfc-power-10m", "+power0.03", "gymfc-ppo + power 0.03", GYMFC_POWER, True),
+    ("widehead-10m", "eeac", "widened head", WIDE, False),
+    ("widehead-10m", "eeac+duty0.3", "widened head, duty 0.3", WIDE, False),
+    ("widehead-10m", "eeac-integral", "widened head, eeac-integral settings", WIDE, False),
+    ("widehead-power-10m", "widened+power0.01", "widened head, eeac-integral settings, power 0.01", WIDE, False),
+    ("widehead-power-10m", "widened+power0.03", "widened head, eeac-integral settings, power 0.03", WIDE, False),
+]
+# The PID's gains around lower base duties (configs/pid-low-throttle.toml,
+# the same episodes; README, "Where the goal sits"): base duty, MAE, energy.
+PID_BASE = [(0.5, 0.376, 1.00), (0.4, 0.379, 0.81), (0.3, 0.388, 0.72), (0.25, 0.395, 0.70)]
+
+
+def point(sweep, name):
+    rows = list(csv.DictReader(open(os.path.join(SWEEPS, sweep, "results.csv"))))
+    sel = [r for r in rows if r["suite"] == "ep" and r["actuator_noise"] == "off"]
+    pid = [r for r in sel if r["controller"] == "pid"][0]
+    pol = [r for r in sel if r["controller"] == "policy" and r["name"] == name]
+    assert len(pol) >= 3, (sweep, name, len(pol))
+    mae = [float(r["mae_rad_s"]) / float(pid["mae_rad_s"]) for r in pol]
+    energy = [float(r["energy_mech_j"]) / float(pid["energy_mech_j"]) for r in pol]
+    return statistics.mean(mae), statistics.stdev(mae), statistics.mean(energy), statistics.stdev(energy), len(pol)
+
+
+def main():
+    fig, ax = plt.subplots(figsize=(9, 6.5))
+    ax.add_patch(plt.Rectangle((0.45, 0.8), 0.25, 0.2, color="tab:green", alpha=0.15, lw=0))
+    ax.text(0.47, 0.83, "the goal:\nMAE ≤ PID,\nenergy ≤ 0.7 × PID", fontsize=8, color="darkgreen")
+    rows = []
+    for family, color, marker in [
+        (PAPER_METHOD, "tab:blue", "o"),
+        (GYMFC, "tab:orange", "s"),
+        (POWER, "tab:purple", "^"),
+        (GYMFC_POWER, "tab:red", "v"),
+        (WIDE, "tab:gray", "P"),
+    ]:
+        first = True
+        for sweep, name, label, fam, note in POINTS:
+            if fam != family:
+                continue
+            m, ms, e, es, n = point(sweep, name)
+            rows.append((label, sweep, name, n, m, ms, e, es))
+            ax.errorbar(e, m, xerr=es, yerr=ms, fmt=marker, color=color, ms=6, capsize=2, lw=0.8,
+                        label=family if first else None)
+            first = False
+            if note:
+                # Labels to the upper right, except where the points crowd.
+                below = label in ("eeac-low-energy", "gymfc-ppo + power 0.03")
+                ax.annotate(label, (e, m), textcoords="offset points", xytext=(-4, -12) if below else (6, 5),
+                            ha="right" if below else "left", fontsize=8)
+    pe = [p[2] for p in PID_BASE]
+    pm = [p[1] / PID_BASE[0][1] for p in PID_BASE]
+    ax.plot(pe, pm, "D-", color="black", ms=5, lw=1, label="PID (iris gains) at base duty 0.5, 0.4, 0.3, 0.25")
+    ax.axhline(1.0, color="gray", lw=0.6, ls=":")
+    ax.axvline(0.7, color="gray", lw=0.6, ls=":")
+    ax.set_xscale("log")
+    ax.set_xticks([0.5, 0.7, 1, 1.5, 2, 3])
+    ax.get_xaxis().set_major_formatter(matplotlib.ticker.ScalarFormatter())
+    ax.get_xaxis().set_minor_formatter(matplotlib.ticker.NullFormatter())
+    ax.set_xlim(0.45, 4)
+    ax.set_ylim(0.78, 2.1)
+    ax.set_xlabel("shaft energy per ep episode / PID's (log scale)")
+    ax.set_ylabel("ep MAE / PID's (actuator noise off)")
+    ax.set_title("10 M steps, 3-5 training seeds per point (mean ± std), sweep episodes of seed 1 000 003")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(True, lw=0.3)
+    fig.tight_layout()
+    for ext in ("png", "svg"):
+        fig.savefig(os.path.join(HERE, f"frontier.{ext}"), dpi=130)
+    with open(os.path.join(HERE, "frontier.csv"), "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["label", "sweep", "point", "seeds", "mae_over_pid", "mae_std", "energy_over_pid", "energy_std"])
+        for r in rows:
+            w.writerow([r[0], r[1], r[2], r[3]] + [f"{x:.4f}" for x in r[4:]])
+
+
+if __name__ == "__main__":
+    main()
