@@ -23,7 +23,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-SWEEPS = os.path.join(HERE, "..", "sweeps")
+SWEEPS = os.path.join(HERE, "..")
 
 # (sweep directory, point name in its results.csv, label, family, annotate?)
 PAPER_METHOD = "sigmoid head, OU noise, eeac reward (the paper's method)"
