@@ -2,6 +2,7 @@
 
 mod cluster;
 mod disk;
+mod docs;
 mod errors;
 mod eval;
 mod export;
