@@ -367,7 +367,7 @@ fn broken_references(root: &Path) -> Vec<String> {
     broken
 }
 
-/// Citations of Markdown files by a path (`dir/NAME.md`) that resolves
+/// Citations of Markdown files by a path (`dir/<name>.md`) that resolves
 /// neither from the repository root nor from the citing file's folder:
 /// documents outside the repository, which a reader of a clone cannot
 /// follow.
