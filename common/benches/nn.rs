@@ -3,7 +3,7 @@
 //! - `nn/ppo_step/PATH/B`: one learner gradient step on a minibatch of `B`
 //!   samples on the kernel path `PATH` (each one this CPU has): the PPO loss and its gradient for the policy (sigmoid head)
 //!   and the value net, the global gradient-norm clip, and an Adam update of
-//!   both networks. The paper's minibatch is 32 (spec/PPO.md, Table I).
+//!   both networks. The paper's minibatch is 32 (docs/reference/ppo.md §3, Table I).
 //! - `nn/act_deterministic/PATH/256`: batched inference of the policy mean, as an
 //!   actor runs it for its environments.
 //!
@@ -23,7 +23,7 @@ use eeac_common::seed::{self, Rng};
 /// The spec's coefficients (Table I and CleanRL defaults).
 const COEFS: PpoCoefs = PpoCoefs { clip_coef: 0.2, vf_coef: 0.5, ent_coef: 0.0, norm_adv: true, clip_vloss: true };
 
-/// Max global gradient norm (spec/PPO.md).
+/// Max global gradient norm (docs/reference/ppo.md §3).
 const MAX_GRAD_NORM: f64 = 0.5;
 
 /// Adam step size of Table I before annealing.

@@ -176,10 +176,10 @@ mod tests {
     #[test]
     fn iris_derived_quantities_match_spec() {
         let a = Airframe::iris();
-        // spec/SIM.md §2: hover at 803 rad/s in free mode.
+        // docs/reference/simulator.md §2: hover at 803 rad/s in free mode.
         let hover = a.hover_rotor_speed_rad_s(9.80665);
         assert!((hover - 803.0).abs() < 1.0, "hover {hover}");
-        // spec/SIM.md §2: "about 99 / 60 / 15 rad/s²" from the geometry; the
+        // docs/reference/simulator.md §2: "about 99 / 60 / 15 rad/s²" from the geometry; the
         // closed form from the table gives 101.9 / 63.1 / 15.4.
         let acc = a.max_angular_acceleration_rad_s2();
         let w2 = 1100.0f64.powi(2);

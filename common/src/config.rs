@@ -177,7 +177,7 @@ mod tests {
         assert!(Config::preset("fast").expect_err("unknown").to_string().contains("gymfc-ppo"));
     }
 
-    /// The low-throttle PID reference of the README's results is the `iris`
+    /// The low-throttle PID reference of experiments/README.md §3.7 is the `iris`
     /// PID with only its base duty moved.
     #[test]
     fn low_throttle_pid_reference_is_iris_with_another_throttle() {

@@ -1,7 +1,7 @@
 //! The quadcopter model: rotor lag, thrust and reaction torque, and the
 //! rigid-body equations, integrated with RK4.
 //!
-//! Two implementations share one set of equations (spec/SIM.md §2):
+//! Two implementations share one set of equations (docs/reference/simulator.md §2):
 //!
 //! * [`RigKernel`] — the hot path. Rig mode only (rotation about a fixed
 //!   centre, gravity off, as GymFC's ball-joint rig and the paper). Every

@@ -1,4 +1,4 @@
-//! The attitude-rate environment (spec/SIM.md §3), vectorised.
+//! The attitude-rate environment (docs/reference/simulator.md §3), vectorised.
 //!
 //! [`VecEnv`] steps `n` independent environments per call over flat,
 //! structure-of-arrays state: no allocation per step, the physics in blocks

@@ -7,7 +7,7 @@
 //! random draw comes from an explicitly seeded generator, so the same
 //! configuration, seed and actions give the same numbers bit for bit.
 //!
-//! Conventions (spec/SIM.md §1): body frame FRD (x forward, y right, z down);
+//! Conventions (docs/reference/simulator.md §1): body frame FRD (x forward, y right, z down);
 //! motors numbered as in the paper, 1 front-left, 2 front-right, 3 rear-right,
 //! 4 rear-left (0-based in arrays); SI units everywhere, RPM only in reports.
 

@@ -1,4 +1,4 @@
-//! Metrics of spec/SIM.md §6, per episode and averaged over episodes.
+//! Metrics of docs/reference/simulator.md §6, per episode and averaged over episodes.
 //!
 //! * `mae_rad_s` — mean over time and axes of |Ω − Ω*| (true rates), and per
 //!   axis.
@@ -371,7 +371,7 @@ mod tests {
         }
     }
 
-    /// spec/SIM.md §7.6: constant hover energy equals the closed form.
+    /// docs/reference/simulator.md §7, check 6: constant hover energy equals the closed form.
     #[test]
     fn constant_hover_energy_matches_closed_form() {
         let cfg = MetricsConfig::default();

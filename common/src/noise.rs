@@ -200,7 +200,7 @@ mod tests {
     use super::*;
     use crate::seed;
 
-    /// spec/SIM.md §7.7: the white-noise std equals σ_n/√dt.
+    /// docs/reference/simulator.md §7, check 7: the white-noise std equals σ_n/√dt.
     #[test]
     fn gyro_white_noise_std_matches_density() {
         let g =

@@ -26,8 +26,8 @@
 //! clamp does), so a long saturated transient cannot wind it up beyond what
 //! the policy has learned to read. A clamp also ends the integral's action
 //! once it is reached: the input stops changing, and a policy can then hold
-//! a steady offset that the integral no longer reports (README, "Where the
-//! remaining error is"). `integral_band_rad_s` adds the other common
+//! a steady offset that the integral no longer reports (experiments/README.md
+//! §3.6). `integral_band_rad_s` adds the other common
 //! anti-windup, conditional integration: an axis integrates only while its
 //! error is inside the band, so large transients and noise bursts do not
 //! wind it up and the clamp can be wider.
@@ -37,7 +37,7 @@
 //! steady torque `Ω × JΩ` (with Iris's inertia, 0.026 kg·m² · Ω_y · Ω_z on
 //! roll: 0.65 N·m at 5 rad/s on pitch and yaw), which a policy that knows
 //! `Ω` can supply directly instead of waiting for an integral to build it.
-//! Measured, it did not help (README, "What it took").
+//! Measured, it did not help (experiments/README.md §3.3).
 //!
 //! `duty_residual` is an estimate of what the actuator did to the last
 //! command. From the rotor speeds before and after a step and the motor's

@@ -1,4 +1,4 @@
-//! Rewards (spec/SIM.md §4).
+//! Rewards (docs/reference/simulator.md §4).
 //!
 //! * `eeac` — the paper's algorithm 1, lines 12–17:
 //!   `r = −(α·Δω + ΔΩ)` with `Δω = mean_i |ω'_i − ω_i| / ω_max` (rotor speed
@@ -22,7 +22,7 @@
 //! power with ω³, so the term is the shaft power as a fraction of all four
 //! rotors at full speed. It is not in the paper: neither of its terms
 //! charges the rotors' common speed, which makes no torque in rig mode and
-//! sets most of the energy (README, "What it took"), and this term is the
+//! sets most of the energy (experiments/README.md §3.2), and this term is the
 //! measured answer to what charging it does.
 
 use serde::{Deserialize, Serialize};
@@ -50,8 +50,8 @@ pub struct RewardConfig {
     /// Weight α of the rotor-speed-change term of the `eeac` reward.
     ///
     /// Default 10, from a sweep (5 M steps each, `eeac` preset, seed 1,
-    /// evaluated on 50 `ep` episodes without actuator noise; README,
-    /// "Choosing α"): α ≤ 3 changes nothing measurable, because one step's
+    /// evaluated on 50 `ep` episodes without actuator noise; experiments/README.md
+    /// §3.14): α ≤ 3 changes nothing measurable, because one step's
     /// rotor change is ~1 % of ω_max while the rate error is ~10 % of its
     /// scale; α = 10 cuts shaft energy by 26 % (85.6 → 63.5 J per episode)
     /// for 4 % more MAE (0.748 → 0.776 rad/s); α = 30 costs 44 % MAE and

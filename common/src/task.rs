@@ -81,7 +81,7 @@ pub struct TaskConfig {
     /// Which suite the environment draws targets from.
     pub suite: Suite,
     /// Targets are drawn from `U(−limit, limit)` per axis (roll, pitch, yaw),
-    /// rad/s (spec/SIM.md §3: 2π rad/s on every axis).
+    /// rad/s (docs/reference/simulator.md §3: 2π rad/s on every axis).
     pub target_limit_rad_s: [f64; 3],
     /// Length of an `ep` episode, s.
     pub ep_episode_s: f64,

@@ -102,7 +102,7 @@ pub struct PpoConfig {
     /// millions of steps to get there (measured: explained variance stayed at
     /// 0 for the first 3 M steps at scale 1, and passed 0.98 within 1 M at
     /// 0.1). Both scales reach a similar policy by 10 M steps; 0.1 gets there
-    /// 3 M steps sooner. See the README's learning section for the numbers.
+    /// 3 M steps sooner. See docs/reference/ppo.md §7 for the numbers.
     pub reward_scale: f64,
 }
 

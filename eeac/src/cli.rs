@@ -222,7 +222,7 @@ pub struct EvalArgs {
     pub plot: Option<PathBuf>,
     /// Follow a training run: evaluate every checkpoint the learner at
     /// `--learner` announces, as `eeac report` does, into `--out`, until the
-    /// run has finished (see the README's "Watching a run").
+    /// run has finished (see docs/guide/watching.md).
     #[arg(long, requires_all = ["learner", "out"],
           conflicts_with_all = ["controller", "run", "pid", "duty", "json", "trace", "plot"])]
     pub follow: bool,
@@ -353,8 +353,8 @@ pub struct TrainArgs {
     pub run: RunArgs,
     /// Data plane between actors and learner: `shm` (a learner process and
     /// actor processes over shared memory), `grpc` (the same processes over
-    /// loopback gRPC) or `inproc` (threads in this process). See the
-    /// README's "Transports" for which to pick.
+    /// loopback gRPC) or `inproc` (threads in this process). See
+    /// docs/guide/distributed.md, "Transports: which to pick".
     #[arg(long, value_enum, default_value = "shm")]
     pub transport: Transport,
     /// Start an evaluator process beside the run (`eeac eval --follow`,
@@ -411,7 +411,7 @@ pub struct LearnerArgs {
 }
 
 /// Bounds on connections and idle peers of `eeac learner` (its service and
-/// health ports); see the README's "Serving under load".
+/// health ports); see docs/guide/distributed.md, "Serving under load".
 #[derive(Debug, Args)]
 pub struct ServeLimitsArgs {
     /// Most TCP connections open at once per port; more are closed at once

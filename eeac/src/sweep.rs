@@ -1669,11 +1669,11 @@ mod tests {
     fn every_shipped_grid_loads() {
         // The grids behind the README's numbers must keep naming keys the
         // configuration has, with values it accepts.
-        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/sweeps");
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments");
         let mut loaded = 0;
-        for entry in fs::read_dir(&dir).expect("configs/sweeps exists") {
-            let path = entry.expect("directory entry").path();
-            if path.extension().is_some_and(|e| e == "toml") {
+        for entry in fs::read_dir(&dir).expect("experiments exists") {
+            let path = entry.expect("directory entry").path().join("grid.toml");
+            if path.is_file() {
                 let grid = Grid::load(&path).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
                 assert!(!grid.points.is_empty(), "{} has no points", path.display());
                 loaded += 1;

@@ -1,4 +1,4 @@
-//! The PPO update (spec/PPO.md), read top to bottom like CleanRL's
+//! The PPO update (docs/reference/ppo.md §3), read top to bottom like CleanRL's
 //! `ppo_continuous_action.py`: values and GAE per chunk, then
 //! `update_epochs` passes of shuffled minibatches with the clipped
 //! surrogate, value loss, global gradient-norm clip and Adam with a linearly
@@ -174,7 +174,7 @@ static DEFAULT_THREADS: AtomicUsize = AtomicUsize::new(0);
 /// Unless set, it is 2 on a machine with two or more cores and 1 on one
 /// core. Two pay when the second core is free during the update, as it is
 /// in a sync run, whose actors wait for the new policy meanwhile: 1.4×
-/// end to end on the 2-core machine of the README's "How far one learner
+/// end to end on the 2-core machine of docs/performance.md, "How far one learner
 /// goes". When the second core is busy, two threads would cost a wake-up
 /// per minibatch (two runs side by side on 2 cores, each on two threads,
 /// trained 12× slower), so an update that finds its partner thread off its

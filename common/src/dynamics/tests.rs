@@ -1,4 +1,4 @@
-//! Checks of spec/SIM.md §7 on the physics, and the fast kernel against the
+//! Checks of docs/reference/simulator.md §7 on the physics, and the fast kernel against the
 //! reference model.
 
 use super::*;

@@ -172,7 +172,7 @@ impl<T: Real> Policy<T> {
     /// [`POLICY_INIT_GAINS`] and zero biases drawn from `rng`, and every
     /// `log_std` set to `log_std_init`.
     ///
-    /// `log_std_init` is the learner's choice (spec/PPO.md asks for a std
+    /// `log_std_init` is the learner's choice (docs/reference/ppo.md §1 asks for a std
     /// that is a modest fraction of the [0, 1] action range, not baselines'
     /// std of 1); for example −1.6 gives σ ≈ 0.2.
     pub fn new(head: Head, obs_dim: usize, log_std_init: f64, rng: &mut Rng) -> Self {

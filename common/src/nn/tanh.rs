@@ -1,7 +1,7 @@
 //! A fast, branch-free `tanh` for `f32`.
 //!
-//! glibc's `tanhf` took ~60 % of a prototype's PPO step (notes/DEPENDENCIES.md,
-//! "Neural network"): it is a scalar library call that the compiler cannot
+//! glibc's `tanhf` took ~60 % of a prototype's PPO step, as measured before
+//! the networks were written: it is a scalar library call that the compiler cannot
 //! vectorise. [`fast_tanh`] is a clamp, two short polynomials and a division,
 //! which the compiler inlines and vectorises across a batch.
 
