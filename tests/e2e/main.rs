@@ -3,6 +3,7 @@
 mod best;
 mod cluster;
 mod disk;
+mod docs;
 mod errors;
 mod eval;
 mod export;
