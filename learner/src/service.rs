@@ -259,6 +259,9 @@ pub fn serve(
     let shared = running.shared.clone();
     on_listen(running.addr);
 
+    if learner.global_step() >= config.run.total_steps {
+        return serve_complete(learner, options, &config, running, stop);
+    }
     wait_for_actors(&shared, &config, stop);
     let Running { shared: _, inbound, runtime, server, shutdown, addr, shm_thread } = running;
     let mut transport = Grpc { shared: shared.clone(), rx: inbound };
@@ -291,4 +294,38 @@ pub fn serve(
     }
     let summary = result?;
     Ok((summary, written?))
+}
+
+/// A resumed run that has already reached `run.total_steps`: there is
+/// nothing to train, so no actor is waited for (one that registers is told
+/// that training is over). The service answers status and checkpoint calls
+/// for [`ServiceOptions::linger`] and while followers are connected, as
+/// after any run, then stops. Returns an empty summary and the checkpoint
+/// the run was resumed from, which is its final one; nothing is rewritten.
+fn serve_complete(
+    learner: &Learner,
+    options: &ServiceOptions,
+    config: &Config,
+    running: Running,
+    stop: &AtomicBool,
+) -> Result<(LoopSummary, PathBuf)> {
+    let step = learner.global_step();
+    let lingering = if options.linger.is_zero() {
+        "exiting".to_owned()
+    } else {
+        format!("serving its checkpoints for {:.0} s (--linger-s)", options.linger.as_secs_f64())
+    };
+    // A warning, so that it shows at the default log level: whoever resumed
+    // the run expected training.
+    tracing::warn!(
+        "the run is already complete: step {step} of run.total_steps = {}; nothing to train, {lingering}",
+        config.run.total_steps
+    );
+    running.shared.state().latest_checkpoint = step;
+    running.end_training("finished");
+    running.shared.announce_end(step, true);
+    linger(&running.shared, options, stop, stop.load(Ordering::SeqCst));
+    running.shut_down();
+    let path = options.out.join("checkpoints").join(eeac_common::checkpoint::file_name(step));
+    Ok((LoopSummary { steps: 0, seconds: 0.0 }, path))
 }

@@ -5,6 +5,7 @@ mod disk;
 mod errors;
 mod eval;
 mod export;
+mod finished;
 mod follow;
 mod grpc;
 mod load;
