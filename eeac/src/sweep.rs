@@ -657,8 +657,8 @@ struct ResultsFile {
 
 impl ResultsFile {
     /// Creates the file with its header, or checks the header of an
-    /// existing one and ends a torn last line so that new rows start on
-    /// their own line. The header is written to a temporary file that is
+    /// existing one and cuts off a torn last line
+    /// ([`store::cut_torn_line`]) so that new rows start on their own line. The header is written to a temporary file that is
     /// then hard-linked into place, which fails if the file exists: of
     /// several concurrent `--point` jobs one creates the file, and none can
     /// ever see it without its header.
@@ -680,9 +680,7 @@ impl ResultsFile {
         if text.lines().next() != Some(RESULTS_HEADER) {
             bail!("{} has other columns than this version of eeac writes", path.display());
         }
-        if !text.ends_with('\n') {
-            Self::append_text(path, "\n")?;
-        }
+        store::cut_torn_line(path)?;
         Ok(ResultsFile { path: path.to_owned() })
     }
 
@@ -697,8 +695,7 @@ impl ResultsFile {
             .append(true)
             .open(path)
             .with_context(|| format!("cannot open {} to append", path.display()))?;
-        f.write_all(text.as_bytes()).with_context(|| format!("cannot append to {}", path.display()))?;
-        f.sync_data().with_context(|| format!("cannot flush {}", path.display()))
+        store::append_lines(&mut f, text.as_bytes(), true).with_context(|| format!("cannot append to {}", path.display()))
     }
 }
 

@@ -21,9 +21,11 @@
 //!
 //! Every failure and every recovery is logged, and [`WriteFailures`] (in
 //! each [`crate::driver::UpdateReport`]) carries the counts to the status
-//! and the metrics. Appends are written to the OS, not flushed to disk
-//! (`fsync`), as before: an error the disk reports only on a later flush is
-//! not seen here.
+//! and the metrics. Appends follow [`store::append_lines`]: each row goes to
+//! the OS in one write, `progress.csv` is flushed to the disk (`fdatasync`)
+//! at every checkpoint, and a torn last line left by an interrupted append
+//! is cut off when the file is opened again. An error the disk reports only
+//! on that flush is logged, not counted.
 
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -98,6 +100,7 @@ impl RunFiles {
         fs::create_dir_all(&checkpoints).map_err(LearnerError::io("cannot create", &checkpoints))?;
         let path = out.join("progress.csv");
         let new_file = !path.exists();
+        store::cut_torn_line(&path)?;
         let mut progress = AppendFile::open(&path, false)?;
         if new_file {
             progress.queue(format!("{header}\n").as_bytes());
@@ -144,6 +147,13 @@ impl RunFiles {
         }
         if self.failing(Kind::Events) > 0 && !self.tried[Kind::Events as usize] {
             self.flush_events()?;
+        }
+        if self.failing(Kind::Progress) == 0 {
+            // The rows so far reach the disk with the checkpoint
+            // ([`store::append_lines`]); a failure here leaves them with the OS.
+            if let Err(e) = self.progress.sync() {
+                tracing::warn!("{e}");
+            }
         }
         let step = checkpoint.meta.step;
         let written = store::write_atomic(&self.checkpoints, checkpoint);

@@ -56,6 +56,73 @@ pub fn write_atomic(dir: &Path, checkpoint: &Checkpoint) -> Result<PathBuf> {
     Ok(path)
 }
 
+/// Appends `bytes`, whole lines each ending in a line break, to `file`
+/// (opened in append mode), and with `to_disk` flushes them to the disk
+/// (`fdatasync`) before returning. It is the one way eeac appends to its
+/// CSV files, and its policy is theirs:
+///
+/// * **One `write` per append.** A row is handed to the OS whole, in the
+///   call that appends it, never in pieces: a process killed between two
+///   appends (`kill -9`) leaves every row it appended, each whole.
+/// * **To the disk where a row is dear.** The sweep's `results.csv` is
+///   flushed after every run's rows (`to_disk`), which cost a training run
+///   each. `progress.csv` gets a row per update, too often to flush each:
+///   its rows reach the disk at every checkpoint, so after a crash of the
+///   machine it holds at least the rows up to the checkpoint a resumed run
+///   starts from.
+/// * **A torn last line is cut off.** A write cut short (the machine
+///   losing power, or a kill that lands while the kernel copies a row
+///   across a page boundary) can leave part of a row with no line break.
+///   Before appending to a file again, the writer calls [`cut_torn_line`],
+///   so the next row starts on its own line and no reader sees half a row.
+/// * **Under the file's lock.** The append and the cut each hold an
+///   exclusive lock on the file (`flock`), so a writer opening a file that
+///   another process appends to (parallel sweep jobs on one `results.csv`)
+///   never takes a row still being written for a torn one. A killed
+///   process's lock goes with it.
+///
+/// The live evaluator's `checkpoints.csv` is not appended: it is rewritten
+/// whole with [`write_bytes_atomic`], which never shows a partial file.
+pub fn append_lines(file: &mut fs::File, bytes: &[u8], to_disk: bool) -> std::io::Result<()> {
+    file.lock()?;
+    let appended = (|| {
+        if !bytes.is_empty() {
+            file.write_all(bytes)?;
+        }
+        if to_disk {
+            file.sync_data()?;
+        }
+        Ok(())
+    })();
+    let unlocked = file.unlock();
+    appended.and(unlocked)
+}
+
+/// Cuts a line file at `path` back to its last line break, removing the
+/// torn row an interrupted append left (see [`append_lines`]); a missing
+/// file, an empty one or one that ends in a line break is left alone.
+/// Returns how many bytes were cut off.
+pub fn cut_torn_line(path: &Path) -> Result<u64> {
+    let mut file = match fs::OpenOptions::new().read(true).write(true).open(path) {
+        Ok(f) => f,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
+        Err(e) => return Err(LearnerError::io("cannot open", path)(e)),
+    };
+    file.lock().map_err(LearnerError::io("cannot lock", path))?;
+    let mut bytes = Vec::new();
+    std::io::Read::read_to_end(&mut file, &mut bytes).map_err(LearnerError::io("cannot read", path))?;
+    if bytes.last().is_none_or(|&b| b == b'\n') {
+        return Ok(0);
+    }
+    let keep = bytes.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+    file.set_len(keep as u64).map_err(LearnerError::io("cannot cut back", path))?;
+    file.sync_data().map_err(LearnerError::io("cannot flush", path))?;
+    let cut = (bytes.len() - keep) as u64;
+    tracing::warn!("{}: cut off a torn last line ({cut} bytes) left by an interrupted append", path.display());
+    // The lock goes with the file.
+    Ok(cut)
+}
+
 /// A file written by appending, that survives failed appends: bytes are
 /// queued ([`AppendFile::queue`]) and written by [`AppendFile::flush`]; a
 /// flush that fails cuts the file back to the end of the last flush that
@@ -117,7 +184,7 @@ impl AppendFile {
         if self.pending.is_empty() {
             return Ok(());
         }
-        if let Err(e) = self.file.write_all(&self.pending) {
+        if let Err(e) = append_lines(&mut self.file, &self.pending, false) {
             // A short write may have left part of the queue: remove it, so
             // the retry neither doubles nor tears it (shrinking needs no
             // space).
@@ -127,6 +194,11 @@ impl AppendFile {
         self.committed += self.pending.len() as u64;
         self.pending.clear();
         Ok(())
+    }
+
+    /// Flushes what has been written to the disk (`fdatasync`).
+    pub fn sync(&mut self) -> Result<()> {
+        append_lines(&mut self.file, &[], true).map_err(LearnerError::io("cannot flush", &self.path))
     }
 }
 

@@ -1,5 +1,6 @@
 //! End-to-end tests: they run the real `eeac` binary as a user would.
 
+mod appends;
 mod cluster;
 mod disk;
 mod errors;
