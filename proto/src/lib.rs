@@ -188,6 +188,13 @@ pub mod client {
         Ok(bytes)
     }
 
+    /// How often a client pings the learner over an open connection.
+    pub const KEEPALIVE_EVERY: Duration = Duration::from_secs(5);
+
+    /// How long a client waits for the answer to a ping before it drops
+    /// the connection.
+    pub const KEEPALIVE_TIMEOUT: Duration = Duration::from_secs(10);
+
     /// The rustls configuration for `url`, or `None` for plaintext; refuses
     /// TLS flags that do not fit the URL.
     pub fn tls_config(url: &str, tls: &ClientTls) -> Result<Option<ClientTlsConfig>, ConnectError> {
@@ -216,10 +223,18 @@ pub mod client {
     }
 
     /// A channel to `url` (3 s timeout, no Nagle delay, TLS for `https://`).
+    /// It pings the learner every [`KEEPALIVE_EVERY`] and drops a
+    /// connection whose ping has no answer within [`KEEPALIVE_TIMEOUT`]: a
+    /// host that lost its network, or came back on it with another address,
+    /// would otherwise wait on a dead connection until TCP gives up
+    /// (minutes), instead of reconnecting.
     pub async fn channel(url: &str, tls: &ClientTls) -> Result<Channel, ConnectError> {
         let mut endpoint = Endpoint::from_shared(url.to_owned())
             .map_err(|e| ConnectError::BadUrl { url: url.to_owned(), reason: e.to_string() })?
             .connect_timeout(Duration::from_secs(3))
+            .http2_keep_alive_interval(KEEPALIVE_EVERY)
+            .keep_alive_timeout(KEEPALIVE_TIMEOUT)
+            .keep_alive_while_idle(true)
             .tcp_nodelay(true);
         if let Some(config) = tls_config(url, tls)? {
             endpoint = endpoint.tls_config(config).map_err(|e| ConnectError::Tls(cause_chain(&e)))?;
