@@ -53,7 +53,7 @@ fn a_finished_run_resumed_says_it_is_complete_serves_its_checkpoints_and_exits_0
 
     // Resumed to linger: it serves status and checkpoints, tells an actor
     // that training is over, and exits 0 when the linger ends.
-    let (mut lingering, url) = spawn_learner("127.0.0.1:0", &dir, &["--resume-if-any", "--linger-s", "4"]);
+    let (mut lingering, url) = spawn_learner("127.0.0.1:0", &dir, &["--resume", "--linger-s", "4"]);
     let started = Instant::now();
     let s = status(&url);
     assert_eq!((s["phase"].as_str(), s["env_steps"].as_u64()), (Some("finished"), Some(4000)), "{s}");
