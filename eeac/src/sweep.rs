@@ -695,7 +695,8 @@ impl ResultsFile {
             .append(true)
             .open(path)
             .with_context(|| format!("cannot open {} to append", path.display()))?;
-        store::append_lines(&mut f, text.as_bytes(), true).with_context(|| format!("cannot append to {}", path.display()))
+        store::append_lines(&mut f, text.as_bytes(), true)
+            .with_context(|| format!("cannot append to {}", path.display()))
     }
 }
 

@@ -48,7 +48,11 @@ fn a_finished_run_resumed_says_it_is_complete_serves_its_checkpoints_and_exits_0
     let err = learner_stderr(&mut resumed);
     assert!(err.contains("the run is already complete: step 4000 of run.total_steps = 4000"), "{err}");
     assert!(!err.contains("waiting for actors"), "{err}");
-    eprintln!("resumed a finished run: exited 0 after {:.1} s, saying: {}", started.elapsed().as_secs_f64(), err.trim());
+    eprintln!(
+        "resumed a finished run: exited 0 after {:.1} s, saying: {}",
+        started.elapsed().as_secs_f64(),
+        err.trim()
+    );
     assert_eq!(checkpoint_files(&dir), before, "resuming a finished run changed its checkpoints");
 
     // Resumed to linger: it serves status and checkpoints, tells an actor
@@ -59,7 +63,8 @@ fn a_finished_run_resumed_says_it_is_complete_serves_its_checkpoints_and_exits_0
     assert_eq!((s["phase"].as_str(), s["env_steps"].as_u64()), (Some("finished"), Some(4000)), "{s}");
     assert_eq!(s["latest_checkpoint_step"].as_u64(), Some(4000), "{s}");
     let pulled = dir.join("pulled.safetensors");
-    let out = run(&["checkpoints", "pull", "--learner", &url, "--step", "latest", "-o", pulled.to_str().expect("utf-8")]);
+    let out =
+        run(&["checkpoints", "pull", "--learner", &url, "--step", "latest", "-o", pulled.to_str().expect("utf-8")]);
     assert!(out.status.success(), "{}", stderr(&out));
     assert_eq!(std::fs::read(&pulled).expect("the pulled file"), final_bytes, "the pulled checkpoint differs");
     let list = run(&["checkpoints", "list", "--learner", &url]);
