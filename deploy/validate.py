@@ -3,7 +3,9 @@
 
     python3 deploy/validate.py --eeac target/debug/eeac [--strict]
 
-* Every YAML document of compose.yaml and the Kubernetes manifests parses.
+* Every YAML document of compose.yaml, compose.tls.yaml and the Kubernetes
+  manifests parses; compose.tls.yaml's commands are compose.yaml's with
+  the TLS flags added, from its mounted directory.
 * Each kustomization names files that exist; `kubectl kustomize` builds it
   when kubectl is installed (else the listed resources are read as they are).
 * With --strict, kubernetes-validate (PyPI) checks every built document
@@ -154,6 +156,11 @@ def check_dockerfile(ports):
         problem("Dockerfile: no `cargo build --release --locked --bin eeac`")
 
 
+def shell_default(value):
+    """A Compose value with every `${VAR:-default}` replaced by its default."""
+    return re.sub(r"\$\{[A-Z_][A-Z0-9_]*:-([^}]*)\}", r"\1", str(value))
+
+
 def check_compose(binary, ports):
     path = os.path.join(DEPLOY, "compose.yaml")
     docs = load_all(path)
@@ -176,7 +183,7 @@ def check_compose(binary, ports):
         if svc.get("entrypoint") != [] or not command or command[0] != "eeac-restartable":
             problem(f"compose.yaml: {name} does not run eeac-restartable as its command")
             continue
-        if not os.path.exists(os.path.join(DEPLOY, svc.get("env_file", ["?"])[0] + ".example")):
+        if not os.path.exists(os.path.join(DEPLOY, shell_default(svc.get("env_file", ["?"])[0]) + ".example")):
             problem(f"compose.yaml: {name}'s env_file has no .example beside it")
     _, lv = check_flags(binary, learner["command"][1:], "compose learner")
     _, av = check_flags(binary, actor["command"][1:], "compose actor")
@@ -206,11 +213,41 @@ def check_compose(binary, ports):
     if not str(lv.get("--out", "")).startswith("/runs/"):
         problem("compose.yaml: --out is not on the runs volume")
     for m in mounts:
-        src = m.split(":")[0]
+        src = shell_default(m).split(":")[0]
         if src.startswith(".") and not os.path.exists(os.path.join(DEPLOY, src)):
             problem(f"compose.yaml: mounts {src}, which does not exist")
     if actor.get("depends_on", {}).get("learner", {}).get("condition") != "service_healthy":
         problem("compose.yaml: the actors do not wait for a healthy learner")
+    for name, svc in services.items():
+        if svc.get("read_only") is not True or svc.get("cap_drop") != ["ALL"]:
+            problem(f"compose.yaml: {name} does not run with a read-only root and every capability dropped")
+        if "no-new-privileges:true" not in svc.get("security_opt", []):
+            problem(f"compose.yaml: {name} allows privilege escalation")
+    check_compose_tls(binary, ports, learner, actor)
+
+
+def check_compose_tls(binary, ports, learner, actor):
+    """compose.tls.yaml: compose.yaml's commands with the TLS flags added,
+    the files from the mounted directory, the actors dialling https."""
+    path = os.path.join(DEPLOY, "compose.tls.yaml")
+    services = load_all(path)[0].get("services", {})
+    tls_flags = ("--tls-cert", "--tls-key", "--tls-ca")
+    for name, base in (("learner", learner), ("actor", actor)):
+        svc = services.get(name)
+        if not svc:
+            problem(f"compose.tls.yaml: no service {name}")
+            continue
+        command = svc.get("command", [])
+        _, values = check_flags(binary, command[1:], f"compose.tls {name}")
+        mounts = [shell_default(m).split(":") for m in svc.get("volumes", [])]
+        for flag in tls_flags:
+            if not any(str(values.get(flag, "")).startswith(m[1] + "/") for m in mounts if len(m) > 1):
+                problem(f"compose.tls.yaml: {name}'s {flag} is not in a mounted directory")
+        # Everything but the TLS flags (and the scheme) as in compose.yaml.
+        rest = [a for a in command if a.split("=")[0] not in tls_flags]
+        expected = [a.replace("--learner=http://", "--learner=https://") for a in base["command"]]
+        if rest != expected:
+            problem(f"compose.tls.yaml: {name}'s command is not compose.yaml's with the TLS flags added")
 
 
 def kustomize(directory):
