@@ -51,6 +51,7 @@ cleanup() {
     if [ -n "${watchdog:-}" ]; then
         pkill -P "$watchdog" 2> /dev/null || true
         kill "$watchdog" 2> /dev/null || true
+        wait "$watchdog" 2> /dev/null || true
     fi
     # The container started without Compose first: its network endpoint
     # would keep Compose from removing the network and the volume.
