@@ -1,5 +1,6 @@
 //! End-to-end tests: they run the real `eeac` binary as a user would.
 
+mod appends;
 mod best;
 mod cluster;
 mod disk;
@@ -7,6 +8,7 @@ mod docs;
 mod errors;
 mod eval;
 mod export;
+mod finished;
 mod follow;
 mod grpc;
 mod load;
