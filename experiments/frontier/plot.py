@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Draws every 10 M-step sweep point of experiments (3 training seeds; 5 in
-intgamma-10m) on one MAE-energy plane, next to the PID and the PID moved to
-lower base duties. The paper's method and gymfc-ppo are drawn beside the
+intgamma-10m) and the 100 M-step points on one MAE-energy plane, next to
+the PID and the PID moved to lower base duties, with its gains as shipped
+and as tuned. The paper's method and gymfc-ppo are drawn beside the
 points that leave it: a shaft-power charge in the reward, and the widened
 sigmoid of a diagnostic build (experiments/widehead-3m).
 
@@ -31,6 +32,7 @@ GYMFC = "linear head, no OU noise, gymfc reward (gymfc-ppo)"
 POWER = "the paper's method + a shaft-power charge (reward.power_weight; not the paper's reward)"
 GYMFC_POWER = "gymfc-ppo + integral 0.02 + a shaft-power charge"
 WIDE = "sigmoid widened to (-0.25, 1.25), OU noise, eeac reward (a diagnostic build)"
+BUDGET = "100 M steps, the learning rate annealed over all of them (best: the preset)"
 POINTS = [
     ("presets-10m", "paper", "paper", PAPER_METHOD, True),
     ("balanced-10m", "lr3e-4+std0.25+alpha3", "eeac", PAPER_METHOD, True),
@@ -77,10 +79,17 @@ POINTS = [
     ("widehead-10m", "eeac-integral", "widened head, eeac-integral settings", WIDE, False),
     ("widehead-power-10m", "widened+power0.01", "widened head, eeac-integral settings, power 0.01", WIDE, False),
     ("widehead-power-10m", "widened+power0.03", "widened head, eeac-integral settings, power 0.03", WIDE, False),
+    ("best-budget-100m", "lead", "power 0.03, 100 M", BUDGET, True),
+    ("best-budget-100m", "eeac-power", "eeac-power, 100 M", BUDGET, True),
+    ("best-power-100m", "base", "best", BUDGET, True),
 ]
 # The PID's gains around lower base duties (configs/pid-low-throttle.toml,
 # the same episodes; README, "Where the goal sits"): base duty, MAE, energy.
 PID_BASE = [(0.5, 0.376, 1.00), (0.4, 0.379, 0.81), (0.3, 0.388, 0.72), (0.25, 0.395, 0.70)]
+# The gains of `eeac tune-pid --start iris --episodes 16 --seed 1` at the same
+# base duties (experiments/best-heldout/pid-tuned-*.toml), on the same
+# episodes: base duty, MAE, energy (both over the iris PID's at 0.5).
+PID_TUNED = [(0.5, 0.3632, 1.025), (0.4, 0.3643, 0.846), (0.3, 0.3685, 0.754), (0.25, 0.3703, 0.732)]
 
 
 def point(sweep, name):
@@ -105,6 +114,7 @@ def main():
         (POWER, "tab:purple", "^"),
         (GYMFC_POWER, "tab:red", "v"),
         (WIDE, "tab:gray", "P"),
+        (BUDGET, "tab:green", "*"),
     ]:
         first = True
         for sweep, name, label, fam, note in POINTS:
@@ -123,6 +133,9 @@ def main():
     pe = [p[2] for p in PID_BASE]
     pm = [p[1] / PID_BASE[0][1] for p in PID_BASE]
     ax.plot(pe, pm, "D-", color="black", ms=5, lw=1, label="PID (iris gains) at base duty 0.5, 0.4, 0.3, 0.25")
+    te = [p[2] for p in PID_TUNED]
+    tm = [p[1] / PID_BASE[0][1] for p in PID_TUNED]
+    ax.plot(te, tm, "d--", color="dimgray", ms=5, lw=1, label="PID, tuned gains (eeac tune-pid), same base duties")
     ax.axhline(1.0, color="gray", lw=0.6, ls=":")
     ax.axvline(0.7, color="gray", lw=0.6, ls=":")
     ax.set_xscale("log")
@@ -133,7 +146,7 @@ def main():
     ax.set_ylim(0.78, 2.1)
     ax.set_xlabel("shaft energy per ep episode / PID's (log scale)")
     ax.set_ylabel("ep MAE / PID's (actuator noise off)")
-    ax.set_title("10 M steps, 3-5 training seeds per point (mean ± std), sweep episodes of seed 1 000 003")
+    ax.set_title("10 M steps unless named, 3-5 training seeds per point (mean ± std), sweep episodes of seed 1 000 003", fontsize=9)
     ax.legend(loc="upper right", fontsize=8)
     ax.grid(True, lw=0.3)
     fig.tight_layout()

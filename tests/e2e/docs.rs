@@ -395,7 +395,6 @@ fn outside_citations(root: &Path) -> Vec<String> {
 }
 
 #[test]
-#[ignore = "deploy/README.md still cites spec/SYSTEM.md; run with --ignored once it cites docs/reference/system.md"]
 fn nothing_cites_a_document_outside_the_repository() {
     let found = outside_citations(&repo_root());
     assert!(found.is_empty(), "{} citations of documents outside the repository:\n{}", found.len(), found.join("\n"));
