@@ -300,6 +300,15 @@ fn comment_text(rel: &Path, text: &str) -> String {
 /// Every reference under `root` that does not resolve, as
 /// `file:line: what`.
 fn broken_references(root: &Path) -> Vec<String> {
+    // Files a user makes, which the repository ignores by name (`/deploy/eeac.env`
+    // in `.gitignore`), are cited without existing in a checkout.
+    let user_files: Vec<String> = fs::read_to_string(root.join(".gitignore"))
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| l.strip_prefix('/'))
+        .filter(|l| !l.contains('*'))
+        .map(str::to_owned)
+        .collect();
     let root = fs::canonicalize(root).expect("the root exists");
     let mut broken = Vec::new();
     let mut cache: BTreeMap<PathBuf, String> = BTreeMap::new();
@@ -349,7 +358,9 @@ fn broken_references(root: &Path) -> Vec<String> {
         let comments = comment_text(&rel, &text);
         for (n, line) in comments.lines().enumerate() {
             for path in cited_paths(line) {
-                if !path_exists(&root, &path) {
+                if !path_exists(&root, &path)
+                    && !user_files.iter().any(|f| path == *f || path.starts_with(&format!("{f}/")))
+                {
                     broken.push(format!("{}:{}: cites {path}: no such path", rel.display(), n + 1));
                 }
             }
