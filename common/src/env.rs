@@ -36,6 +36,7 @@ use crate::airframe::Airframe;
 use crate::config::Config;
 use crate::dynamics::{self, RigKernel, RigidBodyModel, RigidBodyState, SimMode, rotate_attitude};
 use crate::error::{Error, Result};
+use crate::metrics::StepInfo;
 use crate::noise::{ActuatorNoiseConfig, GyroDiscrete};
 use crate::observation::{BASE_OBS_DIM, ObsConfig};
 use crate::reward::{self, RewardConfig, RewardKind};
@@ -46,30 +47,6 @@ use crate::task::Schedule;
 pub const ACT_DIM: usize = 4;
 /// Quadcopters per physics block of the vectorised step.
 pub const LANES: usize = 4;
-
-/// What one environment did during the last step, before any auto-reset.
-/// Recorded only while [`VecEnv::set_record_info`] is on (the default).
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct StepInfo {
-    /// Target rates the step was scored against, rad/s.
-    pub target_rad_s: [f64; 3],
-    /// True body rates after the step, rad/s.
-    pub omega_rad_s: [f64; 3],
-    /// Gyro reading after the step, rad/s.
-    pub gyro_rad_s: [f64; 3],
-    /// Rotor speeds before the step, rad/s.
-    pub rotor_before_rad_s: [f64; 4],
-    /// Rotor speeds after the step, rad/s.
-    pub rotor_after_rad_s: [f64; 4],
-    /// Duty actually applied: action + actuator noise, clipped to [0, 1].
-    pub applied_action: [f64; 4],
-    /// `eeac` reward of the step (whatever the configured kind).
-    pub reward_eeac: f64,
-    /// `gymfc` reward of the step.
-    pub reward_gymfc: f64,
-    /// Step index within the episode, starting at 1 for the first step.
-    pub step_in_episode: u32,
-}
 
 /// Immutable parameters derived once from the configuration.
 #[derive(Clone, Debug)]

@@ -25,7 +25,6 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::env::StepInfo;
 use crate::error::Result;
 use crate::units::{rad_s_to_rev_s, rad_s_to_rpm};
 use crate::validate::{Validate, check_positive, join};
@@ -82,6 +81,30 @@ impl MetricsConfig {
     pub fn mech_power_w(&self, omega_rad_s: f64, k_t: f64) -> f64 {
         self.mech_moment_constant_m * k_t * omega_rad_s.powi(3)
     }
+}
+
+/// What one environment did during the last step, before any auto-reset.
+/// Recorded only while [`crate::env::VecEnv::set_record_info`] is on (the default).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StepInfo {
+    /// Target rates the step was scored against, rad/s.
+    pub target_rad_s: [f64; 3],
+    /// True body rates after the step, rad/s.
+    pub omega_rad_s: [f64; 3],
+    /// Gyro reading after the step, rad/s.
+    pub gyro_rad_s: [f64; 3],
+    /// Rotor speeds before the step, rad/s.
+    pub rotor_before_rad_s: [f64; 4],
+    /// Rotor speeds after the step, rad/s.
+    pub rotor_after_rad_s: [f64; 4],
+    /// Duty actually applied: action + actuator noise, clipped to [0, 1].
+    pub applied_action: [f64; 4],
+    /// `eeac` reward of the step (whatever the configured kind).
+    pub reward_eeac: f64,
+    /// `gymfc` reward of the step.
+    pub reward_gymfc: f64,
+    /// Step index within the episode, starting at 1 for the first step.
+    pub step_in_episode: u32,
 }
 
 /// Step response of one axis to one target change.
