@@ -36,6 +36,9 @@ use crate::error::Result;
 use crate::noise::GyroNoise;
 use crate::validate::{Validate, check_positive, join, preset_or_table};
 
+/// Action length: one PWM duty per motor.
+pub const ACT_DIM: usize = 4;
+
 /// Standard gravity, m/s² (ISO 80000-3).
 pub const STANDARD_GRAVITY_M_S2: f64 = 9.80665;
 

@@ -43,8 +43,7 @@ use crate::reward::{self, RewardConfig, RewardKind};
 use crate::seed::Rng;
 use crate::task::Schedule;
 
-/// Action length: one PWM duty per motor.
-pub const ACT_DIM: usize = 4;
+pub use crate::dynamics::ACT_DIM;
 /// Quadcopters per physics block of the vectorised step.
 pub const LANES: usize = 4;
 
