@@ -1,4 +1,5 @@
-//! End-to-end tests: they run the real `eeac` binary as a user would.
+//! End-to-end tests: they run the real `eeac` binary as a user would; and
+//! one check over the sources of every crate (`modules`).
 
 mod cluster;
 mod disk;
@@ -8,6 +9,7 @@ mod export;
 mod follow;
 mod grpc;
 mod load;
+mod modules;
 mod progress;
 mod shm;
 mod stopped;
