@@ -54,7 +54,7 @@
 //! * `follow/without`, `follow/with` — the learner's own training rate (the
 //!   last `charts/SPS` of `progress.csv`: steps since its loop started over
 //!   the time since) in a `--train-steps` shm run with a checkpoint every
-//!   sixth of it, without and with an `eeac eval --follow` process (20 `ep`
+//!   sixth of it, without and with an `eeac follow` process (20 `ep`
 //!   episodes per checkpoint) evaluating beside it; they take turns within
 //!   each round.
 //!
@@ -69,6 +69,7 @@ use std::time::Instant;
 
 use anyhow::Result;
 use eeac_actor::RolloutWorker;
+use eeac_actor::remote::Plane;
 use eeac_common::Config;
 use eeac_common::agent::Agent;
 use eeac_common::env::{ACT_DIM, VecEnv};
@@ -79,7 +80,24 @@ use eeac_common::seed;
 use eeac_learner::Learner;
 use serde::Serialize;
 
-use crate::cli::BenchArgs;
+use crate::launch::{Evaluation, launch};
+use crate::options::{ConfigArgs, RunArgs};
+
+/// What to measure and how to show it: the flags of `eeac bench`.
+#[derive(Clone, Debug)]
+pub struct Options {
+    /// Timed rounds per benchmark (the median is reported).
+    pub rounds: u32,
+    /// Steps of each end-to-end training round.
+    pub train_steps: u64,
+    /// Run only the benchmarks whose name contains one of these (all if
+    /// empty).
+    pub only: Vec<String>,
+    /// Print JSON instead of a table.
+    pub json: bool,
+    /// Draw the benchmarks measured in turns to this PNG (and SVG) file.
+    pub figure: Option<std::path::PathBuf>,
+}
 
 /// Timed updates of `learner/steady` after its warm-up update.
 const STEADY_UPDATES: usize = 3;
@@ -111,7 +129,7 @@ impl Measurement {
 
 /// The selected benchmarks and their results.
 struct Bench<'a> {
-    args: &'a BenchArgs,
+    args: &'a Options,
     results: Vec<Measurement>,
     /// The names of each group measured in turns, for `--figure`.
     groups: Vec<Vec<&'static str>>,
@@ -199,8 +217,8 @@ impl Bench<'_> {
 }
 
 /// Runs `eeac bench`.
-pub fn run(args: BenchArgs) -> Result<()> {
-    let mut bench = Bench { args: &args, results: Vec::new(), groups: Vec::new() };
+pub fn run(args: &Options) -> Result<()> {
+    let mut bench = Bench { args, results: Vec::new(), groups: Vec::new() };
 
     for (name, noise) in [("env/vec256/physics", false), ("env/vec256/full", true)] {
         let mut config = Config::default();
@@ -347,12 +365,12 @@ pub fn run(args: BenchArgs) -> Result<()> {
             let dir = std::env::temp_dir().join(format!("eeac-bench-{}", std::process::id()));
             let _ = std::fs::remove_dir_all(&dir);
             std::fs::create_dir_all(&dir)?;
-            let sps = crate::train::measure_inproc(&config, &dir);
+            let sps = crate::inproc::measure(&config, &dir);
             let _ = std::fs::remove_dir_all(&dir);
             sps
         }
-        "train/shm" => launched(steps, true),
-        _ => launched(steps, false),
+        "train/shm" => launched(steps, Plane::Shm),
+        _ => launched(steps, Plane::Grpc),
     })?;
     bench.measure_together(&["follow/without", "follow/with"], "env steps/s", |name| {
         followed(steps, name == "follow/with")
@@ -380,7 +398,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         let dir = std::env::temp_dir().join(format!("eeac-bench-grid-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir)?;
-        let sps = crate::train::measure_inproc(&config, &dir);
+        let sps = crate::inproc::measure(&config, &dir);
         let _ = std::fs::remove_dir_all(&dir);
         sps
     })?;
@@ -405,11 +423,11 @@ pub fn run(args: BenchArgs) -> Result<()> {
 
 /// One `eeac train` run of `steps` through a learner process and actor
 /// processes: environment steps per second, start-up included.
-fn launched(steps: u64, shm: bool) -> Result<f64> {
+fn launched(steps: u64, plane: Plane) -> Result<f64> {
     let dir = std::env::temp_dir().join(format!("eeac-bench-launch-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let run = crate::cli::RunArgs {
-        config: crate::cli::ConfigArgs { config: None },
+    let run = RunArgs {
+        config: ConfigArgs { config: None },
         preset: "eeac".into(),
         steps: Some(steps),
         seed: None,
@@ -421,14 +439,14 @@ fn launched(steps: u64, shm: bool) -> Result<f64> {
         quiet: true,
     };
     let t = Instant::now();
-    crate::service::launch(run, shm, None)?;
+    launch(run, plane, Evaluation::Off)?;
     let sps = steps as f64 / t.elapsed().as_secs_f64();
     let _ = std::fs::remove_dir_all(&dir);
     Ok(sps)
 }
 
 /// One shm `eeac train` run of `steps` with a checkpoint every sixth of
-/// them, with or without an `eeac eval --follow` process beside it: the
+/// them, with or without an `eeac follow` process beside it: the
 /// learner's own training rate, from the last row of its `progress.csv`.
 fn followed(steps: u64, follow: bool) -> Result<f64> {
     let dir = std::env::temp_dir().join(format!("eeac-bench-follow-{}", std::process::id()));
@@ -438,8 +456,8 @@ fn followed(steps: u64, follow: bool) -> Result<f64> {
     config.run.checkpoint_every_steps = (steps / 6).max(1);
     let config_path = dir.join("bench.toml");
     std::fs::write(&config_path, config.to_toml_string())?;
-    let run = crate::cli::RunArgs {
-        config: crate::cli::ConfigArgs { config: Some(config_path) },
+    let run = RunArgs {
+        config: ConfigArgs { config: Some(config_path) },
         preset: "eeac".into(),
         steps: Some(steps),
         seed: None,
@@ -450,7 +468,8 @@ fn followed(steps: u64, follow: bool) -> Result<f64> {
         resume_if_any: false,
         quiet: true,
     };
-    crate::service::launch(run, true, follow.then(|| Some(dir.join("evals"))))?;
+    let evaluation = if follow { Evaluation::Into(dir.join("evals")) } else { Evaluation::Off };
+    launch(run, Plane::Shm, evaluation)?;
     if follow && !dir.join("evals/run_end.json").exists() {
         anyhow::bail!("the evaluator did not finish following the benchmark run");
     }

@@ -1,5 +1,6 @@
-//! `eeac eval --follow`: an evaluator that follows a training run while it
-//! trains, in its own process, on any host that reaches the learner.
+//! `eeac follow` (also spelt `eeac eval --follow`): an evaluator that
+//! follows a training run while it trains, in its own process, on any host
+//! that reaches the learner.
 //!
 //! It subscribes to the learner's `WatchCheckpoints`, downloads every
 //! announced checkpoint, one file at a time, verified by the SHA-256 of the
@@ -45,17 +46,20 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use eeac_common::Config;
-use eeac_common::checkpoint::{self, Checkpoint};
+use eeac_common::checkpoint;
 use eeac_common::metrics::Summary;
-use eeac_learner::service::sha256_hex;
 use eeac_learner::store;
+use eeac_proto::client::ClientTls;
 use eeac_proto::v1;
 use serde::{Deserialize, Serialize};
 
-use crate::cli::{ClientTlsArgs, EvalArgs, Switch};
+use crate::client::client;
 use crate::report;
 use crate::run::{Cadence, progress_interval};
-use crate::service::{client, download};
+
+mod network;
+
+use network::network;
 
 /// The reconnect backoff: first wait and longest wait.
 const BACKOFF: (Duration, Duration) = (Duration::from_millis(200), Duration::from_secs(5));
@@ -119,7 +123,7 @@ struct Reporter {
     url: String,
     token: Option<String>,
     /// TLS files for an `https://` learner.
-    tls: ClientTlsArgs,
+    tls: ClientTls,
     /// Whether a failure has been reported already.
     warned: bool,
 }
@@ -145,28 +149,54 @@ impl Reporter {
     }
 }
 
-/// Runs `eeac eval --follow`.
-pub fn run(args: EvalArgs) -> Result<()> {
-    let url = args.learner.clone().context("--follow needs --learner URL")?;
-    let out = args.out.clone().context("--follow needs --out DIR")?;
+/// What to follow and how to evaluate it: the flags of `eeac follow`.
+#[derive(Clone, Debug)]
+pub struct Options {
+    /// Learner URL.
+    pub learner: String,
+    /// The evaluation directory; an existing one is resumed.
+    pub out: PathBuf,
+    /// Evaluation configuration file (default: the run's, from its first
+    /// checkpoint).
+    pub config: Option<PathBuf>,
+    /// Evaluation suite.
+    pub suite: eeac_common::task::Suite,
+    /// Episodes per checkpoint.
+    pub episodes: u32,
+    /// Evaluation seed.
+    pub seed: u64,
+    /// Actuator noise on or off (`None`: the configuration's).
+    pub actuator_noise: Option<bool>,
+    /// Redraw the figures after every this many evaluated checkpoints.
+    pub plot_every: u64,
+    /// Token for the learner.
+    pub auth_token: Option<String>,
+    /// TLS files for an `https://` learner.
+    pub tls: ClientTls,
+}
+
+/// Follows the learner at `options.learner` into `options.out` until the
+/// run has finished and every checkpoint is evaluated.
+pub fn run(options: Options) -> Result<()> {
+    let url = options.learner.clone();
+    let out = options.out.clone();
     let cache = out.join("checkpoints");
     fs::create_dir_all(&cache).with_context(|| format!("cannot create {}", cache.display()))?;
     let lock_path = out.join(".lock");
     let lock = fs::File::create(&lock_path).with_context(|| format!("cannot create {}", lock_path.display()))?;
     if lock.try_lock().is_err() {
-        bail!("another `eeac eval --follow` is writing {}", out.display());
+        bail!("another `eeac follow` is writing {}", out.display());
     }
     let wanted = Settings {
         run_id: None,
-        suite: args.suite.map_or(eeac_common::task::Suite::Ep, |s| s.suite()).name().to_owned(),
-        episodes: args.episodes,
-        seed: args.seed,
-        actuator_noise: args.actuator_noise.map(|s| s == Switch::On),
+        suite: options.suite.name().to_owned(),
+        episodes: options.episodes,
+        seed: options.seed,
+        actuator_noise: options.actuator_noise,
     };
-    let mut follower = Follower::open(&out, wanted, args.plot_every)?;
-    if let Some(path) = &args.config.config {
-        follower
-            .fix_config(crate::eval::load_config(&args.config).with_context(|| format!("in {}", path.display()))?)?;
+    let mut follower = Follower::open(&out, wanted, options.plot_every)?;
+    if let Some(path) = &options.config {
+        follower.fix_config(crate::config::load(path)?)?;
     }
     let finished: Option<v1::RunEnd> = read_json(&out.join("run_end.json"))?.map(|e: RunEndJson| e.into());
     if let Some(end) = &finished
@@ -193,8 +223,8 @@ pub fn run(args: EvalArgs) -> Result<()> {
             .build()
             .context("cannot start the reporting runtime")?,
         url: url.clone(),
-        token: args.auth_token.clone(),
-        tls: args.tls.clone(),
+        token: options.auth_token.clone(),
+        tls: options.tls.clone(),
         warned: false,
     });
     // Evaluate what is already here while the network catches up.
@@ -204,8 +234,8 @@ pub fn run(args: EvalArgs) -> Result<()> {
     // stays open, so the finished learner waits and shows the last results.
     let (done, done_rx) = tokio::sync::oneshot::channel::<()>();
     let network = {
-        let (cache, run_id, token) = (cache.clone(), follower.settings.run_id.clone(), args.auth_token.clone());
-        let tls = args.tls.clone();
+        let (cache, run_id, token) = (cache.clone(), follower.settings.run_id.clone(), options.auth_token.clone());
+        let tls = options.tls.clone();
         std::thread::Builder::new()
             .name("eeac-follow".into())
             .spawn(move || network(&url, token.as_deref(), &tls, after, run_id, &cache, &tx, done_rx))
@@ -322,15 +352,14 @@ impl Follower {
         };
         let config_path = out.join("config.toml");
         if config_path.exists() {
-            let text = fs::read_to_string(&config_path)?;
-            let config = Config::from_toml_str(&text).with_context(|| format!("in {}", config_path.display()))?;
+            let config = crate::config::load_saved(&config_path)?;
             follower.pid = Some(report::evaluate_pid(&config, follower.episodes(), follower.settings.seed)?);
             follower.config = Some(config);
         }
         let csv = out.join("checkpoints.csv");
         if let Ok(text) = fs::read_to_string(&csv) {
             let mut lines = text.lines();
-            if lines.next() != Some(report::CHECKPOINTS_HEADER) {
+            if lines.next() != Some(report::checkpoints_header().as_str()) {
                 bail!("{} does not start with the checkpoints.csv header", csv.display());
             }
             for line in lines {
@@ -403,7 +432,7 @@ impl Follower {
         let pid = self.pid.as_ref().expect("just set");
         store::write_bytes_atomic(
             &self.out.join("pid.csv"),
-            format!("{}\n{}\n", report::CHECKPOINTS_HEADER, report::checkpoint_row("PID", 0, pid)).as_bytes(),
+            format!("{}\n{}\n", report::checkpoints_header(), report::checkpoint_row("PID", 0, pid)).as_bytes(),
         )?;
         eprintln!(
             "PID on the same episodes: MAE {:.4} rad/s, motor change {:.2} RPM/step, shaft energy {:.2} J",
@@ -473,7 +502,7 @@ impl Follower {
 
     /// Rewrites `checkpoints.csv` with every row, atomically.
     fn write_csv(&self) -> Result<()> {
-        let mut text = format!("{}\n", report::CHECKPOINTS_HEADER);
+        let mut text = format!("{}\n", report::checkpoints_header());
         for (step, s) in &self.rows {
             text.push_str(&report::checkpoint_row(self.run_name(), *step, s));
             text.push('\n');
@@ -511,169 +540,4 @@ impl Follower {
         );
         Ok(())
     }
-}
-
-/// The network side: subscribe after step `after`, download each announced
-/// checkpoint into `cache` (skipping files already there with the announced
-/// hash), and tell the evaluation loop; reconnect with backoff whenever the
-/// learner goes away; return after the run's end.
-#[allow(clippy::too_many_arguments)]
-fn network(
-    url: &str,
-    token: Option<&str>,
-    tls: &ClientTlsArgs,
-    after: u64,
-    run_id: Option<String>,
-    cache: &Path,
-    tx: &mpsc::Sender<Note>,
-    mut done: tokio::sync::oneshot::Receiver<()>,
-) {
-    let runtime = match tokio::runtime::Builder::new_current_thread().enable_all().build() {
-        Ok(r) => r,
-        Err(e) => {
-            let _ = tx.send(Note::Fatal(format!("cannot start the network runtime: {e}")));
-            return;
-        }
-    };
-    runtime.block_on(async {
-        let mut after = after;
-        let mut run_id = run_id;
-        let mut backoff = BACKOFF.0;
-        let mut cadence = Cadence::new();
-        let mut first_failure = true;
-        loop {
-            match follow_once(url, token, tls, &mut after, &mut run_id, cache, tx, &mut backoff, &mut done).await {
-                Ok(()) => return,
-                Err(Failure::Fatal(why)) => {
-                    let _ = tx.send(Note::Fatal(why));
-                    return;
-                }
-                Err(Failure::Lost(why)) => {
-                    if first_failure || cadence.due() {
-                        eprintln!("learner {url}: {why}; reconnecting (backoff up to {} s)", BACKOFF.1.as_secs());
-                        first_failure = false;
-                    }
-                }
-            }
-            tokio::time::sleep(backoff).await;
-            backoff = (backoff * 2).min(BACKOFF.1);
-        }
-    });
-}
-
-/// Why one subscription ended.
-enum Failure {
-    /// Try again later (the learner is away, the stream broke).
-    Lost(String),
-    /// Stop following.
-    Fatal(String),
-}
-
-/// A gRPC status as a [`Failure`]: the caller's own mistakes are fatal,
-/// the rest passes.
-fn failure(status: &tonic::Status) -> Failure {
-    use tonic::Code;
-    let text = format!("{}: {}", status.code(), status.message());
-    match status.code() {
-        Code::Unauthenticated | Code::PermissionDenied | Code::Unimplemented | Code::InvalidArgument => {
-            Failure::Fatal(format!("the learner refused to be followed: {text}"))
-        }
-        _ => Failure::Lost(text),
-    }
-}
-
-/// One subscription: until the run's end and `done` (`Ok`), or a failure.
-#[allow(clippy::too_many_arguments)]
-async fn follow_once(
-    url: &str,
-    token: Option<&str>,
-    tls: &ClientTlsArgs,
-    after: &mut u64,
-    run_id: &mut Option<String>,
-    cache: &Path,
-    tx: &mpsc::Sender<Note>,
-    backoff: &mut Duration,
-    done: &mut tokio::sync::oneshot::Receiver<()>,
-) -> std::result::Result<(), Failure> {
-    let mut c =
-        client(url, token, tls).await.map_err(|e| match e.downcast_ref::<eeac_proto::client::ConnectError>() {
-            Some(eeac_proto::client::ConnectError::Unreachable { .. }) | None => Failure::Lost(format!("{e:#}")),
-            Some(_) => Failure::Fatal(format!("{e:#}")),
-        })?;
-    let mut stream = c
-        .watch_checkpoints(v1::WatchCheckpointsRequest { after_step: *after })
-        .await
-        .map_err(|s| failure(&s))?
-        .into_inner();
-    loop {
-        let event = match stream.message().await {
-            Ok(Some(e)) => e,
-            Ok(None) => return Err(Failure::Lost("the checkpoint stream ended before the run did".into())),
-            Err(s) => return Err(failure(&s)),
-        };
-        // A live subscription: the next failure starts a fresh backoff.
-        *backoff = BACKOFF.0;
-        match run_id {
-            Some(have) if *have != event.run_id => {
-                return Err(Failure::Fatal(format!(
-                    "this evaluation follows run `{have}`, but the learner serves run `{}`: use another --out",
-                    event.run_id
-                )));
-            }
-            Some(_) => {}
-            None => {
-                *run_id = Some(event.run_id.clone());
-                let _ = tx.send(Note::Run(event.run_id.clone()));
-            }
-        }
-        match event.event {
-            Some(v1::checkpoint_event::Event::Checkpoint(info)) => {
-                if info.step <= *after {
-                    continue;
-                }
-                fetch(&mut c, &info, cache).await?;
-                *after = info.step;
-                if tx.send(Note::Ready(info.step)).is_err() {
-                    return Ok(());
-                }
-            }
-            Some(v1::checkpoint_event::Event::RunEnd(end)) => {
-                let _ = tx.send(Note::End(end));
-                // Keep the stream open until the evaluations are done.
-                let _ = done.await;
-                return Ok(());
-            }
-            None => return Err(Failure::Fatal("the learner sent an empty checkpoint event".into())),
-        }
-    }
-}
-
-/// Makes sure `cache` holds the announced checkpoint `info`: a file already
-/// there with the announced SHA-256 is kept, otherwise it is downloaded,
-/// checked against the announcement and written atomically.
-async fn fetch(
-    c: &mut eeac_proto::client::Client,
-    info: &v1::CheckpointInfo,
-    cache: &Path,
-) -> std::result::Result<(), Failure> {
-    let path = cache.join(checkpoint::file_name(info.step));
-    if fs::read(&path).is_ok_and(|b| sha256_hex(&b) == info.sha256 && Checkpoint::from_bytes(&b).is_ok()) {
-        return Ok(());
-    }
-    let got = download(c, v1::get_checkpoint_request::Which::Step(info.step)).await.map_err(|e| match e
-        .downcast_ref::<tonic::Status>()
-    {
-        Some(s) => failure(s),
-        None => Failure::Lost(format!("downloading step {}: {e:#}", info.step)),
-    })?;
-    if got.step != info.step || got.sha256 != info.sha256 {
-        // The file changed since it was announced: its new announcement
-        // follows on a new subscription.
-        return Err(Failure::Lost(format!(
-            "step {} was announced with SHA-256 {}, the download has step {} and {}",
-            info.step, info.sha256, got.step, got.sha256
-        )));
-    }
-    store::write_bytes_atomic(&path, &got.bytes).map_err(|e| Failure::Fatal(e.to_string()))?;
-    Ok(())
 }

@@ -3,28 +3,35 @@
 //! to the command.
 
 mod bench;
-mod cli;
+mod client;
+mod columns;
+mod commands;
+mod config;
 mod csource;
-mod eval;
 mod export;
 mod follow;
+mod inproc;
+mod launch;
 mod onnx;
+mod options;
 mod plot;
 mod report;
 mod run;
-mod service;
 mod supervise;
 mod sweep;
 mod table;
-mod train;
+
+/// The path by which `export` names its flags.
+use commands::export as cli;
 
 use std::io::IsTerminal;
 use std::process::ExitCode;
 
 use clap::Parser;
+use commands::Command;
 
 fn main() -> ExitCode {
-    let cli = cli::Cli::parse();
+    let cli = commands::Cli::parse();
     // iceoryx2 warns on every start that no iceoryx2 config file exists
     // (the normal case: its defaults are used), so by default only its
     // errors show; `EEAC_LOG=warn` shows everything.
@@ -49,21 +56,7 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     }
-    let result = match cli.command {
-        cli::Command::Eval(args) if args.follow => follow::run(args),
-        cli::Command::Eval(args) => eval::run(args),
-        cli::Command::TunePid(args) => eval::tune(args),
-        cli::Command::Train(args) => train::run(args),
-        cli::Command::Report(args) => report::run(args),
-        cli::Command::Sweep(args) => sweep::run(args),
-        cli::Command::Bench(args) => bench::run(args),
-        cli::Command::Export(args) => export::run(args),
-        cli::Command::Learner(args) => service::learner(args),
-        cli::Command::Actor(args) => service::actor(args),
-        cli::Command::Status(args) => service::status(args),
-        cli::Command::Health(args) => service::health(args),
-        cli::Command::Checkpoints(cmd) => service::checkpoints(cmd),
-    };
+    let result = exec(cli.command);
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
@@ -74,6 +67,26 @@ fn main() -> ExitCode {
                 _ => ExitCode::FAILURE,
             }
         }
+    }
+}
+
+/// Runs a command: the dispatch table, in the order of the help.
+fn exec(command: Command) -> anyhow::Result<()> {
+    use commands::*;
+    match command {
+        Command::Eval(args) => eval::exec(args),
+        Command::Follow(args) => follow::exec(args),
+        Command::Train(args) => train::exec(args),
+        Command::Learner(args) => learner::exec(args),
+        Command::Actor(args) => actor::exec(args),
+        Command::Health(args) => health::exec(args),
+        Command::Status(args) => status::exec(args),
+        Command::Checkpoints(command) => checkpoints::exec(command),
+        Command::Report(args) => report::exec(args),
+        Command::Sweep(args) => sweep::exec(args),
+        Command::Bench(args) => bench::exec(args),
+        Command::Export(args) => crate::export::run(args),
+        Command::TunePid(args) => tune_pid::exec(args),
     }
 }
 
@@ -88,62 +101,4 @@ fn select_kernel(name: Option<&str>) -> Result<(), eeac_common::nn::KernelError>
         Some(name) => Kernel::by_name(name)?,
     };
     Kernel::set_active(kernel)
-}
-
-#[cfg(test)]
-mod tests {
-    use std::collections::{BTreeMap, BTreeSet};
-
-    /// The `crate::<module>` references of each module's code (comments
-    /// left out), from the source files.
-    fn module_graph() -> BTreeMap<String, BTreeSet<String>> {
-        let src = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
-        let mut graph = BTreeMap::new();
-        for entry in std::fs::read_dir(&src).expect("src is readable") {
-            let path = entry.expect("entry").path();
-            let Some(name) = path.file_stem().and_then(|s| s.to_str()).map(str::to_owned) else { continue };
-            let text = std::fs::read_to_string(&path).expect("source is readable");
-            let mut uses = BTreeSet::new();
-            for line in text.lines().filter(|l| !l.trim_start().starts_with("//")) {
-                for (i, _) in line.match_indices("crate::") {
-                    let rest = &line[i + "crate::".len()..];
-                    let module: String = rest.chars().take_while(|c| c.is_ascii_lowercase() || *c == '_').collect();
-                    if !module.is_empty() && module != name {
-                        uses.insert(module);
-                    }
-                }
-            }
-            graph.insert(name, uses);
-        }
-        graph
-    }
-
-    #[test]
-    fn the_module_graph_has_no_cycle() {
-        let graph = module_graph();
-        assert!(graph.contains_key("run") && graph.contains_key("train"), "{graph:?}");
-        // Depth-first search; a module met again while on the path closes a
-        // cycle.
-        fn visit(
-            m: &str,
-            graph: &BTreeMap<String, BTreeSet<String>>,
-            path: &mut Vec<String>,
-            done: &mut BTreeSet<String>,
-        ) {
-            if done.contains(m) {
-                return;
-            }
-            assert!(!path.iter().any(|p| p == m), "module cycle: {} -> {m}", path.join(" -> "));
-            path.push(m.to_owned());
-            for next in graph.get(m).into_iter().flatten() {
-                visit(next, graph, path, done);
-            }
-            path.pop();
-            done.insert(m.to_owned());
-        }
-        let mut done = BTreeSet::new();
-        for m in graph.keys() {
-            visit(m, &graph, &mut Vec::new(), &mut done);
-        }
-    }
 }

@@ -42,7 +42,7 @@ use eeac_learner::tensorboard::EventWriter;
 use indicatif::{ProgressBar, ProgressStyle};
 use plotters::style::{BLACK, RED, RGBColor};
 
-use crate::cli::{ReportArgs, Switch};
+use crate::columns::{self, Column, mean_std};
 use crate::plot::{self, Panel, RUN_COLOURS, Series};
 
 /// What the ranking compares: a run, or a sweep point with its seed runs.
@@ -139,28 +139,44 @@ fn read_progress(path: &Path) -> Result<Vec<(f64, f64, f64)>> {
     Ok(out)
 }
 
-/// Runs `eeac report`.
-pub fn run(args: ReportArgs) -> Result<()> {
-    if args.run.is_empty() {
+/// What a report evaluates, and how: the flags of `eeac report`.
+pub struct Request {
+    /// The evaluation configuration (`None`: the first run's
+    /// `config.toml`).
+    pub config: Option<Config>,
+    /// Run directories and sweep output directories.
+    pub runs: Vec<PathBuf>,
+    /// Output directory for figures, CSV and summary.
+    pub out: PathBuf,
+    /// Episodes per checkpoint.
+    pub episodes: usize,
+    /// Evaluation seed.
+    pub seed: u64,
+    /// Actuator noise on or off (`None`: the configuration's).
+    pub actuator_noise: Option<bool>,
+    /// Evaluate every this many checkpoints of a run (the last one always).
+    pub every: u64,
+}
+
+/// Writes the report `request` asks for into its `out` directory, and
+/// prints its summary.
+pub fn write(request: &Request) -> Result<()> {
+    if request.runs.is_empty() {
         bail!("give at least one --run DIR");
     }
     let mut entries = Vec::new();
-    for dir in &args.run {
+    for dir in &request.runs {
         entries.extend(expand(dir)?);
     }
-    let mut config = match &args.config.config {
-        Some(_) => crate::eval::load_config(&args.config)?,
-        None => {
-            let path = entries[0].runs[0].join("config.toml");
-            let text = fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
-            Config::from_toml_str(&text).with_context(|| format!("in {}", path.display()))?
-        }
+    let mut config = match &request.config {
+        Some(config) => config.clone(),
+        None => crate::config::load_saved(&entries[0].runs[0].join("config.toml"))?,
     };
     config.task.suite = Suite::Ep;
-    if let Some(s) = args.actuator_noise {
-        config.actuator_noise.set_for_evaluation(s == Switch::On);
+    if let Some(on) = request.actuator_noise {
+        config.actuator_noise.set_for_evaluation(on);
     }
-    fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    fs::create_dir_all(&request.out).with_context(|| format!("cannot create {}", request.out.display()))?;
 
     // (entry index, run label, run directory, checkpoints to evaluate).
     type Planned = (usize, String, PathBuf, Vec<(u64, PathBuf)>);
@@ -175,7 +191,7 @@ pub fn run(args: ReportArgs) -> Result<()> {
             let chosen: Vec<(u64, PathBuf)> = all
                 .into_iter()
                 .enumerate()
-                .filter(|(i, _)| (!entry.sweep && (*i as u64).is_multiple_of(args.every)) || *i == n - 1)
+                .filter(|(i, _)| (!entry.sweep && (*i as u64).is_multiple_of(request.every)) || *i == n - 1)
                 .map(|(_, c)| c)
                 .collect();
             let name = if entry.sweep { format!("{}/{}", entry.name, dir_name(dir)) } else { entry.name.clone() };
@@ -196,8 +212,8 @@ pub fn run(args: ReportArgs) -> Result<()> {
         eprintln!("evaluating {total} checkpoints of {} runs", plan.len());
     }
 
-    let episodes = args.episodes as usize;
-    let pid_summary = evaluate_pid(&config, episodes, args.seed)?;
+    let episodes = request.episodes;
+    let pid_summary = evaluate_pid(&config, episodes, request.seed)?;
     let mut reports = Vec::new();
     for (entry, name, dir, checkpoints) in plan {
         let mut rows = Vec::new();
@@ -212,7 +228,7 @@ pub fn run(args: ReportArgs) -> Result<()> {
                     continue;
                 }
             };
-            let (summary, controller) = evaluate_checkpoint(&config, &checkpoint, episodes, args.seed)?;
+            let (summary, controller) = evaluate_checkpoint(&config, &checkpoint, episodes, request.seed)?;
             rows.push((step, summary));
             last = Some(controller);
             bar.inc(1);
@@ -225,18 +241,18 @@ pub fn run(args: ReportArgs) -> Result<()> {
     }
     bar.finish_and_clear();
 
-    write_checkpoints_csv(&args.out.join("checkpoints.csv"), &reports)?;
-    draw_learning(&args.out, &reports)?;
+    write_checkpoints_csv(&request.out.join("checkpoints.csv"), &reports)?;
+    draw_learning(&request.out, &reports)?;
     let curves: Vec<(String, Vec<(u64, Summary)>)> =
         reports.iter().map(|r| (r.name.clone(), r.checkpoints.clone())).collect();
-    draw_fig7_fig8(&args.out, &curves, &pid_summary)?;
-    draw_fig9(&args.out, &config, &mut reports, args.seed)?;
-    write_tensorboard(&args.out, &reports, &pid_summary)?;
-    let mut md = summary_markdown(&config, episodes, args.seed, &reports, &pid_summary);
+    draw_fig7_fig8(&request.out, &curves, &pid_summary)?;
+    draw_fig9(&request.out, &config, &mut reports, request.seed)?;
+    write_tensorboard(&request.out, &reports, &pid_summary)?;
+    let mut md = summary_markdown(&config, episodes, request.seed, &reports, &pid_summary);
     md.push_str(&ranking_markdown(&rank_entries(&entries, &reports, &pid_summary)));
-    fs::write(args.out.join("summary.md"), &md).context("cannot write summary.md")?;
+    fs::write(request.out.join("summary.md"), &md).context("cannot write summary.md")?;
     print!("{md}");
-    eprintln!("report written to {}", args.out.display());
+    eprintln!("report written to {}", request.out.display());
     Ok(())
 }
 
@@ -244,31 +260,28 @@ fn colour(i: usize) -> RGBColor {
     RUN_COLOURS[i % RUN_COLOURS.len()]
 }
 
-/// One number of an evaluation summary.
-type Metric = fn(&Summary) -> f64;
-
-/// The metrics of `checkpoints.csv`, by column name, in column order; the
-/// TensorBoard scalars are `eval/<column>`.
-const METRICS: [(&str, Metric); 12] = [
-    ("mae_rad_s", |s| s.mae_rad_s),
-    ("mae_roll_rad_s", |s| s.mae_axis_rad_s[0]),
-    ("mae_pitch_rad_s", |s| s.mae_axis_rad_s[1]),
-    ("mae_yaw_rad_s", |s| s.mae_axis_rad_s[2]),
-    ("mean_motor_rpm", |s| s.mean_motor_rpm),
-    ("mean_motor_delta_rpm", |s| s.mean_motor_delta_rpm),
-    ("mean_reward_eeac", |s| s.mean_reward_eeac),
-    ("mean_reward_gymfc", |s| s.mean_reward_gymfc),
-    ("energy_paper_j", |s| s.energy_paper_j),
-    ("energy_paper_sum", |s| s.energy_paper_sum),
-    ("energy_mech_j", |s| s.energy_mech_j),
-    ("mean_mech_power_w", |s| s.mean_mech_power_w),
+/// The metric columns of `checkpoints.csv`, in order, after `run` and
+/// `step`; the TensorBoard scalars are `eval/<column>`.
+const CHECKPOINT_COLUMNS: [Column; 12] = [
+    columns::MAE,
+    columns::MAE_ROLL,
+    columns::MAE_PITCH,
+    columns::MAE_YAW,
+    columns::MOTOR,
+    columns::MOTOR_DELTA,
+    columns::REWARD_EEAC,
+    columns::REWARD_GYMFC,
+    columns::ENERGY_PAPER,
+    columns::ENERGY_PAPER_SUM,
+    columns::ENERGY_MECH,
+    columns::MECH_POWER,
 ];
 
 /// Evaluates one checkpoint as every checkpoint of a report is evaluated:
 /// its deterministic policy with the normaliser and observation layout it
 /// was trained with, in `config` (the report's evaluation environment),
 /// over `episodes` episodes of `seed`. Returns the summary and the
-/// controller. `eeac eval --follow` calls this too, so its numbers are the
+/// controller. `eeac follow` calls this too, so its numbers are the
 /// report's.
 pub fn evaluate_checkpoint(
     config: &Config,
@@ -290,18 +303,18 @@ pub fn evaluate_pid(config: &Config, episodes: usize, seed: u64) -> Result<Summa
 }
 
 /// The header line of `checkpoints.csv` (without the newline).
-pub const CHECKPOINTS_HEADER: &str = "run,step,mae_rad_s,mae_roll_rad_s,mae_pitch_rad_s,mae_yaw_rad_s,\
-mean_motor_rpm,mean_motor_delta_rpm,mean_reward_eeac,mean_reward_gymfc,energy_paper_j,energy_paper_sum,\
-energy_mech_j,mean_mech_power_w";
+pub fn checkpoints_header() -> String {
+    format!("run,step,{}", columns::header(&CHECKPOINT_COLUMNS))
+}
 
 /// One row of `checkpoints.csv` (without the newline). Numbers are written
 /// in Rust's shortest round-trip form, so [`parse_checkpoint_row`] reads
 /// back the same bits.
 pub fn checkpoint_row(run: &str, step: u64, s: &Summary) -> String {
     let mut row = format!("{run},{step}");
-    for (_, f) in METRICS {
+    for c in CHECKPOINT_COLUMNS {
         row.push(',');
-        row.push_str(&f(s).to_string());
+        row.push_str(&(c.get)(s).to_string());
     }
     row
 }
@@ -311,37 +324,20 @@ pub fn checkpoint_row(run: &str, step: u64, s: &Summary) -> String {
 /// defaults).
 pub fn parse_checkpoint_row(line: &str) -> Result<(String, u64, Summary)> {
     let fields: Vec<&str> = line.split(',').collect();
-    if fields.len() != CHECKPOINTS_HEADER.split(',').count() {
-        bail!(
-            "a checkpoints.csv row has {} fields, not {}: `{line}`",
-            fields.len(),
-            CHECKPOINTS_HEADER.split(',').count()
-        );
+    let expected = 2 + CHECKPOINT_COLUMNS.len();
+    if fields.len() != expected {
+        bail!("a checkpoints.csv row has {} fields, not {expected}: `{line}`", fields.len());
     }
     let step: u64 = fields[1].parse().with_context(|| format!("bad step `{}` in `{line}`", fields[1]))?;
-    let mut v = [0.0f64; 12];
-    for (i, slot) in v.iter_mut().enumerate() {
-        *slot = fields[i + 2].parse().with_context(|| format!("bad number `{}` in `{line}`", fields[i + 2]))?;
+    let mut summary = Summary::default();
+    for (c, field) in CHECKPOINT_COLUMNS.iter().zip(&fields[2..]) {
+        (c.set)(&mut summary, field.parse().with_context(|| format!("bad number `{field}` in `{line}`"))?);
     }
-    // The fields in `METRICS` order (a unit test holds the two together).
-    let summary = Summary {
-        mae_rad_s: v[0],
-        mae_axis_rad_s: [v[1], v[2], v[3]],
-        mean_motor_rpm: v[4],
-        mean_motor_delta_rpm: v[5],
-        mean_reward_eeac: v[6],
-        mean_reward_gymfc: v[7],
-        energy_paper_j: v[8],
-        energy_paper_sum: v[9],
-        energy_mech_j: v[10],
-        mean_mech_power_w: v[11],
-        ..Summary::default()
-    };
     Ok((fields[0].to_owned(), step, summary))
 }
 
 fn write_checkpoints_csv(path: &Path, reports: &[RunReport]) -> Result<()> {
-    let mut text = format!("{CHECKPOINTS_HEADER}\n");
+    let mut text = format!("{}\n", checkpoints_header());
     for r in reports {
         for (step, s) in &r.checkpoints {
             writeln!(text, "{}", checkpoint_row(&r.name, *step, s))?;
@@ -368,8 +364,9 @@ fn write_tensorboard(out: &Path, reports: &[RunReport], pid: &Summary) -> Result
     if tb.exists() {
         fs::remove_dir_all(&tb).with_context(|| format!("cannot replace {}", tb.display()))?;
     }
-    let scalars =
-        |s: &Summary| -> Vec<(String, f64)> { METRICS.iter().map(|(n, f)| (format!("eval/{n}"), f(s))).collect() };
+    let scalars = |s: &Summary| -> Vec<(String, f64)> {
+        CHECKPOINT_COLUMNS.iter().map(|c| (format!("eval/{}", c.name), (c.get)(s))).collect()
+    };
     let write = |w: &mut EventWriter, step: u64, s: &Summary| -> Result<()> {
         let values = scalars(s);
         let refs: Vec<(&str, f64)> = values.iter().map(|(n, v)| (n.as_str(), *v)).collect();
@@ -565,14 +562,14 @@ fn summary_markdown(config: &Config, episodes: usize, seed: u64, reports: &[RunR
 
 /// The metrics the ranking orders on: column title, value, and whether
 /// higher is better (the rewards; for everything else lower is).
-const RANKED: [(&str, Metric, bool); 7] = [
-    ("MAE (rad/s)", |s| s.mae_rad_s, false),
-    ("motor change (RPM/step)", |s| s.mean_motor_delta_rpm, false),
-    ("shaft energy (J)", |s| s.energy_mech_j, false),
-    ("energy eq. 10 (sum)", |s| s.energy_paper_sum, false),
-    ("motor (RPM)", |s| s.mean_motor_rpm, false),
-    ("reward eeac", |s| s.mean_reward_eeac, true),
-    ("reward gymfc", |s| s.mean_reward_gymfc, true),
+const RANKED: [(&str, Column, bool); 7] = [
+    ("MAE (rad/s)", columns::MAE, false),
+    ("motor change (RPM/step)", columns::MOTOR_DELTA, false),
+    ("shaft energy (J)", columns::ENERGY_MECH, false),
+    ("energy eq. 10 (sum)", columns::ENERGY_PAPER_SUM, false),
+    ("motor (RPM)", columns::MOTOR, false),
+    ("reward eeac", columns::REWARD_EEAC, true),
+    ("reward gymfc", columns::REWARD_GYMFC, true),
 ];
 
 /// One row of the ranking: an entry's (or the PID's) metrics.
@@ -587,27 +584,19 @@ struct Ranked {
     values: Vec<(f64, Option<f64>)>,
 }
 
-/// Mean and sample standard deviation (`None` for fewer than two values).
-fn mean_std(values: &[f64]) -> (f64, Option<f64>) {
-    let n = values.len() as f64;
-    let mean = values.iter().sum::<f64>() / n;
-    let std =
-        (values.len() > 1).then(|| (values.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / (n - 1.0)).sqrt());
-    (mean, std)
-}
-
 /// The PID and every entry with an evaluated checkpoint, each on its runs'
 /// newest evaluated checkpoints.
 fn rank_entries(entries: &[Entry], reports: &[RunReport], pid: &Summary) -> Vec<Ranked> {
     let mut rows =
-        vec![Ranked { name: "PID".into(), seeds: 0, values: RANKED.iter().map(|m| (m.1(pid), None)).collect() }];
+        vec![Ranked { name: "PID".into(), seeds: 0, values: RANKED.iter().map(|m| ((m.1.get)(pid), None)).collect() }];
     for (e, entry) in entries.iter().enumerate() {
         let finals: Vec<&Summary> =
             reports.iter().filter(|r| r.entry == e).filter_map(|r| r.checkpoints.last().map(|c| &c.1)).collect();
         if finals.is_empty() {
             continue;
         }
-        let values = RANKED.iter().map(|m| mean_std(&finals.iter().map(|s| m.1(s)).collect::<Vec<_>>())).collect();
+        let values =
+            RANKED.iter().map(|m| mean_std(&finals.iter().map(|s| (m.1.get)(s)).collect::<Vec<_>>())).collect();
         rows.push(Ranked { name: entry.name.clone(), seeds: finals.len(), values });
     }
     rows
@@ -671,90 +660,4 @@ fn ranking_markdown(rows: &[Ranked]) -> String {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_checkpoint_row_reads_back_to_the_same_bits() {
-        let s = Summary {
-            mae_rad_s: 0.1 + 0.2,
-            mae_axis_rad_s: [1.0 / 3.0, f64::MIN_POSITIVE, -2.5e-300],
-            mean_motor_rpm: 12_345.678_901_234_5,
-            mean_motor_delta_rpm: 7.0,
-            mean_reward_eeac: -0.987_654_321,
-            mean_reward_gymfc: f64::EPSILON,
-            energy_paper_j: 1e300,
-            energy_paper_sum: 3.0e-7,
-            energy_mech_j: 42.0,
-            mean_mech_power_w: std::f64::consts::PI,
-            ..Summary::default()
-        };
-        let row = checkpoint_row("run-a", 200_000, &s);
-        let names: Vec<&str> = METRICS.iter().map(|(n, _)| *n).collect();
-        assert_eq!(CHECKPOINTS_HEADER, format!("run,step,{}", names.join(",")));
-        let (run, step, back) = parse_checkpoint_row(&row).expect("parses");
-        for (name, f) in METRICS {
-            assert_eq!(f(&back).to_bits(), f(&s).to_bits(), "{name} read back into another field");
-        }
-        assert_eq!((run.as_str(), step), ("run-a", 200_000));
-        assert_eq!(checkpoint_row(&run, step, &back), row);
-        assert_eq!(back.mae_rad_s.to_bits(), s.mae_rad_s.to_bits());
-        assert_eq!(back.mae_axis_rad_s.map(f64::to_bits), s.mae_axis_rad_s.map(f64::to_bits));
-        assert!(parse_checkpoint_row("run-a,1,2").is_err());
-        assert!(parse_checkpoint_row(&row.replace("run-a,200000", "run-a,x")).is_err());
-    }
-
-    #[test]
-    fn trailing_mean_matches_hand_computation() {
-        let p: Vec<(f64, f64)> = [1.0, 2.0, 3.0, 10.0].iter().enumerate().map(|(i, y)| (i as f64, *y)).collect();
-        let s: Vec<f64> = smooth(&p, 2).into_iter().map(|(_, y)| y).collect();
-        assert_eq!(s, [1.0, 1.5, 2.5, 6.5]);
-    }
-
-    #[test]
-    fn ranks_are_competition_ranks_in_the_metric_s_direction() {
-        assert_eq!(ranks(&[0.3, 0.1, 0.3, 0.2], false), [3, 1, 3, 2]);
-        assert_eq!(ranks(&[-0.3, -0.1, -0.2], true), [3, 1, 2]);
-        assert_eq!(ranks(&[f64::NAN, 1.0, 2.0], false), [3, 1, 2]);
-    }
-
-    #[test]
-    fn mean_std_is_the_sample_standard_deviation() {
-        assert_eq!(mean_std(&[2.0]), (2.0, None));
-        let (m, s) = mean_std(&[1.0, 2.0, 3.0, 4.0]);
-        assert_eq!(m, 2.5);
-        assert!((s.expect("several") - (5.0f64 / 3.0).sqrt()).abs() < 1e-15);
-    }
-
-    #[test]
-    fn the_ranking_orders_rows_by_mae_and_ranks_each_column() {
-        let row = |name: &str, mae: f64, reward: f64, seeds: usize| Ranked {
-            name: name.into(),
-            seeds,
-            values: (0..RANKED.len())
-                .map(|m| match m {
-                    0 => (mae, (seeds > 1).then_some(0.01)),
-                    5 => (reward, None),
-                    _ => (1.0, None),
-                })
-                .collect(),
-        };
-        let md = ranking_markdown(&[row("PID", 0.4, -0.2, 0), row("a", 0.5, -0.1, 1), row("sw/0-x", 0.3, -0.3, 3)]);
-        let lines: Vec<&str> = md.lines().filter(|l| l.starts_with("| ") && !l.starts_with("| controller")).collect();
-        assert!(lines[0].starts_with("| sw/0-x | 3 | 0.300 ± 0.010 (1) |"), "{md}");
-        assert!(lines[1].starts_with("| PID | – | 0.400 (2) |"), "{md}");
-        assert!(lines[2].starts_with("| a | 1 | 0.500 (3) |"), "{md}");
-        // The eeac reward ranks the other way, and ties share rank 1.
-        assert!(lines[2].contains("| -0.100 (1) |") && lines[0].contains("| -0.300 (3) |"), "{md}");
-        assert!(lines[1].contains("| 1.000 (1) |"), "{md}");
-    }
-
-    #[test]
-    fn png_size_reads_the_header() {
-        let mut png = b"\x89PNG\r\n\x1a\n\0\0\0\rIHDR".to_vec();
-        png.extend(1200u32.to_be_bytes());
-        png.extend(560u32.to_be_bytes());
-        assert_eq!(png_size(&png), Some((1200, 560)));
-        assert_eq!(png_size(b"GIF89a"), None);
-    }
-}
+mod tests;

@@ -1,9 +1,9 @@
 //! The plumbing every training command shares: resolving flags into a
 //! configuration and a run directory, the Ctrl-C stop flag, progress output
 //! (a bar on a terminal, log lines at a steady cadence otherwise) and the
-//! final evaluation against the PID. `train`, the process launcher in
-//! `service`, `learner`, `actor`, `report`, `sweep` and `bench` use it; it
-//! uses none of them.
+//! final evaluation against the PID. The training commands, the process
+//! launcher, `report`, `sweep`, `follow` and `bench` use it; it uses none
+//! of them.
 
 use std::fs;
 use std::io::IsTerminal;
@@ -23,7 +23,7 @@ use eeac_common::validate::Validate;
 use eeac_learner::{Learner, store};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::cli::RunArgs;
+use crate::options::RunArgs;
 
 /// The environment variable that sets the cadence of progress lines, in
 /// seconds (tests shorten it).
@@ -44,7 +44,7 @@ pub fn prepare(args: &RunArgs) -> Result<(Config, PathBuf, Option<Learner>)> {
         );
     }
     let mut config = match &args.config.config {
-        Some(path) => crate::eval::load_config(&args.config).with_context(|| format!("loading {}", path.display()))?,
+        Some(path) => crate::config::load(path).with_context(|| format!("loading {}", path.display()))?,
         None => Config::preset(&args.preset)?,
     };
     if let Some(s) = args.seed {

@@ -1,6 +1,7 @@
 //! Following a run: `WatchCheckpoints` from a raw gRPC client, and
-//! `eeac eval --follow` against a real learner with real actor processes,
-//! its rows checked against `eeac report` on the same run directory.
+//! `eeac follow` (and its other spelling, `eeac eval --follow`) against a
+//! real learner with real actor processes, its rows checked against
+//! `eeac report` on the same run directory.
 
 use std::path::Path;
 use std::process::Stdio;
@@ -15,11 +16,11 @@ use crate::{eeac, run, scratch, stderr};
 /// with.
 const EVAL: [&str; 4] = ["--episodes", "2", "--seed", "7"];
 
-/// Starts `eeac eval --follow` into `out`.
+/// Starts `eeac follow` into `out`.
 fn start_follower(url: &str, out: &Path, extra: &[&str]) -> Proc {
     Proc(
         eeac()
-            .args(["eval", "--follow", "--learner", url, "--out"])
+            .args(["follow", "--learner", url, "--out"])
             .arg(out)
             .args(EVAL)
             .args(extra)
@@ -95,7 +96,8 @@ fn a_follower_started_after_the_first_checkpoint_matches_eeac_report_bit_for_bit
     }
     assert!(log.contains("evaluated step 30000") && log.contains("the run is complete"), "{log}");
 
-    // A finished evaluation restarted does nothing more.
+    // A finished evaluation restarted, by the other spelling, does nothing
+    // more.
     let again = run(&[
         "eval",
         "--follow",
@@ -127,10 +129,14 @@ fn a_follower_killed_mid_run_and_restarted_loses_and_repeats_no_row() {
     let before = csv_steps(&evals.join("checkpoints.csv"));
     assert!(before.len() >= 3 && before.windows(2).all(|w| w[0] < w[1]), "{before:?}");
 
-    // Other flags on the same directory are refused and change nothing.
+    // Other flags on the same directory, by either spelling, are refused
+    // and change nothing.
     let other = run(&["eval", "--follow", "--learner", &url, "--out", evals.to_str().expect("utf-8"), "--seed", "8"]);
     assert!(!other.status.success());
     assert!(stderr(&other).contains("give the same flags"), "{}", stderr(&other));
+    assert_eq!(csv_steps(&evals.join("checkpoints.csv")), before);
+    let other = run(&["follow", "--learner", &url, "--out", evals.to_str().expect("utf-8"), "--seed", "8"]);
+    assert!(!other.status.success() && stderr(&other).contains("give the same flags"), "{}", stderr(&other));
     assert_eq!(csv_steps(&evals.join("checkpoints.csv")), before);
 
     let mut restarted = start_follower(&url, &evals, &[]);
@@ -142,6 +148,31 @@ fn a_follower_killed_mid_run_and_restarted_loses_and_repeats_no_row() {
     assert_eq!(csv_steps(&evals.join("checkpoints.csv")), steps, "every checkpoint once, in order");
     let ours = std::fs::read_to_string(evals.join("checkpoints.csv")).expect("csv");
     assert_eq!(ours, report_csv(&dir.join("run"), &dir.join("report")));
+}
+
+#[test]
+fn eval_follow_is_eeac_follow_by_another_name() {
+    let dir = scratch("follow-spelling");
+    // A directory started with seed 7: both spellings refuse seed 8 the
+    // same way, before reaching for the learner (nothing listens there).
+    let out = dir.join("evals");
+    std::fs::create_dir_all(&out).expect("create");
+    let settings = r#"{"run_id":"r","suite":"ep","episodes":20,"seed":7,"actuator_noise":null}"#;
+    std::fs::write(out.join("follow.json"), settings).expect("write");
+    let out = out.to_str().expect("utf-8");
+    let learner = "http://127.0.0.1:9";
+    let new = run(&["follow", "--learner", learner, "--out", out, "--seed", "8"]);
+    let old = run(&["eval", "--follow", "--learner", learner, "--out", out, "--seed", "8"]);
+    assert!(!new.status.success() && !old.status.success());
+    assert!(stderr(&new).contains("was started with ep 20 episodes, seed 7"), "{}", stderr(&new));
+    assert_eq!(stderr(&new), stderr(&old));
+    // The old spelling keeps its own checks; the new one needs its two
+    // flags.
+    let lone = run(&["eval", "--follow", "--out", out]);
+    assert!(!lone.status.success() && stderr(&lone).contains("--learner"), "{}", stderr(&lone));
+    let lone = run(&["follow", "--out", out]);
+    assert!(!lone.status.success() && stderr(&lone).contains("--learner"), "{}", stderr(&lone));
+    assert_eq!(std::fs::read_to_string(dir.join("evals/follow.json")).expect("kept"), settings);
 }
 
 /// A bearer token as gRPC metadata.
