@@ -41,9 +41,8 @@ pub enum Command {
         eeac eval --controller runs/eeac-s1/checkpoints/step-010000000.safetensors --suite step --plot step.png\n  \
         eeac eval --controller latest --run runs/eeac-s1 --actuator-noise off")]
     Eval(eval::EvalArgs),
-    /// Evaluate every checkpoint of a training run while it trains, into a
-    /// directory of its own, until the run has finished (also spelt `eeac
-    /// eval --follow`).
+    /// Evaluate each checkpoint of a training run while it trains (also
+    /// spelt `eeac eval --follow`).
     #[command(after_help = "Examples:\n  \
         eeac follow --learner http://127.0.0.1:50051 --out evals/eeac-s1 --episodes 20 --seed 0\n  \
         eeac follow --learner https://learner:50051 --tls-ca ca.pem --out evals/cluster --plot-every 5")]
