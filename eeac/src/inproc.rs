@@ -1,26 +1,9 @@
-//! `eeac train`: a whole training run on one box. This module only
-//! dispatches: with `--transport shm` (the default) or `grpc` to the process
-//! launcher ([`crate::service::launch`]), with `inproc` to the in-process
-//! loop here: actor threads step their environments and send chunks over
-//! channels; this thread runs the learner, writes `progress.csv` and the
-//! checkpoints, and shows progress. The plumbing both share (the run
-//! directory, progress, Ctrl-C, the final report) is in [`crate::run`]. All three train bit-identically in sync
-//! mode.
-//!
-//! Run directory (`--out`, default `runs/<preset>-s<seed>`):
-//!
-//! | path | what |
-//! |---|---|
-//! | `config.toml` | the full configuration of the run |
-//! | `progress.csv` | one row per update, CleanRL metric names |
-//! | `checkpoints/step-XXXXXXXXX.safetensors` | every `run.checkpoint_every_steps`, and at the end |
-//!
-//! Checkpoints are written at the first update boundary at or after each
-//! multiple of `run.checkpoint_every_steps` and named by the step actually
-//! reached (the defaults, 2 actors × 10 envs × 500 steps = 10 000 steps per
-//! update, land exactly on the multiples). Ctrl-C (or SIGTERM) finishes the
-//! update in progress, writes a final checkpoint and exits 0; a second
-//! Ctrl-C exits at once.
+//! `eeac train --transport inproc`: training in one process. Actor threads
+//! step their environments and send chunks over channels; this thread runs
+//! the learner through [`driver::run`], which writes `progress.csv` and the
+//! checkpoints, and shows progress. The plumbing it shares with the
+//! launcher (the run directory, progress, Ctrl-C, the final report) is in
+//! [`crate::run`].
 
 use std::path::Path;
 use std::sync::Arc;
@@ -37,22 +20,13 @@ use eeac_common::train::SyncMode;
 use eeac_learner::driver::{self, Inbound, LoopSummary, RecvError, Transport};
 use eeac_learner::{Learner, store};
 
-use crate::cli::{TrainArgs, Transport as TransportArg};
+use crate::options::RunArgs;
 use crate::run::{self, Progress};
 
-/// Runs `eeac train`.
-pub fn run(args: TrainArgs) -> Result<()> {
-    let follow = args.eval_follow.then_some(args.eval_out);
-    match args.transport {
-        TransportArg::Shm => return crate::service::launch(args.run, true, follow),
-        TransportArg::Grpc => return crate::service::launch(args.run, false, follow),
-        TransportArg::Inproc if follow.is_some() => {
-            anyhow::bail!("--eval-follow needs a learner to follow: use --transport shm or grpc, not inproc")
-        }
-        TransportArg::Inproc => {}
-    }
-    let args = args.run;
-    let (config, out, resumed) = run::prepare(&args)?;
+/// Trains the run `args` defines in this process (`eeac train --transport
+/// inproc`), writes its final checkpoint and reports it against the PID.
+pub fn train(args: &RunArgs) -> Result<()> {
+    let (config, out, resumed) = run::prepare(args)?;
     let run_id = run::create_run_dir(&config, &out)?;
 
     let stop = run::stop_on_interrupt("finishing this update and writing a final checkpoint")?;
@@ -81,7 +55,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
 
 /// Trains `config` for its `run.total_steps` in a scratch directory and
 /// returns the end-to-end environment steps per second (for `eeac bench`).
-pub fn measure_inproc(config: &Config, scratch: &Path) -> Result<f64> {
+pub fn measure(config: &Config, scratch: &Path) -> Result<f64> {
     let mut learner = Learner::new(config);
     let stop = AtomicBool::new(false);
     let summary = train_inproc(config, &mut learner, scratch, "bench", &stop, true)?;
