@@ -11,7 +11,7 @@ sigmoid of a diagnostic build (experiments/widehead-3m).
 Each point is the mean over its training seeds of the final checkpoint's
 `ep` MAE and shaft energy (actuator noise off, the sweeps' 20 episodes of
 seed 1 000 003), divided by the PID's on the same episodes; the bars are one
-sample standard deviation. Writes frontier.png, frontier.svg and
+sample standard deviation. Writes frontier.png and
 frontier.csv beside this script.
 """
 import csv
@@ -150,7 +150,7 @@ def main():
     ax.legend(loc="upper right", fontsize=8)
     ax.grid(True, lw=0.3)
     fig.tight_layout()
-    for ext in ("png", "svg"):
+    for ext in ("png",):
         fig.savefig(os.path.join(HERE, f"frontier.{ext}"), dpi=130)
     with open(os.path.join(HERE, "frontier.csv"), "w", newline="") as f:
         w = csv.writer(f)
