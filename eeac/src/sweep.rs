@@ -78,7 +78,7 @@
 //! | `points.csv` | `point,name,dir,keys`: index, name, run directory, the point's own keys as an inline TOML table |
 //! | `runs/<index>-<slug>/config.toml` | the point's full configuration |
 //! | `runs/<index>-<slug>/s<S>/` | one training run (see `eeac train`), with its `train.log` |
-//! | `results.csv` | one row per point, seed, suite, actuator noise and controller ([`RESULTS_HEADER`]) |
+//! | `results.csv` | one row per point, seed, suite, actuator noise and controller (the columns of `columns.rs`) |
 //! | `summary.md` | mean ± sample std over seeds per point, the PID beside it, the ratios, and a ranking |
 //! | `mae-energy.png`, `.svg` | MAE against shaft energy on the `ep` suite without actuator noise |
 //!

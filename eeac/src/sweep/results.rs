@@ -14,7 +14,7 @@ use crate::columns::{self, Column};
 /// One metric of a row of `results.csv`: its column, and how
 /// `summary.md` shows it.
 pub(super) struct Metric {
-    /// The column (its name and its field of a [`Summary`]).
+    /// The column (its name and its field of a [`eeac_common::metrics::Summary`]).
     pub(super) column: Column,
     /// Label in `summary.md`.
     pub(super) label: &'static str,
