@@ -4,11 +4,9 @@
 
 mod bench;
 mod cli;
-mod csource;
 mod eval;
 mod export;
 mod follow;
-mod onnx;
 mod plot;
 mod report;
 mod run;
@@ -102,7 +100,17 @@ mod tests {
         for entry in std::fs::read_dir(&src).expect("src is readable") {
             let path = entry.expect("entry").path();
             let Some(name) = path.file_stem().and_then(|s| s.to_str()).map(str::to_owned) else { continue };
-            let text = std::fs::read_to_string(&path).expect("source is readable");
+            // A module with submodules is a directory: its files are one module here.
+            let files = if path.is_dir() {
+                let mut files: Vec<_> =
+                    std::fs::read_dir(&path).expect("module directory is readable").map(|e| e.expect("entry").path()).collect();
+                files.sort();
+                files
+            } else {
+                vec![path]
+            };
+            let text: String =
+                files.iter().map(|f| std::fs::read_to_string(f).expect("source is readable")).collect::<Vec<_>>().join("\n");
             let mut uses = BTreeSet::new();
             for line in text.lines().filter(|l| !l.trim_start().starts_with("//")) {
                 for (i, _) in line.match_indices("crate::") {

@@ -29,7 +29,7 @@
 
 use prost::Message;
 
-use crate::export::PolicyModel;
+use super::model::PolicyModel;
 
 /// `onnx.proto`'s `ModelProto`.
 #[derive(Clone, PartialEq, Message)]
@@ -361,7 +361,7 @@ pub fn encode(model: &PolicyModel) -> Vec<u8> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::export::tests::model;
+    use super::super::model::tests::model;
 
     #[test]
     fn the_model_decodes_back_with_its_names_metadata_and_weights() {

@@ -28,7 +28,7 @@ use std::fmt::Write as _;
 use eeac_common::nn::Head;
 use eeac_common::observation::BASE_OBS_DIM;
 
-use crate::export::PolicyModel;
+use super::model::PolicyModel;
 
 /// The two generated files.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -355,7 +355,7 @@ pub fn generate(model: &PolicyModel, header_name: &str) -> CFiles {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::export::tests::model;
+    use super::super::model::tests::model;
 
     #[test]
     fn literals_read_back_exactly() {
