@@ -1,7 +1,7 @@
 //! Kernel paths: which instruction set the network maths is compiled for,
 //! chosen at run time so that one binary runs on any x86-64 or aarch64 CPU.
 //!
-//! The kernels themselves are ordinary generic Rust (`mlp` and `adam`),
+//! The kernels themselves are ordinary generic Rust (`dense` and `adam`),
 //! written as fixed-size register blocks that the compiler vectorises. A
 //! [`Kernel`] decides under which target features that code is compiled and
 //! whether products and sums are fused:

@@ -78,6 +78,7 @@
 //! ```
 
 mod adam;
+mod dense;
 mod kernel;
 mod mlp;
 mod policy;
