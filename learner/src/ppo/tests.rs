@@ -1,0 +1,403 @@
+//! Tests of the update: bit-identical parameters from the same chunks (on
+//! one thread and on two), the refusal of bad chunks, annealing, the
+//! advantage normalisation, the bootstrap of the rollout values, and an
+//! exact resume from a checkpoint.
+
+use super::*;
+
+use eeac_common::obs_norm::ObsStats;
+
+/// The paper's observation width.
+const OBS_DIM: usize = eeac_common::observation::BASE_OBS_DIM;
+
+#[test]
+fn a_chunk_of_another_observation_width_is_refused() {
+    let learner = Learner::new(&config());
+    let good = chunk(&learner, 0, 0);
+    learner.check_chunk(&good).expect("the run's width");
+    let mut wide = config();
+    wide.obs.error_integral = true;
+    let err = learner.check_chunk(&chunk(&Learner::new(&wide), 0, 0)).expect_err("10 values, the run uses 7");
+    assert!(err.to_string().contains("observations of 10 values, the run's have 7"), "{err}");
+}
+
+fn config() -> Config {
+    let mut c = Config::default();
+    c.ppo.num_steps = 64;
+    c.run.total_steps = 10_000;
+    c.ppo.minibatch_size = 32;
+    c
+}
+
+/// A synthetic chunk: observations and actions from a fixed pattern, the
+/// log-probabilities the current policy gives them, and rewards that
+/// prefer small first action components.
+fn chunk(learner: &Learner, actor: u32, version: u64) -> TrajectoryChunk {
+    let obs_dim = learner.config().obs.dim();
+    let (n, t) = (4, learner.config().ppo.num_steps);
+    let obs: Vec<f32> =
+        (0..n * t * obs_dim).map(|k| ((k * 37 + actor as usize) % 101) as f32 / 50.0 - 1.0).collect();
+    let actions: Vec<f32> = (0..n * t * ACT_DIM).map(|k| ((k * 13) % 17) as f32 / 16.0).collect();
+    let mut policy = learner.agent().policy.clone();
+    let mut logprobs = vec![0.0; n * t];
+    policy.log_prob(&obs, &actions, &mut logprobs);
+    let rewards = (0..n * t).map(|i| -actions[i * ACT_DIM]).collect();
+    let truncated: Vec<bool> = (0..n * t).map(|i| i == n * (t - 1)).collect();
+    let mut obs_stats = ObsStats::new(obs_dim);
+    obs.chunks_exact(obs_dim).for_each(|o| obs_stats.push(o));
+    TrajectoryChunk {
+        actor_id: actor,
+        policy_version: version,
+        num_envs: n,
+        num_steps: t,
+        obs_dim,
+        obs,
+        actions,
+        logprobs,
+        rewards,
+        terminated: vec![false; n * t],
+        truncated,
+        next_obs: vec![0.1; n * obs_dim],
+        final_obs: vec![((n * (t - 1)) as u32, vec![0.2; obs_dim])],
+        obs_stats,
+        episodes: Vec::new(),
+    }
+}
+
+#[test]
+fn same_chunks_give_bit_identical_parameters() {
+    let config = config();
+    let mut a = Learner::new(&config);
+    let mut b = Learner::new(&config);
+    for _ in 0..3 {
+        let chunks = [chunk(&a, 0, a.version()), chunk(&a, 1, a.version())];
+        let sa = a.update(&chunks).expect("update");
+        let sb = b.update(&chunks).expect("update");
+        assert_eq!(sa, sb);
+    }
+    assert_eq!(a.agent().policy.params(), b.agent().policy.params());
+    assert_eq!(a.agent().value.params(), b.agent().value.params());
+    assert_eq!(a.version(), 3);
+    assert_eq!(a.global_step(), 3 * 2 * 4 * 64);
+}
+
+#[test]
+fn the_log_std_floor_holds_through_updates() {
+    let log_std = |l: &Learner| l.agent().policy.log_std().to_vec();
+    let run = |floor: Option<f64>| {
+        let mut config = config();
+        config.ppo.learning_rate = 3e-3;
+        config.ppo.log_std_min = floor;
+        let mut learner = Learner::new(&config);
+        for _ in 0..5 {
+            let chunks = [chunk(&learner, 0, learner.version()), chunk(&learner, 1, learner.version())];
+            learner.update(&chunks).expect("update");
+        }
+        log_std(&learner)
+    };
+    let init = config().ppo.log_std_init as f32;
+    let free = run(None);
+    // The synthetic rewards pull some log_std down: the floor is not vacuous.
+    assert!(free.iter().any(|s| *s < init), "{free:?}");
+    let floored = run(Some(f64::from(init)));
+    assert!(floored.iter().all(|s| *s >= init), "{floored:?}");
+    assert!(floored.contains(&init), "a clamped log_std sits on the floor: {floored:?}");
+}
+
+#[test]
+fn critic_only_inputs_never_reach_the_policy() {
+    let mut config = config();
+    config.obs.critic_actuator_noise = true;
+    config.ppo.learning_rate = 3e-3;
+    let critic = config.obs.critic_inputs();
+    assert_eq!(critic, 7..11);
+    let mut learner = Learner::new(&config);
+    let first_value_layer = |l: &Learner| l.agent().value.params()[..32 * 11].to_vec();
+    let value_before = first_value_layer(&learner);
+    assert!(learner.agent().policy.is_blind_to(critic.clone()));
+    for _ in 0..3 {
+        let chunks = [chunk(&learner, 0, learner.version()), chunk(&learner, 1, learner.version())];
+        learner.update(&chunks).expect("update");
+    }
+    let policy = &learner.agent().policy;
+    assert!(policy.is_blind_to(critic.clone()), "a critic-only weight moved");
+    assert!(!policy.is_blind_to(0..7), "the policy's own inputs did learn");
+    // The value net does read them: its weights on them moved.
+    let value_after = first_value_layer(&learner);
+    let moved = (0..32).any(|j| critic.clone().any(|i| value_after[j * 11 + i] != value_before[j * 11 + i]));
+    assert!(moved, "the value net's critic-only weights did not learn");
+    // And the policy's output ignores whatever they hold.
+    let mut policy = policy.clone();
+    let obs: Vec<f32> = (0..11).map(|i| 0.1 * i as f32).collect();
+    let mut noisy = obs.clone();
+    noisy[7..].copy_from_slice(&[0.9, -0.4, 3.0, -7.0]);
+    let (mut a, mut b) = ([0.0; 4], [0.0; 4]);
+    policy.act_deterministic(&obs, &mut a);
+    policy.act_deterministic(&noisy, &mut b);
+    assert_eq!(a, b);
+}
+
+#[test]
+fn whole_batch_advantage_normalisation() {
+    let mut adv = vec![1.0f32, 2.0, 3.0, 6.0];
+    normalize_advantages(&mut adv);
+    // mean 3, sample std sqrt(14/3).
+    let std = (14.0f64 / 3.0).sqrt();
+    for (a, x) in adv.iter().zip([1.0, 2.0, 3.0, 6.0]) {
+        assert!((f64::from(*a) - (x - 3.0) / std).abs() < 1e-6, "{adv:?}");
+    }
+    let mut one = vec![5.0f32];
+    normalize_advantages(&mut one);
+    assert_eq!(one, [0.0]);
+
+    // With one minibatch per epoch the two scopes normalise the same
+    // samples, so they agree up to rounding; with 32-sample minibatches
+    // they differ.
+    let run = |scope: AdvNormScope, minibatch: usize| {
+        let mut config = config();
+        config.ppo.adv_norm_scope = scope;
+        config.ppo.minibatch_size = minibatch;
+        let mut learner = Learner::new(&config);
+        for _ in 0..2 {
+            let chunks = [chunk(&learner, 0, learner.version())];
+            learner.update(&chunks).expect("update");
+        }
+        learner.agent().policy.params().to_vec()
+    };
+    let whole = 4 * 64;
+    let (a, b) = (run(AdvNormScope::Minibatch, whole), run(AdvNormScope::Batch, whole));
+    let diff = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+    assert!(diff < 1e-5, "one minibatch: scopes differ by {diff}");
+    let (a, b) = (run(AdvNormScope::Minibatch, 32), run(AdvNormScope::Batch, 32));
+    let diff = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+    assert!(diff > 1e-4, "32-sample minibatches: scopes agree ({diff})");
+}
+
+#[test]
+fn bad_chunks_are_refused_and_change_nothing() {
+    let config = config();
+    let mut learner = Learner::new(&config);
+    let before = learner.agent().policy.params().to_vec();
+    let future = chunk(&learner, 0, 5);
+    let err = learner.update(&[future]).expect_err("future version refused").to_string();
+    assert!(err.contains("future"), "{err}");
+    let mut short = chunk(&learner, 0, 0);
+    short.rewards.pop();
+    assert!(learner.update(&[short]).expect_err("bad shape refused").to_string().contains("rewards"));
+    let mut nan = chunk(&learner, 0, 0);
+    nan.obs[10] = f32::NAN;
+    assert!(learner.update(&[nan]).expect_err("NaN refused").to_string().contains("not finite"));
+    assert_eq!(learner.agent().policy.params(), &before[..]);
+    assert_eq!((learner.version(), learner.global_step()), (0, 0));
+}
+
+#[test]
+fn repeated_updates_fit_the_value_and_follow_the_advantage() {
+    let mut config = config();
+    config.ppo.learning_rate = 3e-3;
+    config.ppo.anneal_lr = false;
+    let mut learner = Learner::new(&config);
+    let first = learner.update(&[chunk(&learner, 0, 0)]).expect("update");
+    let mut last = first;
+    for _ in 0..30 {
+        let c = chunk(&learner, 0, learner.version());
+        last = learner.update(&[c]).expect("update");
+    }
+    assert!(last.value_loss < 0.5 * first.value_loss, "{} -> {}", first.value_loss, last.value_loss);
+    // Rewards penalise motor 1's duty: its mean action must fall.
+    let obs = vec![0.0f32; OBS_DIM];
+    let (mut a0, mut a1) = ([0.0f32; ACT_DIM], [0.0f32; ACT_DIM]);
+    Learner::new(&config).agent().policy.clone().act_deterministic(&obs, &mut a0);
+    learner.agent().policy.clone().act_deterministic(&obs, &mut a1);
+    assert!(a1[0] < a0[0], "{a0:?} -> {a1:?}");
+}
+
+#[test]
+fn learning_rate_anneals_linearly_to_zero() {
+    let mut config = config();
+    config.run.total_steps = 4 * 4 * 64;
+    let mut learner = Learner::new(&config);
+    let mut lrs = Vec::new();
+    for _ in 0..4 {
+        let c = chunk(&learner, 0, learner.version());
+        lrs.push(learner.update(&[c]).expect("update").learning_rate);
+    }
+    for (lr, frac) in lrs.iter().zip([1.0, 0.75, 0.5, 0.25]) {
+        assert!((lr - 1e-4 * frac).abs() < 1e-12, "{lrs:?}");
+    }
+}
+
+#[test]
+fn a_partial_batch_does_not_raise_the_learning_rate() {
+    // Two actors' chunks per update; in the second update one is missing.
+    let mut config = config();
+    config.run.total_steps = 4 * 4 * 64 * 2;
+    let mut learner = Learner::new(&config);
+    let full = [chunk(&learner, 0, 0), chunk(&learner, 1, 0)];
+    learner.update(&full).expect("update");
+    let partial = learner.update(&[chunk(&learner, 0, 1)]).expect("update").learning_rate;
+    // 512 of 2048 steps are done: frac = 0.75, whatever the batch size.
+    assert!((partial - 0.75e-4).abs() < 1e-12, "{partial}");
+}
+
+#[test]
+fn a_diverging_update_restores_every_parameter() {
+    for threads in [1, 2] {
+        a_diverging_update_restores_every_parameter_on(threads);
+    }
+}
+
+fn a_diverging_update_restores_every_parameter_on(threads: usize) {
+    let config = config();
+    let mut learner = Learner::new(&config);
+    learner.set_threads(threads);
+    let before = (learner.agent().policy.params().to_vec(), learner.agent().value.params().to_vec());
+    let mut c = chunk(&learner, 0, 0);
+    // Finite but huge: the loss overflows to infinity a few minibatches in.
+    c.rewards[7] = 3e38;
+    let err = learner.update(&[c]).expect_err("diverges").to_string();
+    assert!(err.contains("diverged"), "{err}");
+    assert_eq!(learner.agent().policy.params(), &before.0[..]);
+    assert_eq!(learner.agent().value.params(), &before.1[..]);
+    assert_eq!(learner.agent().adam_policy.step, 0);
+    assert_eq!((learner.version(), learner.global_step()), (0, 0));
+    // And it can still train on good data.
+    let good = chunk(&learner, 0, 0);
+    learner.update(&[good]).expect("update");
+}
+
+/// The next-state values `assemble` feeds GAE: V(obs[t+1]) inside an
+/// episode, V(final_obs) after a truncation (also at the chunk's last
+/// step, where next_obs is already the reset observation), V(next_obs)
+/// after a last step that continues.
+#[test]
+fn assemble_bootstraps_from_the_right_observations() {
+    let mut config = config();
+    config.ppo.num_steps = 4;
+    config.ppo.minibatch_size = 2;
+    let mut learner = Learner::new(&config);
+    let obs: Vec<f32> = (0..4 * OBS_DIM).map(|k| (k as f32 * 0.37).sin()).collect();
+    let fin1 = vec![0.7f32; OBS_DIM];
+    let fin3 = vec![-0.4f32; OBS_DIM];
+    let next = [0.9f32; OBS_DIM];
+    let mut obs_stats = ObsStats::new(OBS_DIM);
+    obs.chunks_exact(OBS_DIM).for_each(|o| obs_stats.push(o));
+    let rewards = vec![-0.5f32, -0.25, -1.0, -0.125];
+    let mk = |truncated_last: bool| TrajectoryChunk {
+        actor_id: 0,
+        policy_version: 0,
+        num_envs: 1,
+        num_steps: 4,
+        obs_dim: OBS_DIM,
+        obs: obs.clone(),
+        actions: vec![0.5; 4 * ACT_DIM],
+        logprobs: vec![0.0; 4],
+        rewards: rewards.clone(),
+        terminated: vec![false; 4],
+        truncated: vec![false, true, false, truncated_last],
+        next_obs: next.to_vec(),
+        final_obs: if truncated_last {
+            vec![(1, fin1.to_vec()), (3, fin3.to_vec())]
+        } else {
+            vec![(1, fin1.to_vec())]
+        },
+        obs_stats: obs_stats.clone(),
+        episodes: Vec::new(),
+    };
+    for truncated_last in [true, false] {
+        let chunk = mk(truncated_last);
+        let v = |o: &[f32]| {
+            let mut out = [0.0f32];
+            learner.agent.value.clone().forward(o, &mut out);
+            f64::from(out[0])
+        };
+        let values: Vec<f64> = (0..4).map(|t| v(&obs[t * OBS_DIM..(t + 1) * OBS_DIM])).collect();
+        let next_values = [values[1], v(&fin1), values[3], if truncated_last { v(&fin3) } else { v(&next) }];
+        let (g, l) = (0.99f64, 0.95f64);
+        let delta: Vec<f64> =
+            (0..4).map(|t| f64::from(rewards[t]) * 0.1 + g * next_values[t] - values[t]).collect();
+        // Episodes: steps 0-1 (truncated at 1) and 2-3.
+        let want = [delta[0] + g * l * delta[1], delta[1], delta[2] + g * l * delta[3], delta[3]];
+        learner.assemble(std::slice::from_ref(&chunk), 0.99, 0.95, 0.1);
+        for t in 0..4 {
+            let got = f64::from(learner.batch.b_advantages[t]);
+            assert!((got - want[t]).abs() < 1e-5, "truncated_last {truncated_last}, t {t}: {got} vs {}", want[t]);
+        }
+    }
+}
+
+#[test]
+fn explained_variance_matches_closed_form() {
+    assert!((explained_variance(&[1.0, 2.0, 3.0], &[1.0, 2.0, 3.0]) - 1.0).abs() < 1e-12);
+    assert!(explained_variance(&[0.0; 3], &[1.0, 2.0, 3.0]).abs() < 1e-12);
+    assert!(explained_variance(&[0.0; 2], &[1.0, 1.0]).is_nan());
+}
+
+/// Trains `one` (1 thread) and `two` on the same 3 chunks and checks
+/// that they end with the same bits.
+fn same_bits(mut one: Learner, mut two: Learner) -> Learner {
+    one.set_threads(1);
+    two.set_threads(2);
+    assert_eq!((one.threads(), two.threads()), (1, 2));
+    for version in 0..3 {
+        let c = chunk(&one, 0, version);
+        let (s1, s2) = (one.update(std::slice::from_ref(&c)).expect("update"), two.update(&[c]).expect("update"));
+        assert_eq!(s1, s2);
+        assert!(s1.grad_norm > 0.0 && s1.value_loss > 0.0);
+    }
+    let (a, b) = (one.agent(), two.agent());
+    assert_eq!(a.policy.params(), b.policy.params());
+    assert_eq!(a.value.params(), b.value.params());
+    assert_eq!((&a.adam_policy, &a.adam_value), (&b.adam_policy, &b.adam_value));
+    assert_eq!(one.split_updates(), 0);
+    two
+}
+
+#[test]
+fn two_threads_give_the_same_bits_as_one() {
+    let config = config();
+    let mut two = Learner::new(&config);
+    two.set_split_fallback(false, None);
+    let two = same_bits(Learner::new(&config), two);
+    assert_eq!(two.split_updates(), 3, "every update ran on two threads");
+}
+
+#[test]
+fn two_threads_that_fall_back_to_one_part_way_give_the_same_bits() {
+    let config = config();
+    // Each update has 5 epochs of 8 minibatches: fall back in the
+    // first epoch, at the first minibatch of the second, and before the
+    // first minibatch.
+    for at in [3, 8, 0] {
+        let mut two = Learner::new(&config);
+        two.set_split_fallback(false, Some(at));
+        let two = same_bits(Learner::new(&config), two);
+        assert_eq!(two.split_updates(), 0, "fallback at {at}");
+        // After the first fallback the next 2 updates ran on one
+        // thread, so only one update tried two.
+        assert_eq!((two.split_failures, two.split_backoff), (1, 0), "fallback at {at}");
+    }
+    // A target KL that stops the epochs early, on two threads.
+    let mut early = config.clone();
+    early.ppo.target_kl = Some(1e-9);
+    let mut two = Learner::new(&early);
+    two.set_split_fallback(false, None);
+    let two = same_bits(Learner::new(&early), two);
+    assert_eq!(two.split_updates(), 3);
+}
+
+#[test]
+fn resumes_from_a_checkpoint_exactly() {
+    let config = config();
+    let mut a = Learner::new(&config);
+    let c0 = chunk(&a, 0, 0);
+    a.update(&[c0]).expect("update");
+    let bytes = a.checkpoint("t").to_bytes().expect("serialises");
+    let mut b = Learner::from_checkpoint(&Checkpoint::from_bytes(&bytes).expect("verifies")).expect("loads");
+    assert_eq!((b.version(), b.global_step(), b.updates()), (a.version(), a.global_step(), a.updates()));
+    let c1 = chunk(&a, 0, 1);
+    let sa = a.update(std::slice::from_ref(&c1)).expect("update");
+    let sb = b.update(&[c1]).expect("update");
+    assert_eq!(sa, sb);
+    assert_eq!(a.agent().policy.params(), b.agent().policy.params());
+}
