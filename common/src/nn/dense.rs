@@ -1,5 +1,5 @@
 //! The register-blocked dense kernels every layer runs on, apart from the
-//! layers themselves (`mlp`), which never see a register block.
+//! layers themselves (`mlp`, `gru`), which never see a register block.
 //!
 //! Activations are **sample-major** (`[sample][feature]`), and each kernel
 //! runs along the features of a block of samples:

@@ -211,7 +211,30 @@ impl Mlp {
         assert_eq!(cache.acts.len(), self.num_layers() + 1, "backward needs a forward pass of this MLP first");
         assert_eq!(d_output.len(), batch * self.output_dim(), "d_output length for batch {batch}");
         let kernel = cache.kernel;
-        kernel.run(BackwardOp { mlp: self, params, cache, d_output, grad });
+        kernel.run(BackwardOp { mlp: self, params, cache, d_output, grad, d_input: None });
+    }
+
+    /// [`Mlp::backward`], and also **writes** dL/d(input) (sample-major,
+    /// `B × input_dim`) into `d_input`: `δ₀ᵀ W₀` of the first layer's
+    /// `δ₀`, for a layer below the MLP (the policy's GRU).
+    ///
+    /// # Panics
+    /// As [`Mlp::backward`], and if `d_input` is not `B × input_dim` long.
+    pub fn backward_to_input<T: Real>(
+        &self,
+        params: &[T],
+        cache: &mut MlpCache<T>,
+        d_output: &[T],
+        grad: &mut [T],
+        d_input: &mut [T],
+    ) {
+        assert_eq!(d_input.len(), cache.batch * self.input_dim(), "d_input length for batch {}", cache.batch);
+        assert_eq!(params.len(), self.num_params(), "MLP parameter length");
+        assert_eq!(grad.len(), self.num_params(), "MLP gradient length");
+        assert_eq!(cache.acts.len(), self.num_layers() + 1, "backward needs a forward pass of this MLP first");
+        assert_eq!(d_output.len(), cache.batch * self.output_dim(), "d_output length for batch {}", cache.batch);
+        let kernel = cache.kernel;
+        kernel.run(BackwardOp { mlp: self, params, cache, d_output, grad, d_input: Some(d_input) });
     }
 }
 
@@ -260,6 +283,8 @@ struct BackwardOp<'a, T> {
     cache: &'a mut MlpCache<T>,
     d_output: &'a [T],
     grad: &'a mut [T],
+    /// Where dL/d(input) goes, if wanted.
+    d_input: Option<&'a mut [T]>,
 }
 
 impl<T: Real> KernelOp for BackwardOp<'_, T> {
@@ -267,7 +292,7 @@ impl<T: Real> KernelOp for BackwardOp<'_, T> {
 
     #[inline(always)]
     fn run<S: pulp::Simd>(self, lanes: Lanes<S>) {
-        let BackwardOp { mlp, params, cache, d_output, grad } = self;
+        let BackwardOp { mlp, params, cache, d_output, grad, mut d_input } = self;
         let batch = cache.batch;
         let MlpCache { acts, delta, delta_below, grad_t, .. } = cache;
         delta.clear();
@@ -296,6 +321,9 @@ impl<T: Real> KernelOp for BackwardOp<'_, T> {
                 let rows = Rows { a: delta, m: n_out, mat: &params[weights], n: n_in, init: None };
                 rows.run::<S, EPI_TANH_SLOPE>(lanes, x, delta_below);
                 std::mem::swap(delta, delta_below);
+            } else if let Some(d_input) = d_input.as_deref_mut() {
+                let rows = Rows { a: delta, m: n_out, mat: &params[weights], n: n_in, init: None };
+                rows.run::<S, EPI_NONE>(lanes, &[], d_input);
             }
         }
     }
@@ -303,7 +331,7 @@ impl<T: Real> KernelOp for BackwardOp<'_, T> {
 
 /// A `rows × cols` matrix with orthonormal rows or columns (whichever are
 /// fewer) times `gain`; see [`Mlp::init_orthogonal`].
-fn orthogonal(rows: usize, cols: usize, gain: f64, rng: &mut Rng) -> DMatrix<f64> {
+pub(super) fn orthogonal(rows: usize, cols: usize, gain: f64, rng: &mut Rng) -> DMatrix<f64> {
     let draws: Vec<f64> = (0..rows * cols).map(|_| rng.sample(StandardNormal)).collect();
     let a = DMatrix::from_row_slice(rows, cols, &draws);
     let wide = rows < cols;
@@ -470,7 +498,7 @@ mod tests {
                 ForwardOp { mlp: &mlp, params: &params, input: &input, cache: &mut cache }
                     .run::<pulp::Scalar>(Lanes::Fused);
                 let mut grad = vec![0.0; mlp.num_params()];
-                BackwardOp { mlp: &mlp, params: &params, cache: &mut cache, d_output: &c, grad: &mut grad }
+                BackwardOp { mlp: &mlp, params: &params, cache: &mut cache, d_output: &c, grad: &mut grad, d_input: None }
                     .run::<pulp::Scalar>(Lanes::Fused);
                 (cache.output().to_vec(), grad)
             };
@@ -520,6 +548,38 @@ mod tests {
         mlp.backward(&params, &mut cache, &c, &mut grad);
         for (g2, g1) in grad.iter().zip(&once) {
             assert!((g2 - 2.0 * g1).abs() <= 1e-12 * g1.abs().max(1.0));
+        }
+    }
+
+    #[test]
+    fn the_input_gradient_matches_finite_differences() {
+        let mut rng = seed::rng(13, &[]);
+        let mlp = Mlp::new(&[6, 9, 4]);
+        let params: Vec<f64> = random_params(&mlp, &mut rng);
+        let batch = 5;
+        let mut input: Vec<f64> = random_vec(batch * 6, &mut rng);
+        let c: Vec<f64> = random_vec(batch * 4, &mut rng);
+        for kernel in Kernel::available() {
+            let mut cache = MlpCache::with_kernel(kernel);
+            let (mut grad, mut d_input) = (vec![0.0; mlp.num_params()], vec![0.0; batch * 6]);
+            mlp.forward(&params, &input, &mut cache);
+            mlp.backward_to_input(&params, &mut cache, &c, &mut grad, &mut d_input);
+            // The parameter gradient is backward's, bit for bit.
+            let mut plain = vec![0.0; mlp.num_params()];
+            mlp.forward(&params, &input, &mut cache);
+            mlp.backward(&params, &mut cache, &c, &mut plain);
+            assert_eq!(grad, plain);
+            for k in 0..input.len() {
+                let x0 = input[k];
+                let mut loss = |x: f64, cache: &mut MlpCache<f64>| {
+                    input[k] = x;
+                    let l: f64 = mlp.forward(&params, &input, cache).iter().zip(&c).map(|(o, c)| o * c).sum();
+                    input[k] = x0;
+                    l
+                };
+                let fd = (loss(x0 + 1e-6, &mut cache) - loss(x0 - 1e-6, &mut cache)) / 2e-6;
+                assert!((fd - d_input[k]).abs() <= 1e-7 * fd.abs() + 1e-9, "{kernel} input {k}: {fd} vs {}", d_input[k]);
+            }
         }
     }
 

@@ -79,6 +79,7 @@
 
 mod adam;
 mod dense;
+mod gru;
 mod kernel;
 mod mlp;
 mod policy;
@@ -88,6 +89,7 @@ mod tanh;
 mod value;
 
 pub use adam::{ADAM_BETA1, ADAM_BETA2, ADAM_EPS, Adam};
+pub use gru::{Gru, GruCache, GruRanges};
 pub use kernel::{KERNEL_NAMES, Kernel, KernelError, fma_probe};
 pub use mlp::{Mlp, MlpCache};
 pub use policy::{
