@@ -9,6 +9,14 @@
 //! starts at as its *generation*, appended to both paths, so it draws new
 //! episodes instead of replaying the run's first ones; generation 0 is the
 //! plain paths above.
+//!
+//! A recurrent policy keeps a state per environment: it carries over from
+//! step to step and from chunk to chunk, and is zeroed when the
+//! environment's episode ends (terminated or truncated), so the episode the
+//! environment auto-resets into starts from zero, as `eeac eval` starts
+//! one. At the first step of every training segment (`ppo.bptt_steps`
+//! steps) the worker stores the state it acts from in the chunk's
+//! `initial_states`, for the learner to replay the segment from.
 
 use eeac_common::Config;
 use eeac_common::env::{ACT_DIM, VecEnv};
@@ -17,6 +25,7 @@ use eeac_common::nn::Policy;
 use eeac_common::obs_norm::{ObsStats, apply_with};
 use eeac_common::rollout::{EpisodeStat, PolicySnapshot, TrajectoryChunk};
 use eeac_common::seed;
+use eeac_common::train::Recurrent;
 
 /// Stream index of environment seeds.
 pub const ENV_STREAM: u64 = 0xE4F;
@@ -63,6 +72,23 @@ pub struct RolloutWorker {
     logprobs: Vec<f32>,
     /// Episode totals per environment.
     episodes: Vec<EpisodeAcc>,
+    /// A recurrent policy's state per environment, `[e][state_dim]`
+    /// (empty for a feed-forward policy).
+    state: Vec<f32>,
+    /// Steps per training segment whose initial states the chunk carries
+    /// (a recurrent policy's `ppo.bptt_steps`).
+    segment_steps: usize,
+}
+
+/// Zeroes the state (`[e][state_dim]`) of every environment whose episode
+/// ended at this step, terminated or truncated: the episode it resets into
+/// starts from zero.
+fn reset_finished(state: &mut [f32], state_dim: usize, terminated: &[bool], truncated: &[bool]) {
+    for (e, (&term, &trunc)) in terminated.iter().zip(truncated).enumerate() {
+        if term || trunc {
+            state[e * state_dim..(e + 1) * state_dim].fill(0.0);
+        }
+    }
 }
 
 impl RolloutWorker {
@@ -94,8 +120,14 @@ impl RolloutWorker {
                 detail: format!("statistics of {} values for observations of {obs_dim}", snapshot.obs_norm.stats.dim()),
             });
         }
-        let policy = Policy::from_params(config.ppo.head, obs_dim, snapshot.policy_params.clone())
-            .map_err(|e| eeac_common::Error::InvalidChunk { what: "policy".into(), detail: e.to_string() })?;
+        let ppo = &config.ppo;
+        let params = snapshot.policy_params.clone();
+        let policy = match ppo.recurrent {
+            Recurrent::None => Policy::from_params(ppo.head, obs_dim, params),
+            Recurrent::Gru => Policy::from_params_gru(ppo.head, obs_dim, ppo.gru_hidden, params),
+        }
+        .map_err(|e| eeac_common::Error::InvalidChunk { what: "policy".into(), detail: e.to_string() })?;
+        let state = vec![0.0; num_envs * policy.state_dim()];
         let mut worker = RolloutWorker {
             actor_id,
             env,
@@ -110,6 +142,8 @@ impl RolloutWorker {
             actions: vec![0.0; num_envs * ACT_DIM],
             logprobs: vec![0.0; num_envs],
             episodes: vec![EpisodeAcc::default(); num_envs],
+            state,
+            segment_steps: ppo.bptt_steps,
         };
         worker.set_policy(snapshot)?;
         Ok(worker)
@@ -174,6 +208,8 @@ impl RolloutWorker {
             final_obs: Vec::new(),
             obs_stats: ObsStats::new(self.obs_dim),
             episodes: Vec::new(),
+            state_dim: self.policy.state_dim(),
+            initial_states: Vec::with_capacity(self.state.len() * t_max.div_ceil(self.segment_steps)),
         };
         let mut norm_obs = std::mem::take(&mut self.norm_obs);
         for t in 0..t_max {
@@ -184,7 +220,10 @@ impl RolloutWorker {
                 acc.abs_error += f64::from(o[0].abs() + o[1].abs() + o[2].abs()) / 3.0;
             }
             self.normalise_into(raw, &mut norm_obs);
-            self.policy.sample(&norm_obs, &mut self.rng, &mut self.actions, &mut self.logprobs);
+            if !self.state.is_empty() && t % self.segment_steps == 0 {
+                chunk.initial_states.extend_from_slice(&self.state);
+            }
+            self.policy.sample_step(&norm_obs, &mut self.state, &mut self.rng, &mut self.actions, &mut self.logprobs);
             chunk.obs.extend_from_slice(&norm_obs);
             chunk.actions.extend_from_slice(&self.actions);
             chunk.logprobs.extend_from_slice(&self.logprobs);
@@ -192,6 +231,8 @@ impl RolloutWorker {
             chunk.rewards.extend_from_slice(self.env.rewards());
             chunk.terminated.extend_from_slice(self.env.terminated());
             chunk.truncated.extend_from_slice(self.env.truncated());
+            let state_dim = chunk.state_dim;
+            reset_finished(&mut self.state, state_dim, self.env.terminated(), self.env.truncated());
             for e in 0..n {
                 let (term, trunc) = (self.env.terminated()[e], self.env.truncated()[e]);
                 if trunc {
@@ -255,6 +296,80 @@ mod tests {
         // Another actor id draws other environments.
         let mut c = RolloutWorker::new(&config, 4, 5, 0, &snapshot).expect("worker");
         assert_ne!(c.collect().expect("collects").rewards, ca.rewards);
+    }
+
+    /// A recurrent policy of 8 units on 25-step episodes, 60-step chunks
+    /// cut into segments of 10.
+    fn recurrent_config() -> Config {
+        let mut c = small_config();
+        c.ppo.num_steps = 60;
+        c.task.ep_episode_s = 0.025;
+        c.ppo.recurrent = Recurrent::Gru;
+        c.ppo.gru_hidden = 8;
+        c.ppo.bptt_steps = 10;
+        c
+    }
+
+    #[test]
+    fn a_recurrent_policy_keeps_each_envs_state_and_zeroes_it_at_episode_ends() {
+        let config = recurrent_config();
+        let agent = Agent::new(&config);
+        let (n, h, dim) = (3, 8, config.obs.dim());
+        let mut worker = RolloutWorker::new(&config, 0, n, 0, &agent.snapshot(0)).expect("worker");
+        let first = worker.collect().expect("collects");
+        let second = worker.collect().expect("collects");
+        for c in [&first, &second] {
+            c.validate().expect("valid chunk");
+            assert_eq!((c.state_dim, c.segments()), (h, 6));
+        }
+        // Replay every environment one step at a time from a zero state,
+        // zeroing it where the chunk says an episode ended: the same
+        // actions' log-probabilities and the same stored states, bit for bit.
+        let mut policy = agent.policy.clone();
+        let log_std = policy.log_std().to_vec();
+        let mut state = vec![0.0f32; n * h];
+        let mut ends = 0;
+        for c in [&first, &second] {
+            for t in 0..c.num_steps {
+                if t % 10 == 0 {
+                    assert_eq!(&c.initial_states[(t / 10) * n * h..(t / 10 + 1) * n * h], &state[..], "segment at {t}");
+                }
+                let mut mean = vec![0.0; n * ACT_DIM];
+                policy.act_deterministic_step(&c.obs[t * n * dim..(t + 1) * n * dim], &mut state, &mut mean);
+                for e in 0..n {
+                    let i = t * n + e;
+                    let action = &c.actions[i * ACT_DIM..(i + 1) * ACT_DIM];
+                    let lp = eeac_common::nn::gaussian_log_prob(action, &mean[e * ACT_DIM..(e + 1) * ACT_DIM], &log_std);
+                    assert_eq!(lp, c.logprobs[i], "step {t} env {e}");
+                    if c.terminated[i] || c.truncated[i] {
+                        state[e * h..(e + 1) * h].fill(0.0);
+                        ends += 1;
+                    }
+                }
+            }
+        }
+        // Episodes of 25 steps: ends at steps 24, 49 (first chunk) and 14,
+        // 39 (second), of every environment, each auto-reset into the next.
+        assert_eq!(ends, 4 * n);
+        // The segment at step 50 starts right after an episode end: zero.
+        assert!(first.initial_states[5 * n * h..6 * n * h].iter().all(|v| *v == 0.0));
+        // The state runs on across the chunk boundary (mid-episode) and
+        // through segments inside an episode.
+        assert!(second.initial_states[..n * h].iter().all(|v| *v != 0.0));
+        assert!(first.initial_states[n * h..2 * n * h].iter().all(|v| *v != 0.0));
+        // A feed-forward policy's chunks carry no state.
+        let mut mlp = RolloutWorker::new(&small_config(), 0, 2, 0, &Agent::new(&small_config()).snapshot(0)).expect("worker");
+        let c = mlp.collect().expect("collects");
+        assert_eq!((c.state_dim, c.initial_states.len()), (0, 0));
+    }
+
+    #[test]
+    fn terminated_and_truncated_episodes_both_zero_the_state() {
+        let mut state = vec![1.0f32; 4 * 2];
+        reset_finished(&mut state, 2, &[true, false, false, false], &[false, false, true, false]);
+        assert_eq!(state, [0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 1.0, 1.0]);
+        // A feed-forward policy keeps no state: nothing to zero.
+        reset_finished(&mut [], 0, &[true, true], &[false, true]);
     }
 
     #[test]

@@ -4,6 +4,11 @@
 //!   samples on the kernel path `PATH` (each one this CPU has): the PPO loss and its gradient for the policy (sigmoid head)
 //!   and the value net, the global gradient-norm clip, and an Adam update of
 //!   both networks. The paper's minibatch is 32 (spec/PPO.md, Table I).
+//! - `nn/ppo_step_gru/PATH/B`: the same step for a recurrent policy (a GRU
+//!   of 32 units in place of the first tanh layer, `ppo.recurrent = "gru"`)
+//!   on `B / 16` sequences of 16 steps, the GRU's backward pass through
+//!   time included; the value net is the same MLP. Side by side with
+//!   `nn/ppo_step` at the same `B`, the cost of the recurrent policy.
 //! - `nn/act_deterministic/PATH/256`: batched inference of the policy mean, as an
 //!   actor runs it for its environments.
 //!
@@ -16,7 +21,9 @@ use std::hint::black_box;
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use eeac_common::env::ACT_DIM;
-use eeac_common::nn::{Adam, Head, Kernel, Minibatch, Policy, PpoCoefs, PpoLoss, Real, Value, clip_grad_norm};
+use eeac_common::nn::{
+    Adam, Head, Kernel, Minibatch, Policy, PpoCoefs, PpoLoss, Real, Sequences, Value, clip_grad_norm,
+};
 use eeac_common::observation::BASE_OBS_DIM as OBS_DIM;
 use eeac_common::seed::{self, Rng};
 
@@ -59,6 +66,7 @@ fn ppo_step(c: &mut Criterion) {
                 b_advantages: &b_advantages,
                 b_returns: &b_returns,
                 b_values: &b_values,
+                seq: None,
             };
 
             let mut adam_pi = Adam::new(policy.params().len());
@@ -67,6 +75,70 @@ fn ppo_step(c: &mut Criterion) {
             let mut grad_v = vec![0.0; value.params().len()];
             let mut ppo = PpoLoss::new();
 
+            group.throughput(Throughput::Elements(batch as u64));
+            group.bench_function(BenchmarkId::new(kernel.name(), batch), |b| {
+                b.iter(|| {
+                    let stats = ppo.compute(&mut policy, &mut value, black_box(&mb), &COEFS, &mut grad_pi, &mut grad_v);
+                    let norm = clip_grad_norm(&mut [&mut grad_pi[..], &mut grad_v[..]], MAX_GRAD_NORM);
+                    adam_pi.step_on(kernel, policy.params_mut(), &grad_pi, LEARNING_RATE);
+                    adam_v.step_on(kernel, value.params_mut(), &grad_v, LEARNING_RATE);
+                    black_box((stats, norm))
+                })
+            });
+        }
+    }
+    group.finish();
+}
+
+/// Units of the benchmarked GRU and steps of its sequences.
+const GRU_HIDDEN: usize = 32;
+const SEQ_STEPS: usize = 16;
+
+fn ppo_step_gru(c: &mut Criterion) {
+    let mut group = c.benchmark_group("nn/ppo_step_gru");
+    for kernel in Kernel::available() {
+        for batch in [32usize, 64, 512] {
+            let seqs = batch / SEQ_STEPS;
+            let mut rng = seed::rng(1, &[batch as u64]);
+            let mut policy = Policy::<f32>::with_gru(Head::Sigmoid, OBS_DIM, GRU_HIDDEN, -1.6, &mut rng);
+            let mut value = Value::<f32>::new(OBS_DIM, &mut rng);
+            policy.set_kernel(kernel);
+            value.set_kernel(kernel);
+            // Sequences as an actor steps them, time-major.
+            let b_obs = normal(batch * OBS_DIM, 0.5, &mut rng);
+            let h0 = normal(seqs * GRU_HIDDEN, 0.3, &mut rng);
+            let resets = vec![false; batch];
+            let mut b_actions = vec![0.0; batch * ACT_DIM];
+            let mut b_logprobs = vec![0.0; batch];
+            let mut state = h0.clone();
+            for t in 0..SEQ_STEPS {
+                let rows = t * seqs..(t + 1) * seqs;
+                policy.sample_step(
+                    &b_obs[rows.start * OBS_DIM..rows.end * OBS_DIM],
+                    &mut state,
+                    &mut rng,
+                    &mut b_actions[rows.start * ACT_DIM..rows.end * ACT_DIM],
+                    &mut b_logprobs[rows],
+                );
+            }
+            let mut b_values = vec![0.0; batch];
+            value.forward(&b_obs, &mut b_values);
+            let b_advantages = normal(batch, 1.0, &mut rng);
+            let b_returns: Vec<f32> = b_values.iter().zip(&b_advantages).map(|(v, a)| v + a).collect();
+            let mb = Minibatch {
+                b_obs: &b_obs,
+                b_actions: &b_actions,
+                b_logprobs: &b_logprobs,
+                b_advantages: &b_advantages,
+                b_returns: &b_returns,
+                b_values: &b_values,
+                seq: Some(Sequences { h0: &h0, resets: &resets }),
+            };
+            let mut adam_pi = Adam::new(policy.params().len());
+            let mut adam_v = Adam::new(value.params().len());
+            let mut grad_pi = vec![0.0; policy.params().len()];
+            let mut grad_v = vec![0.0; value.params().len()];
+            let mut ppo = PpoLoss::new();
             group.throughput(Throughput::Elements(batch as u64));
             group.bench_function(BenchmarkId::new(kernel.name(), batch), |b| {
                 b.iter(|| {
@@ -102,5 +174,5 @@ fn act_deterministic(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, ppo_step, act_deterministic);
+criterion_group!(benches, ppo_step, ppo_step_gru, act_deterministic);
 criterion_main!(benches);

@@ -21,6 +21,17 @@
 //! | `adam.value.m`, `adam.value.v` | F32 | \[1345\] | Adam moments, flat value layout |
 //! | `adam.policy.step`, `adam.value.step` | F64 | \[1\] | Adam step counts |
 //!
+//! A recurrent policy (`ppo.recurrent = "gru"`, `H = ppo.gru_hidden`) has
+//! no `policy.fc0`: its GRU takes that place, and its MLP is `policy.fc0`
+//! (\[32, H\]) and `policy.fc1` (\[4, 32\]), fed by the GRU's state. The
+//! GRU's tensors are PyTorch's `nn.GRU` ones, gates `r`, `z`, `n` from the
+//! top: `policy.gru.weight_ih` (\[3H, 7\]), `policy.gru.weight_hh`
+//! (\[3H, H\]), `policy.gru.bias_ih` and `policy.gru.bias_hh` (\[3H\]).
+//! The Adam moments follow the flat layout of `crate::nn::Policy` (MLP,
+//! GRU, `log_std`). The hidden size is the configuration's and the
+//! tensors' shapes; a checkpoint whose tensors do not have the shapes its
+//! configuration gives is refused, naming the tensor.
+//!
 //! The deterministic action of a checkpoint for a raw observation `o` is
 //! `h = tanh(W0 x + b0)`, `h = tanh(W1 h + b1)`, `z = W2 h + b2`,
 //! `a = sigmoid(z)` (or `z` for the linear head), with
@@ -34,11 +45,12 @@ use crate::config::Config;
 use crate::env::ACT_DIM;
 use crate::error::{Error, Result};
 use crate::eval::Controller;
-use crate::nn::{Adam, Head, Mlp, Policy, Value, policy_num_params, value_num_params};
+use crate::nn::{Adam, Gru, Head, Mlp, Policy, Value, policy_num_params, recurrent_policy_num_params, value_num_params};
 use crate::obs_norm::{ObsNormalizer, ObsStats};
 use crate::observation::ObsConfig;
 use crate::rollout::PolicySnapshot;
 use crate::seed;
+use crate::train::Recurrent;
 
 /// Stream index of the network initialisation draws.
 pub const INIT_STREAM: u64 = 0x1417;
@@ -64,7 +76,11 @@ impl Agent {
     pub fn new(config: &Config) -> Agent {
         let mut rng = seed::rng(config.run.seed, &[INIT_STREAM]);
         let obs_dim = config.obs.dim();
-        let mut policy = Policy::new(config.ppo.head, obs_dim, config.ppo.log_std_init, &mut rng);
+        let ppo = &config.ppo;
+        let mut policy = match ppo.recurrent {
+            Recurrent::None => Policy::new(ppo.head, obs_dim, ppo.log_std_init, &mut rng),
+            Recurrent::Gru => Policy::with_gru(ppo.head, obs_dim, ppo.gru_hidden, ppo.log_std_init, &mut rng),
+        };
         if let Some(duty) = config.ppo.initial_mean_duty {
             policy.set_initial_mean(duty);
         }
@@ -89,6 +105,9 @@ impl Agent {
     pub fn to_tensors(&self) -> BTreeMap<String, Tensor> {
         let mut t = BTreeMap::new();
         put_mlp(&mut t, "policy", self.policy.mlp(), self.policy.params());
+        if let Some(gru) = self.policy.gru() {
+            put_gru(&mut t, gru, &self.policy.params()[self.policy.gru_range()]);
+        }
         t.insert("policy.log_std".into(), Tensor::f32(&[ACT_DIM], self.policy.log_std().to_vec()));
         put_mlp(&mut t, "value", self.value.mlp(), self.value.params());
         let s = &self.obs_norm.stats;
@@ -117,11 +136,30 @@ impl Agent {
             .map_err(|e| Error::InvalidCheckpoint(format!("its configuration does not load: {e}")))?;
         let shape = |e: crate::nn::ShapeError| Error::InvalidCheckpoint(e.to_string());
         let obs_dim = config.obs.dim();
-        let (n_policy, n_value) = (policy_num_params(obs_dim), value_num_params(obs_dim));
-        let policy_mlp = Policy::<f32>::from_params(config.ppo.head, obs_dim, vec![0.0; n_policy]).map_err(shape)?;
-        let mut policy_params = take_mlp(checkpoint, "policy", policy_mlp.mlp())?;
+        let (head, hidden) = (config.ppo.head, config.ppo.gru_hidden);
+        let build = |params: Vec<f32>| match config.ppo.recurrent {
+            Recurrent::None => Policy::from_params(head, obs_dim, params),
+            Recurrent::Gru => Policy::from_params_gru(head, obs_dim, hidden, params),
+        };
+        let n_policy = match config.ppo.recurrent {
+            Recurrent::None => policy_num_params(obs_dim),
+            Recurrent::Gru => recurrent_policy_num_params(obs_dim, hidden),
+        };
+        let n_value = value_num_params(obs_dim);
+        let shape_of = build(vec![0.0; n_policy]).map_err(shape)?;
+        let mut policy_params = take_mlp(checkpoint, "policy", shape_of.mlp())?;
+        match shape_of.gru() {
+            Some(gru) => policy_params.extend(take_gru(checkpoint, gru)?),
+            None => {
+                if let Some(name) = checkpoint.tensors.keys().find(|k| k.starts_with("policy.gru.")) {
+                    return Err(Error::InvalidCheckpoint(format!(
+                        "it holds {name} of a recurrent policy, but its configuration has ppo.recurrent = \"none\""
+                    )));
+                }
+            }
+        }
         policy_params.extend_from_slice(checkpoint.f32("policy.log_std", &[ACT_DIM])?);
-        let policy = Policy::from_params(config.ppo.head, obs_dim, policy_params).map_err(shape)?;
+        let policy = build(policy_params).map_err(shape)?;
         let value_mlp = Value::<f32>::from_params(obs_dim, vec![0.0; n_value]).map_err(shape)?;
         let value = Value::from_params(obs_dim, take_mlp(checkpoint, "value", value_mlp.mlp())?).map_err(shape)?;
         let mean = checkpoint.f64("obs_norm.mean", &[obs_dim])?.to_vec();
@@ -168,6 +206,33 @@ fn put_mlp(t: &mut BTreeMap<String, Tensor>, prefix: &str, mlp: &Mlp, params: &[
     }
 }
 
+/// The names of a GRU's tensors in a checkpoint, with their ranges in its
+/// flat parameters and their shapes.
+fn gru_tensors(gru: &Gru) -> [(&'static str, std::ops::Range<usize>, Vec<usize>); 4] {
+    let r = gru.ranges();
+    let (g3, n_in, h) = (3 * gru.hidden_dim(), gru.input_dim(), gru.hidden_dim());
+    [
+        ("policy.gru.weight_ih", r.w_ih, vec![g3, n_in]),
+        ("policy.gru.weight_hh", r.w_hh, vec![g3, h]),
+        ("policy.gru.bias_ih", r.b_ih, vec![g3]),
+        ("policy.gru.bias_hh", r.b_hh, vec![g3]),
+    ]
+}
+
+fn put_gru(t: &mut BTreeMap<String, Tensor>, gru: &Gru, params: &[f32]) {
+    for (name, range, shape) in gru_tensors(gru) {
+        t.insert(name.into(), Tensor::f32(&shape, params[range].to_vec()));
+    }
+}
+
+fn take_gru(c: &Checkpoint, gru: &Gru) -> Result<Vec<f32>> {
+    let mut params = vec![0.0; gru.num_params()];
+    for (name, range, shape) in gru_tensors(gru) {
+        params[range].copy_from_slice(c.f32(name, &shape)?);
+    }
+    Ok(params)
+}
+
 fn take_mlp(c: &Checkpoint, prefix: &str, mlp: &Mlp) -> Result<Vec<f32>> {
     let sizes = mlp.sizes();
     let mut params = vec![0.0; mlp.num_params()];
@@ -189,6 +254,9 @@ pub struct PolicyController {
     norm: Option<(Vec<f32>, Vec<f32>)>,
     /// The observation layout the policy was trained with, when known.
     obs: Option<ObsConfig>,
+    /// A recurrent policy's state (zeros at the start of an episode);
+    /// empty for a feed-forward policy.
+    state: Vec<f32>,
 }
 
 impl PolicyController {
@@ -198,6 +266,7 @@ impl PolicyController {
             policy: agent.policy.clone(),
             norm: agent.obs_norm.enabled.then(|| agent.obs_norm.coefficients()),
             obs: None,
+            state: vec![0.0; agent.policy.state_dim()],
         }
     }
 
@@ -208,16 +277,29 @@ impl PolicyController {
         PolicyController { obs: Some(config.obs.clone()), ..PolicyController::new(agent) }
     }
 
-    /// Deterministic actions for a batch of raw observations.
+    /// Deterministic actions for a batch of raw observations of a
+    /// feed-forward policy (for a recurrent one, a batch of one, the next
+    /// step of its episode).
     pub fn act_batch(&mut self, obs: &[f32], actions: &mut [f32]) {
-        match &self.norm {
-            None => self.policy.act_deterministic(obs, actions),
+        let x = match &self.norm {
+            None => std::borrow::Cow::Borrowed(obs),
             Some((mean, inv_std)) => {
                 let mut x = vec![0.0; obs.len()];
                 crate::obs_norm::apply_with(mean, inv_std, obs, &mut x);
-                self.policy.act_deterministic(&x, actions);
+                std::borrow::Cow::Owned(x)
             }
+        };
+        if self.state.is_empty() {
+            self.policy.act_deterministic(&x, actions);
+        } else {
+            self.policy.act_deterministic_step(&x, &mut self.state, actions);
         }
+    }
+
+    /// A recurrent policy's state after the last step (empty for a
+    /// feed-forward policy).
+    pub fn state(&self) -> &[f32] {
+        &self.state
     }
 
     /// The head of the policy.
@@ -227,7 +309,11 @@ impl PolicyController {
 }
 
 impl Controller for PolicyController {
-    fn reset(&mut self) {}
+    /// A new episode: a recurrent policy's state starts at zero, as the
+    /// actors start it.
+    fn reset(&mut self) {
+        self.state.fill(0.0);
+    }
 
     fn act(&mut self, obs: &[f32], _target_rad_s: [f64; 3]) -> [f32; ACT_DIM] {
         let mut out = [0.0; ACT_DIM];
@@ -295,8 +381,10 @@ mod tests {
         assert_eq!(back.obs_norm, agent.obs_norm);
         assert_eq!(back.adam_policy, agent.adam_policy);
         assert_eq!(back.adam_value, agent.adam_value);
-        let obs: Vec<f32> = (0..5 * dim).map(|k| (k as f32 * 0.37).sin() * 3.0).collect();
-        let (mut a, mut b) = (vec![0.0; 5 * ACT_DIM], vec![0.0; 5 * ACT_DIM]);
+        // A recurrent controller acts for one environment at a time.
+        let batch = if agent.policy.gru().is_some() { 1 } else { 5 };
+        let obs: Vec<f32> = (0..batch * dim).map(|k| (k as f32 * 0.37).sin() * 3.0).collect();
+        let (mut a, mut b) = (vec![0.0; batch * ACT_DIM], vec![0.0; batch * ACT_DIM]);
         PolicyController::new(&agent).act_batch(&obs, &mut a);
         PolicyController::new(&back).act_batch(&obs, &mut b);
         assert_eq!(a, b);
@@ -316,6 +404,71 @@ mod tests {
         let mut c = Agent::new(&config).to_checkpoint(meta(&config));
         c.tensors.insert("policy.log_std".into(), Tensor::f32(&[ACT_DIM], vec![f32::NAN; ACT_DIM]));
         assert!(Agent::from_checkpoint(&c).expect_err("NaN refused").to_string().contains("not finite"));
+    }
+
+    /// The default configuration with a recurrent policy of 12 units.
+    fn recurrent() -> Config {
+        let mut c = Config::default();
+        c.ppo.recurrent = Recurrent::Gru;
+        c.ppo.gru_hidden = 12;
+        c
+    }
+
+    #[test]
+    fn a_recurrent_checkpoint_round_trips_and_a_mismatched_one_is_refused() {
+        let config = recurrent();
+        round_trip(&config);
+        let c = Agent::new(&config).to_checkpoint(meta(&config));
+        assert_eq!(c.tensors["policy.gru.weight_ih"].shape, vec![36, 7]);
+        assert_eq!(c.tensors["policy.gru.weight_hh"].shape, vec![36, 12]);
+        assert_eq!(c.tensors["policy.fc0.weight"].shape, vec![32, 12]);
+        assert!(!c.tensors.contains_key("policy.fc2.weight"));
+        // A GRU of another width than the configuration's.
+        let mut wrong = c.clone();
+        wrong.tensors.insert("policy.gru.weight_hh".into(), Tensor::f32(&[30, 10], vec![0.0; 300]));
+        let err = Agent::from_checkpoint(&wrong).expect_err("shape mismatch refused").to_string();
+        assert!(err.contains("policy.gru.weight_hh"), "{err}");
+        // The configuration says 16 units, the tensors have 12.
+        let mut wider = recurrent();
+        wider.ppo.gru_hidden = 16;
+        let relabelled = Checkpoint { meta: meta(&wider), tensors: c.tensors.clone() };
+        assert!(Agent::from_checkpoint(&relabelled).is_err());
+        // GRU tensors under a feed-forward configuration.
+        let plain = Checkpoint { meta: meta(&Config::default()), tensors: c.tensors.clone() };
+        let err = Agent::from_checkpoint(&plain).expect_err("recurrent tensors, feed-forward config").to_string();
+        assert!(err.contains("policy.gru") || err.contains("policy.fc"), "{err}");
+    }
+
+    #[test]
+    fn a_recurrent_controller_keeps_its_state_within_an_episode_and_resets_it() {
+        let agent = Agent::new(&recurrent());
+        let mut controller = PolicyController::new(&agent);
+        let obs: Vec<[f32; 7]> = (0..6).map(|t| std::array::from_fn(|k| ((t * 7 + k) as f32 * 0.61).sin())).collect();
+        let episode = |c: &mut PolicyController| -> Vec<[f32; ACT_DIM]> {
+            c.reset();
+            obs.iter().map(|o| c.act(o, [0.0; 3])).collect()
+        };
+        let first = episode(&mut controller);
+        assert!(controller.state().iter().any(|v| *v != 0.0));
+        // A reset starts the next episode from zero: the same actions.
+        assert_eq!(episode(&mut controller), first);
+        // The state matters: the same observation later in the episode
+        // gives another action than at its start.
+        controller.reset();
+        let at_start = controller.act(&obs[3], [0.0; 3]);
+        assert_ne!(at_start, first[3]);
+        // The policy stepped by hand from a zero state gives the same.
+        let mut policy = agent.policy.clone();
+        let mut state = vec![0.0; 12];
+        let norm: Vec<f32> = {
+            let (mean, inv_std) = agent.obs_norm.coefficients();
+            let mut x = vec![0.0; 7];
+            crate::obs_norm::apply_with(&mean, &inv_std, &obs[0], &mut x);
+            x
+        };
+        let mut a = [0.0; ACT_DIM];
+        policy.act_deterministic_step(&norm, &mut state, &mut a);
+        assert_eq!(a, first[0]);
     }
 
     #[test]

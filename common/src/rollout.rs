@@ -26,6 +26,11 @@ pub struct EpisodeStat {
 /// snapshot of `policy_version`), so the learner can recompute exactly the
 /// log-probabilities the actor sampled with. `obs_stats` summarises the raw
 /// observations for the learner's running normaliser.
+///
+/// A recurrent policy's chunk also carries the state its policy had at the
+/// start of every training segment (`ppo.bptt_steps` steps of one
+/// environment): the learner replays each segment from it. A feed-forward
+/// policy's chunk has `state_dim` 0 and no states.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrajectoryChunk {
     /// Actor that produced the chunk.
@@ -59,12 +64,31 @@ pub struct TrajectoryChunk {
     pub obs_stats: ObsStats,
     /// Episodes that ended inside the chunk.
     pub episodes: Vec<EpisodeStat>,
+    /// Values of a recurrent policy's state per environment (its GRU's
+    /// units); 0 for a feed-forward policy.
+    #[serde(default)]
+    pub state_dim: usize,
+    /// The state each environment's policy started each segment with,
+    /// `[k][e][state_dim]` for segment `k` (steps `k · L ..` with
+    /// `L = num_steps / segments`), after any reset at its first step;
+    /// empty for a feed-forward policy.
+    #[serde(default)]
+    pub initial_states: Vec<f32>,
 }
 
 impl TrajectoryChunk {
     /// Environment steps in the chunk.
     pub fn steps(&self) -> usize {
         self.num_envs * self.num_steps
+    }
+
+    /// Training segments per environment whose initial states the chunk
+    /// carries (0 for a feed-forward policy's chunk).
+    pub fn segments(&self) -> usize {
+        match self.num_envs * self.state_dim {
+            0 => 0,
+            per_segment => self.initial_states.len() / per_segment,
+        }
     }
 
     /// Checks shapes and values: at least one environment and step, every
@@ -108,6 +132,35 @@ impl TrajectoryChunk {
             if let Some(i) = values.iter().position(|v| !v.is_finite()) {
                 return Err(bad(what, format!("value {} at index {i} is not finite", values[i])));
             }
+        }
+        if self.state_dim > crate::train::MAX_GRU_HIDDEN {
+            return Err(bad(
+                "state_dim",
+                format!("{} is not a state width (0 to {})", self.state_dim, crate::train::MAX_GRU_HIDDEN),
+            ));
+        }
+        let per_segment = self.num_envs * self.state_dim;
+        let whole = match per_segment {
+            0 => self.initial_states.is_empty(),
+            _ => {
+                let k = self.initial_states.len() / per_segment;
+                self.initial_states.len() % per_segment == 0 && k > 0 && self.num_steps % k == 0
+            }
+        };
+        if !whole {
+            return Err(bad(
+                "initial_states",
+                format!(
+                    "{} values are not whole segments of {} environments x {} state values that divide {} steps",
+                    self.initial_states.len(),
+                    self.num_envs,
+                    self.state_dim,
+                    self.num_steps
+                ),
+            ));
+        }
+        if let Some(i) = self.initial_states.iter().position(|v| !v.is_finite()) {
+            return Err(bad("initial_states", format!("value {} at index {i} is not finite", self.initial_states[i])));
         }
         if let Some(i) = (0..n).find(|&i| self.terminated[i] && self.truncated[i]) {
             return Err(bad("terminated", format!("step {i} is both terminated and truncated")));
@@ -187,7 +240,27 @@ mod tests {
             final_obs: vec![(1, vec![0.2; OBS_DIM]), (4, vec![0.3; OBS_DIM])],
             obs_stats,
             episodes: vec![EpisodeStat { episode_return: -1.0, length: 2, mean_abs_rate_error_rad_s: 0.5 }],
+            state_dim: 0,
+            initial_states: Vec::new(),
         }
+    }
+
+    #[test]
+    fn recurrent_states_must_be_whole_finite_segments() {
+        // 2 envs x 3 steps: one segment of 3 steps, or three of 1.
+        let with = |dim: usize, len: usize| TrajectoryChunk { state_dim: dim, initial_states: vec![0.25; len], ..valid() };
+        for (dim, len) in [(4, 8), (4, 24), (1, 2)] {
+            let c = with(dim, len);
+            c.validate().expect("whole segments");
+            assert_eq!(c.segments(), len / (2 * dim));
+        }
+        // Not whole, two segments of 1.5 steps, none, no width, too wide.
+        for (dim, len) in [(4, 7), (4, 16), (4, 0), (0, 8), (crate::train::MAX_GRU_HIDDEN + 1, 0)] {
+            assert!(with(dim, len).validate().is_err(), "{dim} x {len} accepted");
+        }
+        let mut c = with(4, 8);
+        c.initial_states[5] = f32::NAN;
+        assert!(c.validate().expect_err("NaN state").to_string().contains("initial_states"));
     }
 
     #[test]

@@ -25,6 +25,22 @@ pub enum AdvNormScope {
     Batch,
 }
 
+pub use crate::nn::MAX_GRU_HIDDEN;
+
+/// The policy's network (`ppo.recurrent`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Recurrent {
+    /// Feed-forward: the paper's MLP, `obs_dim` → 32 → 32 → 4.
+    #[default]
+    None,
+    /// A GRU of `ppo.gru_hidden` units as the policy's input layer, in
+    /// place of its first tanh layer: `obs_dim` → GRU → 32 → 4. The value
+    /// net stays the feed-forward MLP: it is trained on the same
+    /// observations and only ever evaluated in the learner.
+    Gru,
+}
+
 /// The `[ppo]` section.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -104,6 +120,33 @@ pub struct PpoConfig {
     /// 0.1). Both scales reach a similar policy by 10 M steps; 0.1 gets there
     /// 3 M steps sooner. See the README's learning section for the numbers.
     pub reward_scale: f64,
+    /// The policy's network: `"none"` (the default), the paper's MLP, or
+    /// `"gru"`, a recurrent policy whose first layer is a GRU of
+    /// `gru_hidden` units (a documented deviation of the network from the
+    /// paper's). A recurrent policy keeps a state per environment, reset
+    /// at every episode end; PPO trains it with truncated backpropagation
+    /// through time over segments of `bptt_steps` steps of each
+    /// environment, each started from the state the actor stored for it.
+    /// Training, resuming, `eeac eval`, `report`, `sweep` and the live
+    /// evaluator run it; `eeac export` refuses it (the ONNX and C writers
+    /// know only the feed-forward network).
+    #[serde(skip_serializing_if = "is_feed_forward")]
+    pub recurrent: Recurrent,
+    /// Units of the GRU (`recurrent = "gru"`; 1 to [`MAX_GRU_HIDDEN`]). Default 32, the
+    /// width of the layer it replaces.
+    pub gru_hidden: usize,
+    /// Steps of each training sequence of a recurrent policy (the
+    /// truncation length of backpropagation through time). It must divide
+    /// `num_steps` (each environment's rollout is cut into whole segments)
+    /// and `minibatch_size` (a minibatch is `minibatch_size / bptt_steps`
+    /// whole segments). Default 25.
+    pub bptt_steps: usize,
+}
+
+/// Whether `recurrent` is the default feed-forward network, whose
+/// configurations are written without the key (as before it existed).
+fn is_feed_forward(recurrent: &Recurrent) -> bool {
+    *recurrent == Recurrent::None
 }
 
 impl Default for PpoConfig {
@@ -130,6 +173,9 @@ impl Default for PpoConfig {
             initial_mean_duty: None,
             log_std_min: None,
             reward_scale: 0.1,
+            recurrent: Recurrent::None,
+            gru_hidden: 32,
+            bptt_steps: 25,
         }
     }
 }
@@ -175,7 +221,24 @@ impl Validate for PpoConfig {
                 });
             }
         }
-        check_positive(&join(key, "reward_scale"), self.reward_scale)
+        check_positive(&join(key, "reward_scale"), self.reward_scale)?;
+        check_count(&join(key, "gru_hidden"), self.gru_hidden, MAX_GRU_HIDDEN)?;
+        check_count(&join(key, "bptt_steps"), self.bptt_steps, 1_000_000)?;
+        if self.recurrent == Recurrent::Gru {
+            for (other, value) in [("num_steps", self.num_steps), ("minibatch_size", self.minibatch_size)] {
+                if value % self.bptt_steps != 0 {
+                    return Err(Error::ConfigInvalid {
+                        key: join(key, "bptt_steps"),
+                        reason: format!(
+                            "a recurrent policy trains on whole segments of {} steps, which must divide \
+                             ppo.{other} = {value}",
+                            self.bptt_steps
+                        ),
+                    });
+                }
+            }
+        }
+        Ok(())
     }
 }
 

@@ -55,7 +55,7 @@ impl<'a> Reader<'a> {
 }
 
 /// Bytes of a chunk header's fields, in declaration order.
-pub const CHUNK_HEADER_BYTES: usize = 4 * 2 + 8 * 2 + 4 * 6 + 8 + 8 * 2 * MAX_OBS_DIM;
+pub const CHUNK_HEADER_BYTES: usize = 4 * 2 + 8 * 2 + 4 * 8 + 8 + 8 * 2 * MAX_OBS_DIM;
 
 /// A chunk header from the first [`CHUNK_HEADER_BYTES`] of `r`.
 pub fn read_chunk_header(r: &mut Reader<'_>) -> ChunkHeader {
@@ -69,6 +69,8 @@ pub fn read_chunk_header(r: &mut Reader<'_>) -> ChunkHeader {
         num_final: r.u32(),
         num_episodes: r.u32(),
         obs_dim: r.u32(),
+        state_dim: r.u32(),
+        num_segments: r.u32(),
         reserved: r.u32(),
         obs_count: r.f64(),
         ..ChunkHeader::default()
@@ -88,7 +90,7 @@ pub fn write_chunk_header(h: &ChunkHeader, out: &mut Vec<u8>) {
     out.extend_from_slice(&h.actor_id.to_le_bytes());
     out.extend_from_slice(&h.policy_version.to_le_bytes());
     out.extend_from_slice(&h.seq.to_le_bytes());
-    for v in [h.num_envs, h.num_steps, h.num_final, h.num_episodes, h.obs_dim, h.reserved] {
+    for v in [h.num_envs, h.num_steps, h.num_final, h.num_episodes, h.obs_dim, h.state_dim, h.num_segments, h.reserved] {
         out.extend_from_slice(&v.to_le_bytes());
     }
     out.extend_from_slice(&h.obs_count.to_le_bytes());
@@ -106,6 +108,8 @@ pub fn read_params(r: &mut Reader<'_>) -> ParamsMessage {
         version: r.u64(),
         norm_enabled: r.u32(),
         obs_dim: r.u32(),
+        num_params: r.u32(),
+        reserved: r.u32(),
         norm_count: r.f64(),
         norm_mean: [0.0; MAX_OBS_DIM],
         norm_m2: [0.0; MAX_OBS_DIM],
@@ -132,6 +136,8 @@ pub fn write_params(m: &ParamsMessage, out: &mut Vec<u8>) {
     out.extend_from_slice(&m.version.to_le_bytes());
     out.extend_from_slice(&m.norm_enabled.to_le_bytes());
     out.extend_from_slice(&m.obs_dim.to_le_bytes());
+    out.extend_from_slice(&m.num_params.to_le_bytes());
+    out.extend_from_slice(&m.reserved.to_le_bytes());
     out.extend_from_slice(&m.norm_count.to_le_bytes());
     for v in m.norm_mean.iter().chain(&m.norm_m2) {
         out.extend_from_slice(&v.to_le_bytes());

@@ -4,6 +4,15 @@
 //! surrogate, value loss, global gradient-norm clip and Adam with a linearly
 //! annealed step size.
 //!
+//! A recurrent policy (`ppo.recurrent = "gru"`) is trained with truncated
+//! backpropagation through time: each environment's rollout is cut into
+//! segments of `ppo.bptt_steps` steps, each replayed from the state the
+//! actor's policy had at its start (carried in the chunk), and a
+//! minibatch is `minibatch_size / bptt_steps` whole segments drawn by the
+//! same shuffle, laid out time-major for the loss. The value net stays
+//! feed-forward and sees the same samples. A feed-forward policy's update
+//! is untouched by any of this.
+//!
 //! Determinism: chunks are taken in the order given (the caller sorts them
 //! by actor id), minibatch order comes from
 //! `seed::derive(run_seed, &[SHUFFLE_STREAM, update])`, and every reduction
@@ -17,10 +26,10 @@ use eeac_common::checkpoint::{Checkpoint, CheckpointMeta};
 use eeac_common::env::ACT_DIM;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use eeac_common::nn::{Adam, Minibatch, Policy, PpoCoefs, PpoLoss, PpoLossStats, Value, clip_grad_norm};
+use eeac_common::nn::{Adam, Minibatch, Policy, PpoCoefs, PpoLoss, PpoLossStats, Sequences, Value, clip_grad_norm};
 use eeac_common::rollout::{PolicySnapshot, TrajectoryChunk};
 use eeac_common::seed;
-use eeac_common::train::AdvNormScope;
+use eeac_common::train::{AdvNormScope, Recurrent};
 use rand::seq::SliceRandom;
 
 use crate::error::{LearnerError, Result};
@@ -81,6 +90,22 @@ pub enum Misfit {
         /// The run's.
         want: usize,
     },
+    /// A recurrent policy's state of another width than the run's policy
+    /// keeps (0 for a feed-forward policy).
+    StateWidth {
+        /// State values per environment in the chunk.
+        got: usize,
+        /// The run's.
+        want: usize,
+    },
+    /// Another number of training segments per environment than the
+    /// run's `num_steps / bptt_steps`.
+    Segments {
+        /// Segments whose initial states the chunk carries.
+        got: usize,
+        /// The run's.
+        want: usize,
+    },
     /// Made by a policy version the learner has not published yet.
     FutureVersion {
         /// The chunk's version.
@@ -95,6 +120,12 @@ impl std::fmt::Display for Misfit {
         match self {
             Misfit::Steps { got, want } => write!(f, "{got} steps per env, the run uses {want}"),
             Misfit::ObsDim { got, want } => write!(f, "observations of {got} values, the run's have {want}"),
+            Misfit::StateWidth { got, want } => {
+                write!(f, "a policy state of {got} values per environment, the run's policy keeps {want}")
+            }
+            Misfit::Segments { got, want } => {
+                write!(f, "initial states of {got} segments per environment, the run's rollouts have {want}")
+            }
             Misfit::FutureVersion { got, current } => {
                 write!(f, "policy version {got} is from the future (current {current})")
             }
@@ -107,10 +138,18 @@ impl std::fmt::Display for Misfit {
 /// both apply.
 pub fn misfit(chunk: &TrajectoryChunk, config: &Config, version: u64) -> Option<Misfit> {
     let (num_steps, obs_dim) = (config.ppo.num_steps, config.obs.dim());
+    let (state_dim, segments) = match config.ppo.recurrent {
+        Recurrent::None => (0, 0),
+        Recurrent::Gru => (config.ppo.gru_hidden, num_steps / config.ppo.bptt_steps),
+    };
     if chunk.num_steps != num_steps {
         Some(Misfit::Steps { got: chunk.num_steps, want: num_steps })
     } else if chunk.obs_dim != obs_dim {
         Some(Misfit::ObsDim { got: chunk.obs_dim, want: obs_dim })
+    } else if chunk.state_dim != state_dim {
+        Some(Misfit::StateWidth { got: chunk.state_dim, want: state_dim })
+    } else if chunk.segments() != segments {
+        Some(Misfit::Segments { got: chunk.segments(), want: segments })
     } else if chunk.policy_version > version {
         Some(Misfit::FutureVersion { got: chunk.policy_version, current: version })
     } else {
@@ -209,8 +248,46 @@ struct Batch {
     b_advantages: Vec<f32>,
     b_returns: Vec<f32>,
     b_values: Vec<f32>,
+    /// A recurrent policy's training segments; `None` for a feed-forward
+    /// policy.
+    segments: Option<Segments>,
     /// Gathered minibatch.
     mb: MinibatchBuffers,
+}
+
+/// The training segments of a recurrent policy's batch: `steps`
+/// consecutive steps of one environment each, in chunk order, then
+/// segment-major, then environment order (the chunks' `initial_states`
+/// order).
+#[derive(Debug, Default)]
+struct Segments {
+    /// Steps per segment (`ppo.bptt_steps`).
+    steps: usize,
+    /// Values of the state.
+    state_dim: usize,
+    /// The batch index of each segment's first sample.
+    first: Vec<usize>,
+    /// The distance in the batch between two steps of a segment (its
+    /// chunk's environment count).
+    stride: Vec<usize>,
+    /// Each segment's initial state, `[segment][state_dim]`.
+    h0: Vec<f32>,
+    /// Per sample: the state is zeroed before this step (an episode ended
+    /// at the step before, inside the segment).
+    resets: Vec<bool>,
+    /// Per sample: its segment.
+    segment_of: Vec<u32>,
+}
+
+impl Segments {
+    /// The samples of the segments `mb_segs`, time-major (`[t][s]`), as
+    /// the loss takes a minibatch of sequences.
+    fn samples(&self, mb_segs: &[usize], out: &mut Vec<usize>) {
+        out.clear();
+        for t in 0..self.steps {
+            out.extend(mb_segs.iter().map(|&s| self.first[s] + t * self.stride[s]));
+        }
+    }
 }
 
 /// One gathered minibatch (`b_obs[mb_inds]`, ...), owned.
@@ -222,6 +299,13 @@ struct MinibatchBuffers {
     advantages: Vec<f32>,
     returns: Vec<f32>,
     values: Vec<f32>,
+    /// A recurrent policy's minibatch: the initial states of its
+    /// sequences, `[s][state_dim]`, ...
+    h0: Vec<f32>,
+    /// ... and the resets of its samples.
+    resets: Vec<bool>,
+    /// Whether the minibatch is made of sequences.
+    sequences: bool,
 }
 
 impl MinibatchBuffers {
@@ -246,6 +330,18 @@ impl MinibatchBuffers {
             self.returns.push(b.b_returns[i]);
             self.values.push(b.b_values[i]);
         }
+        self.sequences = b.segments.is_some();
+        self.h0.clear();
+        self.resets.clear();
+        if let Some(seg) = &b.segments {
+            // Time-major: the first row of samples are the segments' first steps.
+            let seqs = mb_inds.len() / seg.steps;
+            for &i in &mb_inds[..seqs] {
+                let s = seg.segment_of[i] as usize;
+                self.h0.extend_from_slice(&seg.h0[s * seg.state_dim..(s + 1) * seg.state_dim]);
+            }
+            self.resets.extend(mb_inds.iter().map(|&i| seg.resets[i]));
+        }
     }
 
     /// The minibatch as the loss takes it.
@@ -257,6 +353,7 @@ impl MinibatchBuffers {
             b_advantages: &self.advantages,
             b_returns: &self.returns,
             b_values: &self.values,
+            seq: self.sequences.then_some(Sequences { h0: &self.h0, resets: &self.resets }),
         }
     }
 }
@@ -399,7 +496,9 @@ impl Learner {
             normalize_advantages(&mut self.batch.b_advantages);
         }
         let mut rng = seed::rng(self.config.run.seed, &[SHUFFLE_STREAM, self.updates]);
-        let mut b_inds: Vec<usize> = (0..batch_size).collect();
+        // A recurrent policy's minibatches are drawn as whole segments.
+        let draws = self.batch.segments.as_ref().map_or(batch_size, |s| s.first.len());
+        let mut b_inds: Vec<usize> = (0..draws).collect();
         let mut stats = UpdateStats { batch_size, learning_rate: lr, ..UpdateStats::default() };
         let mut minibatches = 0usize;
         // A failed update must leave nothing behind: keep what it changes.
@@ -527,7 +626,7 @@ impl Learner {
                         }
                     }
                 };
-                let outcome = epoch_loop(ppo, rng, b_inds, stats, minibatches, &mut step);
+                let outcome = epoch_loop(ppo, rng, b_inds, batch.segments.as_ref(), stats, minibatches, &mut step);
                 let fell_back = alone.is_some();
                 if outcome.is_ok() {
                     if !fell_back {
@@ -554,7 +653,8 @@ impl Learner {
                 mb.gather(batch, obs_dim, mb_inds);
                 one_thread_step(ppo, coefs, lr, &mb, &mut policy_side, &mut value_side)
             };
-            epoch_loop(ppo, rng, b_inds, stats, minibatches, &mut step)
+            let segments = batch.segments.as_ref();
+            epoch_loop(ppo, rng, b_inds, segments, stats, minibatches, &mut step)
         };
         batch.mb = mb;
         outcome
@@ -569,7 +669,35 @@ impl Learner {
             v.clear();
         }
         let two = self.threads >= 2;
+        let ppo = &self.config.ppo;
+        b.segments = (ppo.recurrent == Recurrent::Gru).then(|| Segments {
+            steps: ppo.bptt_steps,
+            state_dim: ppo.gru_hidden,
+            ..Segments::default()
+        });
         for c in chunks {
+            if let Some(seg) = b.segments.as_mut() {
+                // Checked by `check_chunk`: the chunk's states are the run's
+                // width and its segments `num_steps / bptt_steps`.
+                let offset = b.b_obs.len() / c.obs_dim;
+                let (n, len) = (c.num_envs, seg.steps);
+                for k in 0..c.num_steps / len {
+                    for e in 0..n {
+                        seg.first.push(offset + k * len * n + e);
+                        seg.stride.push(n);
+                    }
+                }
+                seg.h0.extend_from_slice(&c.initial_states);
+                let base = seg.first.len() - c.segments() * n;
+                for t in 0..c.num_steps {
+                    for e in 0..n {
+                        let before = t.checked_sub(1).map(|p| p * n + e);
+                        let ended = before.is_some_and(|i| c.terminated[i] || c.truncated[i]);
+                        seg.resets.push(t % len != 0 && ended);
+                        seg.segment_of.push((base + (t / len) * n + e) as u32);
+                    }
+                }
+            }
             let (n, t_max) = (c.num_envs, c.num_steps);
             let steps = c.steps();
             let mut values = vec![0.0f32; steps];
@@ -708,20 +836,32 @@ fn policy_adam_step(pi: &mut PolicySide<'_>, log_std_min: Option<f64>, lr: f64) 
 
 /// The epochs and minibatches of one update around `step`, which runs one
 /// minibatch (its indices) and returns its stats and gradient norm, or what
-/// diverged.
+/// diverged. With `segments`, `b_inds` are segments, drawn
+/// `minibatch_size / bptt_steps` at a time and handed to `step` as their
+/// samples, time-major.
 fn epoch_loop(
     ppo: &eeac_common::train::PpoConfig,
     rng: &mut seed::Rng,
     b_inds: &mut [usize],
+    segments: Option<&Segments>,
     stats: &mut UpdateStats,
     minibatches: &mut usize,
     step: &mut dyn FnMut(&[usize]) -> StepResult,
 ) -> Result<()> {
+    let per_minibatch = segments.map_or(ppo.minibatch_size, |s| (ppo.minibatch_size / s.steps).max(1));
+    let mut samples = Vec::new();
     for epoch in 0..ppo.update_epochs {
         b_inds.shuffle(rng);
         let mut epoch_kl = 0.0;
         let mut epoch_mbs = 0usize;
-        for (m, mb_inds) in b_inds.chunks(ppo.minibatch_size).enumerate() {
+        for (m, mb_draws) in b_inds.chunks(per_minibatch).enumerate() {
+            let mb_inds = match segments {
+                None => mb_draws,
+                Some(seg) => {
+                    seg.samples(mb_draws, &mut samples);
+                    &samples[..]
+                }
+            };
             let (s, norm) = step(mb_inds).map_err(|what| LearnerError::Diverged { epoch, minibatch: m, what })?;
             stats.value_loss += s.v_loss;
             stats.policy_loss += s.pg_loss;

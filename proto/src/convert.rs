@@ -5,6 +5,7 @@
 use eeac_common::env::ACT_DIM;
 use eeac_common::obs_norm::{ObsNormalizer, ObsStats};
 use eeac_common::observation::MAX_OBS_DIM;
+use eeac_common::train::MAX_GRU_HIDDEN;
 use eeac_common::rollout::{EpisodeStat, PolicySnapshot, TrajectoryChunk};
 
 use crate::v1;
@@ -153,6 +154,9 @@ impl From<&TrajectoryChunk> for v1::TrajectoryChunk {
                     mean_abs_rate_error_rad_s: e.mean_abs_rate_error_rad_s,
                 })
                 .collect(),
+            state_dim: c.state_dim as u32,
+            initial_states: (c.state_dim > 0)
+                .then(|| tensor(&c.initial_states, &[c.segments(), c.num_envs, c.state_dim])),
         }
     }
 }
@@ -174,6 +178,19 @@ impl TryFrom<v1::TrajectoryChunk> for TrajectoryChunk {
         }
         let finals = m.final_obs_index.len();
         let final_values = values("final_obs", m.final_obs.as_ref(), &[finals, obs_dim])?;
+        let state_dim = m.state_dim as usize;
+        let initial_states = match (state_dim, m.initial_states.as_ref()) {
+            (0, None) => Vec::new(),
+            (0, Some(_)) => {
+                return Err(WireError::shape("initial_states", "present without a state_dim".into()));
+            }
+            (_, t) => {
+                // The segment count is the sender's: the shape must be
+                // [segments, num_envs, state_dim] for some segments.
+                let segments = t.and_then(|t| t.shape.first()).copied().unwrap_or(0) as usize;
+                values("initial_states", t, &[segments, envs, state_dim])?
+            }
+        };
         let chunk = TrajectoryChunk {
             actor_id: m.actor_id,
             policy_version: m.policy_version,
@@ -203,6 +220,8 @@ impl TryFrom<v1::TrajectoryChunk> for TrajectoryChunk {
                     mean_abs_rate_error_rad_s: e.mean_abs_rate_error_rad_s,
                 })
                 .collect(),
+            state_dim,
+            initial_states,
         };
         validated(chunk)
     }
@@ -225,14 +244,25 @@ impl TryFrom<&v1::PolicyParameters> for PolicySnapshot {
         // Any observation width a configuration allows; the actor checks the
         // length against its own policy when it installs the parameters.
         let n = m.policy.as_ref().and_then(|t| t.shape.first()).map_or(0, |d| *d as usize);
-        let obs_dim = eeac_common::nn::obs_dim_of_policy(n).ok_or_else(|| {
-            WireError::shape("policy", format!("{n} parameters fit no policy of 1 to {MAX_OBS_DIM} inputs"))
+        let norm = m.obs_norm.as_ref().ok_or_else(|| WireError::shape("obs_norm", "missing".into()))?;
+        // A feed-forward policy's length gives its width; a recurrent one's
+        // must fit the normaliser's width with some GRU.
+        let width = norm.stats.as_ref().map_or(0, |s| s.mean.len());
+        let recurrent = (1..=MAX_OBS_DIM).contains(&width)
+            && (1..=MAX_GRU_HIDDEN).any(|h| eeac_common::nn::recurrent_policy_num_params(width, h) == n);
+        let obs_dim = eeac_common::nn::obs_dim_of_policy(n).or(recurrent.then_some(width)).ok_or_else(|| {
+            WireError::shape(
+                "policy",
+                format!(
+                    "{n} parameters fit no policy of 1 to {MAX_OBS_DIM} inputs, feed-forward or with a GRU of 1 to \
+                     {MAX_GRU_HIDDEN} units"
+                ),
+            )
         })?;
         let policy_params = values("policy", m.policy.as_ref(), &[n])?;
         if policy_params.iter().any(|v| !v.is_finite()) {
             return Err(WireError::non_finite("policy", "non-finite parameter".into()));
         }
-        let norm = m.obs_norm.as_ref().ok_or_else(|| WireError::shape("obs_norm", "missing".into()))?;
         Ok(PolicySnapshot {
             version: m.version,
             policy_params,
@@ -272,7 +302,57 @@ mod tests {
             final_obs: vec![(4, vec![0.9; OBS_DIM])],
             obs_stats: stats,
             episodes: vec![EpisodeStat { episode_return: -3.0, length: 3, mean_abs_rate_error_rad_s: 0.4 }],
+            state_dim: 0,
+            initial_states: Vec::new(),
         }
+    }
+
+    /// [`chunk`] of a recurrent policy with 5 state values, three segments
+    /// of one step each.
+    fn recurrent_chunk() -> TrajectoryChunk {
+        TrajectoryChunk { state_dim: 5, initial_states: (0..3 * 2 * 5).map(|k| k as f32 * -0.125).collect(), ..chunk() }
+    }
+
+    #[test]
+    fn a_recurrent_chunk_round_trips_with_its_states() {
+        let c = recurrent_chunk();
+        let wire = v1::TrajectoryChunk::from(&c);
+        assert_eq!(wire.initial_states.as_ref().expect("states").shape, vec![3, 2, 5]);
+        assert_eq!(TrajectoryChunk::try_from(wire).expect("valid"), c);
+        // A feed-forward chunk sends none.
+        assert!(v1::TrajectoryChunk::from(&chunk()).initial_states.is_none());
+        // States without a width, a width without states, a shape that is
+        // not [segments, envs, width], a NaN: each refused, naming the field.
+        let mut wire = v1::TrajectoryChunk::from(&c);
+        wire.state_dim = 0;
+        assert!(TrajectoryChunk::try_from(wire).expect_err("no width").to_string().contains("initial_states"));
+        let mut wire = v1::TrajectoryChunk::from(&c);
+        wire.initial_states = None;
+        assert!(TrajectoryChunk::try_from(wire).expect_err("no states").to_string().contains("initial_states"));
+        let mut wire = v1::TrajectoryChunk::from(&c);
+        wire.initial_states.as_mut().expect("states").shape = vec![3, 5, 2];
+        assert!(TrajectoryChunk::try_from(wire).expect_err("bad shape").to_string().contains("initial_states"));
+        let mut wire = v1::TrajectoryChunk::from(&c);
+        wire.state_dim = 4;
+        assert!(TrajectoryChunk::try_from(wire).expect_err("wrong width").to_string().contains("initial_states"));
+        let mut bad = c.clone();
+        bad.initial_states[7] = f32::INFINITY;
+        let err = TrajectoryChunk::try_from(v1::TrajectoryChunk::from(&bad)).expect_err("infinite state");
+        assert!(err.to_string().contains("initial_states"), "{err}");
+    }
+
+    #[test]
+    fn a_recurrent_snapshot_round_trips() {
+        let mut config = eeac_common::Config::default();
+        config.ppo.recurrent = eeac_common::train::Recurrent::Gru;
+        config.ppo.gru_hidden = 12;
+        let s = eeac_common::agent::Agent::new(&config).snapshot(3);
+        let wire = v1::PolicyParameters::from(&s);
+        assert_eq!(PolicySnapshot::try_from(&wire).expect("valid"), s);
+        let mut off = wire;
+        let n = s.policy_params.len() + 1;
+        off.policy = Some(tensor(&vec![0.0; n], &[n]));
+        assert!(PolicySnapshot::try_from(&off).is_err(), "a length no GRU gives");
     }
 
     #[test]

@@ -16,14 +16,16 @@
 //! | final index | `k` | `u32` step indices, stored as the word's bits |
 //! | final obs | `k * d` | |
 //! | episodes | `m * 5` | return (f64: low word, high word), length (u32 bits), rate error (f64: low, high) |
+//! | initial states | `s * num_envs * h` | a recurrent policy's state at the start of each of `s` training segments (`h = state_dim`; none for a feed-forward policy) |
 //!
 //! Integers and `f64`s are carried bit for bit (`f32::from_bits`), so a
 //! round trip is exact. The big arrays are plain `f32` runs: writing them is
 //! a `memcpy`, and so is reading them out.
 //!
 //! **Policy parameters**: one fixed-size [`ParamsMessage`], sized for the
-//! widest observation a configuration allows ([`MAX_OBS_DIM`]); its
-//! `obs_dim` says how much of each array is in use.
+//! widest observation and the widest recurrent policy a configuration
+//! allows ([`MAX_OBS_DIM`], [`MAX_POLICY_NUM_PARAMS`]); its `obs_dim` and
+//! `num_params` say how much of each array is in use.
 //!
 //! Decoding trusts nothing: every length is computed from the header and
 //! must match the slice exactly, flags must be one of the three values,
@@ -32,7 +34,7 @@
 //! [`WireError`]s with the same categories as on the gRPC edge.
 
 use eeac_common::env::ACT_DIM;
-use eeac_common::nn::{MAX_POLICY_NUM_PARAMS, policy_num_params};
+use eeac_common::nn::{MAX_GRU_HIDDEN, MAX_POLICY_NUM_PARAMS, policy_num_params, recurrent_policy_num_params};
 use eeac_common::obs_norm::{ObsNormalizer, ObsStats};
 use eeac_common::observation::MAX_OBS_DIM;
 use eeac_common::rollout::{EpisodeStat, PolicySnapshot, TrajectoryChunk};
@@ -40,14 +42,14 @@ use eeac_proto::convert::{WireError, validated};
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Layout revision, first field of both headers; a reader refuses any other.
-pub const LAYOUT_VERSION: u32 = 2;
+pub const LAYOUT_VERSION: u32 = 3;
 /// Words per finished episode.
 const EPISODE_WORDS: usize = 5;
 
 /// Fixed part of a trajectory chunk (the iceoryx2 user header).
 #[derive(Clone, Copy, Debug, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("eeac.shm.v3.ChunkHeader")]
+#[type_name("eeac.shm.v4.ChunkHeader")]
 pub struct ChunkHeader {
     /// [`LAYOUT_VERSION`].
     pub layout_version: u32,
@@ -69,6 +71,12 @@ pub struct ChunkHeader {
     /// Values per observation (the first `obs_dim` of `obs_mean`/`obs_m2`
     /// are in use, the rest are zero).
     pub obs_dim: u32,
+    /// Values of a recurrent policy's state per environment (0: a
+    /// feed-forward policy).
+    pub state_dim: u32,
+    /// Training segments per environment whose initial states follow the
+    /// episodes (0 for a feed-forward policy).
+    pub num_segments: u32,
     /// Explicit padding (kept zero).
     pub reserved: u32,
     /// Observation statistics: count.
@@ -91,6 +99,8 @@ impl Default for ChunkHeader {
             num_final: 0,
             num_episodes: 0,
             obs_dim: 0,
+            state_dim: 0,
+            num_segments: 0,
             reserved: 0,
             obs_count: 0.0,
             obs_mean: [0.0; MAX_OBS_DIM],
@@ -109,12 +119,13 @@ impl ChunkHeader {
             self.num_steps as usize,
             self.num_final as usize,
             self.num_episodes as usize,
-        )
+        )?
+        .checked_add((self.num_segments as usize).checked_mul(self.num_envs as usize)?.checked_mul(self.state_dim as usize)?)
     }
 }
 
 /// Payload words of a chunk with these counts, for observations of
-/// `obs_dim` values.
+/// `obs_dim` values, before any initial states.
 pub fn payload_words(
     obs_dim: usize,
     num_envs: usize,
@@ -150,7 +161,7 @@ fn obs_dim(field: &str, dim: u32) -> Result<usize, WireError> {
 /// The policy parameters and normaliser of one version (fixed size).
 #[derive(Clone, Copy, Debug, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("eeac.shm.v3.ParamsMessage")]
+#[type_name("eeac.shm.v4.ParamsMessage")]
 pub struct ParamsMessage {
     /// [`LAYOUT_VERSION`].
     pub layout_version: u32,
@@ -161,9 +172,15 @@ pub struct ParamsMessage {
     pub version: u64,
     /// 1 when observations are normalised.
     pub norm_enabled: u32,
-    /// Values per observation: the first `obs_dim` normaliser values and
-    /// the first `policy_num_params(obs_dim)` policy values are in use.
+    /// Values per observation: the first `obs_dim` normaliser values are
+    /// in use.
     pub obs_dim: u32,
+    /// Policy values in use: `policy_num_params(obs_dim)` for a
+    /// feed-forward policy, `recurrent_policy_num_params(obs_dim, h)` for
+    /// one with a GRU of `h` units.
+    pub num_params: u32,
+    /// Explicit padding (kept zero).
+    pub reserved: u32,
     /// Normaliser statistics: count.
     pub norm_count: f64,
     /// Normaliser statistics: mean.
@@ -187,6 +204,8 @@ impl ParamsMessage {
             version: snapshot.version,
             norm_enabled: u32::from(snapshot.obs_norm.enabled),
             obs_dim: stats.dim() as u32,
+            num_params: n as u32,
+            reserved: 0,
             norm_count: stats.count,
             norm_mean: padded(&stats.mean),
             norm_m2: padded(&stats.m2),
@@ -207,7 +226,15 @@ impl ParamsMessage {
             return Err(WireError::shape("flags", format!("{} / {}", self.norm_enabled, self.finished)));
         }
         let dim = obs_dim("obs_dim", self.obs_dim)?;
-        let policy = &self.policy[..policy_num_params(dim)];
+        let n = self.num_params as usize;
+        let fits = n == policy_num_params(dim) || (1..=MAX_GRU_HIDDEN).any(|h| recurrent_policy_num_params(dim, h) == n);
+        if !fits || n > MAX_POLICY_NUM_PARAMS {
+            return Err(WireError::shape(
+                "num_params",
+                format!("{n} parameters fit no policy of {dim} inputs, feed-forward or with a GRU of 1 to {MAX_GRU_HIDDEN} units"),
+            ));
+        }
+        let policy = &self.policy[..n];
         if policy.iter().any(|v| !v.is_finite()) {
             return Err(WireError::non_finite("policy", "non-finite parameter".into()));
         }
@@ -269,6 +296,7 @@ pub fn encode(chunk: &TrajectoryChunk, out: &mut Vec<f32>) -> ChunkHeader {
         out.push(f32::from_bits(e.length));
         out.extend_from_slice(&split(e.mean_abs_rate_error_rad_s));
     }
+    out.extend_from_slice(&chunk.initial_states);
     ChunkHeader {
         layout_version: LAYOUT_VERSION,
         actor_id: chunk.actor_id,
@@ -279,6 +307,8 @@ pub fn encode(chunk: &TrajectoryChunk, out: &mut Vec<f32>) -> ChunkHeader {
         num_final: chunk.final_obs.len() as u32,
         num_episodes: chunk.episodes.len() as u32,
         obs_dim: chunk.obs_dim as u32,
+        state_dim: chunk.state_dim as u32,
+        num_segments: chunk.segments() as u32,
         reserved: 0,
         obs_count: chunk.obs_stats.count,
         obs_mean: padded(&chunk.obs_stats.mean),
@@ -308,6 +338,13 @@ pub fn decode(header: &ChunkHeader, words: &[f32]) -> Result<TrajectoryChunk, Wi
     let (k, m) = (header.num_final as usize, header.num_episodes as usize);
     if k > n || m > n {
         return Err(WireError::shape("header", format!("{k} final observations and {m} episodes in {n} steps")));
+    }
+    let (segments, state_dim) = (header.num_segments as usize, header.state_dim as usize);
+    if (segments == 0) != (state_dim == 0) || segments > steps || state_dim > MAX_GRU_HIDDEN {
+        return Err(WireError::shape(
+            "initial_states",
+            format!("{segments} segments of a {state_dim}-value state in {steps} steps"),
+        ));
     }
     let mut rest = words;
     let mut take = |len: usize| {
@@ -355,6 +392,8 @@ pub fn decode(header: &ChunkHeader, words: &[f32]) -> Result<TrajectoryChunk, Wi
             m2: header.obs_m2[..dim].to_vec(),
         },
         episodes,
+        state_dim: header.state_dim as usize,
+        initial_states: take(segments * envs * state_dim).to_vec(),
     })
 }
 
@@ -399,6 +438,8 @@ pub(crate) mod tests {
                 EpisodeStat { episode_return: -123.456_789_012_345, length: 1000, mean_abs_rate_error_rad_s: 0.1 },
                 EpisodeStat { episode_return: f64::MIN_POSITIVE, length: 1, mean_abs_rate_error_rad_s: 1e300 },
             ],
+            state_dim: 0,
+            initial_states: Vec::new(),
         }
     }
 
@@ -549,6 +590,53 @@ pub(crate) mod tests {
         let mut wide = m;
         wide.obs_dim = MAX_OBS_DIM as u32 + 1;
         assert_eq!(wide.snapshot().expect_err("too wide").kind, "bad_shape");
+    }
+
+    #[test]
+    fn a_recurrent_chunk_and_its_parameters_round_trip_with_their_states() {
+        // 3 envs x 4 steps: two segments of 2 steps, a 6-value state.
+        let c = TrajectoryChunk {
+            state_dim: 6,
+            initial_states: (0..2 * 3 * 6).map(|k| if k == 5 { -0.0 } else { k as f32 * -1e-3 }).collect(),
+            ..chunk()
+        };
+        let mut words = Vec::new();
+        let header = encode(&c, &mut words);
+        assert_eq!((header.state_dim, header.num_segments), (6, 2));
+        assert_eq!(header.payload_words(), Some(words.len()));
+        let back = decode(&header, &words).expect("valid");
+        assert_eq!(bits(&back.initial_states), bits(&c.initial_states));
+        assert_eq!(back, c);
+        // A header whose state does not match its payload, or the run's
+        // segments, is refused.
+        for (what, h) in [
+            ("segments without a state", ChunkHeader { state_dim: 0, ..header }),
+            ("a state without segments", ChunkHeader { num_segments: 0, ..header }),
+            ("three segments of 4 steps", ChunkHeader { num_segments: 3, ..header }),
+            ("too wide a state", ChunkHeader { state_dim: MAX_GRU_HIDDEN as u32 + 1, ..header }),
+        ] {
+            let err = decode(&h, &words).expect_err(what);
+            assert_eq!(err.kind, "bad_shape", "{what}: {err}");
+        }
+        let mut nan = words.clone();
+        *nan.last_mut().expect("states") = f32::NAN;
+        assert_eq!(decode(&header, &nan).expect_err("NaN state").kind, "non_finite");
+
+        // The widest recurrent policy fits the fixed-size parameter message.
+        let mut stats = ObsStats::new(MAX_OBS_DIM);
+        stats.push(&[0.5; MAX_OBS_DIM]);
+        let n = recurrent_policy_num_params(MAX_OBS_DIM, MAX_GRU_HIDDEN);
+        let snapshot = PolicySnapshot {
+            version: 3,
+            policy_params: (0..n).map(|k| k as f32 * 1e-4).collect(),
+            obs_norm: ObsNormalizer { enabled: true, stats },
+        };
+        let m = ParamsMessage::new(&snapshot, false);
+        assert_eq!(m.num_params as usize, n);
+        assert_eq!(m.snapshot().expect("valid"), snapshot);
+        let mut odd = m;
+        odd.num_params += 1;
+        assert_eq!(odd.snapshot().expect_err("no policy has that length").kind, "bad_shape");
     }
 
     #[test]

@@ -241,6 +241,8 @@ fn chunk_for(actor: u32, envs: usize, version: u64) -> v1::TrajectoryChunk {
         final_obs: Vec::new(),
         obs_stats: stats,
         episodes: Vec::new(),
+        state_dim: 0,
+        initial_states: Vec::new(),
     };
     v1::TrajectoryChunk::from(&c)
 }

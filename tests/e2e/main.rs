@@ -9,6 +9,7 @@ mod follow;
 mod grpc;
 mod load;
 mod progress;
+mod recurrent;
 mod shm;
 mod stopped;
 mod sweep;

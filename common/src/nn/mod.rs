@@ -23,6 +23,12 @@
 //!   [`policy_num_params`] for other widths). The [`Value`] net is `obs_dim`
 //!   → 32 → 32 → 1, 1345 values with 7 inputs ([`VALUE_NUM_PARAMS`]).
 //!   Gradients use the same layouts.
+//! - A recurrent policy ([`Policy::with_gru`]) has a [`Gru`] of `H` units
+//!   as its input layer: its flat parameters are its MLP's (`H` → 32 → 4),
+//!   then the GRU's ([`Gru::ranges`]), then `log_std`
+//!   ([`recurrent_policy_num_params`]). It trains on minibatches of whole
+//!   sequences, time-major, each with the state it starts from
+//!   ([`Sequences`]).
 //!
 //! # Precision
 //!
@@ -68,6 +74,7 @@
 //!     b_advantages: &[0.3, -0.1],
 //!     b_returns: &[1.0, 0.8],
 //!     b_values: &[0.9, 0.7],
+//!     seq: None,
 //! };
 //! let coefs = PpoCoefs { clip_coef: 0.2, vf_coef: 0.5, ent_coef: 0.0, norm_adv: true, clip_vloss: true };
 //! let stats = ppo.compute(&mut policy, &mut value, &mb, &coefs, &mut grad_pi, &mut grad_v);
@@ -93,11 +100,12 @@ pub use gru::{Gru, GruCache, GruRanges};
 pub use kernel::{KERNEL_NAMES, Kernel, KernelError, fma_probe};
 pub use mlp::{Mlp, MlpCache};
 pub use policy::{
-    HIDDEN, Head, MAX_POLICY_NUM_PARAMS, POLICY_INIT_GAINS, POLICY_NUM_PARAMS, Policy, SIGMOID_PREACT_LIMIT,
-    gaussian_entropy, gaussian_log_prob, obs_dim_of_policy, policy_num_params,
+    HIDDEN, Head, MAX_GRU_HIDDEN, MAX_POLICY_NUM_PARAMS, POLICY_INIT_GAINS, POLICY_NUM_PARAMS, Policy, SIGMOID_PREACT_LIMIT,
+    gaussian_entropy, gaussian_log_prob, obs_dim_of_policy, policy_num_params, recurrent_policy_num_params,
 };
 pub use ppo::{
-    Minibatch, NORM_LANES, PpoCoefs, PpoLoss, PpoLossStats, clip_grad_norm, grad_sum_of_squares, scale_gradients,
+    Minibatch, NORM_LANES, PpoCoefs, PpoLoss, PpoLossStats, Sequences, clip_grad_norm, grad_sum_of_squares,
+    scale_gradients,
 };
 pub use real::Real;
 pub use tanh::{FAST_TANH_CLAMP, fast_tanh};

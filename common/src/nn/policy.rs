@@ -6,6 +6,7 @@ use std::ops::Range;
 
 use serde::{Deserialize, Serialize};
 
+use super::gru::{Gru, GruCache};
 use super::kernel::Kernel;
 use super::mlp::{Mlp, MlpCache};
 use super::real::Real;
@@ -45,20 +46,42 @@ pub fn obs_dim_of_policy(num_params: usize) -> Option<usize> {
     (extra % HIDDEN == 0 && (1..=MAX_OBS_DIM).contains(&dim)).then_some(dim)
 }
 
-/// Zeroes the first-layer weights `W[j][i]`, `i ∈ inputs`, of a flat policy
-/// vector (parameters or their gradient) with `obs_dim` inputs.
-fn zero_input_columns<T: Real>(values: &mut [T], obs_dim: usize, inputs: Range<usize>) {
-    for j in 0..HIDDEN {
-        values[j * obs_dim + inputs.start..j * obs_dim + inputs.end].fill(T::ZERO);
+/// Layer widths of the MLP above a GRU of `hidden` units: the GRU takes
+/// the place of the first tanh layer, so `hidden` → 32 → 4.
+fn recurrent_policy_sizes(hidden: usize) -> [usize; 3] {
+    [hidden, HIDDEN, ACT_DIM]
+}
+
+/// Length of the flat parameters of a recurrent policy for `obs_dim`
+/// inputs and a GRU of `hidden` units: the MLP `hidden` → 32 → 4, then the
+/// GRU's `3·hidden·(obs_dim + hidden + 2)`, then `log_std`'s 4.
+pub const fn recurrent_policy_num_params(obs_dim: usize, hidden: usize) -> usize {
+    (hidden + 1) * HIDDEN + (HIDDEN + 1) * ACT_DIM + 3 * hidden * (obs_dim + hidden + 2) + ACT_DIM
+}
+
+/// Zeroes the input weights `W[j][i]`, `i ∈ inputs`, of the input layer
+/// whose `rows × obs_dim` weight matrix starts at `start` in a flat policy
+/// vector (parameters or their gradient).
+fn zero_input_columns<T: Real>(values: &mut [T], start: usize, rows: usize, obs_dim: usize, inputs: Range<usize>) {
+    for j in 0..rows {
+        values[start + j * obs_dim + inputs.start..start + j * obs_dim + inputs.end].fill(T::ZERO);
     }
 }
 
 /// Length of the policy's flat parameters with the paper's 7 inputs: 1448.
 pub const POLICY_NUM_PARAMS: usize = policy_num_params(BASE_OBS_DIM);
 
+/// The widest GRU a recurrent policy may have (`ppo.gru_hidden`): wide
+/// enough for a rate controller, small enough that the fixed-size
+/// parameter message of the shared-memory plane stays under 100 kB.
+pub const MAX_GRU_HIDDEN: usize = 64;
+
 /// Longest flat policy any configuration can have (the largest
-/// observation of [`crate::observation`]).
-pub const MAX_POLICY_NUM_PARAMS: usize = policy_num_params(MAX_OBS_DIM);
+/// observation of [`crate::observation`], with the widest GRU).
+pub const MAX_POLICY_NUM_PARAMS: usize = {
+    let (mlp, gru) = (policy_num_params(MAX_OBS_DIM), recurrent_policy_num_params(MAX_OBS_DIM, MAX_GRU_HIDDEN));
+    if mlp > gru { mlp } else { gru }
+};
 
 /// Orthogonal-init gains of the policy's layers: √2 for the tanh layers and
 /// 0.01 for the output, so the initial mean barely depends on the
@@ -155,6 +178,16 @@ pub fn gaussian_entropy<T: Real>(log_std: &[T]) -> T {
 /// ([`Policy::log_std_range`]), so Adam, the gradient clip and checkpoints
 /// treat `log_std` like any other parameter. Methods that run the network
 /// take `&mut self` because they reuse the activation buffers inside.
+///
+/// A **recurrent** policy ([`Policy::with_gru`]) has a [`Gru`] of `H`
+/// units as its input layer in place of the first tanh layer:
+/// `h_t = GRU(obs_t, h_{t−1})`, `mean = head(MLP(h_t))` with the MLP
+/// `H` → 32 → 4. Its flat parameters are the MLP's, then the GRU's
+/// ([`Policy::gru_range`], layout at [`Gru::ranges`]), then `log_std`
+/// ([`recurrent_policy_num_params`] in all). It acts one step at a time
+/// with a state per environment ([`Policy::sample_step`],
+/// [`Policy::act_deterministic_step`]) and is trained on sequences
+/// ([`super::Sequences`]).
 #[derive(Clone, Debug)]
 pub struct Policy<T: Real = f32> {
     /// How the MLP output becomes the mean.
@@ -165,6 +198,13 @@ pub struct Policy<T: Real = f32> {
     pub(super) params: Vec<T>,
     /// Activations of the last forward pass, for the loss's backward pass.
     pub(super) cache: MlpCache<T>,
+    /// The recurrent input layer, if the policy has one.
+    pub(super) gru: Option<Gru>,
+    /// The GRU's activations of the last forward pass.
+    pub(super) gru_cache: GruCache<T>,
+    /// Scratch: dL/d(GRU output) in the backward pass, and one step's
+    /// states in [`Policy::sample_step`].
+    pub(super) gru_scratch: Vec<T>,
 }
 
 impl<T: Real> Policy<T> {
@@ -179,7 +219,34 @@ impl<T: Real> Policy<T> {
         let mlp = Mlp::new(&policy_sizes(obs_dim));
         let mut params = mlp.init_orthogonal(&POLICY_INIT_GAINS, rng);
         params.resize(policy_num_params(obs_dim), T::from_f64(log_std_init));
-        Policy { head, mlp, params, cache: MlpCache::new() }
+        Policy::assemble(head, mlp, None, params)
+    }
+
+    /// A freshly initialised recurrent policy with a GRU of `hidden` units
+    /// as its input layer: the MLP `hidden` → 32 → 4 drawn first, with the
+    /// gains of [`POLICY_INIT_GAINS`] past its first (√2 for the tanh
+    /// layer, 0.01 for the output), then the GRU ([`Gru::init_orthogonal`]),
+    /// and every `log_std` set to `log_std_init`.
+    pub fn with_gru(head: Head, obs_dim: usize, hidden: usize, log_std_init: f64, rng: &mut Rng) -> Self {
+        let mlp = Mlp::new(&recurrent_policy_sizes(hidden));
+        let gru = Gru::new(obs_dim, hidden);
+        let mut params = mlp.init_orthogonal(&POLICY_INIT_GAINS[1..], rng);
+        params.extend(gru.init_orthogonal::<T>(rng));
+        params.resize(recurrent_policy_num_params(obs_dim, hidden), T::from_f64(log_std_init));
+        Policy::assemble(head, mlp, Some(gru), params)
+    }
+
+    /// A recurrent policy for `obs_dim` inputs and a GRU of `hidden` units
+    /// with the given flat parameters, which must be
+    /// [`recurrent_policy_num_params`]`(obs_dim, hidden)` long.
+    pub fn from_params_gru(head: Head, obs_dim: usize, hidden: usize, params: Vec<T>) -> Result<Self, ShapeError> {
+        check_len("recurrent policy parameters", recurrent_policy_num_params(obs_dim, hidden), params.len())?;
+        Ok(Policy::assemble(head, Mlp::new(&recurrent_policy_sizes(hidden)), Some(Gru::new(obs_dim, hidden)), params))
+    }
+
+    /// A policy of these parts with empty buffers.
+    fn assemble(head: Head, mlp: Mlp, gru: Option<Gru>, params: Vec<T>) -> Self {
+        Policy { head, mlp, params, cache: MlpCache::new(), gru, gru_cache: GruCache::new(), gru_scratch: Vec::new() }
     }
 
     /// A policy for `obs_dim` inputs with the given flat parameters (for
@@ -187,12 +254,39 @@ impl<T: Real> Policy<T> {
     /// [`policy_num_params`]`(obs_dim)` long.
     pub fn from_params(head: Head, obs_dim: usize, params: Vec<T>) -> Result<Self, ShapeError> {
         check_len("policy parameters", policy_num_params(obs_dim), params.len())?;
-        Ok(Policy { head, mlp: Mlp::new(&policy_sizes(obs_dim)), params, cache: MlpCache::new() })
+        Ok(Policy::assemble(head, Mlp::new(&policy_sizes(obs_dim)), None, params))
     }
 
     /// Observation values the policy takes.
     pub fn obs_dim(&self) -> usize {
-        self.mlp.input_dim()
+        self.gru.map_or_else(|| self.mlp.input_dim(), |g| g.input_dim())
+    }
+
+    /// The recurrent input layer, if the policy has one.
+    pub fn gru(&self) -> Option<&Gru> {
+        self.gru.as_ref()
+    }
+
+    /// Values of the state the policy keeps per environment between steps:
+    /// the GRU's units, 0 for a feed-forward policy.
+    pub fn state_dim(&self) -> usize {
+        self.gru.map_or(0, |g| g.hidden_dim())
+    }
+
+    /// Where the GRU's parameters live in the flat parameters (and
+    /// gradients): right after the MLP's; empty for a feed-forward policy.
+    pub fn gru_range(&self) -> Range<usize> {
+        let start = self.mlp.num_params();
+        start..start + self.gru.map_or(0, |g| g.num_params())
+    }
+
+    /// The input layer's weight matrix: where it starts in the flat
+    /// parameters and its rows (the GRU's `W_ih`, or the MLP's first layer).
+    fn input_weights(&self) -> (usize, usize) {
+        match self.gru {
+            Some(g) => (self.gru_range().start + g.ranges().w_ih.start, 3 * g.hidden_dim()),
+            None => (0, HIDDEN),
+        }
     }
 
     /// Sets the output layer's bias so that a zero MLP output gives the
@@ -212,21 +306,22 @@ impl<T: Real> Policy<T> {
     /// in the first layer, so the output no longer depends on their values.
     /// [`Policy::mask_input_grads`] keeps them at zero through training.
     pub fn blind_inputs(&mut self, inputs: Range<usize>) {
-        let dim = self.obs_dim();
-        zero_input_columns(&mut self.params, dim, inputs);
+        let ((start, rows), dim) = (self.input_weights(), self.obs_dim());
+        zero_input_columns(&mut self.params, start, rows, dim, inputs);
     }
 
     /// Zeroes the gradient of the first-layer weights of `inputs` in `grad`
     /// (laid out as [`Policy::params`]), the companion of
     /// [`Policy::blind_inputs`].
     pub fn mask_input_grads(&self, grad: &mut [T], inputs: Range<usize>) {
-        zero_input_columns(grad, self.obs_dim(), inputs);
+        let (start, rows) = self.input_weights();
+        zero_input_columns(grad, start, rows, self.obs_dim(), inputs);
     }
 
     /// Whether every first-layer weight of `inputs` is exactly zero.
     pub fn is_blind_to(&self, inputs: Range<usize>) -> bool {
-        let dim = self.obs_dim();
-        (0..HIDDEN).all(|j| inputs.clone().all(|i| self.params[j * dim + i] == T::ZERO))
+        let ((start, rows), dim) = (self.input_weights(), self.obs_dim());
+        (0..rows).all(|j| inputs.clone().all(|i| self.params[start + j * dim + i] == T::ZERO))
     }
 
     /// The head.
@@ -254,6 +349,7 @@ impl<T: Real> Policy<T> {
     /// Runs later passes on `kernel`.
     pub fn set_kernel(&mut self, kernel: Kernel) {
         self.cache.set_kernel(kernel);
+        self.gru_cache.set_kernel(kernel);
     }
 
     /// The flat parameters, for the optimiser.
@@ -282,11 +378,125 @@ impl<T: Real> Policy<T> {
 
     /// Runs the MLP on `obs` (`B × obs_dim`) and returns its output `z`
     /// (`B × ACT_DIM`, before the head), keeping the activations.
+    ///
+    /// # Panics
+    /// If the policy is recurrent: it runs on sequences
+    /// ([`Policy::forward_z_seq`]) or steps ([`Policy::sample_step`]).
     pub(super) fn forward_z(&mut self, obs: &[T]) -> &[T] {
+        assert!(self.gru.is_none(), "a recurrent policy runs on sequences with their states");
         let dim = self.obs_dim();
         assert_eq!(obs.len() % dim, 0, "observation length {} is not a multiple of {dim}", obs.len());
         let mlp_params = self.params.len() - ACT_DIM;
         self.mlp.forward(&self.params[..mlp_params], obs, &mut self.cache)
+    }
+
+    /// Runs a recurrent policy on `S` sequences (`obs`: `[t][s][obs_dim]`,
+    /// starting from the states `h0`, `[s][H]`, with `resets[t][s]`
+    /// zeroing a state before step `t`) and returns the MLP output `z`
+    /// (`[t][s][ACT_DIM]`), keeping the activations of both layers.
+    ///
+    /// # Panics
+    /// If the policy is not recurrent, or the lengths do not describe whole
+    /// steps of the sequences.
+    pub(super) fn forward_z_seq(&mut self, obs: &[T], h0: &[T], resets: &[bool]) -> &[T] {
+        let gru = self.gru.expect("forward_z_seq needs a recurrent policy");
+        let mlp_len = self.mlp.num_params();
+        let hidden = gru.forward(&self.params[self.gru_range()], obs, h0, resets, &mut self.gru_cache);
+        self.mlp.forward(&self.params[..mlp_len], hidden, &mut self.cache)
+    }
+
+    /// Back-propagates dL/dz (`d_z`, the shape of the last forward pass's
+    /// output) through the MLP and, for a recurrent policy, the GRU of the
+    /// last [`Policy::forward_z_seq`] (through time, up to each sequence's
+    /// initial state), and **adds** the gradient into `grad` (laid out as
+    /// [`Policy::params`]; its `log_std` part is left alone).
+    pub(super) fn backward_z(&mut self, d_z: &[T], grad: &mut [T]) {
+        let mlp_len = self.mlp.num_params();
+        let (grad_mlp, grad_rest) = grad.split_at_mut(mlp_len);
+        match self.gru {
+            None => self.mlp.backward(&self.params[..mlp_len], &mut self.cache, d_z, grad_mlp),
+            Some(gru) => {
+                let mut d_hidden = std::mem::take(&mut self.gru_scratch);
+                d_hidden.resize(self.cache.batch() * gru.hidden_dim(), T::ZERO);
+                self.mlp.backward_to_input(&self.params[..mlp_len], &mut self.cache, d_z, grad_mlp, &mut d_hidden);
+                let gru_params = &self.params[self.gru_range()];
+                gru.backward(gru_params, &mut self.gru_cache, &d_hidden, &mut grad_rest[..gru.num_params()]);
+                self.gru_scratch = d_hidden;
+            }
+        }
+    }
+
+    /// One step of every environment for any policy: the MLP output `z`
+    /// for `obs` (`B × obs_dim`), and for a recurrent policy the step from
+    /// the states `state` (`B × H`, updated in place to the states after
+    /// the step). A feed-forward policy takes an empty `state`.
+    fn forward_z_step(&mut self, obs: &[T], state: &mut [T]) -> &[T] {
+        match self.gru {
+            None => {
+                assert!(state.is_empty(), "a feed-forward policy keeps no state");
+                self.forward_z(obs)
+            }
+            Some(gru) => {
+                let h = gru.hidden_dim();
+                assert_eq!(state.len() * self.obs_dim(), obs.len() * h, "state length for the batch");
+                let resets = vec![false; state.len() / h];
+                let mlp_len = self.mlp.num_params();
+                let out = gru.forward(&self.params[self.gru_range()], obs, state, &resets, &mut self.gru_cache);
+                state.copy_from_slice(out);
+                self.mlp.forward(&self.params[..mlp_len], state, &mut self.cache)
+            }
+        }
+    }
+
+    /// The deterministic action (the mean) of one step of `B` environments
+    /// (`obs`: `B × obs_dim`, `actions`: `B × ACT_DIM`). A recurrent policy
+    /// steps each environment's state in `state` (`B × H`; zeros start an
+    /// episode); a feed-forward one takes an empty `state` and is
+    /// [`Policy::act_deterministic`].
+    ///
+    /// # Panics
+    /// If the lengths do not describe the same batch.
+    pub fn act_deterministic_step(&mut self, obs: &[T], state: &mut [T], actions: &mut [T]) {
+        let head = self.head;
+        let z = self.forward_z_step(obs, state);
+        assert_eq!(actions.len(), z.len(), "action buffer length for {} observations", z.len() / ACT_DIM);
+        for (a, &z) in actions.iter_mut().zip(z) {
+            *a = head.mean_and_slope(z).0;
+        }
+    }
+
+    /// [`Policy::sample`] for one step of `B` environments of any policy,
+    /// stepping a recurrent policy's states in `state` as
+    /// [`Policy::act_deterministic_step`] does. With an empty `state` a
+    /// feed-forward policy draws exactly what [`Policy::sample`] draws.
+    ///
+    /// # Panics
+    /// If the lengths do not describe the same batch.
+    pub fn sample_step(&mut self, obs: &[T], state: &mut [T], rng: &mut Rng, actions: &mut [T], logprobs: &mut [T]) {
+        if self.gru.is_none() {
+            assert!(state.is_empty(), "a feed-forward policy keeps no state");
+            return self.sample(obs, rng, actions, logprobs);
+        }
+        self.act_deterministic_step(obs, state, actions);
+        self.add_noise(rng, actions, logprobs);
+    }
+
+    /// Log-probabilities (`[t][s]`) of given actions (`[t][s][ACT_DIM]`)
+    /// along `S` sequences of a recurrent policy, as
+    /// [`Policy::forward_z_seq`] takes them.
+    ///
+    /// # Panics
+    /// If the policy is not recurrent or the lengths do not match.
+    pub fn log_prob_seq(&mut self, obs: &[T], h0: &[T], resets: &[bool], actions: &[T], logprobs: &mut [T]) {
+        let head = self.head;
+        let log_std: [T; ACT_DIM] = self.log_std().try_into().expect("log_std has ACT_DIM values");
+        let z = self.forward_z_seq(obs, h0, resets);
+        assert_eq!(actions.len(), z.len(), "action length for {} observations", z.len() / ACT_DIM);
+        assert_eq!(logprobs.len() * ACT_DIM, z.len(), "log-prob buffer length");
+        for ((z, a), lp) in z.chunks_exact(ACT_DIM).zip(actions.chunks_exact(ACT_DIM)).zip(logprobs.iter_mut()) {
+            let mean: [T; ACT_DIM] = std::array::from_fn(|d| head.mean_and_slope(z[d]).0);
+            *lp = gaussian_log_prob(a, &mean, &log_std);
+        }
     }
 
     /// The deterministic action, which is the mean, for a batch of
@@ -314,6 +524,13 @@ impl<T: Real> Policy<T> {
     /// If the lengths do not describe the same batch.
     pub fn sample(&mut self, obs: &[T], rng: &mut Rng, actions: &mut [T], logprobs: &mut [T]) {
         self.act_deterministic(obs, actions);
+        self.add_noise(rng, actions, logprobs);
+    }
+
+    /// Turns the means in `actions` into samples `mean + σ·n` and writes
+    /// their log-probabilities, the draws taken from `rng` in sample-major
+    /// order.
+    fn add_noise(&self, rng: &mut Rng, actions: &mut [T], logprobs: &mut [T]) {
         assert_eq!(logprobs.len() * ACT_DIM, actions.len(), "log-prob buffer length");
         let log_std: [T; ACT_DIM] = self.log_std().try_into().expect("log_std has ACT_DIM values");
         let std = log_std.map(|s| s.exp());

@@ -33,6 +33,11 @@ pub struct PpoCoefs {
 
 /// One minibatch, gathered (`b_obs[mb_inds]`, ...) by the learner into
 /// contiguous slices. `B` samples; all slices sample-major.
+///
+/// For a recurrent policy the minibatch is made of `S` whole sequences of
+/// `L` steps (`B = L · S`), every slice time-major (`[t][s]`, sample
+/// `t · S + s` is step `t` of sequence `s`), and [`Minibatch::seq`] holds
+/// the states the sequences start from and where their episodes end.
 #[derive(Clone, Copy, Debug)]
 pub struct Minibatch<'a, T = f32> {
     /// Observations, `B × obs_dim`.
@@ -47,6 +52,21 @@ pub struct Minibatch<'a, T = f32> {
     pub b_returns: &'a [T],
     /// Value estimates at rollout time, `B` (for the clipped value loss).
     pub b_values: &'a [T],
+    /// The sequences of a recurrent policy's minibatch; `None` for a
+    /// feed-forward policy, whose samples are independent.
+    pub seq: Option<Sequences<'a, T>>,
+}
+
+/// What a recurrent policy needs of a minibatch of `S` sequences beyond
+/// the samples: truncated backpropagation through time starts each
+/// sequence from the state the actor's policy had there, and stops there.
+#[derive(Clone, Copy, Debug)]
+pub struct Sequences<'a, T = f32> {
+    /// The state each sequence starts from, `[s][H]`, as the actor stored it.
+    pub h0: &'a [T],
+    /// `resets[t · S + s]`: sequence `s`'s state is zeroed before step `t`
+    /// (its episode ended at step `t − 1`), `B` flags.
+    pub resets: &'a [bool],
 }
 
 /// The loss and its diagnostics for one minibatch, named as CleanRL logs them
@@ -173,7 +193,13 @@ impl<T: Real> PpoLoss<T> {
         self.d_z.resize(batch * ACT_DIM, T::ZERO);
         let mut g_log_std = [T::ZERO; ACT_DIM];
         let (mut pg_loss, mut approx_kl, mut old_approx_kl, mut clipped) = (0.0, 0.0, 0.0, 0usize);
-        let z = policy.forward_z(mb.b_obs);
+        let z = match mb.seq {
+            None => policy.forward_z(mb.b_obs),
+            Some(seq) => {
+                assert_eq!(seq.resets.len(), batch, "resets length");
+                policy.forward_z_seq(mb.b_obs, seq.h0, seq.resets)
+            }
+        };
         for b in 0..batch {
             let z_b = &z[b * ACT_DIM..(b + 1) * ACT_DIM];
             let a_b = &mb.b_actions[b * ACT_DIM..(b + 1) * ACT_DIM];
@@ -226,10 +252,9 @@ impl<T: Real> PpoLoss<T> {
         }
 
         grad_policy.fill(T::ZERO);
-        let mlp_len = policy.mlp.num_params();
-        let (grad_mlp, grad_log_std) = grad_policy.split_at_mut(mlp_len);
-        grad_log_std.copy_from_slice(&g_log_std);
-        policy.mlp.backward(&policy.params[..mlp_len], &mut policy.cache, &self.d_z, grad_mlp);
+        let log_std_range = policy.log_std_range();
+        grad_policy[log_std_range].copy_from_slice(&g_log_std);
+        policy.backward_z(&self.d_z, grad_policy);
 
         PpoLossStats {
             loss: pg_loss - coefs.ent_coef * entropy_loss,

@@ -67,6 +67,12 @@ impl PolicyModel {
     /// The model of a verified checkpoint whose file is called `source`.
     pub fn from_checkpoint(checkpoint: &Checkpoint, source: &str) -> Result<PolicyModel> {
         let (agent, config) = Agent::from_checkpoint(checkpoint)?;
+        if agent.policy.gru().is_some() {
+            bail!(
+                "the policy is recurrent (ppo.recurrent = \"gru\"): the ONNX and C writers export only the \
+                 feed-forward network, so it cannot be exported; evaluate it with eeac eval"
+            );
+        }
         let mlp = agent.policy.mlp();
         let params = agent.policy.params();
         let mut layers: Vec<Layer> = (0..mlp.num_layers())

@@ -40,9 +40,36 @@ fn chunk(learner: &Learner, actor: u32, version: u64) -> TrajectoryChunk {
     let actions: Vec<f32> = (0..n * t * ACT_DIM).map(|k| ((k * 13) % 17) as f32 / 16.0).collect();
     let mut policy = learner.agent().policy.clone();
     let mut logprobs = vec![0.0; n * t];
-    policy.log_prob(&obs, &actions, &mut logprobs);
+    let truncated: Vec<bool> = (0..n * t).map(|i| i == n * (t - 1) || (policy.gru().is_some() && i == 21)).collect();
+    let mut initial_states = Vec::new();
+    if policy.gru().is_some() {
+        // Step every environment as an actor does, from a state that an
+        // earlier chunk left, zeroing it after an episode end, and keep
+        // the state at the start of every segment.
+        let (h, len) = (policy.state_dim(), learner.config().ppo.bptt_steps);
+        let mut state: Vec<f32> = (0..n * h).map(|k| ((k * 7 + actor as usize) % 11) as f32 / 11.0 - 0.5).collect();
+        let log_std = policy.log_std().to_vec();
+        let mut mean = vec![0.0; n * ACT_DIM];
+        for step in 0..t {
+            if step % len == 0 {
+                initial_states.extend_from_slice(&state);
+            }
+            policy.act_deterministic_step(&obs[step * n * obs_dim..(step + 1) * n * obs_dim], &mut state, &mut mean);
+            for e in 0..n {
+                let i = step * n + e;
+                let m = &mean[e * ACT_DIM..(e + 1) * ACT_DIM];
+                logprobs[i] = eeac_common::nn::gaussian_log_prob(&actions[i * ACT_DIM..(i + 1) * ACT_DIM], m, &log_std);
+                if truncated[i] {
+                    state[e * h..(e + 1) * h].fill(0.0);
+                }
+            }
+        }
+    } else {
+        policy.log_prob(&obs, &actions, &mut logprobs);
+    }
     let rewards = (0..n * t).map(|i| -actions[i * ACT_DIM]).collect();
-    let truncated: Vec<bool> = (0..n * t).map(|i| i == n * (t - 1)).collect();
+    let finals: Vec<(u32, Vec<f32>)> =
+        truncated.iter().enumerate().filter(|(_, t)| **t).map(|(i, _)| (i as u32, vec![0.2; obs_dim])).collect();
     let mut obs_stats = ObsStats::new(obs_dim);
     obs.chunks_exact(obs_dim).for_each(|o| obs_stats.push(o));
     TrajectoryChunk {
@@ -58,10 +85,106 @@ fn chunk(learner: &Learner, actor: u32, version: u64) -> TrajectoryChunk {
         terminated: vec![false; n * t],
         truncated,
         next_obs: vec![0.1; n * obs_dim],
-        final_obs: vec![((n * (t - 1)) as u32, vec![0.2; obs_dim])],
+        final_obs: finals,
         obs_stats,
         episodes: Vec::new(),
+        state_dim: policy.state_dim(),
+        initial_states,
     }
+}
+
+/// [`config`] with a recurrent policy of 8 units trained on segments of 16
+/// steps, two per minibatch.
+fn recurrent_config() -> Config {
+    let mut c = config();
+    c.ppo.recurrent = Recurrent::Gru;
+    c.ppo.gru_hidden = 8;
+    c.ppo.bptt_steps = 16;
+    c
+}
+
+#[test]
+fn recurrent_updates_are_bit_identical_on_one_thread_and_two() {
+    let config = recurrent_config();
+    let mut two = Learner::new(&config);
+    two.set_split_fallback(false, None);
+    let two = same_bits(Learner::new(&config), two);
+    assert_eq!(two.split_updates(), 3, "every update ran on two threads");
+    // And they learn: the GRU's weights moved.
+    let fresh = Learner::new(&config);
+    let range = fresh.agent().policy.gru_range();
+    assert_ne!(fresh.agent().policy.params()[range.clone()], two.agent().policy.params()[range]);
+}
+
+#[test]
+fn a_recurrent_minibatch_is_whole_segments_time_major() {
+    let learner = Learner::new(&recurrent_config());
+    let c = chunk(&learner, 0, 0);
+    let mut l = learner;
+    l.assemble(std::slice::from_ref(&c), 0.99, 0.95, 0.1);
+    let seg = l.batch.segments.as_ref().expect("recurrent");
+    // 4 envs x 64 steps in segments of 16: 16 segments, segment-major then env.
+    assert_eq!((seg.first.len(), seg.steps, seg.state_dim), (16, 16, 8));
+    assert_eq!((seg.first[0], seg.first[1], seg.first[4]), (0, 1, 64));
+    let mut samples = Vec::new();
+    seg.samples(&[5, 2], &mut samples);
+    // Segment 5 is env 1 from step 16, segment 2 env 2 from step 0.
+    assert_eq!(&samples[..4], &[16 * 4 + 1, 2, 17 * 4 + 1, 4 + 2]);
+    assert_eq!(samples.len(), 32);
+    // The episode end at sample 21 (step 5, env 1) resets step 6 of env 1
+    // only; a segment's first step never resets (its stored state is
+    // already the one after any reset).
+    let resets: Vec<usize> = (0..seg.resets.len()).filter(|&i| seg.resets[i]).collect();
+    assert_eq!(resets, vec![6 * 4 + 1]);
+    let mut mb = MinibatchBuffers::default();
+    mb.gather(&l.batch, OBS_DIM, &samples);
+    assert_eq!(&mb.h0[..8], &c.initial_states[5 * 8..6 * 8]);
+    assert_eq!(&mb.h0[8..], &c.initial_states[2 * 8..3 * 8]);
+    assert!(mb.view().seq.is_some());
+}
+
+#[test]
+fn a_chunk_with_the_wrong_state_width_is_refused_and_changes_nothing() {
+    let mut learner = Learner::new(&recurrent_config());
+    let good = chunk(&learner, 0, 0);
+    learner.check_chunk(&good).expect("the run's state");
+    let before = learner.agent().policy.params().to_vec();
+    // A state of 7 values per environment: the run's policy keeps 8.
+    let mut narrow = good.clone();
+    narrow.state_dim = 7;
+    narrow.initial_states.truncate(4 * 4 * 7);
+    let err = learner.update(&[narrow]).expect_err("7 state values");
+    assert!(err.to_string().contains("a policy state of 7 values per environment, the run's policy keeps 8"), "{err}");
+    // A feed-forward policy's chunk, and segments of another length.
+    let mlp = chunk(&Learner::new(&config()), 0, 0);
+    let err = learner.check_chunk(&mlp).expect_err("no state");
+    assert!(err.to_string().contains("a policy state of 0 values"), "{err}");
+    let mut halves = good.clone();
+    halves.initial_states.truncate(2 * 4 * 8);
+    let err = learner.check_chunk(&halves).expect_err("2 segments, not 4");
+    assert!(err.to_string().contains("initial states of 2 segments per environment"), "{err}");
+    // And the other way round: a feed-forward run refuses a state.
+    let err = Learner::new(&config()).check_chunk(&good).expect_err("a state for an MLP");
+    assert!(err.to_string().contains("the run's policy keeps 0"), "{err}");
+    assert_eq!(learner.agent().policy.params(), &before[..]);
+    assert_eq!(learner.version(), 0);
+}
+
+#[test]
+fn a_recurrent_run_resumes_from_a_checkpoint_exactly() {
+    let config = recurrent_config();
+    let mut a = Learner::new(&config);
+    a.update(&[chunk(&a, 0, 0)]).expect("update");
+    let checkpoint = a.checkpoint("t");
+    assert_eq!(checkpoint.tensors["policy.gru.weight_hh"].shape, vec![24, 8]);
+    let bytes = checkpoint.to_bytes().expect("serialises");
+    let mut b = Learner::from_checkpoint(&Checkpoint::from_bytes(&bytes).expect("verifies")).expect("loads");
+    let c1 = chunk(&a, 0, 1);
+    let sa = a.update(std::slice::from_ref(&c1)).expect("update");
+    let sb = b.update(&[c1]).expect("update");
+    assert_eq!(sa, sb);
+    assert_eq!(a.agent().policy.params(), b.agent().policy.params());
+    assert_eq!(a.agent().adam_policy, b.agent().adam_policy);
 }
 
 #[test]
@@ -303,6 +426,8 @@ fn assemble_bootstraps_from_the_right_observations() {
         },
         obs_stats: obs_stats.clone(),
         episodes: Vec::new(),
+        state_dim: 0,
+        initial_states: Vec::new(),
     };
     for truncated_last in [true, false] {
         let chunk = mk(truncated_last);

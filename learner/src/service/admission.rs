@@ -120,7 +120,9 @@ impl Shared {
         }
         let current = self.state().version;
         match misfit(&chunk, &self.config, current) {
-            Some(m @ (Misfit::Steps { .. } | Misfit::ObsDim { .. })) => {
+            Some(
+                m @ (Misfit::Steps { .. } | Misfit::ObsDim { .. } | Misfit::StateWidth { .. } | Misfit::Segments { .. }),
+            ) => {
                 return Err(self.reject("bad_shape", m.to_string()));
             }
             Some(m @ Misfit::FutureVersion { .. }) => return Err(self.reject("future_version", m.to_string())),

@@ -35,6 +35,7 @@ impl<T: Real> Batch<T> {
             b_advantages: &self.advantages,
             b_returns: &self.returns,
             b_values: &self.values,
+            seq: None,
         }
     }
 
@@ -417,4 +418,154 @@ fn the_clip_taken_one_slice_at_a_time_equals_the_joint_one_bitwise() {
     assert_eq!(norm.to_bits(), joint.to_bits());
     assert!(sa.iter().zip(&ja).chain(sb.iter().zip(&jb)).all(|(x, y)| x.to_bits() == y.to_bits()));
     assert!(joint > 0.5, "the clip scaled nothing ({joint})");
+}
+
+/// A recurrent policy's minibatch of `seqs` sequences of `steps` steps,
+/// time-major, its actions sampled by stepping each sequence one step at
+/// a time from its initial state (the actor's loop), with the state zeroed
+/// where an episode ended.
+struct SeqBatch {
+    batch: Batch<f64>,
+    h0: Vec<f64>,
+    resets: Vec<bool>,
+}
+
+impl SeqBatch {
+    fn view(&self) -> Minibatch<'_, f64> {
+        Minibatch { seq: Some(Sequences { h0: &self.h0, resets: &self.resets }), ..self.batch.view() }
+    }
+}
+
+fn random_recurrent_policy(obs_dim: usize, hidden: usize, rng: &mut Rng) -> Policy<f64> {
+    let n = crate::nn::recurrent_policy_num_params(obs_dim, hidden);
+    let mut pi: Vec<f64> = (0..n).map(|_| 0.4 * f64::sample_standard_normal(rng)).collect();
+    pi[n - ACT_DIM..].copy_from_slice(&[-1.2, -0.7, -1.6, -0.3]);
+    Policy::from_params_gru(Head::Sigmoid, obs_dim, hidden, pi).expect("recurrent policy length")
+}
+
+fn random_seq_batch(policy: &mut Policy<f64>, value: &mut Value<f64>, seqs: usize, steps: usize, rng: &mut Rng) -> SeqBatch {
+    let (dim, h) = (policy.obs_dim(), policy.state_dim());
+    let b = seqs * steps;
+    let obs: Vec<f64> = (0..b * dim).map(|_| f64::sample_standard_normal(rng)).collect();
+    let h0: Vec<f64> = (0..seqs * h).map(|_| 0.5 * f64::sample_standard_normal(rng)).collect();
+    let resets: Vec<bool> = (0..b).map(|i| i >= seqs && i % 5 == 3).collect();
+    let (mut actions, mut logprobs) = (vec![0.0; b * ACT_DIM], vec![0.0; b]);
+    let mut state = h0.clone();
+    for t in 0..steps {
+        for s in 0..seqs {
+            if resets[t * seqs + s] {
+                state[s * h..(s + 1) * h].fill(0.0);
+            }
+        }
+        let rows = t * seqs..(t + 1) * seqs;
+        policy.sample_step(
+            &obs[rows.start * dim..rows.end * dim],
+            &mut state,
+            rng,
+            &mut actions[rows.start * ACT_DIM..rows.end * ACT_DIM],
+            &mut logprobs[rows.clone()],
+        );
+    }
+    // The sequence pass over the minibatch gives the log-probabilities the
+    // step-by-step loop sampled with.
+    let mut again = vec![0.0; b];
+    policy.log_prob_seq(&obs, &h0, &resets, &actions, &mut again);
+    for (k, (a, b)) in logprobs.iter().zip(&again).enumerate() {
+        assert!((a - b).abs() < 1e-12, "sample {k}: stepped {a} vs sequence {b}");
+    }
+    let mut newvalue = vec![0.0; b];
+    value.forward(&obs, &mut newvalue);
+    let logprobs = logprobs.iter().enumerate().map(|(k, lp)| lp + offset(rng, k)).collect();
+    let flip: Vec<usize> = (0..b).map(|_| rng.random_range(0..2)).collect();
+    let values = newvalue.iter().zip(&flip).map(|(v, &f)| v - offset(rng, f)).collect();
+    let advantages = (0..b).map(|_| 0.3 + f64::sample_standard_normal(rng)).collect();
+    let returns = newvalue.iter().map(|v| v + f64::sample_standard_normal(rng)).collect();
+    SeqBatch { batch: Batch { obs, actions, logprobs, advantages, returns, values }, h0, resets }
+}
+
+#[test]
+fn recurrent_gradient_is_that_of_the_unrolled_truncated_loss() {
+    // The loss of a minibatch of sequences unrolls each sequence from its
+    // stored initial state; its gradient (backpropagation through time,
+    // truncated at the initial states and cut at the resets) is checked
+    // entry by entry against central differences of that loss.
+    for kernel in Kernel::available() {
+        let mut rng = seed::rng(31, &[]);
+        let (obs_dim, hidden, seqs, steps) = (OBS_DIM, 6, 3, 5);
+        let mut policy = random_recurrent_policy(obs_dim, hidden, &mut rng);
+        let (_, mut value) = random_nets(Head::Sigmoid, obs_dim, &mut rng);
+        policy.set_kernel(kernel);
+        value.set_kernel(kernel);
+        let sb = random_seq_batch(&mut policy, &mut value, seqs, steps, &mut rng);
+        let mut ppo = PpoLoss::new();
+        let mut grad_pi = vec![0.0; policy.params().len()];
+        let stats = ppo.policy_part(&mut policy, &sb.view(), &COEFS, &mut grad_pi);
+        assert!(stats.clipfrac > 0.1 && stats.clipfrac < 0.9, "clipfrac {}", stats.clipfrac);
+        let loss = |policy: &mut Policy<f64>| {
+            let mut g = vec![0.0; policy.params().len()];
+            PpoLoss::new().policy_part(policy, &sb.view(), &COEFS, &mut g).loss
+        };
+        let h = 1e-5;
+        let mut nonzero = 0;
+        for k in 0..policy.params().len() {
+            let p0 = policy.params()[k];
+            policy.params_mut()[k] = p0 + h;
+            let up = loss(&mut policy);
+            policy.params_mut()[k] = p0 - h;
+            let down = loss(&mut policy);
+            policy.params_mut()[k] = p0;
+            let fd = (up - down) / (2.0 * h);
+            let err = (fd - grad_pi[k]).abs();
+            assert!(err <= 1e-6 * (fd.abs() + grad_pi[k].abs()) + 1e-9, "{kernel}: param {k}: fd {fd:e}, bptt {:e}", grad_pi[k]);
+            nonzero += usize::from(grad_pi[k].abs() > 1e-6);
+        }
+        // The GRU's weights carry gradient, through time too.
+        let gru = policy.gru_range();
+        let gru_nonzero = grad_pi[gru.clone()].iter().filter(|g| g.abs() > 1e-6).count();
+        assert!(gru_nonzero > 9 * gru.len() / 10, "{gru_nonzero} of {}", gru.len());
+        assert!(nonzero > 9 * grad_pi.len() / 10, "only {nonzero} non-zero gradients");
+    }
+}
+
+#[test]
+fn the_truncated_gradient_equals_a_reference_loop_over_sequences() {
+    // A minibatch of sequences gives the sum of its sequences' gradients
+    // taken one sequence at a time (with the advantage normalisation off,
+    // which couples the samples, and each sequence's share of the mean).
+    let mut rng = seed::rng(32, &[]);
+    let (hidden, seqs, steps) = (5, 4, 6);
+    let mut policy = random_recurrent_policy(OBS_DIM, hidden, &mut rng);
+    let (_, mut value) = random_nets(Head::Sigmoid, OBS_DIM, &mut rng);
+    let sb = random_seq_batch(&mut policy, &mut value, seqs, steps, &mut rng);
+    let coefs = PpoCoefs { norm_adv: false, ent_coef: 0.0, ..COEFS };
+    let mut whole = vec![0.0; policy.params().len()];
+    PpoLoss::new().policy_part(&mut policy, &sb.view(), &coefs, &mut whole);
+    let mut summed = vec![0.0; policy.params().len()];
+    let (dim, h) = (OBS_DIM, hidden);
+    for s in 0..seqs {
+        let pick = |v: &[f64], w: usize| -> Vec<f64> {
+            (0..steps).flat_map(|t| v[(t * seqs + s) * w..(t * seqs + s + 1) * w].to_vec()).collect()
+        };
+        let one = Batch {
+            obs: pick(&sb.batch.obs, dim),
+            actions: pick(&sb.batch.actions, ACT_DIM),
+            logprobs: pick(&sb.batch.logprobs, 1),
+            advantages: pick(&sb.batch.advantages, 1),
+            returns: pick(&sb.batch.returns, 1),
+            values: pick(&sb.batch.values, 1),
+        };
+        let resets: Vec<bool> = (0..steps).map(|t| sb.resets[t * seqs + s]).collect();
+        let h0 = sb.h0[s * h..(s + 1) * h].to_vec();
+        let mb = Minibatch { seq: Some(Sequences { h0: &h0, resets: &resets }), ..one.view() };
+        let mut g = vec![0.0; policy.params().len()];
+        PpoLoss::new().policy_part(&mut policy, &mb, &coefs, &mut g);
+        // Each sequence's loss is a mean over its steps, the whole one over
+        // all of them.
+        for (acc, g) in summed.iter_mut().zip(&g) {
+            *acc += g / seqs as f64;
+        }
+    }
+    for (k, (a, b)) in whole.iter().zip(&summed).enumerate() {
+        assert!((a - b).abs() <= 1e-12 * (1.0 + a.abs()), "param {k}: {a} vs {b}");
+    }
 }
