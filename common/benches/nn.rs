@@ -3,7 +3,7 @@
 //! - `nn/ppo_step/PATH/B`: one learner gradient step on a minibatch of `B`
 //!   samples on the kernel path `PATH` (each one this CPU has): the PPO loss and its gradient for the policy (sigmoid head)
 //!   and the value net, the global gradient-norm clip, and an Adam update of
-//!   both networks. The paper's minibatch is 32 (spec/PPO.md, Table I).
+//!   both networks. The paper's minibatch is 32 (docs/reference/ppo.md §3, Table I).
 //! - `nn/ppo_step_gru/PATH/B`: the same step for a recurrent policy (a GRU
 //!   of 32 units in place of the first tanh layer, `ppo.recurrent = "gru"`)
 //!   on `B / 16` sequences of 16 steps, the GRU's backward pass through
@@ -30,7 +30,7 @@ use eeac_common::seed::{self, Rng};
 /// The spec's coefficients (Table I and CleanRL defaults).
 const COEFS: PpoCoefs = PpoCoefs { clip_coef: 0.2, vf_coef: 0.5, ent_coef: 0.0, norm_adv: true, clip_vloss: true };
 
-/// Max global gradient norm (spec/PPO.md).
+/// Max global gradient norm (docs/reference/ppo.md §3).
 const MAX_GRAD_NORM: f64 = 0.5;
 
 /// Adam step size of Table I before annealing.

@@ -118,8 +118,20 @@ pub struct PpoConfig {
     /// millions of steps to get there (measured: explained variance stayed at
     /// 0 for the first 3 M steps at scale 1, and passed 0.98 within 1 M at
     /// 0.1). Both scales reach a similar policy by 10 M steps; 0.1 gets there
-    /// 3 M steps sooner. See the README's learning section for the numbers.
+    /// 3 M steps sooner. See docs/reference/ppo.md §7 for the numbers.
     pub reward_scale: f64,
+    /// Weight `λ_T` of the CAPS temporal smoothness term, the mean distance
+    /// between the policy's mean actions at consecutive steps of an episode
+    /// (`nn::CapsLoss`); 0 (the default) turns it off.
+    pub caps_temporal_weight: f64,
+    /// Weight `λ_S` of the CAPS spatial smoothness term, the mean distance
+    /// between the mean actions of a state and of a perturbed copy of it;
+    /// 0 (the default) turns it off.
+    pub caps_spatial_weight: f64,
+    /// Standard deviation `σ` of the spatial term's perturbation, in the
+    /// units of the policy's input: standard deviations of each observation
+    /// value when `obs_norm` is on.
+    pub caps_spatial_std: f64,
     /// The policy's network: `"none"` (the default), the paper's MLP, or
     /// `"gru"`, a recurrent policy whose first layer is a GRU of
     /// `gru_hidden` units (a documented deviation of the network from the
@@ -173,6 +185,9 @@ impl Default for PpoConfig {
             initial_mean_duty: None,
             log_std_min: None,
             reward_scale: 0.1,
+            caps_temporal_weight: 0.0,
+            caps_spatial_weight: 0.0,
+            caps_spatial_std: 0.1,
             recurrent: Recurrent::None,
             gru_hidden: 32,
             bptt_steps: 25,
@@ -193,6 +208,9 @@ impl Validate for PpoConfig {
         check_non_negative(&join(key, "ent_coef"), self.ent_coef)?;
         check_non_negative(&join(key, "vf_coef"), self.vf_coef)?;
         check_positive(&join(key, "max_grad_norm"), self.max_grad_norm)?;
+        check_non_negative(&join(key, "caps_temporal_weight"), self.caps_temporal_weight)?;
+        check_non_negative(&join(key, "caps_spatial_weight"), self.caps_spatial_weight)?;
+        check_positive(&join(key, "caps_spatial_std"), self.caps_spatial_std)?;
         if let Some(kl) = self.target_kl {
             check_positive(&join(key, "target_kl"), kl)?;
         }
@@ -225,6 +243,20 @@ impl Validate for PpoConfig {
         check_count(&join(key, "gru_hidden"), self.gru_hidden, MAX_GRU_HIDDEN)?;
         check_count(&join(key, "bptt_steps"), self.bptt_steps, 1_000_000)?;
         if self.recurrent == Recurrent::Gru {
+            // The CAPS terms evaluate the policy on single states; a
+            // recurrent policy's action depends on its state as well.
+            for (other, weight) in
+                [("caps_temporal_weight", self.caps_temporal_weight), ("caps_spatial_weight", self.caps_spatial_weight)]
+            {
+                if weight != 0.0 {
+                    return Err(Error::ConfigInvalid {
+                        key: join(key, other),
+                        reason: format!(
+                            "{weight}: the CAPS terms are not available for a recurrent policy (ppo.recurrent = \"gru\")"
+                        ),
+                    });
+                }
+            }
             for (other, value) in [("num_steps", self.num_steps), ("minibatch_size", self.minibatch_size)] {
                 if value % self.bptt_steps != 0 {
                     return Err(Error::ConfigInvalid {

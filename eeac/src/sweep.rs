@@ -104,7 +104,7 @@
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::fmt::Write as _;
 use std::fs;
-use std::io::{IsTerminal, Write as _};
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -657,8 +657,8 @@ struct ResultsFile {
 
 impl ResultsFile {
     /// Creates the file with its header, or checks the header of an
-    /// existing one and ends a torn last line so that new rows start on
-    /// their own line. The header is written to a temporary file that is
+    /// existing one and cuts off a torn last line
+    /// ([`store::cut_torn_line`]) so that new rows start on their own line. The header is written to a temporary file that is
     /// then hard-linked into place, which fails if the file exists: of
     /// several concurrent `--point` jobs one creates the file, and none can
     /// ever see it without its header.
@@ -680,9 +680,7 @@ impl ResultsFile {
         if text.lines().next() != Some(RESULTS_HEADER) {
             bail!("{} has other columns than this version of eeac writes", path.display());
         }
-        if !text.ends_with('\n') {
-            Self::append_text(path, "\n")?;
-        }
+        store::cut_torn_line(path)?;
         Ok(ResultsFile { path: path.to_owned() })
     }
 
@@ -697,8 +695,8 @@ impl ResultsFile {
             .append(true)
             .open(path)
             .with_context(|| format!("cannot open {} to append", path.display()))?;
-        f.write_all(text.as_bytes()).with_context(|| format!("cannot append to {}", path.display()))?;
-        f.sync_data().with_context(|| format!("cannot flush {}", path.display()))
+        store::append_lines(&mut f, text.as_bytes(), true)
+            .with_context(|| format!("cannot append to {}", path.display()))
     }
 }
 
@@ -1669,11 +1667,11 @@ mod tests {
     fn every_shipped_grid_loads() {
         // The grids behind the README's numbers must keep naming keys the
         // configuration has, with values it accepts.
-        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/sweeps");
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments");
         let mut loaded = 0;
-        for entry in fs::read_dir(&dir).expect("configs/sweeps exists") {
-            let path = entry.expect("directory entry").path();
-            if path.extension().is_some_and(|e| e == "toml") {
+        for entry in fs::read_dir(&dir).expect("experiments exists") {
+            let path = entry.expect("directory entry").path().join("grid.toml");
+            if path.is_file() {
                 let grid = Grid::load(&path).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
                 assert!(!grid.points.is_empty(), "{} has no points", path.display());
                 loaded += 1;

@@ -1,10 +1,14 @@
 //! End-to-end tests: they run the real `eeac` binary as a user would.
 
+mod appends;
+mod best;
 mod cluster;
 mod disk;
+mod docs;
 mod errors;
 mod eval;
 mod export;
+mod finished;
 mod follow;
 mod grpc;
 mod load;

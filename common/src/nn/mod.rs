@@ -87,6 +87,7 @@
 mod adam;
 mod dense;
 mod gru;
+mod caps;
 mod kernel;
 mod mlp;
 mod policy;
@@ -96,6 +97,7 @@ mod tanh;
 mod value;
 
 pub use adam::{ADAM_BETA1, ADAM_BETA2, ADAM_EPS, Adam};
+pub use caps::{CapsBatch, CapsCoefs, CapsLoss, CapsStats};
 pub use gru::{Gru, GruCache, GruRanges};
 pub use kernel::{KERNEL_NAMES, Kernel, KernelError, fma_probe};
 pub use mlp::{Mlp, MlpCache};
