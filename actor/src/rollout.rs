@@ -339,7 +339,8 @@ mod tests {
                 for e in 0..n {
                     let i = t * n + e;
                     let action = &c.actions[i * ACT_DIM..(i + 1) * ACT_DIM];
-                    let lp = eeac_common::nn::gaussian_log_prob(action, &mean[e * ACT_DIM..(e + 1) * ACT_DIM], &log_std);
+                    let lp =
+                        eeac_common::nn::gaussian_log_prob(action, &mean[e * ACT_DIM..(e + 1) * ACT_DIM], &log_std);
                     assert_eq!(lp, c.logprobs[i], "step {t} env {e}");
                     if c.terminated[i] || c.truncated[i] {
                         state[e * h..(e + 1) * h].fill(0.0);
@@ -358,7 +359,8 @@ mod tests {
         assert!(second.initial_states[..n * h].iter().all(|v| *v != 0.0));
         assert!(first.initial_states[n * h..2 * n * h].iter().all(|v| *v != 0.0));
         // A feed-forward policy's chunks carry no state.
-        let mut mlp = RolloutWorker::new(&small_config(), 0, 2, 0, &Agent::new(&small_config()).snapshot(0)).expect("worker");
+        let mut mlp =
+            RolloutWorker::new(&small_config(), 0, 2, 0, &Agent::new(&small_config()).snapshot(0)).expect("worker");
         let c = mlp.collect().expect("collects");
         assert_eq!((c.state_dim, c.initial_states.len()), (0, 0));
     }

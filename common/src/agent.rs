@@ -45,7 +45,9 @@ use crate::config::Config;
 use crate::env::ACT_DIM;
 use crate::error::{Error, Result};
 use crate::eval::Controller;
-use crate::nn::{Adam, Gru, Head, Mlp, Policy, Value, policy_num_params, recurrent_policy_num_params, value_num_params};
+use crate::nn::{
+    Adam, Gru, Head, Mlp, Policy, Value, policy_num_params, recurrent_policy_num_params, value_num_params,
+};
 use crate::obs_norm::{ObsNormalizer, ObsStats};
 use crate::observation::ObsConfig;
 use crate::rollout::PolicySnapshot;

@@ -248,7 +248,8 @@ mod tests {
     #[test]
     fn recurrent_states_must_be_whole_finite_segments() {
         // 2 envs x 3 steps: one segment of 3 steps, or three of 1.
-        let with = |dim: usize, len: usize| TrajectoryChunk { state_dim: dim, initial_states: vec![0.25; len], ..valid() };
+        let with =
+            |dim: usize, len: usize| TrajectoryChunk { state_dim: dim, initial_states: vec![0.25; len], ..valid() };
         for (dim, len) in [(4, 8), (4, 24), (1, 2)] {
             let c = with(dim, len);
             c.validate().expect("whole segments");

@@ -102,15 +102,20 @@ mod tests {
             let Some(name) = path.file_stem().and_then(|s| s.to_str()).map(str::to_owned) else { continue };
             // A module with submodules is a directory: its files are one module here.
             let files = if path.is_dir() {
-                let mut files: Vec<_> =
-                    std::fs::read_dir(&path).expect("module directory is readable").map(|e| e.expect("entry").path()).collect();
+                let mut files: Vec<_> = std::fs::read_dir(&path)
+                    .expect("module directory is readable")
+                    .map(|e| e.expect("entry").path())
+                    .collect();
                 files.sort();
                 files
             } else {
                 vec![path]
             };
-            let text: String =
-                files.iter().map(|f| std::fs::read_to_string(f).expect("source is readable")).collect::<Vec<_>>().join("\n");
+            let text: String = files
+                .iter()
+                .map(|f| std::fs::read_to_string(f).expect("source is readable"))
+                .collect::<Vec<_>>()
+                .join("\n");
             let mut uses = BTreeSet::new();
             for line in text.lines().filter(|l| !l.trim_start().starts_with("//")) {
                 for (i, _) in line.match_indices("crate::") {

@@ -5,8 +5,8 @@
 use eeac_common::env::ACT_DIM;
 use eeac_common::obs_norm::{ObsNormalizer, ObsStats};
 use eeac_common::observation::MAX_OBS_DIM;
-use eeac_common::train::MAX_GRU_HIDDEN;
 use eeac_common::rollout::{EpisodeStat, PolicySnapshot, TrajectoryChunk};
+use eeac_common::train::MAX_GRU_HIDDEN;
 
 use crate::v1;
 

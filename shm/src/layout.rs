@@ -120,7 +120,9 @@ impl ChunkHeader {
             self.num_final as usize,
             self.num_episodes as usize,
         )?
-        .checked_add((self.num_segments as usize).checked_mul(self.num_envs as usize)?.checked_mul(self.state_dim as usize)?)
+        .checked_add(
+            (self.num_segments as usize).checked_mul(self.num_envs as usize)?.checked_mul(self.state_dim as usize)?,
+        )
     }
 }
 
@@ -227,11 +229,14 @@ impl ParamsMessage {
         }
         let dim = obs_dim("obs_dim", self.obs_dim)?;
         let n = self.num_params as usize;
-        let fits = n == policy_num_params(dim) || (1..=MAX_GRU_HIDDEN).any(|h| recurrent_policy_num_params(dim, h) == n);
+        let fits =
+            n == policy_num_params(dim) || (1..=MAX_GRU_HIDDEN).any(|h| recurrent_policy_num_params(dim, h) == n);
         if !fits || n > MAX_POLICY_NUM_PARAMS {
             return Err(WireError::shape(
                 "num_params",
-                format!("{n} parameters fit no policy of {dim} inputs, feed-forward or with a GRU of 1 to {MAX_GRU_HIDDEN} units"),
+                format!(
+                    "{n} parameters fit no policy of {dim} inputs, feed-forward or with a GRU of 1 to {MAX_GRU_HIDDEN} units"
+                ),
             ));
         }
         let policy = &self.policy[..n];

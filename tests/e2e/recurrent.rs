@@ -13,8 +13,11 @@ use crate::{run, scratch, stderr, stdout};
 /// per minibatch.
 fn recurrent_config(dir: &Path) -> PathBuf {
     let path = dir.join("gru.toml");
-    let toml = tiny_toml(1000)
-        .replacen("[ppo]\n", "[ppo]\nrecurrent = \"gru\"\ngru_hidden = 8\nbptt_steps = 25\nminibatch_size = 50\n", 1);
+    let toml = tiny_toml(1000).replacen(
+        "[ppo]\n",
+        "[ppo]\nrecurrent = \"gru\"\ngru_hidden = 8\nbptt_steps = 25\nminibatch_size = 50\n",
+        1,
+    );
     std::fs::write(&path, toml).expect("write config");
     path
 }
@@ -80,7 +83,8 @@ fn a_recurrent_run_resumes_and_its_checkpoints_evaluate() {
     assert_eq!(eval("4"), eval("4"));
 
     // Export knows only the feed-forward network: a clear refusal.
-    let out = run(&["export", "--controller", ckpt, "--format", "onnx", "-o", dir.join("p.onnx").to_str().expect("utf-8")]);
+    let out =
+        run(&["export", "--controller", ckpt, "--format", "onnx", "-o", dir.join("p.onnx").to_str().expect("utf-8")]);
     assert!(!out.status.success());
     assert!(stderr(&out).contains("the policy is recurrent"), "{}", stderr(&out));
 }
@@ -100,7 +104,14 @@ fn recurrent_settings_are_checked_naming_the_key() {
         // A repeated key is itself an error; keep the last spelling.
         let toml = if setting.starts_with("recurrent") { toml.replacen("recurrent = \"gru\"\n", "", 1) } else { toml };
         std::fs::write(&path, toml).expect("write config");
-        let out = run(&["train", "--quiet", "--config", path.to_str().expect("utf-8"), "--out", dir.join("x").to_str().expect("utf-8")]);
+        let out = run(&[
+            "train",
+            "--quiet",
+            "--config",
+            path.to_str().expect("utf-8"),
+            "--out",
+            dir.join("x").to_str().expect("utf-8"),
+        ]);
         assert!(!out.status.success(), "{setting} accepted");
         assert!(stderr(&out).contains(key), "{setting}: {}", stderr(&out));
     }

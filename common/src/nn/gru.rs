@@ -314,8 +314,23 @@ impl<T: Real> KernelOp for ForwardOp<'_, T> {
         let rows = input.len() / n_in;
         let steps = rows / seqs;
         let ranges = gru.ranges();
-        let GruCache { seqs: c_seqs, steps: c_steps, x, resets: c_resets, h_prev, out, r, z, n, hn, gi, gh, w_ih_t, w_hh_t, .. } =
-            cache;
+        let GruCache {
+            seqs: c_seqs,
+            steps: c_steps,
+            x,
+            resets: c_resets,
+            h_prev,
+            out,
+            r,
+            z,
+            n,
+            hn,
+            gi,
+            gh,
+            w_ih_t,
+            w_hh_t,
+            ..
+        } = cache;
         (*c_seqs, *c_steps) = (seqs, steps);
         x.clear();
         x.extend_from_slice(input);
@@ -385,8 +400,9 @@ impl<T: Real> KernelOp for BackwardOp<'_, T> {
         let (n_in, h) = (gru.input, gru.hidden);
         let g3 = 3 * h;
         let ranges = gru.ranges();
-        let GruCache { seqs, steps, x, resets, h_prev, r, z, n, hn, d_gi, d_gh, dh, dh_below, dh_direct, grad_t, .. } =
-            cache;
+        let GruCache {
+            seqs, steps, x, resets, h_prev, r, z, n, hn, d_gi, d_gh, dh, dh_below, dh_direct, grad_t, ..
+        } = cache;
         let (seqs, steps) = (*seqs, *steps);
         let rows = seqs * steps;
         let block = seqs * h;
@@ -556,11 +572,16 @@ mod tests {
         let batched = gru.forward(&params, &input, &h0, &resets, &mut cache).to_vec();
         let mut one = GruCache::new();
         for s in 0..seqs {
-            let x: Vec<f32> = (0..steps).flat_map(|t| input[(t * seqs + s) * 7..(t * seqs + s + 1) * 7].to_vec()).collect();
+            let x: Vec<f32> =
+                (0..steps).flat_map(|t| input[(t * seqs + s) * 7..(t * seqs + s + 1) * 7].to_vec()).collect();
             let rs: Vec<bool> = (0..steps).map(|t| resets[t * seqs + s]).collect();
             let out = gru.forward(&params, &x, &h0[s * 32..(s + 1) * 32], &rs, &mut one);
             for t in 0..steps {
-                assert_eq!(&out[t * 32..(t + 1) * 32], &batched[(t * seqs + s) * 32..(t * seqs + s + 1) * 32], "{s} {t}");
+                assert_eq!(
+                    &out[t * 32..(t + 1) * 32],
+                    &batched[(t * seqs + s) * 32..(t * seqs + s + 1) * 32],
+                    "{s} {t}"
+                );
             }
         }
     }

@@ -498,8 +498,15 @@ mod tests {
                 ForwardOp { mlp: &mlp, params: &params, input: &input, cache: &mut cache }
                     .run::<pulp::Scalar>(Lanes::Fused);
                 let mut grad = vec![0.0; mlp.num_params()];
-                BackwardOp { mlp: &mlp, params: &params, cache: &mut cache, d_output: &c, grad: &mut grad, d_input: None }
-                    .run::<pulp::Scalar>(Lanes::Fused);
+                BackwardOp {
+                    mlp: &mlp,
+                    params: &params,
+                    cache: &mut cache,
+                    d_output: &c,
+                    grad: &mut grad,
+                    d_input: None,
+                }
+                .run::<pulp::Scalar>(Lanes::Fused);
                 (cache.output().to_vec(), grad)
             };
             for kernel in Kernel::available().into_iter().filter(|k| k.fused()) {
@@ -578,7 +585,11 @@ mod tests {
                     l
                 };
                 let fd = (loss(x0 + 1e-6, &mut cache) - loss(x0 - 1e-6, &mut cache)) / 2e-6;
-                assert!((fd - d_input[k]).abs() <= 1e-7 * fd.abs() + 1e-9, "{kernel} input {k}: {fd} vs {}", d_input[k]);
+                assert!(
+                    (fd - d_input[k]).abs() <= 1e-7 * fd.abs() + 1e-9,
+                    "{kernel} input {k}: {fd} vs {}",
+                    d_input[k]
+                );
             }
         }
     }

@@ -85,9 +85,9 @@
 //! ```
 
 mod adam;
+mod caps;
 mod dense;
 mod gru;
-mod caps;
 mod kernel;
 mod mlp;
 mod policy;
@@ -102,8 +102,9 @@ pub use gru::{Gru, GruCache, GruRanges};
 pub use kernel::{KERNEL_NAMES, Kernel, KernelError, fma_probe};
 pub use mlp::{Mlp, MlpCache};
 pub use policy::{
-    HIDDEN, Head, MAX_GRU_HIDDEN, MAX_POLICY_NUM_PARAMS, POLICY_INIT_GAINS, POLICY_NUM_PARAMS, Policy, SIGMOID_PREACT_LIMIT,
-    gaussian_entropy, gaussian_log_prob, obs_dim_of_policy, policy_num_params, recurrent_policy_num_params,
+    HIDDEN, Head, MAX_GRU_HIDDEN, MAX_POLICY_NUM_PARAMS, POLICY_INIT_GAINS, POLICY_NUM_PARAMS, Policy,
+    SIGMOID_PREACT_LIMIT, gaussian_entropy, gaussian_log_prob, obs_dim_of_policy, policy_num_params,
+    recurrent_policy_num_params,
 };
 pub use ppo::{
     Minibatch, NORM_LANES, PpoCoefs, PpoLoss, PpoLossStats, Sequences, clip_grad_norm, grad_sum_of_squares,

@@ -354,8 +354,8 @@ pub fn generate(model: &PolicyModel, header_name: &str) -> CFiles {
 
 #[cfg(test)]
 mod tests {
-    use super::*;
     use super::super::model::tests::model;
+    use super::*;
 
     #[test]
     fn literals_read_back_exactly() {

@@ -360,8 +360,8 @@ pub fn encode(model: &PolicyModel) -> Vec<u8> {
 
 #[cfg(test)]
 mod tests {
-    use super::*;
     use super::super::model::tests::model;
+    use super::*;
 
     #[test]
     fn the_model_decodes_back_with_its_names_metadata_and_weights() {

@@ -35,8 +35,7 @@ fn config() -> Config {
 fn chunk(learner: &Learner, actor: u32, version: u64) -> TrajectoryChunk {
     let obs_dim = learner.config().obs.dim();
     let (n, t) = (4, learner.config().ppo.num_steps);
-    let obs: Vec<f32> =
-        (0..n * t * obs_dim).map(|k| ((k * 37 + actor as usize) % 101) as f32 / 50.0 - 1.0).collect();
+    let obs: Vec<f32> = (0..n * t * obs_dim).map(|k| ((k * 37 + actor as usize) % 101) as f32 / 50.0 - 1.0).collect();
     let actions: Vec<f32> = (0..n * t * ACT_DIM).map(|k| ((k * 13) % 17) as f32 / 16.0).collect();
     let mut policy = learner.agent().policy.clone();
     let mut logprobs = vec![0.0; n * t];
@@ -419,11 +418,7 @@ fn assemble_bootstraps_from_the_right_observations() {
         terminated: vec![false; 4],
         truncated: vec![false, true, false, truncated_last],
         next_obs: next.to_vec(),
-        final_obs: if truncated_last {
-            vec![(1, fin1.to_vec()), (3, fin3.to_vec())]
-        } else {
-            vec![(1, fin1.to_vec())]
-        },
+        final_obs: if truncated_last { vec![(1, fin1.to_vec()), (3, fin3.to_vec())] } else { vec![(1, fin1.to_vec())] },
         obs_stats: obs_stats.clone(),
         episodes: Vec::new(),
         state_dim: 0,
@@ -439,8 +434,7 @@ fn assemble_bootstraps_from_the_right_observations() {
         let values: Vec<f64> = (0..4).map(|t| v(&obs[t * OBS_DIM..(t + 1) * OBS_DIM])).collect();
         let next_values = [values[1], v(&fin1), values[3], if truncated_last { v(&fin3) } else { v(&next) }];
         let (g, l) = (0.99f64, 0.95f64);
-        let delta: Vec<f64> =
-            (0..4).map(|t| f64::from(rewards[t]) * 0.1 + g * next_values[t] - values[t]).collect();
+        let delta: Vec<f64> = (0..4).map(|t| f64::from(rewards[t]) * 0.1 + g * next_values[t] - values[t]).collect();
         // Episodes: steps 0-1 (truncated at 1) and 2-3.
         let want = [delta[0] + g * l * delta[1], delta[1], delta[2] + g * l * delta[3], delta[3]];
         learner.assemble(std::slice::from_ref(&chunk), 0.99, 0.95, 0.1);

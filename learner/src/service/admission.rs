@@ -121,7 +121,8 @@ impl Shared {
         let current = self.state().version;
         match misfit(&chunk, &self.config, current) {
             Some(
-                m @ (Misfit::Steps { .. } | Misfit::ObsDim { .. } | Misfit::StateWidth { .. } | Misfit::Segments { .. }),
+                m
+                @ (Misfit::Steps { .. } | Misfit::ObsDim { .. } | Misfit::StateWidth { .. } | Misfit::Segments { .. }),
             ) => {
                 return Err(self.reject("bad_shape", m.to_string()));
             }

@@ -443,7 +443,13 @@ fn random_recurrent_policy(obs_dim: usize, hidden: usize, rng: &mut Rng) -> Poli
     Policy::from_params_gru(Head::Sigmoid, obs_dim, hidden, pi).expect("recurrent policy length")
 }
 
-fn random_seq_batch(policy: &mut Policy<f64>, value: &mut Value<f64>, seqs: usize, steps: usize, rng: &mut Rng) -> SeqBatch {
+fn random_seq_batch(
+    policy: &mut Policy<f64>,
+    value: &mut Value<f64>,
+    seqs: usize,
+    steps: usize,
+    rng: &mut Rng,
+) -> SeqBatch {
     let (dim, h) = (policy.obs_dim(), policy.state_dim());
     let b = seqs * steps;
     let obs: Vec<f64> = (0..b * dim).map(|_| f64::sample_standard_normal(rng)).collect();
@@ -516,7 +522,11 @@ fn recurrent_gradient_is_that_of_the_unrolled_truncated_loss() {
             policy.params_mut()[k] = p0;
             let fd = (up - down) / (2.0 * h);
             let err = (fd - grad_pi[k]).abs();
-            assert!(err <= 1e-6 * (fd.abs() + grad_pi[k].abs()) + 1e-9, "{kernel}: param {k}: fd {fd:e}, bptt {:e}", grad_pi[k]);
+            assert!(
+                err <= 1e-6 * (fd.abs() + grad_pi[k].abs()) + 1e-9,
+                "{kernel}: param {k}: fd {fd:e}, bptt {:e}",
+                grad_pi[k]
+            );
             nonzero += usize::from(grad_pi[k].abs() > 1e-6);
         }
         // The GRU's weights carry gradient, through time too.
