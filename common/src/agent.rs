@@ -408,11 +408,13 @@ mod tests {
         assert!(Agent::from_checkpoint(&c).expect_err("NaN refused").to_string().contains("not finite"));
     }
 
-    /// The default configuration with a recurrent policy of 12 units.
+    /// The default configuration with a recurrent policy of 12 units, on
+    /// minibatches of two 25-step segments.
     fn recurrent() -> Config {
         let mut c = Config::default();
         c.ppo.recurrent = Recurrent::Gru;
         c.ppo.gru_hidden = 12;
+        c.ppo.minibatch_size = 50;
         c
     }
 
