@@ -4,6 +4,15 @@
 //! surrogate, value loss, global gradient-norm clip and Adam with a linearly
 //! annealed step size.
 //!
+//! A recurrent policy (`ppo.recurrent = "gru"`) is trained with truncated
+//! backpropagation through time: each environment's rollout is cut into
+//! segments of `ppo.bptt_steps` steps, each replayed from the state the
+//! actor's policy had at its start (carried in the chunk), and a
+//! minibatch is `minibatch_size / bptt_steps` whole segments drawn by the
+//! same shuffle, laid out time-major for the loss. The value net stays
+//! feed-forward and sees the same samples. A feed-forward policy's update
+//! is untouched by any of this.
+//!
 //! Determinism: chunks are taken in the order given (the caller sorts them
 //! by actor id), minibatch order comes from
 //! `seed::derive(run_seed, &[SHUFFLE_STREAM, update])`, and every reduction
@@ -18,12 +27,12 @@ use eeac_common::env::ACT_DIM;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use eeac_common::nn::{
-    Adam, CapsBatch, CapsCoefs, CapsLoss, CapsStats, Minibatch, Policy, PpoCoefs, PpoLoss, PpoLossStats, Real, Value,
-    clip_grad_norm,
+    Adam, CapsBatch, CapsCoefs, CapsLoss, CapsStats, Minibatch, Policy, PpoCoefs, PpoLoss, PpoLossStats, Real,
+    Sequences, Value, clip_grad_norm,
 };
 use eeac_common::rollout::{PolicySnapshot, TrajectoryChunk};
 use eeac_common::seed;
-use eeac_common::train::AdvNormScope;
+use eeac_common::train::{AdvNormScope, Recurrent};
 use rand::seq::SliceRandom;
 
 use crate::error::{LearnerError, Result};
@@ -96,6 +105,22 @@ pub enum Misfit {
         /// The run's.
         want: usize,
     },
+    /// A recurrent policy's state of another width than the run's policy
+    /// keeps (0 for a feed-forward policy).
+    StateWidth {
+        /// State values per environment in the chunk.
+        got: usize,
+        /// The run's.
+        want: usize,
+    },
+    /// Another number of training segments per environment than the
+    /// run's `num_steps / bptt_steps`.
+    Segments {
+        /// Segments whose initial states the chunk carries.
+        got: usize,
+        /// The run's.
+        want: usize,
+    },
     /// Made by a policy version the learner has not published yet.
     FutureVersion {
         /// The chunk's version.
@@ -110,6 +135,12 @@ impl std::fmt::Display for Misfit {
         match self {
             Misfit::Steps { got, want } => write!(f, "{got} steps per env, the run uses {want}"),
             Misfit::ObsDim { got, want } => write!(f, "observations of {got} values, the run's have {want}"),
+            Misfit::StateWidth { got, want } => {
+                write!(f, "a policy state of {got} values per environment, the run's policy keeps {want}")
+            }
+            Misfit::Segments { got, want } => {
+                write!(f, "initial states of {got} segments per environment, the run's rollouts have {want}")
+            }
             Misfit::FutureVersion { got, current } => {
                 write!(f, "policy version {got} is from the future (current {current})")
             }
@@ -122,10 +153,18 @@ impl std::fmt::Display for Misfit {
 /// both apply.
 pub fn misfit(chunk: &TrajectoryChunk, config: &Config, version: u64) -> Option<Misfit> {
     let (num_steps, obs_dim) = (config.ppo.num_steps, config.obs.dim());
+    let (state_dim, segments) = match config.ppo.recurrent {
+        Recurrent::None => (0, 0),
+        Recurrent::Gru => (config.ppo.gru_hidden, num_steps / config.ppo.bptt_steps),
+    };
     if chunk.num_steps != num_steps {
         Some(Misfit::Steps { got: chunk.num_steps, want: num_steps })
     } else if chunk.obs_dim != obs_dim {
         Some(Misfit::ObsDim { got: chunk.obs_dim, want: obs_dim })
+    } else if chunk.state_dim != state_dim {
+        Some(Misfit::StateWidth { got: chunk.state_dim, want: state_dim })
+    } else if chunk.segments() != segments {
+        Some(Misfit::Segments { got: chunk.segments(), want: segments })
     } else if chunk.policy_version > version {
         Some(Misfit::FutureVersion { got: chunk.policy_version, current: version })
     } else {
@@ -226,6 +265,9 @@ struct Batch {
     b_advantages: Vec<f32>,
     b_returns: Vec<f32>,
     b_values: Vec<f32>,
+    /// A recurrent policy's training segments; `None` for a feed-forward
+    /// policy.
+    segments: Option<Segments>,
     /// The observation after each sample's step, for the CAPS temporal
     /// term (empty when it is off).
     b_next_obs: Vec<f32>,
@@ -234,6 +276,41 @@ struct Batch {
     b_next_valid: Vec<f32>,
     /// Gathered minibatch.
     mb: MinibatchBuffers,
+}
+
+/// The training segments of a recurrent policy's batch: `steps`
+/// consecutive steps of one environment each, in chunk order, then
+/// segment-major, then environment order (the chunks' `initial_states`
+/// order).
+#[derive(Debug, Default)]
+struct Segments {
+    /// Steps per segment (`ppo.bptt_steps`).
+    steps: usize,
+    /// Values of the state.
+    state_dim: usize,
+    /// The batch index of each segment's first sample.
+    first: Vec<usize>,
+    /// The distance in the batch between two steps of a segment (its
+    /// chunk's environment count).
+    stride: Vec<usize>,
+    /// Each segment's initial state, `[segment][state_dim]`.
+    h0: Vec<f32>,
+    /// Per sample: the state is zeroed before this step (an episode ended
+    /// at the step before, inside the segment).
+    resets: Vec<bool>,
+    /// Per sample: its segment.
+    segment_of: Vec<u32>,
+}
+
+impl Segments {
+    /// The samples of the segments `mb_segs`, time-major (`[t][s]`), as
+    /// the loss takes a minibatch of sequences.
+    fn samples(&self, mb_segs: &[usize], out: &mut Vec<usize>) {
+        out.clear();
+        for t in 0..self.steps {
+            out.extend(mb_segs.iter().map(|&s| self.first[s] + t * self.stride[s]));
+        }
+    }
 }
 
 /// One gathered minibatch (`b_obs[mb_inds]`, ...), owned.
@@ -245,6 +322,13 @@ struct MinibatchBuffers {
     advantages: Vec<f32>,
     returns: Vec<f32>,
     values: Vec<f32>,
+    /// A recurrent policy's minibatch: the initial states of its
+    /// sequences, `[s][state_dim]`, ...
+    h0: Vec<f32>,
+    /// ... and the resets of its samples.
+    resets: Vec<bool>,
+    /// Whether the minibatch is made of sequences.
+    sequences: bool,
     /// CAPS: `b_next_obs[mb_inds]` (empty when the temporal term is off).
     next_obs: Vec<f32>,
     /// CAPS: `b_next_valid[mb_inds]`.
@@ -275,6 +359,18 @@ impl MinibatchBuffers {
             self.advantages.push(b.b_advantages[i]);
             self.returns.push(b.b_returns[i]);
             self.values.push(b.b_values[i]);
+        }
+        self.sequences = b.segments.is_some();
+        self.h0.clear();
+        self.resets.clear();
+        if let Some(seg) = &b.segments {
+            // Time-major: the first row of samples are the segments' first steps.
+            let seqs = mb_inds.len() / seg.steps;
+            for &i in &mb_inds[..seqs] {
+                let s = seg.segment_of[i] as usize;
+                self.h0.extend_from_slice(&seg.h0[s * seg.state_dim..(s + 1) * seg.state_dim]);
+            }
+            self.resets.extend(mb_inds.iter().map(|&i| seg.resets[i]));
         }
     }
 
@@ -317,6 +413,7 @@ impl MinibatchBuffers {
             b_advantages: &self.advantages,
             b_returns: &self.returns,
             b_values: &self.values,
+            seq: self.sequences.then_some(Sequences { h0: &self.h0, resets: &self.resets }),
         }
     }
 }
@@ -460,7 +557,9 @@ impl Learner {
             normalize_advantages(&mut self.batch.b_advantages);
         }
         let mut rng = seed::rng(self.config.run.seed, &[SHUFFLE_STREAM, self.updates]);
-        let mut b_inds: Vec<usize> = (0..batch_size).collect();
+        // A recurrent policy's minibatches are drawn as whole segments.
+        let draws = self.batch.segments.as_ref().map_or(batch_size, |s| s.first.len());
+        let mut b_inds: Vec<usize> = (0..draws).collect();
         let mut stats = UpdateStats { batch_size, learning_rate: lr, ..UpdateStats::default() };
         let mut minibatches = 0usize;
         // A failed update must leave nothing behind: keep what it changes.
@@ -599,7 +698,7 @@ impl Learner {
                         }
                     }
                 };
-                let outcome = epoch_loop(ppo, rng, b_inds, stats, minibatches, &mut step);
+                let outcome = epoch_loop(ppo, rng, b_inds, batch.segments.as_ref(), stats, minibatches, &mut step);
                 let fell_back = alone.is_some();
                 if outcome.is_ok() {
                     if !fell_back {
@@ -626,7 +725,8 @@ impl Learner {
                 gather_policy(&mut mb, batch, obs_dim, mb_inds, &mut policy_side.caps);
                 one_thread_step(ppo, coefs, lr, &mb, &mut policy_side, &mut value_side)
             };
-            (epoch_loop(ppo, rng, b_inds, stats, minibatches, &mut step), policy_side.caps.sums)
+            let segments = batch.segments.as_ref();
+            (epoch_loop(ppo, rng, b_inds, segments, stats, minibatches, &mut step), policy_side.caps.sums)
         };
         let (outcome, caps_sums) = outcome;
         stats.caps_temporal += caps_sums.temporal;
@@ -647,7 +747,35 @@ impl Learner {
         b.b_next_valid.clear();
         let caps_temporal = self.config.ppo.caps_temporal_weight > 0.0;
         let two = self.threads >= 2;
+        let ppo = &self.config.ppo;
+        b.segments = (ppo.recurrent == Recurrent::Gru).then(|| Segments {
+            steps: ppo.bptt_steps,
+            state_dim: ppo.gru_hidden,
+            ..Segments::default()
+        });
         for c in chunks {
+            if let Some(seg) = b.segments.as_mut() {
+                // Checked by `check_chunk`: the chunk's states are the run's
+                // width and its segments `num_steps / bptt_steps`.
+                let offset = b.b_obs.len() / c.obs_dim;
+                let (n, len) = (c.num_envs, seg.steps);
+                for k in 0..c.num_steps / len {
+                    for e in 0..n {
+                        seg.first.push(offset + k * len * n + e);
+                        seg.stride.push(n);
+                    }
+                }
+                seg.h0.extend_from_slice(&c.initial_states);
+                let base = seg.first.len() - c.segments() * n;
+                for t in 0..c.num_steps {
+                    for e in 0..n {
+                        let before = t.checked_sub(1).map(|p| p * n + e);
+                        let ended = before.is_some_and(|i| c.terminated[i] || c.truncated[i]);
+                        seg.resets.push(t % len != 0 && ended);
+                        seg.segment_of.push((base + (t / len) * n + e) as u32);
+                    }
+                }
+            }
             let (n, t_max) = (c.num_envs, c.num_steps);
             let steps = c.steps();
             let mut values = vec![0.0f32; steps];
@@ -842,20 +970,32 @@ fn policy_adam_step(pi: &mut PolicySide<'_>, log_std_min: Option<f64>, lr: f64) 
 
 /// The epochs and minibatches of one update around `step`, which runs one
 /// minibatch (its indices) and returns its stats and gradient norm, or what
-/// diverged.
+/// diverged. With `segments`, `b_inds` are segments, drawn
+/// `minibatch_size / bptt_steps` at a time and handed to `step` as their
+/// samples, time-major.
 fn epoch_loop(
     ppo: &eeac_common::train::PpoConfig,
     rng: &mut seed::Rng,
     b_inds: &mut [usize],
+    segments: Option<&Segments>,
     stats: &mut UpdateStats,
     minibatches: &mut usize,
     step: &mut dyn FnMut(&[usize]) -> StepResult,
 ) -> Result<()> {
+    let per_minibatch = segments.map_or(ppo.minibatch_size, |s| (ppo.minibatch_size / s.steps).max(1));
+    let mut samples = Vec::new();
     for epoch in 0..ppo.update_epochs {
         b_inds.shuffle(rng);
         let mut epoch_kl = 0.0;
         let mut epoch_mbs = 0usize;
-        for (m, mb_inds) in b_inds.chunks(ppo.minibatch_size).enumerate() {
+        for (m, mb_draws) in b_inds.chunks(per_minibatch).enumerate() {
+            let mb_inds = match segments {
+                None => mb_draws,
+                Some(seg) => {
+                    seg.samples(mb_draws, &mut samples);
+                    &samples[..]
+                }
+            };
             let (s, norm) = step(mb_inds).map_err(|what| LearnerError::Diverged { epoch, minibatch: m, what })?;
             stats.value_loss += s.v_loss;
             stats.policy_loss += s.pg_loss;
@@ -910,403 +1050,4 @@ fn normalize_advantages(adv: &mut [f32]) {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    use eeac_common::obs_norm::ObsStats;
-
-    /// The paper's observation width.
-    const OBS_DIM: usize = eeac_common::observation::BASE_OBS_DIM;
-
-    #[test]
-    fn a_chunk_of_another_observation_width_is_refused() {
-        let learner = Learner::new(&config());
-        let good = chunk(&learner, 0, 0);
-        learner.check_chunk(&good).expect("the run's width");
-        let mut wide = config();
-        wide.obs.error_integral = true;
-        let err = learner.check_chunk(&chunk(&Learner::new(&wide), 0, 0)).expect_err("10 values, the run uses 7");
-        assert!(err.to_string().contains("observations of 10 values, the run's have 7"), "{err}");
-    }
-
-    fn config() -> Config {
-        let mut c = Config::default();
-        c.ppo.num_steps = 64;
-        c.run.total_steps = 10_000;
-        c.ppo.minibatch_size = 32;
-        c
-    }
-
-    /// A synthetic chunk: observations and actions from a fixed pattern, the
-    /// log-probabilities the current policy gives them, and rewards that
-    /// prefer small first action components.
-    fn chunk(learner: &Learner, actor: u32, version: u64) -> TrajectoryChunk {
-        let obs_dim = learner.config().obs.dim();
-        let (n, t) = (4, learner.config().ppo.num_steps);
-        let obs: Vec<f32> =
-            (0..n * t * obs_dim).map(|k| ((k * 37 + actor as usize) % 101) as f32 / 50.0 - 1.0).collect();
-        let actions: Vec<f32> = (0..n * t * ACT_DIM).map(|k| ((k * 13) % 17) as f32 / 16.0).collect();
-        let mut policy = learner.agent().policy.clone();
-        let mut logprobs = vec![0.0; n * t];
-        policy.log_prob(&obs, &actions, &mut logprobs);
-        let rewards = (0..n * t).map(|i| -actions[i * ACT_DIM]).collect();
-        let truncated: Vec<bool> = (0..n * t).map(|i| i == n * (t - 1)).collect();
-        let mut obs_stats = ObsStats::new(obs_dim);
-        obs.chunks_exact(obs_dim).for_each(|o| obs_stats.push(o));
-        TrajectoryChunk {
-            actor_id: actor,
-            policy_version: version,
-            num_envs: n,
-            num_steps: t,
-            obs_dim,
-            obs,
-            actions,
-            logprobs,
-            rewards,
-            terminated: vec![false; n * t],
-            truncated,
-            next_obs: vec![0.1; n * obs_dim],
-            final_obs: vec![((n * (t - 1)) as u32, vec![0.2; obs_dim])],
-            obs_stats,
-            episodes: Vec::new(),
-        }
-    }
-
-    #[test]
-    fn same_chunks_give_bit_identical_parameters() {
-        let config = config();
-        let mut a = Learner::new(&config);
-        let mut b = Learner::new(&config);
-        for _ in 0..3 {
-            let chunks = [chunk(&a, 0, a.version()), chunk(&a, 1, a.version())];
-            let sa = a.update(&chunks).expect("update");
-            let sb = b.update(&chunks).expect("update");
-            assert_eq!(sa, sb);
-        }
-        assert_eq!(a.agent().policy.params(), b.agent().policy.params());
-        assert_eq!(a.agent().value.params(), b.agent().value.params());
-        assert_eq!(a.version(), 3);
-        assert_eq!(a.global_step(), 3 * 2 * 4 * 64);
-    }
-
-    #[test]
-    fn the_log_std_floor_holds_through_updates() {
-        let log_std = |l: &Learner| l.agent().policy.log_std().to_vec();
-        let run = |floor: Option<f64>| {
-            let mut config = config();
-            config.ppo.learning_rate = 3e-3;
-            config.ppo.log_std_min = floor;
-            let mut learner = Learner::new(&config);
-            for _ in 0..5 {
-                let chunks = [chunk(&learner, 0, learner.version()), chunk(&learner, 1, learner.version())];
-                learner.update(&chunks).expect("update");
-            }
-            log_std(&learner)
-        };
-        let init = config().ppo.log_std_init as f32;
-        let free = run(None);
-        // The synthetic rewards pull some log_std down: the floor is not vacuous.
-        assert!(free.iter().any(|s| *s < init), "{free:?}");
-        let floored = run(Some(f64::from(init)));
-        assert!(floored.iter().all(|s| *s >= init), "{floored:?}");
-        assert!(floored.contains(&init), "a clamped log_std sits on the floor: {floored:?}");
-    }
-
-    #[test]
-    fn critic_only_inputs_never_reach_the_policy() {
-        let mut config = config();
-        config.obs.critic_actuator_noise = true;
-        config.ppo.learning_rate = 3e-3;
-        let critic = config.obs.critic_inputs();
-        assert_eq!(critic, 7..11);
-        let mut learner = Learner::new(&config);
-        let first_value_layer = |l: &Learner| l.agent().value.params()[..32 * 11].to_vec();
-        let value_before = first_value_layer(&learner);
-        assert!(learner.agent().policy.is_blind_to(critic.clone()));
-        for _ in 0..3 {
-            let chunks = [chunk(&learner, 0, learner.version()), chunk(&learner, 1, learner.version())];
-            learner.update(&chunks).expect("update");
-        }
-        let policy = &learner.agent().policy;
-        assert!(policy.is_blind_to(critic.clone()), "a critic-only weight moved");
-        assert!(!policy.is_blind_to(0..7), "the policy's own inputs did learn");
-        // The value net does read them: its weights on them moved.
-        let value_after = first_value_layer(&learner);
-        let moved = (0..32).any(|j| critic.clone().any(|i| value_after[j * 11 + i] != value_before[j * 11 + i]));
-        assert!(moved, "the value net's critic-only weights did not learn");
-        // And the policy's output ignores whatever they hold.
-        let mut policy = policy.clone();
-        let obs: Vec<f32> = (0..11).map(|i| 0.1 * i as f32).collect();
-        let mut noisy = obs.clone();
-        noisy[7..].copy_from_slice(&[0.9, -0.4, 3.0, -7.0]);
-        let (mut a, mut b) = ([0.0; 4], [0.0; 4]);
-        policy.act_deterministic(&obs, &mut a);
-        policy.act_deterministic(&noisy, &mut b);
-        assert_eq!(a, b);
-    }
-
-    #[test]
-    fn whole_batch_advantage_normalisation() {
-        let mut adv = vec![1.0f32, 2.0, 3.0, 6.0];
-        normalize_advantages(&mut adv);
-        // mean 3, sample std sqrt(14/3).
-        let std = (14.0f64 / 3.0).sqrt();
-        for (a, x) in adv.iter().zip([1.0, 2.0, 3.0, 6.0]) {
-            assert!((f64::from(*a) - (x - 3.0) / std).abs() < 1e-6, "{adv:?}");
-        }
-        let mut one = vec![5.0f32];
-        normalize_advantages(&mut one);
-        assert_eq!(one, [0.0]);
-
-        // With one minibatch per epoch the two scopes normalise the same
-        // samples, so they agree up to rounding; with 32-sample minibatches
-        // they differ.
-        let run = |scope: AdvNormScope, minibatch: usize| {
-            let mut config = config();
-            config.ppo.adv_norm_scope = scope;
-            config.ppo.minibatch_size = minibatch;
-            let mut learner = Learner::new(&config);
-            for _ in 0..2 {
-                let chunks = [chunk(&learner, 0, learner.version())];
-                learner.update(&chunks).expect("update");
-            }
-            learner.agent().policy.params().to_vec()
-        };
-        let whole = 4 * 64;
-        let (a, b) = (run(AdvNormScope::Minibatch, whole), run(AdvNormScope::Batch, whole));
-        let diff = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
-        assert!(diff < 1e-5, "one minibatch: scopes differ by {diff}");
-        let (a, b) = (run(AdvNormScope::Minibatch, 32), run(AdvNormScope::Batch, 32));
-        let diff = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
-        assert!(diff > 1e-4, "32-sample minibatches: scopes agree ({diff})");
-    }
-
-    #[test]
-    fn bad_chunks_are_refused_and_change_nothing() {
-        let config = config();
-        let mut learner = Learner::new(&config);
-        let before = learner.agent().policy.params().to_vec();
-        let future = chunk(&learner, 0, 5);
-        let err = learner.update(&[future]).expect_err("future version refused").to_string();
-        assert!(err.contains("future"), "{err}");
-        let mut short = chunk(&learner, 0, 0);
-        short.rewards.pop();
-        assert!(learner.update(&[short]).expect_err("bad shape refused").to_string().contains("rewards"));
-        let mut nan = chunk(&learner, 0, 0);
-        nan.obs[10] = f32::NAN;
-        assert!(learner.update(&[nan]).expect_err("NaN refused").to_string().contains("not finite"));
-        assert_eq!(learner.agent().policy.params(), &before[..]);
-        assert_eq!((learner.version(), learner.global_step()), (0, 0));
-    }
-
-    #[test]
-    fn repeated_updates_fit_the_value_and_follow_the_advantage() {
-        let mut config = config();
-        config.ppo.learning_rate = 3e-3;
-        config.ppo.anneal_lr = false;
-        let mut learner = Learner::new(&config);
-        let first = learner.update(&[chunk(&learner, 0, 0)]).expect("update");
-        let mut last = first;
-        for _ in 0..30 {
-            let c = chunk(&learner, 0, learner.version());
-            last = learner.update(&[c]).expect("update");
-        }
-        assert!(last.value_loss < 0.5 * first.value_loss, "{} -> {}", first.value_loss, last.value_loss);
-        // Rewards penalise motor 1's duty: its mean action must fall.
-        let obs = vec![0.0f32; OBS_DIM];
-        let (mut a0, mut a1) = ([0.0f32; ACT_DIM], [0.0f32; ACT_DIM]);
-        Learner::new(&config).agent().policy.clone().act_deterministic(&obs, &mut a0);
-        learner.agent().policy.clone().act_deterministic(&obs, &mut a1);
-        assert!(a1[0] < a0[0], "{a0:?} -> {a1:?}");
-    }
-
-    #[test]
-    fn learning_rate_anneals_linearly_to_zero() {
-        let mut config = config();
-        config.run.total_steps = 4 * 4 * 64;
-        let mut learner = Learner::new(&config);
-        let mut lrs = Vec::new();
-        for _ in 0..4 {
-            let c = chunk(&learner, 0, learner.version());
-            lrs.push(learner.update(&[c]).expect("update").learning_rate);
-        }
-        for (lr, frac) in lrs.iter().zip([1.0, 0.75, 0.5, 0.25]) {
-            assert!((lr - 1e-4 * frac).abs() < 1e-12, "{lrs:?}");
-        }
-    }
-
-    #[test]
-    fn a_partial_batch_does_not_raise_the_learning_rate() {
-        // Two actors' chunks per update; in the second update one is missing.
-        let mut config = config();
-        config.run.total_steps = 4 * 4 * 64 * 2;
-        let mut learner = Learner::new(&config);
-        let full = [chunk(&learner, 0, 0), chunk(&learner, 1, 0)];
-        learner.update(&full).expect("update");
-        let partial = learner.update(&[chunk(&learner, 0, 1)]).expect("update").learning_rate;
-        // 512 of 2048 steps are done: frac = 0.75, whatever the batch size.
-        assert!((partial - 0.75e-4).abs() < 1e-12, "{partial}");
-    }
-
-    #[test]
-    fn a_diverging_update_restores_every_parameter() {
-        for threads in [1, 2] {
-            a_diverging_update_restores_every_parameter_on(threads);
-        }
-    }
-
-    fn a_diverging_update_restores_every_parameter_on(threads: usize) {
-        let config = config();
-        let mut learner = Learner::new(&config);
-        learner.set_threads(threads);
-        let before = (learner.agent().policy.params().to_vec(), learner.agent().value.params().to_vec());
-        let mut c = chunk(&learner, 0, 0);
-        // Finite but huge: the loss overflows to infinity a few minibatches in.
-        c.rewards[7] = 3e38;
-        let err = learner.update(&[c]).expect_err("diverges").to_string();
-        assert!(err.contains("diverged"), "{err}");
-        assert_eq!(learner.agent().policy.params(), &before.0[..]);
-        assert_eq!(learner.agent().value.params(), &before.1[..]);
-        assert_eq!(learner.agent().adam_policy.step, 0);
-        assert_eq!((learner.version(), learner.global_step()), (0, 0));
-        // And it can still train on good data.
-        let good = chunk(&learner, 0, 0);
-        learner.update(&[good]).expect("update");
-    }
-
-    /// The next-state values `assemble` feeds GAE: V(obs[t+1]) inside an
-    /// episode, V(final_obs) after a truncation (also at the chunk's last
-    /// step, where next_obs is already the reset observation), V(next_obs)
-    /// after a last step that continues.
-    #[test]
-    fn assemble_bootstraps_from_the_right_observations() {
-        let mut config = config();
-        config.ppo.num_steps = 4;
-        config.ppo.minibatch_size = 2;
-        let mut learner = Learner::new(&config);
-        let obs: Vec<f32> = (0..4 * OBS_DIM).map(|k| (k as f32 * 0.37).sin()).collect();
-        let fin1 = vec![0.7f32; OBS_DIM];
-        let fin3 = vec![-0.4f32; OBS_DIM];
-        let next = [0.9f32; OBS_DIM];
-        let mut obs_stats = ObsStats::new(OBS_DIM);
-        obs.chunks_exact(OBS_DIM).for_each(|o| obs_stats.push(o));
-        let rewards = vec![-0.5f32, -0.25, -1.0, -0.125];
-        let mk = |truncated_last: bool| TrajectoryChunk {
-            actor_id: 0,
-            policy_version: 0,
-            num_envs: 1,
-            num_steps: 4,
-            obs_dim: OBS_DIM,
-            obs: obs.clone(),
-            actions: vec![0.5; 4 * ACT_DIM],
-            logprobs: vec![0.0; 4],
-            rewards: rewards.clone(),
-            terminated: vec![false; 4],
-            truncated: vec![false, true, false, truncated_last],
-            next_obs: next.to_vec(),
-            final_obs: if truncated_last {
-                vec![(1, fin1.to_vec()), (3, fin3.to_vec())]
-            } else {
-                vec![(1, fin1.to_vec())]
-            },
-            obs_stats: obs_stats.clone(),
-            episodes: Vec::new(),
-        };
-        for truncated_last in [true, false] {
-            let chunk = mk(truncated_last);
-            let v = |o: &[f32]| {
-                let mut out = [0.0f32];
-                learner.agent.value.clone().forward(o, &mut out);
-                f64::from(out[0])
-            };
-            let values: Vec<f64> = (0..4).map(|t| v(&obs[t * OBS_DIM..(t + 1) * OBS_DIM])).collect();
-            let next_values = [values[1], v(&fin1), values[3], if truncated_last { v(&fin3) } else { v(&next) }];
-            let (g, l) = (0.99f64, 0.95f64);
-            let delta: Vec<f64> =
-                (0..4).map(|t| f64::from(rewards[t]) * 0.1 + g * next_values[t] - values[t]).collect();
-            // Episodes: steps 0-1 (truncated at 1) and 2-3.
-            let want = [delta[0] + g * l * delta[1], delta[1], delta[2] + g * l * delta[3], delta[3]];
-            learner.assemble(std::slice::from_ref(&chunk), 0.99, 0.95, 0.1);
-            for t in 0..4 {
-                let got = f64::from(learner.batch.b_advantages[t]);
-                assert!((got - want[t]).abs() < 1e-5, "truncated_last {truncated_last}, t {t}: {got} vs {}", want[t]);
-            }
-        }
-    }
-
-    #[test]
-    fn explained_variance_matches_closed_form() {
-        assert!((explained_variance(&[1.0, 2.0, 3.0], &[1.0, 2.0, 3.0]) - 1.0).abs() < 1e-12);
-        assert!(explained_variance(&[0.0; 3], &[1.0, 2.0, 3.0]).abs() < 1e-12);
-        assert!(explained_variance(&[0.0; 2], &[1.0, 1.0]).is_nan());
-    }
-
-    /// Trains `one` (1 thread) and `two` on the same 3 chunks and checks
-    /// that they end with the same bits.
-    fn same_bits(mut one: Learner, mut two: Learner) -> Learner {
-        one.set_threads(1);
-        two.set_threads(2);
-        assert_eq!((one.threads(), two.threads()), (1, 2));
-        for version in 0..3 {
-            let c = chunk(&one, 0, version);
-            let (s1, s2) = (one.update(std::slice::from_ref(&c)).expect("update"), two.update(&[c]).expect("update"));
-            assert_eq!(s1, s2);
-            assert!(s1.grad_norm > 0.0 && s1.value_loss > 0.0);
-        }
-        let (a, b) = (one.agent(), two.agent());
-        assert_eq!(a.policy.params(), b.policy.params());
-        assert_eq!(a.value.params(), b.value.params());
-        assert_eq!((&a.adam_policy, &a.adam_value), (&b.adam_policy, &b.adam_value));
-        assert_eq!(one.split_updates(), 0);
-        two
-    }
-
-    #[test]
-    fn two_threads_give_the_same_bits_as_one() {
-        let config = config();
-        let mut two = Learner::new(&config);
-        two.set_split_fallback(false, None);
-        let two = same_bits(Learner::new(&config), two);
-        assert_eq!(two.split_updates(), 3, "every update ran on two threads");
-    }
-
-    #[test]
-    fn two_threads_that_fall_back_to_one_part_way_give_the_same_bits() {
-        let config = config();
-        // Each update has 5 epochs of 8 minibatches: fall back in the
-        // first epoch, at the first minibatch of the second, and before the
-        // first minibatch.
-        for at in [3, 8, 0] {
-            let mut two = Learner::new(&config);
-            two.set_split_fallback(false, Some(at));
-            let two = same_bits(Learner::new(&config), two);
-            assert_eq!(two.split_updates(), 0, "fallback at {at}");
-            // After the first fallback the next 2 updates ran on one
-            // thread, so only one update tried two.
-            assert_eq!((two.split_failures, two.split_backoff), (1, 0), "fallback at {at}");
-        }
-        // A target KL that stops the epochs early, on two threads.
-        let mut early = config.clone();
-        early.ppo.target_kl = Some(1e-9);
-        let mut two = Learner::new(&early);
-        two.set_split_fallback(false, None);
-        let two = same_bits(Learner::new(&early), two);
-        assert_eq!(two.split_updates(), 3);
-    }
-
-    #[test]
-    fn resumes_from_a_checkpoint_exactly() {
-        let config = config();
-        let mut a = Learner::new(&config);
-        let c0 = chunk(&a, 0, 0);
-        a.update(&[c0]).expect("update");
-        let bytes = a.checkpoint("t").to_bytes().expect("serialises");
-        let mut b = Learner::from_checkpoint(&Checkpoint::from_bytes(&bytes).expect("verifies")).expect("loads");
-        assert_eq!((b.version(), b.global_step(), b.updates()), (a.version(), a.global_step(), a.updates()));
-        let c1 = chunk(&a, 0, 1);
-        let sa = a.update(std::slice::from_ref(&c1)).expect("update");
-        let sb = b.update(&[c1]).expect("update");
-        assert_eq!(sa, sb);
-        assert_eq!(a.agent().policy.params(), b.agent().policy.params());
-    }
-}
+mod tests;

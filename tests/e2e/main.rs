@@ -15,6 +15,7 @@ mod grpc;
 mod load;
 mod modules;
 mod progress;
+mod recurrent;
 mod shm;
 mod stopped;
 mod sweep;

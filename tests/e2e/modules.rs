@@ -23,11 +23,7 @@ use std::path::{Path, PathBuf};
 /// modules of one circle, sorted, `::`-joined paths). The check fails on any
 /// other circle, and on an entry here that is no longer a circle, so that
 /// it is removed as soon as the circle is broken.
-const KNOWN_CIRCLES: &[&str] = &[
-    // The export command and its two writers share the model type; the
-    // model moving out of `export` breaks it.
-    "eeac: csource export onnx",
-];
+const KNOWN_CIRCLES: &[&str] = &[];
 
 /// A module path inside one crate (`[]` is the crate root).
 type Module = Vec<String>;

@@ -50,6 +50,8 @@ fn chunk(learner: &Learner, version: u64) -> TrajectoryChunk {
         final_obs: vec![((5 * n + 1) as u32, vec![0.3; d])],
         obs_stats,
         episodes: Vec::new(),
+        state_dim: 0,
+        initial_states: Vec::new(),
     }
 }
 

@@ -28,7 +28,7 @@ use std::fmt::Write as _;
 use eeac_common::nn::Head;
 use eeac_common::observation::BASE_OBS_DIM;
 
-use crate::export::PolicyModel;
+use super::model::PolicyModel;
 
 /// The two generated files.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -354,8 +354,8 @@ pub fn generate(model: &PolicyModel, header_name: &str) -> CFiles {
 
 #[cfg(test)]
 mod tests {
+    use super::super::model::tests::model;
     use super::*;
-    use crate::export::tests::model;
 
     #[test]
     fn literals_read_back_exactly() {
