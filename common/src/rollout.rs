@@ -144,7 +144,7 @@ impl TrajectoryChunk {
             0 => self.initial_states.is_empty(),
             _ => {
                 let k = self.initial_states.len() / per_segment;
-                self.initial_states.len() % per_segment == 0 && k > 0 && self.num_steps % k == 0
+                self.initial_states.len().is_multiple_of(per_segment) && k > 0 && self.num_steps.is_multiple_of(k)
             }
         };
         if !whole {

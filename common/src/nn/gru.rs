@@ -258,7 +258,7 @@ impl Gru {
         cache: &'c mut GruCache<T>,
     ) -> &'c [T] {
         assert_eq!(params.len(), self.num_params(), "GRU parameter length");
-        assert!(!h0.is_empty() && h0.len() % self.hidden == 0, "initial state length {}", h0.len());
+        assert!(!h0.is_empty() && h0.len().is_multiple_of(self.hidden), "initial state length {}", h0.len());
         let seqs = h0.len() / self.hidden;
         assert_eq!(input.len() % (self.input * seqs), 0, "input length {} for {seqs} sequences", input.len());
         let steps = input.len() / (self.input * seqs);

@@ -483,7 +483,7 @@ impl<T: Real> Policy<T> {
 
     /// Log-probabilities (`[t][s]`) of given actions (`[t][s][ACT_DIM]`)
     /// along `S` sequences of a recurrent policy, as
-    /// [`Policy::forward_z_seq`] takes them.
+    /// `forward_z_seq` takes them.
     ///
     /// # Panics
     /// If the policy is not recurrent or the lengths do not match.
