@@ -69,25 +69,39 @@ fn ppo_step(c: &mut Criterion) {
                 seq: None,
             };
 
-            let mut adam_pi = Adam::new(policy.params().len());
-            let mut adam_v = Adam::new(value.params().len());
-            let mut grad_pi = vec![0.0; policy.params().len()];
-            let mut grad_v = vec![0.0; value.params().len()];
-            let mut ppo = PpoLoss::new();
-
-            group.throughput(Throughput::Elements(batch as u64));
-            group.bench_function(BenchmarkId::new(kernel.name(), batch), |b| {
-                b.iter(|| {
-                    let stats = ppo.compute(&mut policy, &mut value, black_box(&mb), &COEFS, &mut grad_pi, &mut grad_v);
-                    let norm = clip_grad_norm(&mut [&mut grad_pi[..], &mut grad_v[..]], MAX_GRAD_NORM);
-                    adam_pi.step_on(kernel, policy.params_mut(), &grad_pi, LEARNING_RATE);
-                    adam_v.step_on(kernel, value.params_mut(), &grad_v, LEARNING_RATE);
-                    black_box((stats, norm))
-                })
-            });
+            bench_step(&mut group, kernel, batch, &mut policy, &mut value, &mb);
         }
     }
     group.finish();
+}
+
+/// Times one learner gradient step on `mb` (the PPO loss and gradient of
+/// both networks, the global norm clip, Adam on both) under
+/// `kernel/batch`: the one timed body of `nn/ppo_step` and
+/// `nn/ppo_step_gru`, so the two differ only in the policy.
+fn bench_step(
+    group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    kernel: Kernel,
+    batch: usize,
+    policy: &mut Policy<f32>,
+    value: &mut Value<f32>,
+    mb: &Minibatch<'_>,
+) {
+    let mut adam_pi = Adam::new(policy.params().len());
+    let mut adam_v = Adam::new(value.params().len());
+    let mut grad_pi = vec![0.0; policy.params().len()];
+    let mut grad_v = vec![0.0; value.params().len()];
+    let mut ppo = PpoLoss::new();
+    group.throughput(Throughput::Elements(batch as u64));
+    group.bench_function(BenchmarkId::new(kernel.name(), batch), |b| {
+        b.iter(|| {
+            let stats = ppo.compute(policy, value, black_box(mb), &COEFS, &mut grad_pi, &mut grad_v);
+            let norm = clip_grad_norm(&mut [&mut grad_pi[..], &mut grad_v[..]], MAX_GRAD_NORM);
+            adam_pi.step_on(kernel, policy.params_mut(), &grad_pi, LEARNING_RATE);
+            adam_v.step_on(kernel, value.params_mut(), &grad_v, LEARNING_RATE);
+            black_box((stats, norm))
+        })
+    });
 }
 
 /// Units of the benchmarked GRU and steps of its sequences.
@@ -134,21 +148,7 @@ fn ppo_step_gru(c: &mut Criterion) {
                 b_values: &b_values,
                 seq: Some(Sequences { h0: &h0, resets: &resets }),
             };
-            let mut adam_pi = Adam::new(policy.params().len());
-            let mut adam_v = Adam::new(value.params().len());
-            let mut grad_pi = vec![0.0; policy.params().len()];
-            let mut grad_v = vec![0.0; value.params().len()];
-            let mut ppo = PpoLoss::new();
-            group.throughput(Throughput::Elements(batch as u64));
-            group.bench_function(BenchmarkId::new(kernel.name(), batch), |b| {
-                b.iter(|| {
-                    let stats = ppo.compute(&mut policy, &mut value, black_box(&mb), &COEFS, &mut grad_pi, &mut grad_v);
-                    let norm = clip_grad_norm(&mut [&mut grad_pi[..], &mut grad_v[..]], MAX_GRAD_NORM);
-                    adam_pi.step_on(kernel, policy.params_mut(), &grad_pi, LEARNING_RATE);
-                    adam_v.step_on(kernel, value.params_mut(), &grad_v, LEARNING_RATE);
-                    black_box((stats, norm))
-                })
-            });
+            bench_step(&mut group, kernel, batch, &mut policy, &mut value, &mb);
         }
     }
     group.finish();
