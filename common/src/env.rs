@@ -626,10 +626,12 @@ impl VecEnv {
         let r_gymfc = reward::gymfc(error);
         let beta = self.p.reward.power_weight;
         let power = if beta > 0.0 { beta * reward::power_fraction(&rotor_after, self.p.omega_max) } else { 0.0 };
+        let change = self.p.reward.rotor_change_weight * terms.rotor_change;
         self.reward[e] = (match self.p.reward.kind {
             RewardKind::Eeac => r_eeac,
             RewardKind::Gymfc => r_gymfc,
-        } - power) as f32;
+        } - power
+            - change) as f32;
 
         let gyro = self.read_gyro(e);
         self.step_count[e] += 1;

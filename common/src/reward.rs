@@ -24,6 +24,12 @@
 //! charges the rotors' common speed, which makes no torque in rig mode and
 //! sets most of the energy (experiments/README.md §3.2), and this term is the
 //! measured answer to what charging it does.
+//!
+//! Optionally too, either reward is charged for the rotors' speed change:
+//! `r −= w·Δω` with the `eeac` reward's own `Δω` (`reward.rotor_change_weight`
+//! = w, 0 by default and in every preset). On the `gymfc` reward it adds the
+//! paper's rotor-change term to GymFC's error; on the `eeac` reward it adds
+//! to α (the reward is then `−((α + w)·Δω + ΔΩ)`).
 
 use serde::{Deserialize, Serialize};
 
@@ -60,18 +66,23 @@ pub struct RewardConfig {
     /// Weight β of the optional shaft-power term `β·mean_i (ω_i/ω_max)³`,
     /// subtracted from the reward of either kind; 0 (off) by default.
     pub power_weight: f64,
+    /// Weight w of the optional rotor-change term `w·Δω` (the `eeac`
+    /// reward's `Δω`), subtracted from the reward of either kind; 0 (off)
+    /// by default.
+    pub rotor_change_weight: f64,
 }
 
 impl Default for RewardConfig {
     fn default() -> Self {
-        RewardConfig { kind: RewardKind::Eeac, alpha: 10.0, power_weight: 0.0 }
+        RewardConfig { kind: RewardKind::Eeac, alpha: 10.0, power_weight: 0.0, rotor_change_weight: 0.0 }
     }
 }
 
 impl Validate for RewardConfig {
     fn validate(&self, key: &str) -> Result<()> {
         check_non_negative(&join(key, "alpha"), self.alpha)?;
-        check_non_negative(&join(key, "power_weight"), self.power_weight)
+        check_non_negative(&join(key, "power_weight"), self.power_weight)?;
+        check_non_negative(&join(key, "rotor_change_weight"), self.rotor_change_weight)
     }
 }
 

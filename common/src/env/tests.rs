@@ -574,6 +574,36 @@ fn power_weight_charges_the_shaft_power_fraction_and_nothing_else() {
     }
 }
 
+/// `reward.rotor_change_weight` charges each step `w·mean_i |ω'_i − ω_i| /
+/// ω_max` of the rotor speeds before and after it, on either reward kind,
+/// and changes nothing else.
+#[test]
+fn rotor_change_weight_charges_the_rotor_change_and_nothing_else() {
+    for kind in [RewardKind::Eeac, RewardKind::Gymfc] {
+        let mut plain = Config::default();
+        plain.reward.kind = kind;
+        plain.actuator_noise.enabled = true;
+        let mut charged = plain.clone();
+        charged.reward.rotor_change_weight = 40.0;
+        let (mut a, mut b) = (Env::new(&plain, 9), Env::new(&charged, 9));
+        let omega_max = plain.sim.airframe.max_rotor_speed_rad_s;
+        let mut before = [0.0; 4];
+        let mut largest = 0.0f64;
+        for k in 0..1200 {
+            let action: [f32; 4] = some_actions(1, k).try_into().expect("four actions");
+            let (sa, sb) = (a.step(action).expect("step"), b.step(action).expect("step"));
+            assert_eq!((&sa.obs, sa.info, sa.truncated), (&sb.obs, sb.info, sb.truncated), "step {k}");
+            let after = sa.info.rotor_after_rad_s;
+            let change = (0..4).map(|i| (after[i] - before[i]).abs()).sum::<f64>() / 4.0 / omega_max;
+            let got = f64::from(sa.reward) - f64::from(sb.reward);
+            assert!((got - 40.0 * change).abs() < 1e-5, "{kind:?} step {k}: {got} against {}", 40.0 * change);
+            largest = largest.max(got);
+            before = if sa.truncated { [0.0; 4] } else { after };
+        }
+        assert!(largest > 0.1, "the rotors never moved fast enough to show the charge: {largest}");
+    }
+}
+
 #[test]
 fn actuator_noise_can_be_drawn_per_episode() {
     let mut config = Config::default();
