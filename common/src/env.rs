@@ -627,11 +627,14 @@ impl VecEnv {
         let beta = self.p.reward.power_weight;
         let power = if beta > 0.0 { beta * reward::power_fraction(&rotor_after, self.p.omega_max) } else { 0.0 };
         let change = self.p.reward.rotor_change_weight * terms.rotor_change;
+        let d = self.p.reward.spin_down_weight;
+        let slowing = if d > 0.0 { d * reward::spin_down(&rotor_before, &rotor_after, self.p.omega_max) } else { 0.0 };
         self.reward[e] = (match self.p.reward.kind {
             RewardKind::Eeac => r_eeac,
             RewardKind::Gymfc => r_gymfc,
         } - power
-            - change) as f32;
+            - change
+            - slowing) as f32;
 
         let gyro = self.read_gyro(e);
         self.step_count[e] += 1;

@@ -30,6 +30,13 @@
 //! = w, 0 by default and in every preset). On the `gymfc` reward it adds the
 //! paper's rotor-change term to GymFC's error; on the `eeac` reward it adds
 //! to α (the reward is then `−((α + w)·Δω + ΔΩ)`).
+//!
+//! And either reward may be charged for slowing rotors only:
+//! `r −= d·mean_i max(0, ω_i − ω'_i) / ω_max` (`reward.spin_down_weight` =
+//! d, 0 by default and in every preset). Over an episode the slowing sums
+//! to half of the rotors' travel less half their net gain of speed, so the
+//! spin-up from rest is free and a rotor stopped after a manoeuvre pays for
+//! its whole spin-down (experiments/README.md §4.5).
 
 use serde::{Deserialize, Serialize};
 
@@ -70,11 +77,21 @@ pub struct RewardConfig {
     /// reward's `Δω`), subtracted from the reward of either kind; 0 (off)
     /// by default.
     pub rotor_change_weight: f64,
+    /// Weight d of the optional spin-down term `d·mean_i max(0, ω_i − ω'_i)
+    /// / ω_max`, subtracted from the reward of either kind; 0 (off) by
+    /// default.
+    pub spin_down_weight: f64,
 }
 
 impl Default for RewardConfig {
     fn default() -> Self {
-        RewardConfig { kind: RewardKind::Eeac, alpha: 10.0, power_weight: 0.0, rotor_change_weight: 0.0 }
+        RewardConfig {
+            kind: RewardKind::Eeac,
+            alpha: 10.0,
+            power_weight: 0.0,
+            rotor_change_weight: 0.0,
+            spin_down_weight: 0.0,
+        }
     }
 }
 
@@ -82,7 +99,8 @@ impl Validate for RewardConfig {
     fn validate(&self, key: &str) -> Result<()> {
         check_non_negative(&join(key, "alpha"), self.alpha)?;
         check_non_negative(&join(key, "power_weight"), self.power_weight)?;
-        check_non_negative(&join(key, "rotor_change_weight"), self.rotor_change_weight)
+        check_non_negative(&join(key, "rotor_change_weight"), self.rotor_change_weight)?;
+        check_non_negative(&join(key, "spin_down_weight"), self.spin_down_weight)
     }
 }
 
@@ -115,6 +133,14 @@ pub fn eeac_terms(
 #[inline]
 pub fn eeac(terms: EeacTerms, alpha: f64) -> f64 {
     -(alpha * terms.rotor_change + terms.rate_error)
+}
+
+/// The mean slowing of the rotors over a step as a fraction of the top
+/// speed, `mean_i max(0, ω_i − ω'_i) / ω_max`, from the speeds before and
+/// after it (rad/s).
+#[inline]
+pub fn spin_down(rotor_before: &[f64; 4], rotor_after: &[f64; 4], omega_max: f64) -> f64 {
+    (0..4).map(|i| (rotor_before[i] - rotor_after[i]).max(0.0)).sum::<f64>() / 4.0 / omega_max
 }
 
 /// The shaft-power fraction `mean_i (ω_i/ω_max)³` of the rotor speeds

@@ -604,6 +604,41 @@ fn rotor_change_weight_charges_the_rotor_change_and_nothing_else() {
     }
 }
 
+/// `reward.spin_down_weight` charges each step `d·mean_i max(0, ω_i − ω'_i)
+/// / ω_max`: only rotors that slow down, on either reward kind, and
+/// changes nothing else.
+#[test]
+fn spin_down_weight_charges_slowing_rotors_only() {
+    for kind in [RewardKind::Eeac, RewardKind::Gymfc] {
+        let mut plain = Config::default();
+        plain.reward.kind = kind;
+        plain.actuator_noise.enabled = true;
+        let mut charged = plain.clone();
+        charged.reward.spin_down_weight = 40.0;
+        let (mut a, mut b) = (Env::new(&plain, 9), Env::new(&charged, 9));
+        let omega_max = plain.sim.airframe.max_rotor_speed_rad_s;
+        let mut before = [0.0; 4];
+        let (mut largest, mut free_rises) = (0.0f64, 0);
+        for k in 0..1200 {
+            let action: [f32; 4] = some_actions(1, k).try_into().expect("four actions");
+            let (sa, sb) = (a.step(action).expect("step"), b.step(action).expect("step"));
+            assert_eq!((&sa.obs, sa.info, sa.truncated), (&sb.obs, sb.info, sb.truncated), "step {k}");
+            let after = sa.info.rotor_after_rad_s;
+            let slowing = (0..4).map(|i| (before[i] - after[i]).max(0.0)).sum::<f64>() / 4.0 / omega_max;
+            let got = f64::from(sa.reward) - f64::from(sb.reward);
+            assert!((got - 40.0 * slowing).abs() < 1e-5, "{kind:?} step {k}: {got} against {}", 40.0 * slowing);
+            if (0..4).all(|i| after[i] >= before[i]) && after != before {
+                assert_eq!(got, 0.0, "{kind:?} step {k}: rising rotors were charged");
+                free_rises += 1;
+            }
+            largest = largest.max(got);
+            before = if sa.truncated { [0.0; 4] } else { after };
+        }
+        assert!(largest > 0.1, "the rotors never slowed fast enough to show the charge: {largest}");
+        assert!(free_rises >= 5, "too few steps with every rotor rising: {free_rises}");
+    }
+}
+
 #[test]
 fn actuator_noise_can_be_drawn_per_episode() {
     let mut config = Config::default();
