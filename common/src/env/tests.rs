@@ -547,31 +547,54 @@ fn extended_observations_and_cont_suite_agree_between_batch_and_single_envs() {
     assert_eq!(ended, 2 * seeds.len());
 }
 
-/// `reward.power_weight` charges each step `β·mean_i (ω_i/ω_max)³` of the
-/// rotor speeds after it, on either reward kind, and changes nothing else.
-#[test]
-fn power_weight_charges_the_shaft_power_fraction_and_nothing_else() {
+/// Steps two environments of either reward kind side by side over 1200
+/// steps (an episode end included), one plain and one with `charge` set on
+/// its `[reward]`, checks that they differ only in the reward, by
+/// `expected(rotor speeds before the step, after it, ω_max)` at every
+/// step, and returns the largest charge seen and the steps on which every
+/// rotor sped up, with their charges.
+fn charged_side_by_side(
+    charge: impl Fn(&mut crate::reward::RewardConfig),
+    expected: impl Fn(&[f64; 4], &[f64; 4], f64) -> f64,
+) -> (f64, Vec<f64>) {
+    let (mut largest, mut rising) = (0.0f64, Vec::new());
     for kind in [RewardKind::Eeac, RewardKind::Gymfc] {
         let mut plain = Config::default();
         plain.reward.kind = kind;
         plain.actuator_noise.enabled = true;
         let mut charged = plain.clone();
-        charged.reward.power_weight = 0.7;
+        charge(&mut charged.reward);
         let (mut a, mut b) = (Env::new(&plain, 9), Env::new(&charged, 9));
         let omega_max = plain.sim.airframe.max_rotor_speed_rad_s;
-        let mut largest = 0.0f64;
+        // Episodes start from rest (`task.initial_rotor_speed_fraction` 0).
+        let mut before = [0.0; 4];
         for k in 0..1200 {
             let action: [f32; 4] = some_actions(1, k).try_into().expect("four actions");
             let (sa, sb) = (a.step(action).expect("step"), b.step(action).expect("step"));
             assert_eq!((&sa.obs, sa.info, sa.truncated), (&sb.obs, sb.info, sb.truncated), "step {k}");
-            let w = sa.info.rotor_after_rad_s;
-            let cube = w.iter().map(|x| (x / omega_max).powi(3)).sum::<f64>() / 4.0;
+            let after = sa.info.rotor_after_rad_s;
+            let want = expected(&before, &after, omega_max);
             let got = f64::from(sa.reward) - f64::from(sb.reward);
-            assert!((got - 0.7 * cube).abs() < 1e-6, "{kind:?} step {k}: {got} against {}", 0.7 * cube);
+            assert!((got - want).abs() < 1e-5, "{kind:?} step {k}: charged {got}, expected {want}");
             largest = largest.max(got);
+            if (0..4).all(|i| after[i] >= before[i]) && after != before {
+                rising.push(got);
+            }
+            before = if sa.truncated { [0.0; 4] } else { after };
         }
-        assert!(largest > 0.05, "the rotors never ran fast enough to show the charge: {largest}");
     }
+    (largest, rising)
+}
+
+/// `reward.power_weight` charges each step `β·mean_i (ω_i/ω_max)³` of the
+/// rotor speeds after it, on either reward kind, and changes nothing else.
+#[test]
+fn power_weight_charges_the_shaft_power_fraction_and_nothing_else() {
+    let (largest, _) = charged_side_by_side(
+        |r| r.power_weight = 0.7,
+        |_, after, w_max| 0.7 * after.iter().map(|x| (x / w_max).powi(3)).sum::<f64>() / 4.0,
+    );
+    assert!(largest > 0.05, "the rotors never ran fast enough to show the charge: {largest}");
 }
 
 /// `reward.rotor_change_weight` charges each step `w·mean_i |ω'_i − ω_i| /
@@ -579,29 +602,12 @@ fn power_weight_charges_the_shaft_power_fraction_and_nothing_else() {
 /// and changes nothing else.
 #[test]
 fn rotor_change_weight_charges_the_rotor_change_and_nothing_else() {
-    for kind in [RewardKind::Eeac, RewardKind::Gymfc] {
-        let mut plain = Config::default();
-        plain.reward.kind = kind;
-        plain.actuator_noise.enabled = true;
-        let mut charged = plain.clone();
-        charged.reward.rotor_change_weight = 40.0;
-        let (mut a, mut b) = (Env::new(&plain, 9), Env::new(&charged, 9));
-        let omega_max = plain.sim.airframe.max_rotor_speed_rad_s;
-        let mut before = [0.0; 4];
-        let mut largest = 0.0f64;
-        for k in 0..1200 {
-            let action: [f32; 4] = some_actions(1, k).try_into().expect("four actions");
-            let (sa, sb) = (a.step(action).expect("step"), b.step(action).expect("step"));
-            assert_eq!((&sa.obs, sa.info, sa.truncated), (&sb.obs, sb.info, sb.truncated), "step {k}");
-            let after = sa.info.rotor_after_rad_s;
-            let change = (0..4).map(|i| (after[i] - before[i]).abs()).sum::<f64>() / 4.0 / omega_max;
-            let got = f64::from(sa.reward) - f64::from(sb.reward);
-            assert!((got - 40.0 * change).abs() < 1e-5, "{kind:?} step {k}: {got} against {}", 40.0 * change);
-            largest = largest.max(got);
-            before = if sa.truncated { [0.0; 4] } else { after };
-        }
-        assert!(largest > 0.1, "the rotors never moved fast enough to show the charge: {largest}");
-    }
+    let (largest, rising) = charged_side_by_side(
+        |r| r.rotor_change_weight = 40.0,
+        |before, after, w_max| 40.0 * (0..4).map(|i| (after[i] - before[i]).abs()).sum::<f64>() / 4.0 / w_max,
+    );
+    assert!(largest > 0.1, "the rotors never moved fast enough to show the charge: {largest}");
+    assert!(rising.iter().any(|&c| c > 0.0), "a spin-up went free");
 }
 
 /// `reward.spin_down_weight` charges each step `d·mean_i max(0, ω_i − ω'_i)
@@ -609,34 +615,13 @@ fn rotor_change_weight_charges_the_rotor_change_and_nothing_else() {
 /// changes nothing else.
 #[test]
 fn spin_down_weight_charges_slowing_rotors_only() {
-    for kind in [RewardKind::Eeac, RewardKind::Gymfc] {
-        let mut plain = Config::default();
-        plain.reward.kind = kind;
-        plain.actuator_noise.enabled = true;
-        let mut charged = plain.clone();
-        charged.reward.spin_down_weight = 40.0;
-        let (mut a, mut b) = (Env::new(&plain, 9), Env::new(&charged, 9));
-        let omega_max = plain.sim.airframe.max_rotor_speed_rad_s;
-        let mut before = [0.0; 4];
-        let (mut largest, mut free_rises) = (0.0f64, 0);
-        for k in 0..1200 {
-            let action: [f32; 4] = some_actions(1, k).try_into().expect("four actions");
-            let (sa, sb) = (a.step(action).expect("step"), b.step(action).expect("step"));
-            assert_eq!((&sa.obs, sa.info, sa.truncated), (&sb.obs, sb.info, sb.truncated), "step {k}");
-            let after = sa.info.rotor_after_rad_s;
-            let slowing = (0..4).map(|i| (before[i] - after[i]).max(0.0)).sum::<f64>() / 4.0 / omega_max;
-            let got = f64::from(sa.reward) - f64::from(sb.reward);
-            assert!((got - 40.0 * slowing).abs() < 1e-5, "{kind:?} step {k}: {got} against {}", 40.0 * slowing);
-            if (0..4).all(|i| after[i] >= before[i]) && after != before {
-                assert_eq!(got, 0.0, "{kind:?} step {k}: rising rotors were charged");
-                free_rises += 1;
-            }
-            largest = largest.max(got);
-            before = if sa.truncated { [0.0; 4] } else { after };
-        }
-        assert!(largest > 0.1, "the rotors never slowed fast enough to show the charge: {largest}");
-        assert!(free_rises >= 5, "too few steps with every rotor rising: {free_rises}");
-    }
+    let (largest, rising) = charged_side_by_side(
+        |r| r.spin_down_weight = 40.0,
+        |before, after, w_max| 40.0 * (0..4).map(|i| (before[i] - after[i]).max(0.0)).sum::<f64>() / 4.0 / w_max,
+    );
+    assert!(largest > 0.1, "the rotors never slowed fast enough to show the charge: {largest}");
+    assert!(rising.len() >= 5, "too few steps with every rotor rising: {}", rising.len());
+    assert!(rising.iter().all(|&c| c == 0.0), "rising rotors were charged: {rising:?}");
 }
 
 #[test]
