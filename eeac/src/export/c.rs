@@ -354,8 +354,31 @@ pub fn generate(model: &PolicyModel, header_name: &str) -> CFiles {
 
 #[cfg(test)]
 mod tests {
+    use eeac_common::observation::ObsConfig;
+    use sha2::{Digest, Sha256};
+
+    use super::super::model::Norm;
     use super::super::model::tests::model;
     use super::*;
+
+    /// `m` observing every extension the C step function builds (the
+    /// integral with a band, the previous duty, two past frames: 28 inputs).
+    fn extended(mut m: PolicyModel) -> PolicyModel {
+        m.obs = ObsConfig {
+            error_integral: true,
+            integral_band_rad_s: Some(1.0),
+            previous_action: true,
+            history: 2,
+            ..Default::default()
+        };
+        let dim = m.obs.dim();
+        let weights = |rows: usize| -> Vec<f32> { (0..rows * dim).map(|k| (k % 13) as f32 * 0.05 - 0.3).collect() };
+        let first = &mut m.layers[0];
+        first.weight = weights(first.n_out);
+        first.n_in = dim;
+        m.norm = m.norm.map(|_| Norm { mean: vec![0.1; dim], inv_std: vec![2.0; dim], clip: 10.0 });
+        m
+    }
 
     #[test]
     fn literals_read_back_exactly() {
@@ -383,5 +406,24 @@ mod tests {
         assert!(files.source.contains("expf"));
         let linear = generate(&model(false, false), "p.h");
         assert!(!linear.source.contains("expf") && !linear.source.contains("OBS_MEAN"));
+    }
+
+    #[test]
+    fn feed_forward_files_keep_their_text() {
+        // SHA-256 of header, a zero byte and source: a change to the
+        // writer that alters a feed-forward policy's files shows here.
+        for (m, want) in [
+            (model(true, true), "ab1fcd520a50fe9089002d8dbd4b37e32df73ce2b5af7218398ba0ef7b196444"),
+            (model(false, false), "d61e99a84e5b1099b674b69a2cadd09efb55689d1d13ed552aa9d787988ce456"),
+            (extended(model(true, true)), "656f4c135d9dd54048c8fcf206096fa1ad5c9e7fb805298ece956a2faddd2fa2"),
+        ] {
+            let files = generate(&m, "eeac_policy.h");
+            let mut hasher = Sha256::new();
+            hasher.update(files.header.as_bytes());
+            hasher.update([0]);
+            hasher.update(files.source.as_bytes());
+            let digest: String = hasher.finalize().iter().map(|b| format!("{b:02x}")).collect();
+            assert_eq!(digest, want, "{}", m.obs_dim());
+        }
     }
 }

@@ -360,8 +360,26 @@ pub fn encode(model: &PolicyModel) -> Vec<u8> {
 
 #[cfg(test)]
 mod tests {
+    use sha2::{Digest, Sha256};
+
     use super::super::model::tests::model;
     use super::*;
+
+    #[test]
+    fn feed_forward_models_keep_their_bytes() {
+        // SHA-256 of the encoding with the producer version left out (it
+        // changes with every release): a change to the writer that alters
+        // a feed-forward model shows here.
+        for ((norm, sigmoid), want) in [
+            ((true, true), "259f8b1f9694d63b09ea9137030ad9d47be867d422cfc6597ed292146d60f320"),
+            ((false, false), "3f8bf24e4f6b489233f969040c6d78b14794acc786a3b413b14b145f4a9a2db3"),
+        ] {
+            let mut back = ModelProto::decode(encode(&model(norm, sigmoid)).as_slice()).expect("decodes");
+            back.producer_version.clear();
+            let digest: String = Sha256::digest(back.encode_to_vec()).iter().map(|b| format!("{b:02x}")).collect();
+            assert_eq!(digest, want, "norm {norm}, sigmoid {sigmoid}");
+        }
+    }
 
     #[test]
     fn the_model_decodes_back_with_its_names_metadata_and_weights() {
