@@ -19,9 +19,6 @@ mod supervise;
 mod sweep;
 mod table;
 
-/// The path by which `export` names its flags.
-use commands::export as cli;
-
 use std::io::IsTerminal;
 use std::process::ExitCode;
 

@@ -1,6 +1,6 @@
 //! `eeac export`'s flags: a trained policy as an ONNX model or a C99 header
-//! and source. The command itself is [`crate::export::run`], which names
-//! these flags by the path `crate::cli`.
+//! and source. The command itself is [`crate::export::run`], which imports
+//! these flags from here, and `main` dispatches to it directly.
 
 use std::path::PathBuf;
 

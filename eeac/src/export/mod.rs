@@ -15,7 +15,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use eeac_learner::store;
 
-use crate::cli::{ControllerKind, ExportArgs, ExportFormat};
+use crate::commands::export::{ExportArgs, ExportFormat};
+use crate::options::ControllerKind;
 
 mod c;
 mod model;
