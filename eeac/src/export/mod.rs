@@ -39,6 +39,12 @@ pub fn run(args: ExportArgs) -> Result<()> {
     };
     let source = path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned());
     let model = PolicyModel::from_checkpoint(&checkpoint, &source)?;
+    if model.gru.is_some() {
+        bail!(
+            "the policy is recurrent (ppo.recurrent = \"gru\"): the ONNX and C writers export only the \
+             feed-forward network, so it cannot be exported; evaluate it with eeac eval"
+        );
+    }
     if matches!(args.format, ExportFormat::C) {
         let keys: Vec<&str> =
             [(model.obs.measured_rate, "obs.measured_rate"), (model.obs.duty_residual, "obs.duty_residual")]
@@ -84,7 +90,7 @@ pub fn run(args: ExportArgs) -> Result<()> {
         model.obs_dim(),
         model.num_params()
     );
-    if model.has_state() {
+    if model.has_obs_extensions() {
         println!("the observation has extensions that the caller keeps between calls:\n{}", model.obs_layout());
     }
     Ok(())

@@ -1,6 +1,15 @@
 //! The exported model: a checkpoint's deterministic policy as plain layers,
 //! its normaliser and its observation layout, which the ONNX (`onnx`) and
 //! C (`c`) writers read.
+//!
+//! A recurrent policy (`ppo.recurrent = "gru"`) is the same model with a
+//! [`GruLayer`] in front of the MLP: the GRU's output alone, with no
+//! activation after it, is the MLP's input (`common/src/nn/policy.rs`), and
+//! it is also the state the next step starts from. eeac's evaluator
+//! (`PolicyController` in `common/src/agent.rs`) starts every episode from
+//! a zero state and carries the state from step to step; an exported model
+//! therefore takes the state as an input and returns the next one, and its
+//! caller zeroes it at the start of each episode.
 
 use anyhow::{Result, bail};
 use eeac_common::agent::Agent;
@@ -20,6 +29,32 @@ pub struct Layer {
     pub weight: Vec<f32>,
     /// Biases, `[out]`.
     pub bias: Vec<f32>,
+}
+
+/// The recurrent input layer of a GRU policy, in the checkpoint's layout
+/// (PyTorch's `nn.GRU`, `common/src/nn/gru.rs`): gate blocks `r`, `z`, `n`
+/// from the top, the reset gate applied after the recurrent product.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GruLayer {
+    /// Inputs: the observation values the policy reads.
+    pub n_in: usize,
+    /// Units, and so values of the state `h`.
+    pub hidden: usize,
+    /// Input weights `W_ih`, row-major `[3H][in]`.
+    pub w_ih: Vec<f32>,
+    /// Recurrent weights `W_hh`, row-major `[3H][H]`.
+    pub w_hh: Vec<f32>,
+    /// Input biases `b_ih`, `[3H]`.
+    pub b_ih: Vec<f32>,
+    /// Recurrent biases `b_hh`, `[3H]`.
+    pub b_hh: Vec<f32>,
+}
+
+impl GruLayer {
+    /// Parameters: `3H · (in + H + 2)`.
+    pub fn num_params(&self) -> usize {
+        self.w_ih.len() + self.w_hh.len() + self.b_ih.len() + self.b_hh.len()
+    }
 }
 
 /// The observation normalisation in force, as eeac's controller applies
@@ -47,6 +82,9 @@ pub struct PolicyModel {
     /// The airframe's motor time constants, rising and falling, s: the
     /// duty residual of the observation inverts the rotor lag with them.
     pub motor_time_constants_s: [f64; 2],
+    /// The recurrent input layer, if the policy is recurrent; the MLP then
+    /// takes its output.
+    pub gru: Option<GruLayer>,
     /// The MLP, input first; every layer but the last is followed by tanh.
     pub layers: Vec<Layer>,
     /// The normalisation, if the run normalised observations.
@@ -67,12 +105,6 @@ impl PolicyModel {
     /// The model of a verified checkpoint whose file is called `source`.
     pub fn from_checkpoint(checkpoint: &Checkpoint, source: &str) -> Result<PolicyModel> {
         let (agent, config) = Agent::from_checkpoint(checkpoint)?;
-        if agent.policy.gru().is_some() {
-            bail!(
-                "the policy is recurrent (ppo.recurrent = \"gru\"): the ONNX and C writers export only the \
-                 feed-forward network, so it cannot be exported; evaluate it with eeac eval"
-            );
-        }
         let mlp = agent.policy.mlp();
         let params = agent.policy.params();
         let mut layers: Vec<Layer> = (0..mlp.num_layers())
@@ -86,6 +118,17 @@ impl PolicyModel {
                 }
             })
             .collect();
+        let mut gru = agent.policy.gru().map(|g| {
+            let (p, r) = (&params[agent.policy.gru_range()], g.ranges());
+            GruLayer {
+                n_in: g.input_dim(),
+                hidden: g.hidden_dim(),
+                w_ih: p[r.w_ih].to_vec(),
+                w_hh: p[r.w_hh].to_vec(),
+                b_ih: p[r.b_ih].to_vec(),
+                b_hh: p[r.b_hh].to_vec(),
+            }
+        });
         // The same coefficients `PolicyController` multiplies by.
         let mut norm = agent.obs_norm.enabled.then(|| {
             let (mean, inv_std) = agent.obs_norm.coefficients();
@@ -93,17 +136,24 @@ impl PolicyModel {
         });
         // Critic-only inputs (the actuator noise state) are not the policy's:
         // its weights on them are held at zero, so leaving them out computes
-        // the same duty, and a flight controller could not supply them.
+        // the same duty, and a flight controller could not supply them. The
+        // weights on the observation are the GRU's `W_ih` in a recurrent
+        // policy, the first layer's otherwise.
         let width = config.obs.policy_inputs().end;
-        let first = &mut layers[0];
-        if width < first.n_in {
-            let n_in = first.n_in;
-            let dropped = first.weight.chunks(n_in).flat_map(|row| &row[width..]);
+        let (weight, n_in) = match gru.as_mut() {
+            Some(g) => (&mut g.w_ih, &mut g.n_in),
+            None => {
+                let first = &mut layers[0];
+                (&mut first.weight, &mut first.n_in)
+            }
+        };
+        if width < *n_in {
+            let dropped = weight.chunks(*n_in).flat_map(|row| &row[width..]);
             if dropped.clone().any(|w| *w != 0.0) {
                 bail!("the policy has non-zero weights on the critic-only inputs: it cannot be exported without them");
             }
-            first.weight = first.weight.chunks(n_in).flat_map(|row| row[..width].to_vec()).collect();
-            first.n_in = width;
+            *weight = weight.chunks(*n_in).flat_map(|row| row[..width].to_vec()).collect();
+            *n_in = width;
             if let Some(n) = norm.as_mut() {
                 n.mean.truncate(width);
                 n.inv_std.truncate(width);
@@ -117,6 +167,7 @@ impl PolicyModel {
                 config.sim.airframe.motor_time_constant_up_s,
                 config.sim.airframe.motor_time_constant_down_s,
             ],
+            gru,
             layers,
             norm,
             step: checkpoint.meta.step,
@@ -129,13 +180,27 @@ impl PolicyModel {
 
     /// Values of the observation the model takes.
     pub fn obs_dim(&self) -> usize {
-        self.layers[0].n_in
+        self.gru.as_ref().map_or(self.layers[0].n_in, |g| g.n_in)
     }
 
-    /// Whether the observation holds more than the paper's 7 values, so
-    /// that the caller keeps state between calls.
-    pub fn has_state(&self) -> bool {
+    /// Values of the recurrent state the model takes and returns (`h_in`,
+    /// `h_out`): the GRU's units, 0 for a feed-forward policy.
+    pub fn state_dim(&self) -> usize {
+        self.gru.as_ref().map_or(0, |g| g.hidden)
+    }
+
+    /// Whether the observation holds more than the paper's 7 values, which
+    /// the caller builds from what it kept of earlier steps.
+    pub fn has_obs_extensions(&self) -> bool {
         self.obs_dim() > BASE_OBS_DIM
+    }
+
+    /// Whether the caller keeps state between calls: the observation's
+    /// extensions, or a recurrent policy's state, which is an input and an
+    /// output of every call and which the caller zeroes at the start of
+    /// each episode.
+    pub fn has_state(&self) -> bool {
+        self.has_obs_extensions() || self.gru.is_some()
     }
 
     /// The sigmoid head's pre-activation clamp, if the head is the sigmoid.
@@ -143,22 +208,44 @@ impl PolicyModel {
         (self.head == Head::Sigmoid).then_some(SIGMOID_PREACT_LIMIT as f32)
     }
 
-    /// Parameters of the network (weights and biases).
+    /// Parameters of the network (weights and biases, the GRU's included).
     pub fn num_params(&self) -> usize {
-        self.layers.iter().map(|l| l.weight.len() + l.bias.len()).sum()
+        let gru = self.gru.as_ref().map_or(0, GruLayer::num_params);
+        gru + self.layers.iter().map(|l| l.weight.len() + l.bias.len()).sum::<usize>()
     }
 
     /// Floating-point operations of one call: a multiply and an add per
-    /// weight, a subtract and a multiply per normalised input; the
-    /// transcendental calls are counted apart: `(flops, tanh calls, exp
-    /// calls)`.
+    /// weight, a subtract and a multiply per normalised input, an add and a
+    /// divide per sigmoid; the transcendental calls are counted apart:
+    /// `(flops, tanh calls, exp calls)`.
+    ///
+    /// A GRU unit adds, besides its weights, an add per gate for the sum
+    /// of the input and recurrent projections (`r`, `z`), a multiply and an
+    /// add for `n`'s `a_in + r · (W_hn h + b_hn)`, two sigmoids, and a
+    /// subtract, two multiplies and an add for `(1 − z) · n + z · h`: 12
+    /// operations, two `exp` calls and one `tanh`.
     pub fn flops(&self) -> (usize, usize, usize) {
         let mac: usize = self.layers.iter().map(|l| 2 * l.n_in * l.n_out).sum();
         let norm = if self.norm.is_some() { 2 * self.obs_dim() } else { 0 };
         let sigmoid = if self.head == Head::Sigmoid { 2 * 4 } else { 0 };
         let hidden: usize = self.layers[..self.layers.len() - 1].iter().map(|l| l.n_out).sum();
         let exp = if self.head == Head::Sigmoid { 4 } else { 0 };
-        (mac + norm + sigmoid, hidden, exp)
+        let (gru_flops, gru_tanh, gru_exp) = match &self.gru {
+            None => (0, 0, 0),
+            Some(g) => (2 * 3 * g.hidden * (g.n_in + g.hidden) + 12 * g.hidden, g.hidden, 2 * g.hidden),
+        };
+        (mac + norm + sigmoid + gru_flops, hidden + gru_tanh, exp + gru_exp)
+    }
+
+    /// What the recurrent state is and what the caller does with it, one
+    /// line; `None` for a feed-forward policy.
+    pub fn state_layout(&self) -> Option<String> {
+        let h = self.gru.as_ref()?.hidden;
+        Some(format!(
+            "h_in[0:{h}], h_out[0:{h}]: the GRU's state, {h} values (input and output of every call): h_in is 0 at \
+             the first step of an episode, which the caller zeroes at every episode start, then the h_out this \
+             model returned at the previous step"
+        ))
     }
 
     /// The observation layout, one line per slice, with what the caller
@@ -236,25 +323,35 @@ impl PolicyModel {
             Head::Sigmoid => "sigmoid head",
             Head::Linear => "linear head",
         };
-        format!(
-            "eeac rate-controller policy from {} (run {}, step {}, policy version {}, tensors_sha256 {}): \
-             raw observation [N, {}] to the deterministic PWM duty [N, 4] in [0, 1]; {}, observation \
-             normalisation {}, control period {} s.",
-            self.source,
-            self.run_id,
-            self.step,
-            self.policy_version,
-            self.tensors_sha256,
-            self.obs_dim(),
+        let provenance = format!(
+            "eeac rate-controller policy from {} (run {}, step {}, policy version {}, tensors_sha256 {})",
+            self.source, self.run_id, self.step, self.policy_version, self.tensors_sha256,
+        );
+        let rest = format!(
+            "{}, observation normalisation {}, control period {} s.",
             head,
             if self.norm.is_some() { "baked in" } else { "off in this run" },
             self.dt_s
-        )
+        );
+        match &self.gru {
+            None => format!(
+                "{provenance}: raw observation [N, {}] to the deterministic PWM duty [N, 4] in [0, 1]; {rest}",
+                self.obs_dim()
+            ),
+            Some(g) => format!(
+                "{provenance}: raw observation [N, {}] and recurrent state h_in [N, {h}] to the deterministic PWM \
+                 duty [N, 4] in [0, 1] and the next state h_out [N, {h}]; the caller zeroes h_in at the start of \
+                 each episode and passes back h_out at every later step; a GRU of {h} units (PyTorch's cell) \
+                 before the MLP, {rest}",
+                self.obs_dim(),
+                h = g.hidden
+            ),
+        }
     }
 
     /// Key–value metadata of the source checkpoint and the model.
     pub fn metadata(&self) -> Vec<(&'static str, String)> {
-        vec![
+        let mut meta = vec![
             ("eeac.source", self.source.clone()),
             ("eeac.run_id", self.run_id.clone()),
             ("eeac.step", self.step.to_string()),
@@ -271,7 +368,13 @@ impl PolicyModel {
             ("eeac.obs_dim", self.obs_dim().to_string()),
             ("eeac.obs_layout", self.obs_layout()),
             ("eeac.dt_s", self.dt_s.to_string()),
-        ]
+        ];
+        if let Some(layout) = self.state_layout() {
+            meta.push(("eeac.recurrent", "gru".to_owned()));
+            meta.push(("eeac.state_dim", self.state_dim().to_string()));
+            meta.push(("eeac.state_layout", layout));
+        }
+        meta
     }
 }
 
@@ -298,6 +401,7 @@ pub(crate) mod tests {
             obs: ObsConfig::default(),
             dt_s: 0.001,
             motor_time_constants_s: [0.0125, 0.025],
+            gru: None,
             layers,
             norm: norm.then(|| Norm { mean: vec![0.1; 7], inv_std: vec![2.0; 7], clip: 10.0 }),
             step: 1234,
@@ -306,6 +410,184 @@ pub(crate) mod tests {
             tensors_sha256: "ab".repeat(32),
             source: "step-000001234.safetensors".into(),
         }
+    }
+
+    /// Deterministic values in [−scale, scale) for a tensor of `n`.
+    fn values(n: usize, salt: usize, scale: f32) -> Vec<f32> {
+        (0..n).map(|k| (((k * 37 + salt * 11) % 29) as f32 / 29.0 - 0.5) * 2.0 * scale).collect()
+    }
+
+    /// [`model`] made recurrent: a GRU of `hidden` units on the 7 inputs,
+    /// then the MLP `hidden` → 32 → 4, deterministic weights.
+    pub(crate) fn gru_model(hidden: usize, norm: bool) -> PolicyModel {
+        let mut m = model(norm, true);
+        m.layers.remove(0);
+        m.layers[0] = Layer { n_in: hidden, n_out: 32, weight: values(hidden * 32, 3, 0.5), bias: values(32, 4, 0.2) };
+        let g3 = 3 * hidden;
+        m.gru = Some(GruLayer {
+            n_in: 7,
+            hidden,
+            w_ih: values(g3 * 7, 5, 0.6),
+            w_hh: values(g3 * hidden, 6, 0.6),
+            b_ih: values(g3, 7, 0.3),
+            b_hh: values(g3, 8, 0.3),
+        });
+        m
+    }
+
+    /// One step of `m` in `f64`, written from the formulas of
+    /// `common/src/nn/gru.rs` and `common/src/nn/policy.rs` rather than
+    /// from the writers: the duty, and `h` advanced.
+    fn reference_step(m: &PolicyModel, obs: &[f32], h: &mut [f64]) -> [f64; 4] {
+        let mut x: Vec<f64> = obs[..m.obs_dim()].iter().map(|&o| f64::from(o)).collect();
+        if let Some(n) = &m.norm {
+            for (k, v) in x.iter_mut().enumerate() {
+                let c = f64::from(n.clip);
+                *v = ((*v - f64::from(n.mean[k])) * f64::from(n.inv_std[k])).clamp(-c, c);
+            }
+        }
+        if let Some(g) = &m.gru {
+            let dot = |w: &[f32], row: usize, v: &[f64]| -> f64 {
+                w[row * v.len()..(row + 1) * v.len()].iter().zip(v).map(|(&w, &v)| f64::from(w) * v).sum()
+            };
+            let sig = |v: f64| 1.0 / (1.0 + (-v).exp());
+            let hd = g.hidden;
+            let next: Vec<f64> = (0..hd)
+                .map(|j| {
+                    let gi = |gate: usize| dot(&g.w_ih, gate * hd + j, &x) + f64::from(g.b_ih[gate * hd + j]);
+                    let gh = |gate: usize| dot(&g.w_hh, gate * hd + j, h) + f64::from(g.b_hh[gate * hd + j]);
+                    let (r, z) = (sig(gi(0) + gh(0)), sig(gi(1) + gh(1)));
+                    let n = (gi(2) + r * gh(2)).tanh();
+                    (1.0 - z) * n + z * h[j]
+                })
+                .collect();
+            h.copy_from_slice(&next);
+            x = next;
+        }
+        let last = m.layers.len() - 1;
+        for (l, layer) in m.layers.iter().enumerate() {
+            x = (0..layer.n_out)
+                .map(|j| {
+                    let row = &layer.weight[j * layer.n_in..(j + 1) * layer.n_in];
+                    let acc =
+                        f64::from(layer.bias[j]) + row.iter().zip(&x).map(|(&w, &v)| f64::from(w) * v).sum::<f64>();
+                    if l < last { acc.tanh() } else { acc }
+                })
+                .collect();
+        }
+        std::array::from_fn(|k| {
+            let z = match m.sigmoid_limit() {
+                Some(lim) => {
+                    let z = x[k].clamp(-f64::from(lim), f64::from(lim));
+                    1.0 / (1.0 + (-z).exp())
+                }
+                None => x[k],
+            };
+            z.clamp(0.0, 1.0)
+        })
+    }
+
+    #[test]
+    fn a_gru_model_counts_its_parameters_and_operations_by_hand() {
+        let m = gru_model(8, true);
+        // GRU 3·8·(7 + 8 + 2) = 408; MLP (8 + 1)·32 + (32 + 1)·4 = 420.
+        assert_eq!(m.num_params(), 408 + 420);
+        assert_eq!(m.num_params() + 4, eeac_common::nn::recurrent_policy_num_params(7, 8), "the policy less log_std");
+        // GRU weights 2·24·(7 + 8) = 720 and 12 per unit = 96; MLP 2·(8·32 + 32·4) = 768; the normaliser 14;
+        // the sigmoid head 8. tanh: 8 candidate states and 32 hidden units; exp: two gates of 8 and the head's 4.
+        assert_eq!(m.flops(), (720 + 96 + 768 + 14 + 8, 8 + 32, 16 + 4));
+        // The default 32 units (docs/guide/exporting.md): GRU 3·32·41 = 3936, MLP 33·32 + 33·4 = 1188;
+        // GRU 2·96·39 + 12·32 = 7872, MLP 2·(32·32 + 32·4) = 2304.
+        let wide = gru_model(32, true);
+        assert_eq!(wide.num_params(), 3936 + 1188);
+        assert_eq!(wide.flops(), (7872 + 2304 + 14 + 8, 64, 68));
+        assert_eq!((m.obs_dim(), m.state_dim()), (7, 8));
+        assert!(m.has_state() && !m.has_obs_extensions());
+        let feed_forward = model(true, true);
+        assert_eq!((feed_forward.state_dim(), feed_forward.state_layout()), (0, None));
+        assert!(!feed_forward.has_state());
+    }
+
+    #[test]
+    fn a_gru_model_says_its_state_is_an_input_and_an_output_zeroed_per_episode() {
+        let m = gru_model(8, true);
+        let layout = m.state_layout().expect("a recurrent model has a state layout");
+        assert!(layout.starts_with("h_in[0:8], h_out[0:8]: the GRU's state, 8 values"), "{layout}");
+        assert!(layout.contains("0 at the first step of an episode") && layout.contains("previous step"), "{layout}");
+        let text = m.describe();
+        assert!(text.contains("recurrent state h_in [N, 8]") && text.contains("next state h_out [N, 8]"), "{text}");
+        assert!(text.contains("zeroes h_in at the start of each episode"), "{text}");
+        let meta = m.metadata();
+        for (key, want) in [("eeac.recurrent", "gru"), ("eeac.state_dim", "8"), ("eeac.state_layout", layout.as_str())]
+        {
+            assert!(meta.iter().any(|(k, v)| *k == key && v == want), "{key}: {meta:?}");
+        }
+        // A feed-forward model's description and metadata are as they were.
+        let ff = model(true, true);
+        assert!(!ff.describe().contains("h_in"));
+        assert!(ff.metadata().iter().all(|(k, _)| !k.contains("state")));
+    }
+
+    /// The default configuration with a GRU of 6 units, on minibatches of
+    /// two 25-step segments, with `obs`.
+    fn recurrent_config(obs: ObsConfig) -> eeac_common::config::Config {
+        let mut c = eeac_common::config::Config { obs, ..Default::default() };
+        c.ppo.recurrent = eeac_common::train::Recurrent::Gru;
+        c.ppo.gru_hidden = 6;
+        c.ppo.minibatch_size = 50;
+        c
+    }
+
+    #[test]
+    fn a_recurrent_checkpoint_becomes_a_model_that_steps_as_eeac_does() {
+        use eeac_common::checkpoint::CheckpointMeta;
+        use eeac_common::eval::Controller;
+        // With a critic-only input: the model drops its columns of W_ih.
+        let config = recurrent_config(ObsConfig { critic_actuator_noise: true, ..Default::default() });
+        let mut agent = Agent::new(&config);
+        // Weights large enough that every gate matters, the critic-only
+        // columns kept at zero as training keeps them.
+        let gru_range = agent.policy.gru_range();
+        for (k, p) in agent.policy.params_mut()[gru_range].iter_mut().enumerate() {
+            *p = ((k * 7919 % 101) as f32 / 101.0 - 0.5) * 1.5;
+        }
+        agent.policy.blind_inputs(config.obs.critic_inputs());
+        for i in 0..40 {
+            let o: Vec<f32> = (0..11).map(|k| ((i * 11 + k) as f32 * 0.37).sin()).collect();
+            agent.obs_norm.stats.push(&o);
+        }
+        let meta = CheckpointMeta {
+            step: 9,
+            policy_version: 3,
+            updates: 3,
+            run_id: "gru".into(),
+            config_toml: config.to_toml_string(),
+        };
+        let m = PolicyModel::from_checkpoint(&agent.to_checkpoint(meta), "step-000000009.safetensors")
+            .expect("a recurrent policy exports");
+        let g = m.gru.as_ref().expect("the model keeps the GRU");
+        assert_eq!((g.n_in, g.hidden, g.w_ih.len(), g.w_hh.len(), g.b_ih.len()), (7, 6, 18 * 7, 18 * 6, 18));
+        assert_eq!((m.obs_dim(), m.state_dim(), m.layers.len(), m.layers[0].n_in), (7, 6, 2, 6));
+        assert_eq!(m.norm.as_ref().map(|n| n.mean.len()), Some(7));
+        // An episode of eeac's controller and of the model from a zero state.
+        let mut controller = eeac_common::agent::PolicyController::new(&agent);
+        controller.reset();
+        let mut h = vec![0.0; 6];
+        let mut worst = 0.0f64;
+        for t in 0..50 {
+            let obs: Vec<f32> = (0..11).map(|k| ((t * 5 + k) as f32 * 0.71).sin() * 2.0).collect();
+            let want = controller.act(&obs, [0.0; 3]);
+            let got = reference_step(&m, &obs, &mut h);
+            for k in 0..4 {
+                worst = worst.max((got[k] - f64::from(want[k])).abs());
+            }
+            for (a, b) in h.iter().zip(controller.state()) {
+                worst = worst.max((a - f64::from(*b)).abs());
+            }
+        }
+        // f32 against f64 arithmetic: a few ulps, carried through the steps.
+        assert!(worst < 1e-5, "the model and eeac's controller differ by {worst}");
+        assert!(h.iter().any(|v| v.abs() > 0.1), "the state stayed near zero: {h:?}");
     }
 
     #[test]
