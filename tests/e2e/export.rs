@@ -1,7 +1,8 @@
 //! `eeac export` from the outside: a trained checkpoint exported to ONNX
 //! (run by onnxruntime, checked by onnx.checker) and to C (compiled with
 //! `cc -std=c99 -Wall -Werror` and a driver), each compared with the actions
-//! of a real `eeac eval --trace`.
+//! of a real `eeac eval --trace`; a recurrent policy's (ONNX) over the
+//! trace's whole episode, its state fed back from step to step.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -13,15 +14,17 @@ use crate::{run, scratch, stderr, stdout};
 const TOLERANCE: f64 = 1e-5;
 
 /// Trains a tiny run (2000 steps) into `dir/name` with `obs_toml` appended
-/// to the tiny configuration (or, for [`LINEAR`], the linear head set),
+/// to the tiny configuration (or, for [`LINEAR`], the linear head set; for
+/// [`GRU`], a recurrent policy),
 /// writes a 5 s `step`-suite trace of its
 /// checkpoint, and returns (run directory, trace path).
 fn trained_with_trace(dir: &Path, name: &str, obs_toml: &str) -> (PathBuf, PathBuf) {
     let config = dir.join(format!("{name}.toml"));
-    let text = if obs_toml == LINEAR {
-        tiny_toml(4000).replacen("[ppo]\n", "[ppo]\nhead = \"linear\"\n", 1)
-    } else {
-        tiny_toml(4000) + obs_toml
+    let tiny = tiny_toml(4000);
+    let text = match obs_toml {
+        LINEAR => tiny.replacen("[ppo]\n", "[ppo]\nhead = \"linear\"\n", 1),
+        GRU => tiny.replacen("[ppo]\n", GRU_PPO, 1),
+        obs => tiny + obs,
     };
     std::fs::write(&config, text).expect("write config");
     let run_dir = dir.join(name);
@@ -70,6 +73,12 @@ const CRITIC: &str = "[obs]\ncritic_actuator_noise = true\n";
 /// The linear head (GymFC's PPO): its actions leave [0, 1], which the
 /// exports clip as the environment does.
 const LINEAR: &str = "linear head";
+/// A recurrent policy on the paper's observation: a GRU of 8 units, as
+/// `recurrent.rs` trains one ([`GRU_PPO`]).
+const GRU: &str = "gru";
+/// The `[ppo]` keys of [`GRU`]: 8 units trained on 25-step segments, two
+/// per minibatch (`bptt_steps` divides `num_steps` and `minibatch_size`).
+const GRU_PPO: &str = "[ppo]\nrecurrent = \"gru\"\ngru_hidden = 8\nbptt_steps = 25\nminibatch_size = 50\n";
 
 /// Exports the newest checkpoint of `run_dir` in `format` to `out`.
 fn export(run_dir: &Path, format: &str, out: &Path) {
@@ -143,6 +152,7 @@ fn onnx_export_matches_the_trace_in_onnxruntime() {
         ("critic", CRITIC, 11),
         ("linear", LINEAR, 7),
         ("rate", RATE, 17),
+        ("gru", GRU, 7),
     ] {
         let (run_dir, trace) = trained_with_trace(&dir, name, obs);
         let model = dir.join(format!("{name}.onnx"));
@@ -171,11 +181,18 @@ fn onnx_export_matches_the_trace_in_onnxruntime() {
 fn onnx_export_passes_the_onnx_checker() {
     let Some(python) = python() else { return };
     let dir = scratch("export-onnx-check");
-    for (name, obs, dim) in [("paper", PAPER, "7"), ("extended", EXTENDED, "28"), ("critic", CRITIC, "7")] {
+    for (name, obs, dims) in [
+        ("paper", PAPER, &["7"][..]),
+        ("extended", EXTENDED, &["28"]),
+        ("critic", CRITIC, &["7"]),
+        ("gru", GRU, &["7", "8"]),
+    ] {
         let (run_dir, _) = trained_with_trace(&dir, name, obs);
         let model = dir.join(format!("models/{name}.onnx"));
         export(&run_dir, "onnx", &model);
-        let out = check_onnx(&python, &["check", model.to_str().expect("utf-8"), dim]);
+        let mut args = vec!["check", model.to_str().expect("utf-8")];
+        args.extend_from_slice(dims);
+        let out = check_onnx(&python, &args);
         assert!(out.status.success(), "onnx.checker refuses it: {}{}", stdout(&out), stderr(&out));
         eprintln!("{name}: {}", stdout(&out).trim());
     }

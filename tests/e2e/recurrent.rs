@@ -1,6 +1,7 @@
 //! A recurrent policy (`ppo.recurrent = "gru"`) from the outside: the same
 //! bits over every transport and seed, resume, `eeac eval` of its
-//! checkpoints, export's refusal, and the configuration's checks.
+//! checkpoints, and the configuration's checks (its export is compared with
+//! a trace in `export.rs`).
 
 use std::path::{Path, PathBuf};
 
@@ -82,11 +83,11 @@ fn a_recurrent_run_resumes_and_its_checkpoints_evaluate() {
     // Each episode starts from a zero state: the same seed, the same result.
     assert_eq!(eval("4"), eval("4"));
 
-    // Export knows only the feed-forward network: a clear refusal.
+    // Its checkpoints export, with the state to keep said.
     let out =
         run(&["export", "--controller", ckpt, "--format", "onnx", "-o", dir.join("p.onnx").to_str().expect("utf-8")]);
-    assert!(!out.status.success());
-    assert!(stderr(&out).contains("the policy is recurrent"), "{}", stderr(&out));
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("the policy is recurrent") && stdout(&out).contains("h_in[0:8]"), "{}", stdout(&out));
 }
 
 #[test]

@@ -39,10 +39,10 @@ pub fn run(args: ExportArgs) -> Result<()> {
     };
     let source = path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned());
     let model = PolicyModel::from_checkpoint(&checkpoint, &source)?;
-    if model.gru.is_some() {
+    if model.gru.is_some() && matches!(args.format, ExportFormat::C) {
         bail!(
-            "the policy is recurrent (ppo.recurrent = \"gru\"): the ONNX and C writers export only the \
-             feed-forward network, so it cannot be exported; evaluate it with eeac eval"
+            "the policy is recurrent (ppo.recurrent = \"gru\"): the C writer exports only the feed-forward \
+             network, so it cannot be exported as C; export it as ONNX"
         );
     }
     if matches!(args.format, ExportFormat::C) {
@@ -92,6 +92,9 @@ pub fn run(args: ExportArgs) -> Result<()> {
     );
     if model.has_obs_extensions() {
         println!("the observation has extensions that the caller keeps between calls:\n{}", model.obs_layout());
+    }
+    if let Some(layout) = model.state_layout() {
+        println!("the policy is recurrent: the caller keeps its state between calls:\n{layout}");
     }
     Ok(())
 }

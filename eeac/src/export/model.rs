@@ -57,6 +57,12 @@ impl GruLayer {
     }
 }
 
+/// Gate `g` (0 `r`, 1 `z`, 2 `n`) of a GRU tensor whose gate blocks of
+/// `block` values each are stacked `r`, `z`, `n`.
+pub fn gate_block(values: &[f32], g: usize, block: usize) -> &[f32] {
+    &values[g * block..(g + 1) * block]
+}
+
 /// The observation normalisation in force, as eeac's controller applies
 /// it: `x = clip((o − mean) · inv_std, −clip, clip)` in `f32`.
 #[derive(Clone, Debug, PartialEq)]

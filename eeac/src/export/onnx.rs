@@ -15,9 +15,48 @@
 //! (eeac's rational approximation against the runtime's) and in the
 //! summation order a runtime picks for `Gemm`.
 //!
+//! # A recurrent policy
+//!
+//! A policy trained with `ppo.recurrent = "gru"` also takes `h_in`
+//! (`float[N, H]`, the GRU's state entering the step) and also gives
+//! `h_out` (`float[N, H]`, the state leaving it):
+//!
+//! ```text
+//! obs ─ [Sub ─ Mul ─ Clip] ─ Unsqueeze ─┐
+//! h_in ──────────────────── Unsqueeze ─ GRU ─ Squeeze ─ h_out ─ Gemm ─ Tanh ─ Gemm ─ [Clip ─ Sigmoid] ─ Clip(0, 1) ─ duty
+//! ```
+//!
+//! The caller zeroes `h_in` at the first step of each episode and passes
+//! each step's `h_out` back as the next step's `h_in`, as eeac's evaluator
+//! carries the state; `h_out` is also the MLP's input, the GRU's output
+//! with no activation after it.
+//!
+//! The cell is ONNX's `GRU` operator (the version opset 13 holds, GRU-7)
+//! run over a sequence of one step (`Unsqueeze` and `Squeeze` add and
+//! remove its sequence and direction axes) with `linear_before_reset = 1`:
+//! the candidate state is `tanh(W_n x + b_in + r ⊙ (R_n h + b_hn))`, the
+//! reset gate applied after the recurrent product, which is PyTorch's and
+//! eeac's cell (`common/src/nn/gru.rs`) exactly; the default
+//! `linear_before_reset = 0` would be another cell. The operator was
+//! chosen over the same cell built from `Gemm`, `Add`, `Sigmoid`, `Tanh`
+//! and `Mul` nodes because it is one node that says what it is: runtimes
+//! (onnxruntime's CPU provider among them) and converters map it to their
+//! own recurrent kernels, its attributes name the variant, onnx.checker
+//! checks its shapes, and PyTorch's exporter writes `nn.GRU` the same way.
+//! Its price is the gate order: ONNX stacks the blocks `z`, `r`, `h` where
+//! the checkpoint stacks `r`, `z`, `n`, so the writer reorders the rows of
+//! `W_ih` and `W_hh` and both biases (`W = [W_iz; W_ir; W_in]`,
+//! `B = [b_iz, b_ir, b_in, b_hz, b_hr, b_hn]`). A runtime computes the
+//! gates with its own sigmoid and tanh, so the state differs from eeac's by
+//! rounding, as the hidden layers' `Tanh` does; the end-to-end test
+//! measures the duty over a whole episode with the state fed back.
+//!
+//! # Format
+//!
 //! Only opset 13 operators of the default domain are used (`Sub`, `Mul`,
-//! `Clip`, `Gemm`, `Tanh`, `Sigmoid`), in IR version 7, which every ONNX
-//! runtime since 2020 reads. The model's `metadata_props` carry the source
+//! `Clip`, `Gemm`, `Tanh`, `Sigmoid`, and for a recurrent policy `GRU`,
+//! `Unsqueeze`, `Squeeze`), in IR version 7, which every ONNX runtime since
+//! 2020 reads. The model's `metadata_props` carry the source
 //! checkpoint's step, policy version, run id and tensor digest, the head,
 //! and the observation layout.
 //!
@@ -29,7 +68,7 @@
 
 use prost::Message;
 
-use super::model::PolicyModel;
+use super::model::{GruLayer, PolicyModel, gate_block};
 
 /// `onnx.proto`'s `ModelProto`.
 #[derive(Clone, PartialEq, Message)]
@@ -165,6 +204,9 @@ struct TensorProto {
 /// `TensorProto.DataType.FLOAT`.
 const FLOAT: i32 = 1;
 
+/// `TensorProto.DataType.INT64`.
+const INT64: i32 = 7;
+
 /// `onnx.proto`'s `ValueInfoProto`.
 #[derive(Clone, PartialEq, Message)]
 struct ValueInfoProto {
@@ -231,6 +273,12 @@ pub const INPUT: &str = "obs";
 /// Name of the graph output.
 pub const OUTPUT: &str = "duty";
 
+/// Name of a recurrent model's second input, the state entering the step.
+pub const STATE_INPUT: &str = "h_in";
+
+/// Name of a recurrent model's second output, the state leaving the step.
+pub const STATE_OUTPUT: &str = "h_out";
+
 /// A `float` tensor initializer.
 fn tensor(name: &str, dims: &[usize], data: &[f32]) -> TensorProto {
     TensorProto {
@@ -268,9 +316,24 @@ impl Builder {
     /// Adds node `name` applying `op` to `inputs`, with integer
     /// `attributes`; its output is named `name` too.
     fn node(&mut self, name: &str, op: &str, inputs: &[&str], attributes: &[(&str, i64)]) -> String {
+        self.node_with_outputs(name, op, inputs, &[name], attributes);
+        name.to_owned()
+    }
+
+    /// Adds node `name` applying `op` to `inputs`, with integer
+    /// `attributes`, writing `outputs` (an empty name leaves an optional
+    /// output out).
+    fn node_with_outputs(
+        &mut self,
+        name: &str,
+        op: &str,
+        inputs: &[&str],
+        outputs: &[&str],
+        attributes: &[(&str, i64)],
+    ) {
         self.nodes.push(NodeProto {
             input: inputs.iter().map(|s| (*s).to_owned()).collect(),
-            output: vec![name.to_owned()],
+            output: outputs.iter().map(|s| (*s).to_owned()).collect(),
             name: name.to_owned(),
             op_type: op.to_owned(),
             attribute: attributes
@@ -278,12 +341,22 @@ impl Builder {
                 .map(|&(n, i)| AttributeProto { name: n.to_owned(), i, r#type: ATTRIBUTE_INT })
                 .collect(),
         });
-        name.to_owned()
     }
 
     /// Adds a constant and returns its name.
     fn constant(&mut self, name: &str, dims: &[usize], data: &[f32]) -> String {
         self.initializers.push(tensor(name, dims, data));
+        name.to_owned()
+    }
+
+    /// Adds an `int64` constant and returns its name.
+    fn constant_i64(&mut self, name: &str, dims: &[usize], data: &[i64]) -> String {
+        self.initializers.push(TensorProto {
+            dims: dims.iter().map(|&d| d as i64).collect(),
+            data_type: INT64,
+            name: name.to_owned(),
+            raw_data: data.iter().flat_map(|v| v.to_le_bytes()).collect(),
+        });
         name.to_owned()
     }
 
@@ -293,6 +366,40 @@ impl Builder {
         let hi = self.constant(&format!("{name}.max"), &[], &[hi]);
         self.node(name, "Clip", &[x, &lo, &hi], &[])
     }
+}
+
+/// The checkpoint's gate blocks `r`, `z`, `n` of `block` values each,
+/// restacked in ONNX's order `z`, `r`, `h`.
+fn onnx_gate_order(values: &[f32], block: usize) -> Vec<f32> {
+    [1, 0, 2].into_iter().flat_map(|g| gate_block(values, g, block).iter().copied()).collect()
+}
+
+/// Adds one step of the GRU `g` on `x` (`[N, in]`) from the graph input
+/// [`STATE_INPUT`]; returns the state it leaves, the graph output
+/// [`STATE_OUTPUT`].
+fn gru_step(b: &mut Builder, g: &GruLayer, x: &str) -> String {
+    let h = g.hidden;
+    let w = b.constant("policy.gru.W", &[1, 3 * h, g.n_in], &onnx_gate_order(&g.w_ih, h * g.n_in));
+    let r = b.constant("policy.gru.R", &[1, 3 * h, h], &onnx_gate_order(&g.w_hh, h * h));
+    let bias: Vec<f32> = onnx_gate_order(&g.b_ih, h).into_iter().chain(onnx_gate_order(&g.b_hh, h)).collect();
+    let bias = b.constant("policy.gru.B", &[1, 6 * h], &bias);
+    // The operator takes a sequence [steps, N, in] and states
+    // [directions, N, H]: here one step, one direction.
+    let axes = b.constant_i64("policy.gru.axes", &[1], &[0]);
+    let seq = b.node("policy.gru.x", "Unsqueeze", &[x, &axes], &[]);
+    let h0 = b.node("policy.gru.h0", "Unsqueeze", &[STATE_INPUT, &axes], &[]);
+    // No sequence lengths (every sequence is the one step); of the outputs
+    // only the last state Y_h, [1, N, H]: Y would repeat it with one more
+    // axis.
+    b.node_with_outputs(
+        "policy.gru",
+        "GRU",
+        &[&seq, &w, &r, &bias, "", &h0],
+        &["", "policy.gru.h"],
+        &[("hidden_size", h as i64), ("linear_before_reset", 1)],
+    );
+    b.node_with_outputs("policy.gru.squeeze", "Squeeze", &["policy.gru.h", &axes], &[STATE_OUTPUT], &[]);
+    STATE_OUTPUT.to_owned()
 }
 
 /// The ONNX model of `model`, serialised.
@@ -306,6 +413,9 @@ pub fn encode(model: &PolicyModel) -> Vec<u8> {
         x = b.node("obs_norm.centred", "Sub", &[&x, &mean], &[]);
         x = b.node("obs_norm.scaled", "Mul", &[&x, &inv_std], &[]);
         x = b.clip("obs_norm.clipped", &x, -norm.clip, norm.clip);
+    }
+    if let Some(g) = &model.gru {
+        x = gru_step(&mut b, g, &x);
     }
     let last = model.layers.len() - 1;
     for (l, layer) in model.layers.iter().enumerate() {
@@ -327,17 +437,23 @@ pub fn encode(model: &PolicyModel) -> Vec<u8> {
     b.nodes.last_mut().expect("the graph has nodes").output = vec![OUTPUT.to_owned()];
     debug_assert_eq!(out, "duty.clip");
 
+    let mut input = vec![batch_value(INPUT, dim, &model.obs_layout())];
+    let mut output = vec![batch_value(
+        OUTPUT,
+        4,
+        "PWM duty per motor (1 front-left, 2 front-right, 3 rear-right, 4 rear-left), in [0, 1]",
+    )];
+    if let Some(layout) = model.state_layout() {
+        input.push(batch_value(STATE_INPUT, model.state_dim(), &layout));
+        output.push(batch_value(STATE_OUTPUT, model.state_dim(), &layout));
+    }
     let graph = GraphProto {
         node: b.nodes,
         name: "eeac_policy".into(),
         initializer: b.initializers,
         doc_string: model.describe(),
-        input: vec![batch_value(INPUT, dim, &model.obs_layout())],
-        output: vec![batch_value(
-            OUTPUT,
-            4,
-            "PWM duty per motor (1 front-left, 2 front-right, 3 rear-right, 4 rear-left), in [0, 1]",
-        )],
+        input,
+        output,
     };
     let metadata_props = model
         .metadata()
@@ -362,8 +478,78 @@ pub fn encode(model: &PolicyModel) -> Vec<u8> {
 mod tests {
     use sha2::{Digest, Sha256};
 
-    use super::super::model::tests::model;
+    use super::super::model::tests::{gru_model, model};
     use super::*;
+
+    fn floats(t: &TensorProto) -> Vec<f32> {
+        t.raw_data.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect()
+    }
+
+    fn initializer<'g>(g: &'g GraphProto, name: &str) -> &'g TensorProto {
+        g.initializer.iter().find(|t| t.name == name).unwrap_or_else(|| panic!("no initializer {name}"))
+    }
+
+    #[test]
+    fn a_recurrent_model_takes_and_gives_the_state_through_one_gru_node() {
+        let m = gru_model(8, true);
+        let back = ModelProto::decode(encode(&m).as_slice()).expect("decodes");
+        let g = back.graph.expect("graph");
+        let names = |v: &[ValueInfoProto]| v.iter().map(|v| v.name.clone()).collect::<Vec<_>>();
+        assert_eq!(names(&g.input), [INPUT, STATE_INPUT]);
+        assert_eq!(names(&g.output), [OUTPUT, STATE_OUTPUT]);
+        let width = |v: &ValueInfoProto| {
+            v.r#type.as_ref().and_then(|t| t.tensor_type.as_ref()).and_then(|t| t.shape.as_ref()).expect("shape").dim[1]
+                .dim_value
+        };
+        assert_eq!((width(&g.input[1]), width(&g.output[1])), (Some(8), Some(8)));
+        assert!(g.input[1].doc_string.contains("0 at the first step of an episode"), "{}", g.input[1].doc_string);
+        let ops: Vec<&str> = g.node.iter().map(|n| n.op_type.as_str()).collect();
+        assert_eq!(
+            ops,
+            [
+                "Sub",
+                "Mul",
+                "Clip",
+                "Unsqueeze",
+                "Unsqueeze",
+                "GRU",
+                "Squeeze",
+                "Gemm",
+                "Tanh",
+                "Gemm",
+                "Clip",
+                "Sigmoid",
+                "Clip"
+            ]
+        );
+        let gru = g.node.iter().find(|n| n.op_type == "GRU").expect("GRU node");
+        let attrs: Vec<(&str, i64)> = gru.attribute.iter().map(|a| (a.name.as_str(), a.i)).collect();
+        assert_eq!(attrs, [("hidden_size", 8), ("linear_before_reset", 1)]);
+        assert_eq!(gru.input[4], "", "no sequence lengths");
+        assert_eq!(gru.output, ["", "policy.gru.h"]);
+        // The squeezed last state is both the graph output and the MLP's input.
+        let fc0 = g.node.iter().find(|n| n.name == "policy.fc0").expect("fc0");
+        assert_eq!(fc0.input[0], STATE_OUTPUT);
+        // Gate blocks reordered from the checkpoint's r, z, n to ONNX's z, r, h.
+        let gl = m.gru.as_ref().expect("recurrent");
+        let (w, r, bias) =
+            (initializer(&g, "policy.gru.W"), initializer(&g, "policy.gru.R"), initializer(&g, "policy.gru.B"));
+        assert_eq!(
+            (w.dims.as_slice(), r.dims.as_slice(), bias.dims.as_slice()),
+            (&[1, 24, 7][..], &[1, 24, 8][..], &[1, 48][..])
+        );
+        let (w, r, bias) = (floats(w), floats(r), floats(bias));
+        for (onnx_gate, ours) in [(0, 1), (1, 0), (2, 2)] {
+            assert_eq!(gate_block(&w, onnx_gate, 8 * 7), gate_block(&gl.w_ih, ours, 8 * 7));
+            assert_eq!(gate_block(&r, onnx_gate, 8 * 8), gate_block(&gl.w_hh, ours, 8 * 8));
+            assert_eq!(gate_block(&bias, onnx_gate, 8), gate_block(&gl.b_ih, ours, 8));
+            assert_eq!(gate_block(&bias, 3 + onnx_gate, 8), gate_block(&gl.b_hh, ours, 8));
+        }
+        let axes = initializer(&g, "policy.gru.axes");
+        assert_eq!((axes.data_type, axes.raw_data.as_slice()), (INT64, &0i64.to_le_bytes()[..]));
+        let meta: Vec<(&str, &str)> = back.metadata_props.iter().map(|e| (e.key.as_str(), e.value.as_str())).collect();
+        assert!(meta.contains(&("eeac.state_dim", "8")) && meta.contains(&("eeac.recurrent", "gru")), "{meta:?}");
+    }
 
     #[test]
     fn feed_forward_models_keep_their_bytes() {
