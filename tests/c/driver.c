@@ -2,14 +2,17 @@
  * Runs an exported eeac policy on observations read from standard input
  * and prints the duties, one control period per line.
  *
- * usage: driver [step] < observations.txt
+ * usage: driver [step|fresh] < observations.txt
  *
  * Each input line holds EEAC_POLICY_OBS_DIM floats (the whole observation)
  * for `eeac_policy`; with `step`, each line holds the whole observation too
  * but only its first EEAC_POLICY_BASE_OBS_DIM values are passed to
  * `eeac_policy_step`, which builds the rest from its state (reset before
- * the first line). Each output line holds the 4 duties with 9 significant
- * digits, which read back to the same floats.
+ * the first line). A recurrent policy's `eeac_policy` is given the state it
+ * returned on the line before (zeros before the first line: the lines are
+ * one episode); with `fresh` it is given zeros on every line instead, as if
+ * each line began an episode. Each output line holds the 4 duties with 9
+ * significant digits, which read back to the same floats.
  */
 #include <stdio.h>
 #include <string.h>
@@ -22,6 +25,16 @@ int main(int argc, char **argv)
     float duty[EEAC_POLICY_ACT_DIM];
     int stepping = argc > 1 && strcmp(argv[1], "step") == 0;
     int k;
+#ifdef EEAC_POLICY_H_DIM
+    int fresh = argc > 1 && strcmp(argv[1], "fresh") == 0;
+    float h[EEAC_POLICY_H_DIM];
+    memset(h, 0, sizeof h);
+#else
+    if (argc > 1 && strcmp(argv[1], "fresh") == 0) {
+        fprintf(stderr, "this policy is not recurrent: run without `fresh`\n");
+        return 2;
+    }
+#endif
 #ifdef EEAC_POLICY_BASE_OBS_DIM
     eeac_policy_state state;
     eeac_policy_reset(&state);
@@ -41,7 +54,16 @@ int main(int argc, char **argv)
                 return 1;
             }
         }
-#ifdef EEAC_POLICY_BASE_OBS_DIM
+#if defined(EEAC_POLICY_H_DIM)
+        if (stepping) {
+            eeac_policy_step(&state, obs, duty);
+        } else {
+            if (fresh) {
+                memset(h, 0, sizeof h);
+            }
+            eeac_policy(obs, h, duty, h);
+        }
+#elif defined(EEAC_POLICY_BASE_OBS_DIM)
         if (stepping) {
             eeac_policy_step(&state, obs, duty);
         } else {

@@ -1,8 +1,8 @@
 //! `eeac export` from the outside: a trained checkpoint exported to ONNX
 //! (run by onnxruntime, checked by onnx.checker) and to C (compiled with
 //! `cc -std=c99 -Wall -Werror` and a driver), each compared with the actions
-//! of a real `eeac eval --trace`; a recurrent policy's (ONNX) over the
-//! trace's whole episode, its state fed back from step to step.
+//! of a real `eeac eval --trace`; a recurrent policy's over the trace's
+//! whole episode, its state fed back from step to step.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -15,7 +15,7 @@ const TOLERANCE: f64 = 1e-5;
 
 /// Trains a tiny run (2000 steps) into `dir/name` with `obs_toml` appended
 /// to the tiny configuration (or, for [`LINEAR`], the linear head set; for
-/// [`GRU`], a recurrent policy),
+/// [`GRU`] and [`GRU_EXTENDED`], a recurrent policy),
 /// writes a 5 s `step`-suite trace of its
 /// checkpoint, and returns (run directory, trace path).
 fn trained_with_trace(dir: &Path, name: &str, obs_toml: &str) -> (PathBuf, PathBuf) {
@@ -24,6 +24,7 @@ fn trained_with_trace(dir: &Path, name: &str, obs_toml: &str) -> (PathBuf, PathB
     let text = match obs_toml {
         LINEAR => tiny.replacen("[ppo]\n", "[ppo]\nhead = \"linear\"\n", 1),
         GRU => tiny.replacen("[ppo]\n", GRU_PPO, 1),
+        GRU_EXTENDED => tiny.replacen("[ppo]\n", GRU_PPO, 1) + EXTENDED,
         obs => tiny + obs,
     };
     std::fs::write(&config, text).expect("write config");
@@ -76,6 +77,9 @@ const LINEAR: &str = "linear head";
 /// A recurrent policy on the paper's observation: a GRU of 8 units, as
 /// `recurrent.rs` trains one ([`GRU_PPO`]).
 const GRU: &str = "gru";
+/// A recurrent policy with every extension the C step function builds
+/// ([`EXTENDED`]).
+const GRU_EXTENDED: &str = "gru with extensions";
 /// The `[ppo]` keys of [`GRU`]: 8 units trained on 25-step segments, two
 /// per minibatch (`bptt_steps` divides `num_steps` and `minibatch_size`).
 const GRU_PPO: &str = "[ppo]\nrecurrent = \"gru\"\ngru_hidden = 8\nbptt_steps = 25\nminibatch_size = 50\n";
@@ -217,9 +221,21 @@ fn compile(dir: &Path, source: &Path) -> PathBuf {
     binary
 }
 
+/// How the driver (`tests/c/driver.c`) calls the export.
+#[derive(Clone, Copy)]
+enum Mode {
+    /// `eeac_policy` on the whole observation (a recurrent policy's given
+    /// back the state it returned).
+    Whole,
+    /// `eeac_policy_step` on the base observation.
+    Step,
+    /// A recurrent policy's `eeac_policy` from a zero state at every step.
+    Fresh,
+}
+
 /// Runs the driver on `obs` (whole observations, one per line, written to
-/// `dir`), in `eeac_policy_step` mode if `step`, and returns the duties.
-fn drive(dir: &Path, binary: &Path, obs: &[Vec<f32>], step: bool) -> Vec<[f64; 4]> {
+/// `dir`) in `mode`, and returns the duties.
+fn drive(dir: &Path, binary: &Path, obs: &[Vec<f32>], mode: Mode) -> Vec<[f64; 4]> {
     let mut input = String::new();
     for o in obs {
         // `{:e}` of an f32 is its shortest exact decimal: scanf reads the
@@ -230,7 +246,11 @@ fn drive(dir: &Path, binary: &Path, obs: &[Vec<f32>], step: bool) -> Vec<[f64; 4
     let path = dir.join("driver-input.txt");
     std::fs::write(&path, input).expect("write observations");
     let out = Command::new(binary)
-        .args(if step { &["step"][..] } else { &[][..] })
+        .args(match mode {
+            Mode::Whole => &[][..],
+            Mode::Step => &["step"],
+            Mode::Fresh => &["fresh"],
+        })
         .stdin(Stdio::from(std::fs::File::open(&path).expect("observations")))
         .output()
         .expect("the driver runs");
@@ -252,17 +272,34 @@ fn max_error(got: &[[f64; 4]], want: &[[f64; 4]]) -> f64 {
 #[test]
 fn c_export_compiles_and_matches_the_trace() {
     let dir = scratch("export-c");
-    for (name, obs) in
-        [("paper", PAPER), ("extended", EXTENDED), ("banded", BANDED), ("critic", CRITIC), ("linear", LINEAR)]
-    {
+    for (name, obs) in [
+        ("paper", PAPER),
+        ("extended", EXTENDED),
+        ("banded", BANDED),
+        ("critic", CRITIC),
+        ("linear", LINEAR),
+        ("gru", GRU),
+        ("gru-extended", GRU_EXTENDED),
+    ] {
         let (run_dir, trace) = trained_with_trace(&dir, name, obs);
         let source = dir.join(format!("{name}/eeac_policy.c"));
         export(&run_dir, "c", &source);
         let header = std::fs::read_to_string(source.with_extension("h")).expect("header written");
         let code = std::fs::read_to_string(&source).expect("source written");
-        assert!(
-            header.contains("void eeac_policy(const float obs[EEAC_POLICY_OBS_DIM], float duty[EEAC_POLICY_ACT_DIM]);")
-        );
+        let recurrent = name.starts_with("gru");
+        if recurrent {
+            assert!(header.contains("#define EEAC_POLICY_H_DIM 8"));
+            assert!(header.contains(
+                "void eeac_policy(const float obs[EEAC_POLICY_OBS_DIM], const float h_in[EEAC_POLICY_H_DIM],"
+            ));
+            assert!(code.contains("static const float GRU_W_IH[24]"));
+        } else {
+            assert!(
+                header.contains(
+                    "void eeac_policy(const float obs[EEAC_POLICY_OBS_DIM], float duty[EEAC_POLICY_ACT_DIM]);"
+                )
+            );
+        }
         assert!(code.contains("static const float FC0_WEIGHT[32]") && code.contains("Flash: "));
         assert!(!code.contains("malloc"));
         let binary = compile(&dir, &source);
@@ -271,26 +308,36 @@ fn c_export_compiles_and_matches_the_trace() {
             assert!(header.contains("#define EEAC_POLICY_OBS_DIM 7") && obs_rows[0].len() == 11);
             obs_rows.iter_mut().for_each(|o| o.truncate(7));
         }
-        let err = max_error(&drive(&dir, &binary, &obs_rows, false), &want);
+        let err = max_error(&drive(&dir, &binary, &obs_rows, Mode::Whole), &want);
         eprintln!("{name}: eeac_policy on {} trace observations: max |C - eeac| = {err:.2e}", obs_rows.len());
         assert!(err <= TOLERANCE, "{name}: C differs from eeac by {err}");
-        if name == "extended" || name == "banded" {
+        let extended = matches!(name, "extended" | "banded" | "gru-extended");
+        if extended || recurrent {
             // eeac_policy_step sees only the 7 base values and rebuilds the
             // integral (with its band, if any), the previous duty and the
-            // history itself.
+            // history itself, and keeps a recurrent policy's state.
             assert!(header.contains("eeac_policy_state") && header.contains("#define EEAC_POLICY_DT_S 0.001"));
-            let err = max_error(&drive(&dir, &binary, &obs_rows, true), &want);
+            let err = max_error(&drive(&dir, &binary, &obs_rows, Mode::Step), &want);
             eprintln!("{name}: eeac_policy_step from the base observation: max |C - eeac| = {err:.2e}");
             assert!(err <= TOLERANCE, "eeac_policy_step differs from eeac by {err}");
+        } else {
+            assert!(!header.contains("eeac_policy_state"));
+        }
+        if extended {
             // The state matters: the same policy without it goes wrong.
             let stateless: Vec<Vec<f32>> = obs_rows
                 .iter()
                 .map(|o| o[..7].iter().copied().chain(std::iter::repeat_n(0.0, o.len() - 7)).collect())
                 .collect();
-            let err = max_error(&drive(&dir, &binary, &stateless, false), &want);
+            let err = max_error(&drive(&dir, &binary, &stateless, Mode::Whole), &want);
             assert!(err > 1e-3, "the extensions made no difference ({err})");
-        } else {
-            assert!(!header.contains("eeac_policy_state"));
+        }
+        if recurrent {
+            // So does the recurrent state: from zeros at every step, the
+            // duties are another policy's.
+            let err = max_error(&drive(&dir, &binary, &obs_rows, Mode::Fresh), &want);
+            eprintln!("{name}: eeac_policy from a zero state at every step: max |C - eeac| = {err:.2e}");
+            assert!(err > 1e-3, "the recurrent state made no difference ({err})");
         }
     }
 }

@@ -11,9 +11,11 @@ pub use crate::options::ControllerKind;
 /// What `eeac export` writes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum ExportFormat {
-    /// An ONNX model (opset 13): input `obs` [N, obs_dim], output `duty` [N, 4].
+    /// An ONNX model (opset 13): input `obs` [N, obs_dim], output `duty`
+    /// [N, 4] (and a recurrent policy's state `h_in`, `h_out` [N, H]).
     Onnx,
-    /// A C99 header and source: `eeac_policy(obs, duty)`, weights as constants.
+    /// A C99 header and source: `eeac_policy(obs, duty)` (a recurrent
+    /// policy's `eeac_policy(obs, h_in, duty, h_out)`), weights as constants.
     C,
 }
 

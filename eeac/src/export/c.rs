@@ -22,6 +22,18 @@
 //! `eeac_policy_state` with `eeac_policy_reset` and `eeac_policy_step`,
 //! which keep exactly the state the simulator keeps: the caller passes the
 //! 7 base values each control period and the function builds the rest.
+//!
+//! A recurrent policy (`ppo.recurrent = "gru"`) has a state of its own, the
+//! GRU's `h` (`EEAC_POLICY_H_DIM` floats): `eeac_policy` then takes it and
+//! gives the next one, `void eeac_policy(const float obs[], const float
+//! h_in[], float duty[], float h_out[])` (`h_out` may be `h_in`), and the
+//! files always declare `eeac_policy_state`, whose `h` `eeac_policy_reset`
+//! zeroes and `eeac_policy_step` advances: the state eeac's evaluator
+//! keeps, zero at the start of every episode. The cell is computed as
+//! `common/src/nn/gru.rs` computes it, operation for operation: both
+//! projections started at their biases, the gates `1 / (1 + expf(−a))`
+//! (the C library's `expf`, which eeac calls too), the candidate with
+//! `tanhf` (where eeac has its rational tanh), and `(1 − z)·n + z·h`.
 
 use std::fmt::Write as _;
 
@@ -63,9 +75,11 @@ fn preamble(model: &PolicyModel) -> String {
     let norm_floats = if model.norm.is_some() { 2 * dim } else { 0 };
     let const_bytes = 4 * (model.num_params() + norm_floats);
     // Locals of eeac_policy: the normalised input and the two hidden layers
-    // (the loop counters and accumulators live in registers or a few words).
-    let stack_bytes = 4 * (dim + hidden.iter().sum::<usize>() + 4);
-    let activation = if model.head == Head::Sigmoid { "tanhf and expf" } else { "tanhf" };
+    // (the loop counters and accumulators live in registers or a few words);
+    // a GRU adds its two projections and the new state.
+    let gru_floats = model.gru.as_ref().map_or(0, |g| 7 * g.hidden);
+    let stack_bytes = 4 * (dim + gru_floats + hidden.iter().sum::<usize>() + 4);
+    let activation = if model.head == Head::Sigmoid || model.gru.is_some() { "tanhf and expf" } else { "tanhf" };
     let calls = if exp_calls > 0 {
         format!("{tanh_calls} calls of tanhf and {exp_calls} of expf")
     } else {
@@ -82,19 +96,53 @@ fn preamble(model: &PolicyModel) -> String {
     );
     let _ = writeln!(s, " * tensors_sha256: {}", model.tensors_sha256);
     let _ = writeln!(s, " *");
-    let _ = writeln!(
-        s,
-        " * eeac_policy maps the raw observation (EEAC_POLICY_OBS_DIM = {dim} floats) to the deterministic PWM duty"
-    );
-    let _ = writeln!(s, " * of the four motors in [0, 1]; normalisation and head are built in. Observation layout:");
+    match &model.gru {
+        None => {
+            let _ = writeln!(
+                s,
+                " * eeac_policy maps the raw observation (EEAC_POLICY_OBS_DIM = {dim} floats) to the deterministic PWM duty"
+            );
+            let _ = writeln!(
+                s,
+                " * of the four motors in [0, 1]; normalisation and head are built in. Observation layout:"
+            );
+        }
+        Some(g) => {
+            let _ = writeln!(
+                s,
+                " * eeac_policy maps the raw observation (EEAC_POLICY_OBS_DIM = {dim} floats) and the recurrent state"
+            );
+            let _ = writeln!(
+                s,
+                " * h_in (EEAC_POLICY_H_DIM = {} floats) to the deterministic PWM duty of the four motors in [0, 1]",
+                g.hidden
+            );
+            let _ =
+                writeln!(s, " * and the next state h_out; normalisation and head are built in. Observation layout:");
+        }
+    }
     for line in model.obs_layout().lines() {
         let _ = writeln!(s, " *   {line}");
+    }
+    if let Some(layout) = model.state_layout() {
+        let _ = writeln!(s, " * State layout:");
+        let _ = writeln!(s, " *   {layout}.");
+        let _ = writeln!(
+            s,
+            " * eeac_policy_step keeps it in an eeac_policy_state, which eeac_policy_reset zeroes at each episode start."
+        );
     }
     let _ = writeln!(s, " *");
     let _ = writeln!(
         s,
-        " * Network: {dim} -> {} -> 4, tanh hidden layers, {} head{}.",
+        " * Network: {dim} -> {}{} -> 4, {}, {} head{}.",
+        model.gru.as_ref().map_or_else(String::new, |g| format!("GRU {} -> ", g.hidden)),
         hidden.iter().map(ToString::to_string).collect::<Vec<_>>().join(" -> "),
+        if model.gru.is_some() {
+            "a GRU (PyTorch's nn.GRU cell) then a tanh hidden layer"
+        } else {
+            "tanh hidden layers"
+        },
         if model.head == Head::Sigmoid { "sigmoid (input clamped to +-15)" } else { "linear" },
         if model.norm.is_some() { ", inputs normalised as clip((o - mean) * inv_std, -10, 10)" } else { "" }
     );
@@ -104,15 +152,34 @@ fn preamble(model: &PolicyModel) -> String {
         model.num_params(),
         if model.norm.is_some() { format!(" and {norm_floats} normaliser coefficients") } else { String::new() }
     );
-    let _ = writeln!(
-        s,
-        " * RAM: no static data; per call {stack_bytes} bytes of stack for the normalised input and the hidden"
-    );
-    let _ = writeln!(
-        s,
-        " *   activations, plus the compiler's spills (gcc -fstack-usage reports the total){}.",
-        if model.has_state() { "; the caller owns one eeac_policy_state (sizeof it)" } else { "" }
-    );
+    match &model.gru {
+        None => {
+            let _ = writeln!(
+                s,
+                " * RAM: no static data; per call {stack_bytes} bytes of stack for the normalised input and the hidden"
+            );
+            let _ = writeln!(
+                s,
+                " *   activations, plus the compiler's spills (gcc -fstack-usage reports the total){}.",
+                if model.has_state() { "; the caller owns one eeac_policy_state (sizeof it)" } else { "" }
+            );
+        }
+        Some(g) => {
+            let _ = writeln!(
+                s,
+                " * RAM: no static data; per call {stack_bytes} bytes of stack for the normalised input, the GRU's"
+            );
+            let _ = writeln!(
+                s,
+                " *   projections and the hidden activations, plus the compiler's spills (gcc -fstack-usage reports the"
+            );
+            let _ = writeln!(
+                s,
+                " *   total); the caller keeps the recurrent state ({} bytes), in one eeac_policy_state (sizeof it).",
+                4 * g.hidden
+            );
+        }
+    }
     let _ = writeln!(s, " * Cost per call: {flops} floating-point operations (a multiply and an add per weight) and");
     let _ = writeln!(s, " *   {calls}. No allocation; nothing from libm but {activation}.");
     let _ = writeln!(s, " *");
@@ -123,8 +190,9 @@ fn preamble(model: &PolicyModel) -> String {
     s
 }
 
-/// The state struct's fields and the step function's body, when the
-/// observation has extensions.
+/// The state struct's fields and the reset and step functions' bodies,
+/// when the caller keeps state: the observation's extensions, the
+/// recurrent state, or both.
 struct Stateful {
     /// Fields of `eeac_policy_state`.
     fields: String,
@@ -135,6 +203,28 @@ struct Stateful {
 }
 
 fn stateful(model: &PolicyModel) -> Stateful {
+    let Some(g) = &model.gru else { return extensions(model) };
+    let h = g.hidden;
+    let field = format!(
+        "    /* The GRU's state: 0 after eeac_policy_reset, then the state the last step left ({h} values). */\n    float h[EEAC_POLICY_H_DIM];\n"
+    );
+    let zero = "    for (k = 0; k < EEAC_POLICY_H_DIM; ++k) {\n        state->h[k] = 0.0f;\n    }\n";
+    if !model.has_obs_extensions() {
+        return Stateful {
+            fields: field,
+            reset: zero.to_owned(),
+            step: "    eeac_policy(base_obs, state->h, duty, state->h);\n".to_owned(),
+        };
+    }
+    let mut st = extensions(model);
+    st.fields.push_str(&field);
+    st.reset.push_str(zero);
+    st.step = st.step.replace("    eeac_policy(obs, duty);\n", "    eeac_policy(obs, state->h, duty, state->h);\n");
+    st
+}
+
+/// [`Stateful`] for the observation's extensions alone.
+fn extensions(model: &PolicyModel) -> Stateful {
     let o = &model.obs;
     let base = BASE_OBS_DIM;
     let mut fields = String::from(
@@ -238,6 +328,13 @@ pub fn generate(model: &PolicyModel, header_name: &str) -> CFiles {
          /* Values of the observation eeac_policy takes. */\n#define EEAC_POLICY_OBS_DIM {dim}\n\
          /* Motors, and so values of the duty. */\n#define EEAC_POLICY_ACT_DIM 4\n"
     );
+    if let Some(g) = &model.gru {
+        let _ = write!(
+            h,
+            "/* Values of the recurrent state eeac_policy takes (h_in) and gives (h_out). */\n#define EEAC_POLICY_H_DIM {}\n",
+            g.hidden
+        );
+    }
     if st.is_some() {
         let _ = write!(
             h,
@@ -246,19 +343,48 @@ pub fn generate(model: &PolicyModel, header_name: &str) -> CFiles {
             model.dt_s
         );
     }
-    let _ = write!(
-        h,
-        "\n/* The deterministic duty of the four motors, each in [0, 1], for the raw observation obs\n   (layout above). Stateless, reentrant, no allocation. */\nvoid eeac_policy(const float obs[EEAC_POLICY_OBS_DIM], float duty[EEAC_POLICY_ACT_DIM]);\n"
-    );
-    if let Some(st) = &st {
+    if model.gru.is_none() {
         let _ = write!(
             h,
-            "\n/* What the observation remembers between control periods, kept exactly as the simulator\n   the policy was trained in keeps it. One per controlled vehicle; the caller owns it. */\n\
+            "\n/* The deterministic duty of the four motors, each in [0, 1], for the raw observation obs\n   (layout above). Stateless, reentrant, no allocation. */\nvoid eeac_policy(const float obs[EEAC_POLICY_OBS_DIM], float duty[EEAC_POLICY_ACT_DIM]);\n"
+        );
+    } else {
+        let _ = write!(
+            h,
+            "\n/* One control period of the recurrent policy: the deterministic duty of the four motors, each in\n   \
+             [0, 1], for the raw observation obs (layout above) and the state h_in, and the state h_out the next\n   \
+             period passes as its h_in. h_in is all zeros at the first period of an episode. h_out may be h_in\n   \
+             (the state is then advanced in place). Reentrant, no allocation. */\n\
+             void eeac_policy(const float obs[EEAC_POLICY_OBS_DIM], const float h_in[EEAC_POLICY_H_DIM],\n                 \
+             float duty[EEAC_POLICY_ACT_DIM], float h_out[EEAC_POLICY_H_DIM]);\n"
+        );
+    }
+    if let Some(st) = &st {
+        let (what, rest) = match (model.gru.is_some(), model.has_obs_extensions()) {
+            (false, _) => (
+                "What the observation remembers between control periods, kept exactly as the simulator\n   \
+                 the policy was trained in keeps it.",
+                "the rest of the observation comes from state, which is then advanced.",
+            ),
+            (true, false) => (
+                "What the policy remembers between control periods, its GRU's state, kept exactly as\n   \
+                 eeac keeps it.",
+                "the recurrent state comes from state, which is then advanced.",
+            ),
+            (true, true) => (
+                "What the policy remembers between control periods, its GRU's state and what its\n   \
+                 observation remembers, kept exactly as the simulator the policy was trained in keeps them.",
+                "the rest of the observation and the recurrent state come from state, which is then advanced.",
+            ),
+        };
+        let _ = write!(
+            h,
+            "\n/* {what} One per controlled vehicle; the caller owns it. */\n\
              typedef struct {{\n{}}} eeac_policy_state;\n\n\
              /* Starts an episode (arming, or a new target sequence): call before the first step. */\n\
              void eeac_policy_reset(eeac_policy_state *state);\n\n\
              /* One control period: base_obs is obs[0:7] (rate error in rad/s, rotor speeds / omega_max);\n   \
-             the rest of the observation comes from state, which is then advanced. */\n\
+             {rest} */\n\
              void eeac_policy_step(eeac_policy_state *state, const float base_obs[EEAC_POLICY_BASE_OBS_DIM],\n                      float duty[EEAC_POLICY_ACT_DIM]);\n",
             st.fields
         );
@@ -276,29 +402,42 @@ pub fn generate(model: &PolicyModel, header_name: &str) -> CFiles {
             clip = norm.clip,
         );
     }
-    for (l, layer) in model.layers.iter().enumerate() {
-        let rows: Vec<String> = layer
-            .weight
-            .chunks(layer.n_in)
-            .map(|row| format!("    {{\n{}\n    }}", initialiser(row, 4, "        ")))
-            .collect();
+    if let Some(g) = &model.gru {
+        let g3 = 3 * g.hidden;
         let _ = write!(
             c,
-            "/* Layer {l}: weights [out][in], then biases. */\nstatic const float FC{l}_WEIGHT[{}][{}] = {{\n{}\n}};\n\nstatic const float FC{l}_BIAS[{}] = {{\n{}\n}};\n\n",
-            layer.n_out,
-            layer.n_in,
-            rows.join(",\n"),
-            layer.n_out,
-            initialiser(&layer.bias, 4, "    "),
+            "/* GRU (PyTorch's nn.GRU cell): input weights [3H][in], gate blocks r, z, n from the top. */\n{}\n\n\
+             /* Recurrent weights [3H][H], the same blocks. */\n{}\n\n\
+             /* Input and recurrent biases [3H], the same blocks. */\n{}\n\n{}\n\n",
+            matrix("GRU_W_IH", &g.w_ih, g3, g.n_in),
+            matrix("GRU_W_HH", &g.w_hh, g3, g.hidden),
+            vector("GRU_B_IH", &g.b_ih),
+            vector("GRU_B_HH", &g.b_hh),
+        );
+    }
+    for (l, layer) in model.layers.iter().enumerate() {
+        let _ = write!(
+            c,
+            "/* Layer {l}: weights [out][in], then biases. */\n{}\n\n{}\n\n",
+            matrix(&format!("FC{l}_WEIGHT"), &layer.weight, layer.n_out, layer.n_in),
+            vector(&format!("FC{l}_BIAS"), &layer.bias),
         );
     }
 
     // The forward pass, layer by layer.
     let mut body = String::new();
-    let mut buffers = vec!["x".to_owned()];
+    let mut buffers = vec![if model.gru.is_some() { "gru_h" } else { "x" }.to_owned()];
     for (l, layer) in model.layers.iter().enumerate().take(model.layers.len() - 1) {
         buffers.push(format!("h{l}"));
         let _ = writeln!(body, "    float h{l}[{}];", layer.n_out);
+    }
+    if let Some(g) = &model.gru {
+        let _ = write!(
+            body,
+            "    float gi[{g3}];\n    float gh[{g3}];\n    float gru_h[{}];\n",
+            g.hidden,
+            g3 = 3 * g.hidden
+        );
     }
     let _ = write!(body, "    float x[{dim}];\n    int i;\n    int j;\n\n");
     match &model.norm {
@@ -312,6 +451,9 @@ pub fn generate(model: &PolicyModel, header_name: &str) -> CFiles {
         None => {
             let _ = write!(body, "    for (i = 0; i < {dim}; ++i) {{\n        x[i] = obs[i];\n    }}\n");
         }
+    }
+    if let Some(g) = &model.gru {
+        body.push_str(&gru_step(g.hidden, dim));
     }
     let last = model.layers.len() - 1;
     for (l, layer) in model.layers.iter().enumerate() {
@@ -336,20 +478,59 @@ pub fn generate(model: &PolicyModel, header_name: &str) -> CFiles {
             layer.n_out, layer.n_in
         );
     }
-    let _ = write!(
-        c,
-        "void eeac_policy(const float obs[EEAC_POLICY_OBS_DIM], float duty[EEAC_POLICY_ACT_DIM])\n{{\n{body}}}\n"
-    );
+    let signature = if model.gru.is_some() {
+        "void eeac_policy(const float obs[EEAC_POLICY_OBS_DIM], const float h_in[EEAC_POLICY_H_DIM],\n                 float duty[EEAC_POLICY_ACT_DIM], float h_out[EEAC_POLICY_H_DIM])"
+    } else {
+        "void eeac_policy(const float obs[EEAC_POLICY_OBS_DIM], float duty[EEAC_POLICY_ACT_DIM])"
+    };
+    let _ = write!(c, "{signature}\n{{\n{body}}}\n");
     if let Some(st) = &st {
+        let counter = model.obs.error_integral || model.obs.previous_action || model.gru.is_some();
         let _ = write!(
             c,
             "\nvoid eeac_policy_reset(eeac_policy_state *state)\n{{\n{}{}}}\n\nvoid eeac_policy_step(eeac_policy_state *state, const float base_obs[EEAC_POLICY_BASE_OBS_DIM],\n                      float duty[EEAC_POLICY_ACT_DIM])\n{{\n{}}}\n",
-            if model.obs.error_integral || model.obs.previous_action { "    int k;\n" } else { "" },
+            if counter { "    int k;\n" } else { "" },
             st.reset,
             st.step
         );
     }
     CFiles { header: h, source: c }
+}
+
+/// A `static const float NAME[rows][cols]` definition of the row-major
+/// `values`.
+fn matrix(name: &str, values: &[f32], rows: usize, cols: usize) -> String {
+    let body: Vec<String> =
+        values.chunks(cols).map(|row| format!("    {{\n{}\n    }}", initialiser(row, 4, "        "))).collect();
+    format!("static const float {name}[{rows}][{cols}] = {{\n{}\n}};", body.join(",\n"))
+}
+
+/// A `static const float NAME[n]` definition of `values`.
+fn vector(name: &str, values: &[f32]) -> String {
+    format!("static const float {name}[{}] = {{\n{}\n}};", values.len(), initialiser(values, 4, "    "))
+}
+
+/// The GRU step of `eeac_policy`'s body: from the normalised input `x`
+/// (`dim` values) and `h_in` to the new state `gru_h` (`hidden` values),
+/// copied to `h_out`, in the operations and order of
+/// `common/src/nn/gru.rs`.
+fn gru_step(hidden: usize, dim: usize) -> String {
+    let (h, g3) = (hidden, 3 * hidden);
+    format!(
+        "    /* GRU: the input and recurrent projections, each sum started at its bias. */\n\
+         \x20   for (j = 0; j < {g3}; ++j) {{\n        float acc = GRU_B_IH[j];\n        for (i = 0; i < {dim}; ++i) {{\n            acc += GRU_W_IH[j][i] * x[i];\n        }}\n        gi[j] = acc;\n    }}\n\
+         \x20   for (j = 0; j < {g3}; ++j) {{\n        float acc = GRU_B_HH[j];\n        for (i = 0; i < {h}; ++i) {{\n            acc += GRU_W_HH[j][i] * h_in[i];\n        }}\n        gh[j] = acc;\n    }}\n\
+         \x20   /* The reset and update gates, the candidate state, and the new state (1 - z) n + z h. */\n\
+         \x20   for (j = 0; j < {h}; ++j) {{\n\
+         \x20       float r = 1.0f / (1.0f + expf(-(gi[j] + gh[j])));\n\
+         \x20       float z = 1.0f / (1.0f + expf(-(gi[{h} + j] + gh[{h} + j])));\n\
+         \x20       float n = tanhf(gi[{two_h} + j] + r * gh[{two_h} + j]);\n\
+         \x20       gru_h[j] = (1.0f - z) * n + z * h_in[j];\n\
+         \x20   }}\n\
+         \x20   /* h_in is read in full before h_out is written: they may be the same array. */\n\
+         \x20   for (j = 0; j < {h}; ++j) {{\n        h_out[j] = gru_h[j];\n    }}\n",
+        two_h = 2 * h
+    )
 }
 
 #[cfg(test)]
@@ -358,7 +539,7 @@ mod tests {
     use sha2::{Digest, Sha256};
 
     use super::super::model::Norm;
-    use super::super::model::tests::model;
+    use super::super::model::tests::{gru_model, model};
     use super::*;
 
     /// `m` observing every extension the C step function builds (the
@@ -373,9 +554,17 @@ mod tests {
         };
         let dim = m.obs.dim();
         let weights = |rows: usize| -> Vec<f32> { (0..rows * dim).map(|k| (k % 13) as f32 * 0.05 - 0.3).collect() };
-        let first = &mut m.layers[0];
-        first.weight = weights(first.n_out);
-        first.n_in = dim;
+        match m.gru.as_mut() {
+            Some(g) => {
+                g.w_ih = weights(3 * g.hidden);
+                g.n_in = dim;
+            }
+            None => {
+                let first = &mut m.layers[0];
+                first.weight = weights(first.n_out);
+                first.n_in = dim;
+            }
+        }
         m.norm = m.norm.map(|_| Norm { mean: vec![0.1; dim], inv_std: vec![2.0; dim], clip: 10.0 });
         m
     }
@@ -425,5 +614,46 @@ mod tests {
             let digest: String = hasher.finalize().iter().map(|b| format!("{b:02x}")).collect();
             assert_eq!(digest, want, "{}", m.obs_dim());
         }
+    }
+
+    #[test]
+    fn a_recurrent_policy_takes_its_state_and_owns_one_in_the_step_function() {
+        let m = gru_model(8, true);
+        let files = generate(&m, "eeac_policy.h");
+        let (h, c) = (&files.header, &files.source);
+        assert!(h.contains("#define EEAC_POLICY_H_DIM 8") && h.contains("#define EEAC_POLICY_BASE_OBS_DIM 7"), "{h}");
+        assert!(
+            h.contains(
+                "void eeac_policy(const float obs[EEAC_POLICY_OBS_DIM], const float h_in[EEAC_POLICY_H_DIM],\n                 \
+                 float duty[EEAC_POLICY_ACT_DIM], float h_out[EEAC_POLICY_H_DIM]);"
+            ),
+            "{h}"
+        );
+        assert!(h.contains("h_in is all zeros at the first period of an episode"), "{h}");
+        assert!(h.contains("    float h[EEAC_POLICY_H_DIM];\n} eeac_policy_state;"), "{h}");
+        assert!(!h.contains("int started;"), "no observation state without extensions");
+        assert!(c.contains("static const float GRU_W_IH[24][7]") && c.contains("static const float GRU_W_HH[24][8]"));
+        let g = m.gru.as_ref().expect("recurrent");
+        for w in g.w_ih.iter().chain(&g.w_hh).chain(&g.b_ih).chain(&g.b_hh) {
+            assert!(c.contains(&literal(*w)), "{w}");
+        }
+        assert!(c.contains("static const float FC0_WEIGHT[32][8]") && !c.contains("FC2_WEIGHT"));
+        // The MLP reads the new state, and the state may be updated in place.
+        assert!(c.contains("acc += FC0_WEIGHT[j][i] * gru_h[i];") && c.contains("h_out[j] = gru_h[j];"));
+        assert!(c.contains("float n = tanhf(gi[16 + j] + r * gh[16 + j]);"), "{c}");
+        assert!(c.contains("state->h[k] = 0.0f;") && c.contains("eeac_policy(base_obs, state->h, duty, state->h);"));
+        // 828 parameters and 14 normaliser values, 4 bytes each; the cost of
+        // `flops_count_each_weight_twice`'s GRU twin.
+        assert!(c.contains("Flash: 3368 bytes"), "{}", &c[..2500]);
+        assert!(c.contains("1606 floating-point operations") && c.contains("40 calls of tanhf and 20 of expf"));
+        assert!(c.contains("State layout:\n *   h_in[0:8], h_out[0:8]: the GRU's state"), "{}", &c[..2500]);
+        assert!(c.contains("the caller keeps the recurrent state (32 bytes)"));
+
+        // With the observation's extensions too, the step function keeps both.
+        let files = generate(&extended(gru_model(8, true)), "eeac_policy.h");
+        assert!(files.header.contains("int started;") && files.header.contains("float h[EEAC_POLICY_H_DIM];"));
+        assert!(files.source.contains("eeac_policy(obs, state->h, duty, state->h);"));
+        assert!(!files.source.contains("eeac_policy(obs, duty);"));
+        assert!(files.source.contains("static const float GRU_W_IH[24][28]"));
     }
 }

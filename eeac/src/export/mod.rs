@@ -9,6 +9,13 @@
 //! observes more than the paper's 7 values is written in the model
 //! ([`PolicyModel::obs_layout`]) and, for C, done by the generated
 //! `eeac_policy_step`.
+//!
+//! A recurrent policy (`ppo.recurrent = "gru"`) exports too: its GRU's
+//! state is a second input and a second output of the model (`h_in` and
+//! `h_out` in ONNX, `eeac_policy`'s `h_in` and `h_out` and
+//! `eeac_policy_state` in C), which the caller zeroes at the start of each
+//! episode and otherwise feeds back, as `eeac eval` does
+//! ([`PolicyModel::state_layout`]).
 
 use std::path::{Path, PathBuf};
 
@@ -39,12 +46,6 @@ pub fn run(args: ExportArgs) -> Result<()> {
     };
     let source = path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned());
     let model = PolicyModel::from_checkpoint(&checkpoint, &source)?;
-    if model.gru.is_some() && matches!(args.format, ExportFormat::C) {
-        bail!(
-            "the policy is recurrent (ppo.recurrent = \"gru\"): the C writer exports only the feed-forward \
-             network, so it cannot be exported as C; export it as ONNX"
-        );
-    }
     if matches!(args.format, ExportFormat::C) {
         let keys: Vec<&str> =
             [(model.obs.measured_rate, "obs.measured_rate"), (model.obs.duty_residual, "obs.duty_residual")]
