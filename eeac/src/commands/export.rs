@@ -1,6 +1,6 @@
 //! `eeac export`'s flags: a trained policy as an ONNX model or a C99 header
-//! and source. The command itself is [`crate::export::run`], which names
-//! these flags by the path `crate::cli`.
+//! and source. The command itself is [`crate::export::run`], which imports
+//! these flags from here, and `main` dispatches to it directly.
 
 use std::path::PathBuf;
 
@@ -11,9 +11,11 @@ pub use crate::options::ControllerKind;
 /// What `eeac export` writes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum ExportFormat {
-    /// An ONNX model (opset 13): input `obs` [N, obs_dim], output `duty` [N, 4].
+    /// An ONNX model (opset 13): input `obs` [N, obs_dim], output `duty`
+    /// [N, 4] (and a recurrent policy's state `h_in`, `h_out` [N, H]).
     Onnx,
-    /// A C99 header and source: `eeac_policy(obs, duty)`, weights as constants.
+    /// A C99 header and source: `eeac_policy(obs, duty)` (a recurrent
+    /// policy's `eeac_policy(obs, h_in, duty, h_out)`), weights as constants.
     C,
 }
 

@@ -9,13 +9,21 @@
 //! observes more than the paper's 7 values is written in the model
 //! ([`PolicyModel::obs_layout`]) and, for C, done by the generated
 //! `eeac_policy_step`.
+//!
+//! A recurrent policy (`ppo.recurrent = "gru"`) exports too: its GRU's
+//! state is a second input and a second output of the model (`h_in` and
+//! `h_out` in ONNX, `eeac_policy`'s `h_in` and `h_out` and
+//! `eeac_policy_state` in C), which the caller zeroes at the start of each
+//! episode and otherwise feeds back, as `eeac eval` does
+//! ([`PolicyModel::state_layout`]).
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use eeac_learner::store;
 
-use crate::cli::{ControllerKind, ExportArgs, ExportFormat};
+use crate::commands::export::{ExportArgs, ExportFormat};
+use crate::options::ControllerKind;
 
 mod c;
 mod model;
@@ -83,8 +91,11 @@ pub fn run(args: ExportArgs) -> Result<()> {
         model.obs_dim(),
         model.num_params()
     );
-    if model.has_state() {
+    if model.has_obs_extensions() {
         println!("the observation has extensions that the caller keeps between calls:\n{}", model.obs_layout());
+    }
+    if let Some(layout) = model.state_layout() {
+        println!("the policy is recurrent: the caller keeps its state between calls:\n{layout}");
     }
     Ok(())
 }
