@@ -520,3 +520,31 @@ fn resumes_from_a_checkpoint_exactly() {
     assert_eq!(sa, sb);
     assert_eq!(a.agent().policy.params(), b.agent().policy.params());
 }
+
+/// With a step size too small to move the policy, the learner's
+/// log-probabilities of a chunk's actions are the ones the actor logged:
+/// the ratio is 1 on every minibatch of every epoch, so PPO's `approx_kl`
+/// is 0 and nothing is clipped. For a recurrent policy this holds only if
+/// the learner replays each segment from the state the actor stored at its
+/// start and resets it where the actor did; a chunk whose stored states
+/// are off shows it.
+#[test]
+fn the_learner_recomputes_the_actors_log_probabilities() {
+    for recurrent in [false, true] {
+        let mut config = if recurrent { recurrent_config() } else { config() };
+        config.ppo.learning_rate = 1e-12;
+        config.ppo.anneal_lr = false;
+        let mut learner = Learner::new(&config);
+        let c = chunk(&learner, 0, 0);
+        let stats = learner.update(std::slice::from_ref(&c)).expect("update");
+        assert!(stats.approx_kl.abs() < 1e-7, "recurrent {recurrent}: approx_kl {}", stats.approx_kl);
+        assert_eq!(stats.clipfrac, 0.0, "recurrent {recurrent}");
+        if recurrent {
+            let mut off = c.clone();
+            off.initial_states.iter_mut().for_each(|h| *h += 0.5);
+            let mut learner = Learner::new(&config);
+            let stats = learner.update(&[off]).expect("update");
+            assert!(stats.approx_kl > 1e-5, "a wrong stored state went unseen: approx_kl {}", stats.approx_kl);
+        }
+    }
+}
