@@ -27,90 +27,30 @@
 //! Randomness: each environment owns one generator, seeded by the caller
 //! (see [`crate::seed`]), that draws its targets, noise and turn-on biases in
 //! a fixed order. Same seeds and actions, same numbers, bit for bit.
+//!
+//! The parameters every step reads are derived once from the configuration
+//! in `params`; step 5, what an environment observes, is `observe`.
 
 use rand::RngExt;
 use rand::SeedableRng;
 use rand_distr::StandardNormal;
 
-use crate::airframe::Airframe;
 use crate::config::Config;
-use crate::dynamics::{self, RigKernel, RigidBodyModel, RigidBodyState, SimMode, rotate_attitude};
+use crate::dynamics::{self, RigidBodyState, rotate_attitude};
 use crate::error::{Error, Result};
 use crate::metrics::StepInfo;
-use crate::noise::{ActuatorNoiseConfig, GyroDiscrete};
-use crate::observation::{BASE_OBS_DIM, ObsConfig};
-use crate::reward::{self, RewardConfig, RewardKind};
+use crate::observation::BASE_OBS_DIM;
+use crate::reward::{self, RewardKind};
 use crate::seed::Rng;
-use crate::task::Schedule;
+
+mod observe;
+mod params;
+
+use params::Params;
 
 pub use crate::dynamics::ACT_DIM;
 /// Quadcopters per physics block of the vectorised step.
 pub const LANES: usize = 4;
-
-/// Immutable parameters derived once from the configuration.
-#[derive(Clone, Debug)]
-struct Params {
-    /// Rig-mode physics.
-    kernel: RigKernel,
-    /// The airframe (its motor time constants invert the rotor lag for
-    /// `obs.duty_residual`).
-    airframe: Airframe,
-    /// Free-mode physics (the reference model); `None` in rig mode.
-    free: Option<RigidBodyModel>,
-    /// Step counts of the task.
-    schedule: Schedule,
-    /// Rotor speed at duty 1, rad/s.
-    omega_max: f64,
-    /// Normaliser of the `eeac` rate-error term, rad/s.
-    rate_scale: f64,
-    /// Reward kind and α.
-    reward: RewardConfig,
-    /// Actuator noise, if on.
-    ou: Option<ActuatorNoiseConfig>,
-    /// Gyro noise constants, if any noise is configured.
-    gyro: Option<GyroDiscrete>,
-    /// Rotor speed at reset, rad/s.
-    initial_rotor_rad_s: f64,
-    /// Termination threshold on any body rate, rad/s.
-    terminate_above_rad_s: Option<f64>,
-    /// `cont` suite: probability of a start from rest, and the bound of
-    /// random initial rates (rad/s); `None` for suites that always start
-    /// from rest.
-    random_start: Option<(f64, f64)>,
-    /// What the observation holds beyond the paper's 7 values.
-    obs: ObsConfig,
-    /// Length of one observation.
-    obs_dim: usize,
-    /// Step, s.
-    dt: f64,
-}
-
-impl Params {
-    fn new(config: &Config) -> Params {
-        let sim = &config.sim;
-        let omega_max = sim.airframe.max_rotor_speed_rad_s;
-        let rate_scale = config.task.target_limit_rad_s.iter().copied().fold(0.0, f64::max);
-        Params {
-            kernel: RigKernel::new(sim),
-            airframe: sim.airframe.clone(),
-            free: (sim.mode == SimMode::Free).then(|| RigidBodyModel::new(sim)),
-            schedule: Schedule::new(&config.task, sim.dt_s),
-            omega_max,
-            // A task whose targets are all zero still needs a finite scale.
-            rate_scale: if rate_scale > 0.0 { rate_scale } else { std::f64::consts::TAU },
-            reward: config.reward.clone(),
-            ou: config.actuator_noise.enabled.then(|| config.actuator_noise.clone()),
-            gyro: (!sim.gyro.is_silent()).then(|| sim.gyro.discrete(sim.dt_s)),
-            initial_rotor_rad_s: config.task.initial_rotor_speed_fraction * omega_max,
-            terminate_above_rad_s: config.task.terminate_above_rate_rad_s,
-            random_start: (config.task.suite == crate::task::Suite::Cont)
-                .then_some((config.task.cont_rest_probability, config.task.cont_initial_rate_limit_rad_s)),
-            obs: config.obs.clone(),
-            obs_dim: config.obs.dim(),
-            dt: sim.dt_s,
-        }
-    }
-}
 
 /// `n` environments stepped together over structure-of-arrays state.
 #[derive(Clone, Debug)]
@@ -513,102 +453,6 @@ impl VecEnv {
             for (k, v) in q.into_iter().enumerate() {
                 self.attitude[k][e] = v;
             }
-        }
-    }
-
-    /// Gyro reading of environment `e` (advances its bias).
-    #[inline]
-    fn read_gyro(&mut self, e: usize) -> [f64; 3] {
-        let mut out = [self.omega[0][e], self.omega[1][e], self.omega[2][e]];
-        if let Some(g) = self.p.gyro {
-            for (a, o) in out.iter_mut().enumerate() {
-                *o += g.sample(&mut self.gyro_bias[a][e], self.gyro_turn_on[a][e], &mut self.rngs[e]);
-            }
-        }
-        out
-    }
-
-    /// Writes the observation of environment `e` from its state and the
-    /// gyro reading `gyro`: the paper's 7 values, then the extensions.
-    #[inline]
-    fn write_obs(&mut self, e: usize, gyro: [f64; 3]) {
-        let target = self.target_rad_s(e);
-        let dim = self.p.obs_dim;
-        let o = &mut self.obs[e * dim..e * dim + BASE_OBS_DIM];
-        for a in 0..3 {
-            o[a] = (target[a] - gyro[a]) as f32;
-        }
-        for i in 0..4 {
-            o[3 + i] = (self.rotor[i][e] / self.p.omega_max) as f32;
-        }
-        if dim > BASE_OBS_DIM {
-            self.write_extensions(e, gyro);
-        }
-    }
-
-    /// Writes the optional parts of environment `e`'s observation from its
-    /// state (integral, previous action, history, the critic-only noise
-    /// state: the OU value applied at the last step, μ at reset).
-    #[inline]
-    fn write_extensions(&mut self, e: usize, gyro: [f64; 3]) {
-        let dim = self.p.obs_dim;
-        let o = &mut self.obs[e * dim..(e + 1) * dim];
-        if let Some(at) = self.p.obs.integral_at() {
-            for a in 0..3 {
-                o[at + a] = self.integral[a][e] as f32;
-            }
-        }
-        if let Some(at) = self.p.obs.previous_action_at() {
-            for i in 0..4 {
-                o[at + i] = self.prev_action[i][e];
-            }
-        }
-        if let Some(at) = self.p.obs.measured_rate_at() {
-            for a in 0..3 {
-                o[at + a] = gyro[a] as f32;
-            }
-        }
-        if let Some(at) = self.p.obs.duty_residual_at() {
-            for i in 0..4 {
-                o[at + i] = self.residual[i][e];
-            }
-        }
-        let h = self.p.obs.history;
-        if h > 0 {
-            let at = self.p.obs.history_at();
-            let hist = e * h * BASE_OBS_DIM;
-            o[at..at + h * BASE_OBS_DIM].copy_from_slice(&self.history[hist..hist + h * BASE_OBS_DIM]);
-        }
-        if self.p.obs.critic_actuator_noise {
-            let at = self.p.obs.critic_inputs().start;
-            let noisy = self.p.ou.is_some() && self.ou_on[e];
-            for i in 0..4 {
-                o[at + i] = if noisy { self.ou[i][e] as f32 } else { 0.0 };
-            }
-        }
-    }
-
-    /// Before a new observation is written: pushes environment `e`'s
-    /// current base observation onto its history and integrates the
-    /// measured error `error_rad_s` over the step.
-    #[inline]
-    fn advance_memory(&mut self, e: usize, error_rad_s: [f64; 3]) {
-        if self.p.obs.error_integral {
-            let limit = self.p.obs.integral_limit_rad;
-            let band = self.p.obs.integral_band_rad_s.unwrap_or(f64::INFINITY);
-            for a in 0..3 {
-                if error_rad_s[a].abs() <= band {
-                    self.integral[a][e] = (self.integral[a][e] + error_rad_s[a] * self.p.dt).clamp(-limit, limit);
-                }
-            }
-        }
-        let h = self.p.obs.history;
-        if h > 0 {
-            let hist = e * h * BASE_OBS_DIM;
-            self.history.copy_within(hist..hist + (h - 1) * BASE_OBS_DIM, hist + BASE_OBS_DIM);
-            let base = e * self.p.obs_dim;
-            let (history, obs) = (&mut self.history, &self.obs);
-            history[hist..hist + BASE_OBS_DIM].copy_from_slice(&obs[base..base + BASE_OBS_DIM]);
         }
     }
 

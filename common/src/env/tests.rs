@@ -3,8 +3,9 @@
 
 use super::*;
 use crate::config::Config;
+use crate::dynamics::SimMode;
 use crate::observation::{BASE_OBS_DIM, ObsConfig};
-use crate::task::Suite;
+use crate::task::{Schedule, Suite};
 
 /// Observation width of the paper's configuration.
 const OBS_DIM: usize = BASE_OBS_DIM;
