@@ -36,7 +36,8 @@ use std::time::{Duration, Instant};
 
 use eeac_common::nn::{PpoCoefs, PpoLossStats, grad_sum_of_squares, scale_gradients};
 
-use super::{MinibatchBuffers, PolicySide, StepResult, ValueSide};
+use super::batch::{Batch, MinibatchBuffers};
+use super::step::{PolicySide, StepResult, ValueSide, gather_policy, policy_adam_step, policy_loss};
 
 /// How long a waiting thread spins before it sleeps: a few minibatch
 /// steps (each takes tens of microseconds).
@@ -165,7 +166,7 @@ impl Drop for StopOnDrop<'_> {
 pub(super) fn value_thread(
     x: &Exchange,
     v: &mut ValueSide<'_>,
-    batch: &super::Batch,
+    batch: &Batch,
     obs_dim: usize,
     coefs: &PpoCoefs,
     max_grad_norm: f64,
@@ -208,7 +209,7 @@ pub(super) struct MainSide<'x, 'p> {
     pub(super) x: &'x Exchange,
     pub(super) pi: PolicySide<'p>,
     pub(super) mb: MinibatchBuffers,
-    pub(super) batch: &'x super::Batch,
+    pub(super) batch: &'x Batch,
     pub(super) obs_dim: usize,
     pub(super) max_grad_norm: f64,
     pub(super) log_std_min: Option<f64>,
@@ -239,7 +240,7 @@ impl MainSide<'_, '_> {
     fn apply_pending(&mut self) {
         if let Some(norm) = self.pending.take() {
             scale_gradients(self.pi.grad, norm, self.max_grad_norm);
-            super::policy_adam_step(&mut self.pi, self.log_std_min, self.lr);
+            policy_adam_step(&mut self.pi, self.log_std_min, self.lr);
         }
     }
 
@@ -248,9 +249,9 @@ impl MainSide<'_, '_> {
     pub(super) fn step(&mut self, indices: &[usize], coefs: &PpoCoefs) -> StepResult {
         self.send(indices);
         self.apply_pending();
-        super::gather_policy(&mut self.mb, self.batch, self.obs_dim, indices, &mut self.pi.caps);
+        gather_policy(&mut self.mb, self.batch, self.obs_dim, indices, &mut self.pi.caps);
         let pi = &mut self.pi;
-        let s: PpoLossStats = super::policy_loss(pi, &self.mb, coefs);
+        let s: PpoLossStats = policy_loss(pi, &self.mb, coefs);
         pi.policy.mask_input_grads(pi.grad, pi.critic_inputs.clone());
         let policy_squares = grad_sum_of_squares(pi.grad);
         if !self.x.to_main.wait(self.sent, &self.x.stop, &self.x.sleeps) || self.x.stop.load(Ordering::SeqCst) {

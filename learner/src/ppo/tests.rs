@@ -3,6 +3,7 @@
 //! advantage normalisation, the bootstrap of the rollout values, and an
 //! exact resume from a checkpoint.
 
+use super::batch::MinibatchBuffers;
 use super::*;
 
 use eeac_common::obs_norm::ObsStats;
@@ -137,9 +138,9 @@ fn a_recurrent_minibatch_is_whole_segments_time_major() {
     assert_eq!(resets, vec![6 * 4 + 1]);
     let mut mb = MinibatchBuffers::default();
     mb.gather(&l.batch, OBS_DIM, &samples);
-    assert_eq!(&mb.h0[..8], &c.initial_states[5 * 8..6 * 8]);
-    assert_eq!(&mb.h0[8..], &c.initial_states[2 * 8..3 * 8]);
-    assert!(mb.view().seq.is_some());
+    let seq = mb.view().seq.expect("sequences");
+    assert_eq!(&seq.h0[..8], &c.initial_states[5 * 8..6 * 8]);
+    assert_eq!(&seq.h0[8..], &c.initial_states[2 * 8..3 * 8]);
 }
 
 #[test]
