@@ -10,6 +10,8 @@ pub mod gae;
 pub mod metrics;
 pub mod ppo;
 pub mod run_files;
+#[cfg(test)]
+mod scratch;
 pub mod service;
 pub mod store;
 pub mod tensorboard;

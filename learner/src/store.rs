@@ -324,6 +324,7 @@ mod tests {
     use super::tiny_fs::TinyFs;
     use super::*;
     use crate::Learner;
+    use crate::scratch::Scratch;
     use eeac_common::Config;
 
     /// Names in `dir` that are no checkpoint (temporary files left over).
@@ -335,10 +336,8 @@ mod tests {
             .collect()
     }
 
-    fn scratch(name: &str) -> PathBuf {
-        let dir = std::env::temp_dir().join(format!("eeac-store-{}-{name}", std::process::id()));
-        let _ = fs::remove_dir_all(&dir);
-        dir
+    fn scratch(name: &str) -> Scratch {
+        Scratch::new(&format!("store-{name}"))
     }
 
     fn checkpoint_at(step: u64) -> Checkpoint {
@@ -370,7 +369,6 @@ mod tests {
         // A truncated file is refused too.
         fs::write(&newest, b"12345678").expect("write");
         assert!(load(&newest).is_err());
-        fs::remove_dir_all(&dir).expect("cleanup");
     }
 
     #[test]
@@ -390,7 +388,6 @@ mod tests {
         fs::write(dir.join("file"), b"").expect("file");
         let err = write_atomic(&dir.join("file/checkpoints"), &checkpoint_at(1000)).expect_err("not a directory");
         assert!(err.to_string().contains("cannot create"), "{err}");
-        fs::remove_dir_all(&dir).expect("cleanup");
     }
 
     #[test]
@@ -408,7 +405,6 @@ mod tests {
             refused_leaving_step_1000(&dir, "Permission denied");
         }
         mode(&dir, 0o755);
-        fs::remove_dir_all(&dir).expect("cleanup");
         // With it (root): a file system mounted read-only.
         if enforced {
             return;

@@ -228,6 +228,7 @@ impl EventWriter {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::scratch::Scratch;
 
     #[test]
     fn crc32c_matches_known_values() {
@@ -255,8 +256,7 @@ mod tests {
 
     #[test]
     fn a_writer_writes_the_version_then_scalars_and_images() {
-        let dir = std::env::temp_dir().join(format!("eeac-tb-{}", std::process::id()));
-        let _ = fs::remove_dir_all(&dir);
+        let dir = Scratch::new("tensorboard");
         let mut w = EventWriter::create(&dir).expect("create");
         w.scalars(1000, &[("losses/approx_kl", 0.25), ("charts/SPS", 1.5e5)]).expect("scalars");
         w.image(1000, "eval/figure", b"\x89PNG fake", 4, 3).expect("image");
@@ -275,6 +275,5 @@ mod tests {
         );
         let img = events[2].summary.as_ref().expect("summary").value[0].image.as_ref().expect("image");
         assert_eq!((img.width, img.height, img.encoded_image_string.as_slice()), (4, 3, &b"\x89PNG fake"[..]));
-        let _ = fs::remove_dir_all(&dir);
     }
 }

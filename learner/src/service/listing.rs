@@ -105,11 +105,11 @@ fn describe(step: u64, path: &Path) -> Result<v1::CheckpointInfo> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::scratch::Scratch;
 
     #[test]
     fn a_cached_listing_matches_a_fresh_read_and_follows_rewrites_and_removals() {
-        let dir = std::env::temp_dir().join(format!("eeac-listing-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
+        let dir = Scratch::new("listing");
         std::fs::create_dir_all(&dir).expect("dir");
         let write = |step: u64, bytes: &[u8]| {
             // As the store writes: a temporary file renamed into place.
@@ -135,6 +135,5 @@ mod tests {
         std::fs::remove_file(dir.join(eeac_common::checkpoint::file_name(200))).expect("remove");
         assert_eq!(fresh(&listing).len(), 1);
         assert_eq!(listing.known.lock().expect("lock").len(), 1);
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }
