@@ -1,7 +1,8 @@
 //! A recurrent policy (`ppo.recurrent = "gru"`) from the outside: the same
 //! bits over every transport and seed, resume, `eeac eval` of its
-//! checkpoints, and the configuration's checks (its export is compared with
-//! a trace in `export.rs`).
+//! checkpoints, the live evaluator, `eeac report` and `eeac sweep`, and the
+//! configuration's checks (its export is compared with a trace in
+//! `export.rs`).
 
 use std::path::{Path, PathBuf};
 
@@ -116,4 +117,68 @@ fn recurrent_settings_are_checked_naming_the_key() {
         assert!(!out.status.success(), "{setting} accepted");
         assert!(stderr(&out).contains(key), "{setting}: {}", stderr(&out));
     }
+}
+
+/// The live evaluator, `eeac report` and `eeac sweep` take a recurrent run:
+/// the evaluator beside a gRPC run scores every checkpoint as it lands,
+/// with exactly the rows `eeac report` writes afterwards, and a sweep
+/// whose base is the recurrent configuration trains, scores and
+/// summarises its point.
+#[test]
+fn the_live_evaluator_report_and_sweep_take_a_recurrent_run() {
+    let dir = scratch("gru-tools");
+    let config = recurrent_config(&dir);
+    let evals = dir.join("evals");
+    let out = crate::eeac()
+        .args(["train", "--transport", "grpc", "--quiet", "--steps", "3000", "--eval-follow", "--config"])
+        .arg(&config)
+        .arg("--out")
+        .arg(dir.join("run"))
+        .arg("--eval-out")
+        .arg(&evals)
+        .output()
+        .expect("train runs");
+    assert!(out.status.success(), "{}", stderr(&out));
+    let followed = std::fs::read_to_string(evals.join("checkpoints.csv")).expect("the evaluator's rows");
+    let steps: Vec<&str> = followed.lines().skip(1).map(|l| l.split(',').nth(1).expect("step column")).collect();
+    assert_eq!(steps, ["1000", "2000", "3000"], "{followed}");
+
+    let report = dir.join("report");
+    let out = run(&[
+        "report",
+        "--run",
+        dir.join("run").to_str().expect("utf-8"),
+        "--out",
+        report.to_str().expect("utf-8"),
+        "--episodes",
+        "20",
+        "--seed",
+        "0",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(followed, std::fs::read_to_string(report.join("checkpoints.csv")).expect("report csv"));
+
+    let grid = dir.join("grid.toml");
+    std::fs::write(&grid, "base = \"gru.toml\"\nsteps = 2000\n[[point]]\nname = \"gru\"\nset = {}\n").expect("grid");
+    let out = run(&[
+        "sweep",
+        "--grid",
+        grid.to_str().expect("utf-8"),
+        "--seeds",
+        "1",
+        "--episodes",
+        "2",
+        "--quiet",
+        "--out",
+        dir.join("sweep").to_str().expect("utf-8"),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let results = std::fs::read_to_string(dir.join("sweep/results.csv")).expect("results.csv");
+    let policy_rows: Vec<&str> = results.lines().filter(|l| l.contains(",policy,")).collect();
+    // Four suites (`ep`, `step`, `hold`, `cont`), noise off and on.
+    assert_eq!(policy_rows.len(), 8, "{results}");
+    let checkpoint = dir.join("sweep/runs/0-gru/s1/checkpoints/step-000002000.safetensors");
+    let tensors =
+        Checkpoint::from_bytes(&std::fs::read(&checkpoint).expect("the point's checkpoint")).expect("verifies");
+    assert!(tensors.tensors.contains_key("policy.gru.weight_hh"), "the point trained a recurrent policy");
 }
