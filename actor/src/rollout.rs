@@ -78,6 +78,14 @@ pub struct RolloutWorker {
     /// Steps per training segment whose initial states the chunk carries
     /// (a recurrent policy's `ppo.bptt_steps`).
     segment_steps: usize,
+    /// `ppo.exploration_correlation`: 0 draws white exploration noise.
+    correlation: f32,
+    /// With a correlated exploration noise, each environment's current
+    /// standard-normal draws, `[e][ACT_DIM]` (empty for white noise).
+    noise: Vec<f32>,
+    /// Per environment, whether its next draw starts afresh (an episode
+    /// start).
+    noise_fresh: Vec<bool>,
 }
 
 /// Zeroes the state (`[e][state_dim]`) of every environment whose episode
@@ -144,6 +152,9 @@ impl RolloutWorker {
             episodes: vec![EpisodeAcc::default(); num_envs],
             state,
             segment_steps: ppo.bptt_steps,
+            correlation: ppo.exploration_correlation as f32,
+            noise: if ppo.exploration_correlation > 0.0 { vec![0.0; num_envs * ACT_DIM] } else { Vec::new() },
+            noise_fresh: vec![true; num_envs],
         };
         worker.set_policy(snapshot)?;
         Ok(worker)
@@ -223,7 +234,26 @@ impl RolloutWorker {
             if !self.state.is_empty() && t % self.segment_steps == 0 {
                 chunk.initial_states.extend_from_slice(&self.state);
             }
-            self.policy.sample_step(&norm_obs, &mut self.state, &mut self.rng, &mut self.actions, &mut self.logprobs);
+            if self.noise.is_empty() {
+                self.policy.sample_step(
+                    &norm_obs,
+                    &mut self.state,
+                    &mut self.rng,
+                    &mut self.actions,
+                    &mut self.logprobs,
+                );
+            } else {
+                self.policy.sample_step_correlated(
+                    &norm_obs,
+                    &mut self.state,
+                    self.correlation,
+                    &mut self.noise,
+                    &mut self.noise_fresh,
+                    &mut self.rng,
+                    &mut self.actions,
+                    &mut self.logprobs,
+                );
+            }
             chunk.obs.extend_from_slice(&norm_obs);
             chunk.actions.extend_from_slice(&self.actions);
             chunk.logprobs.extend_from_slice(&self.logprobs);
@@ -233,6 +263,11 @@ impl RolloutWorker {
             chunk.truncated.extend_from_slice(self.env.truncated());
             let state_dim = chunk.state_dim;
             reset_finished(&mut self.state, state_dim, self.env.terminated(), self.env.truncated());
+            for (fresh, (&term, &trunc)) in
+                self.noise_fresh.iter_mut().zip(self.env.terminated().iter().zip(self.env.truncated()))
+            {
+                *fresh |= term || trunc;
+            }
             for e in 0..n {
                 let (term, trunc) = (self.env.terminated()[e], self.env.truncated()[e]);
                 if trunc {
@@ -271,6 +306,53 @@ mod tests {
         c.ppo.num_steps = 300;
         c.task.ep_episode_s = 0.25;
         c
+    }
+
+    /// With `ppo.exploration_correlation` the sampled actions' noise runs
+    /// on from step to step within each environment's episode (consecutive
+    /// standardised draws at ρ = 0.999 differ by about sqrt(2(1 − ρ)) of a
+    /// draw) and starts afresh at each episode end (a jump of a whole draw);
+    /// the chunk's log-probabilities are the one-step Gaussian's.
+    #[test]
+    fn a_correlated_exploration_runs_on_within_episodes_and_restarts_at_their_ends() {
+        let mut config = small_config();
+        config.ppo.exploration_correlation = 0.999;
+        let agent = Agent::new(&config);
+        let (n, dim) = (5, config.obs.dim());
+        let mut worker = RolloutWorker::new(&config, 0, n, 0, &agent.snapshot(0)).expect("worker");
+        let chunks = [worker.collect().expect("collects"), worker.collect().expect("collects")];
+        let mut policy = agent.policy.clone();
+        let log_std = policy.log_std().to_vec();
+        let sigma: Vec<f32> = log_std.iter().map(|s| s.exp()).collect();
+        let (mut within, mut across) = (Vec::new(), Vec::new());
+        let mut prev: Vec<Option<[f32; ACT_DIM]>> = vec![None; n];
+        let mut ended = vec![false; n];
+        for c in &chunks {
+            c.validate().expect("valid chunk");
+            let mut mean = vec![0.0; c.steps() * ACT_DIM];
+            policy.act_deterministic(&c.obs, &mut mean);
+            for t in 0..c.num_steps {
+                for e in 0..n {
+                    let i = t * n + e;
+                    let (a, m) = (&c.actions[i * ACT_DIM..(i + 1) * ACT_DIM], &mean[i * ACT_DIM..(i + 1) * ACT_DIM]);
+                    assert_eq!(c.logprobs[i], eeac_common::nn::gaussian_log_prob(a, m, &log_std), "step {t} env {e}");
+                    let draw: [f32; ACT_DIM] = std::array::from_fn(|d| (a[d] - m[d]) / sigma[d]);
+                    if let Some(p) = prev[e] {
+                        let jump = (0..ACT_DIM).map(|d| (draw[d] - p[d]).abs()).sum::<f32>() / ACT_DIM as f32;
+                        if ended[e] { across.push(jump) } else { within.push(jump) }
+                    }
+                    prev[e] = Some(draw);
+                    ended[e] = c.terminated[i] || c.truncated[i];
+                }
+            }
+        }
+        let mean_of = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
+        // 600 steps of 250-step episodes: two restarts per environment.
+        assert_eq!(across.len(), 2 * n);
+        // E|n' − n| is 0.8 · sqrt(2(1 − ρ)) = 0.036 within an episode and
+        // 0.8 · √2 = 1.13 across a restart.
+        assert!(mean_of(&within) < 0.06, "within episodes: {}", mean_of(&within));
+        assert!(mean_of(&across) > 0.6, "across restarts: {}", mean_of(&across));
     }
 
     #[test]

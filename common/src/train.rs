@@ -139,9 +139,9 @@ pub struct PpoConfig {
     /// at every episode end; PPO trains it with truncated backpropagation
     /// through time over segments of `bptt_steps` steps of each
     /// environment, each started from the state the actor stored for it.
-    /// Training, resuming, `eeac eval`, `report`, `sweep` and the live
-    /// evaluator run it; `eeac export` refuses it (the ONNX and C writers
-    /// know only the feed-forward network).
+    /// Training, resuming, `eeac eval`, `report`, `sweep`, the live
+    /// evaluator and `eeac export` (the state as an input and an output)
+    /// run it.
     #[serde(skip_serializing_if = "is_feed_forward")]
     pub recurrent: Recurrent,
     /// Units of the GRU (`recurrent = "gru"`; 1 to [`MAX_GRU_HIDDEN`]). Default 32, the
@@ -153,6 +153,16 @@ pub struct PpoConfig {
     /// and `minibatch_size` (a minibatch is `minibatch_size / bptt_steps`
     /// whole segments). Default 25.
     pub bptt_steps: usize,
+    /// Correlation ρ in time of the exploration noise, in [0, 1): each
+    /// environment's standard-normal draw of each motor follows
+    /// `n_t = ρ·n_(t−1) + sqrt(1 − ρ²)·ξ_t`, started afresh (`n = ξ`) at every
+    /// episode start, and the action is `mean + σ·n_t`. Every `n_t` is
+    /// N(0, 1), so the log-probability PPO uses stays the Gaussian's of one
+    /// step; what changes is how far the action moves from one step to the
+    /// next (by `σ·sqrt(2(1 − ρ))` on average, against `σ·√2` for white
+    /// noise). 0, the default, is white noise, the draws of every earlier
+    /// run.
+    pub exploration_correlation: f64,
 }
 
 /// Whether `recurrent` is the default feed-forward network, whose
@@ -191,6 +201,7 @@ impl Default for PpoConfig {
             recurrent: Recurrent::None,
             gru_hidden: 32,
             bptt_steps: 25,
+            exploration_correlation: 0.0,
         }
     }
 }
@@ -242,6 +253,14 @@ impl Validate for PpoConfig {
         check_positive(&join(key, "reward_scale"), self.reward_scale)?;
         check_count(&join(key, "gru_hidden"), self.gru_hidden, MAX_GRU_HIDDEN)?;
         check_count(&join(key, "bptt_steps"), self.bptt_steps, 1_000_000)?;
+        let k = join(key, "exploration_correlation");
+        check_range(&k, self.exploration_correlation, 0.0, 1.0)?;
+        if self.exploration_correlation >= 1.0 {
+            return Err(Error::ConfigInvalid {
+                key: k,
+                reason: "1: a noise correlated with itself forever never explores; it must be below 1".to_owned(),
+            });
+        }
         if self.recurrent == Recurrent::Gru {
             // The CAPS terms evaluate the policy on single states; a
             // recurrent policy's action depends on its state as well.

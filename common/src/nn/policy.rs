@@ -481,6 +481,55 @@ impl<T: Real> Policy<T> {
         self.add_noise(rng, actions, logprobs);
     }
 
+    /// [`Policy::sample_step`] with exploration noise correlated in time
+    /// (`ppo.exploration_correlation` = `rho`): `noise` holds each
+    /// sample's standard-normal draws (`B × ACT_DIM`), which become
+    /// `rho·n + sqrt(1 − rho²)·ξ`, or a fresh `ξ` where `fresh[b]` is set
+    /// (an episode start; the flags are cleared), and the actions are
+    /// `mean + σ·n` with the Gaussian log-probability of one step. The `ξ`
+    /// are taken from `rng` in sample-major order, as [`Policy::sample`]
+    /// takes them.
+    ///
+    /// # Panics
+    /// If the lengths do not describe the same batch.
+    #[allow(clippy::too_many_arguments)]
+    pub fn sample_step_correlated(
+        &mut self,
+        obs: &[T],
+        state: &mut [T],
+        rho: T,
+        noise: &mut [T],
+        fresh: &mut [bool],
+        rng: &mut Rng,
+        actions: &mut [T],
+        logprobs: &mut [T],
+    ) {
+        if self.gru.is_none() {
+            assert!(state.is_empty(), "a feed-forward policy keeps no state");
+            self.act_deterministic(obs, actions);
+        } else {
+            self.act_deterministic_step(obs, state, actions);
+        }
+        assert_eq!(noise.len(), actions.len(), "noise buffer length");
+        assert_eq!(fresh.len() * ACT_DIM, actions.len(), "fresh flags length");
+        assert_eq!(logprobs.len() * ACT_DIM, actions.len(), "log-prob buffer length");
+        let log_std: [T; ACT_DIM] = self.log_std().try_into().expect("log_std has ACT_DIM values");
+        let std = log_std.map(|s| s.exp());
+        let keep = (T::ONE - rho * rho).sqrt();
+        let mut mean = [T::ZERO; ACT_DIM];
+        let samples = actions.chunks_exact_mut(ACT_DIM).zip(noise.chunks_exact_mut(ACT_DIM));
+        for (((a, n), lp), fresh) in samples.zip(logprobs.iter_mut()).zip(fresh.iter_mut()) {
+            mean.copy_from_slice(a);
+            for ((a, n), &s) in a.iter_mut().zip(n.iter_mut()).zip(&std) {
+                let xi = T::sample_standard_normal(rng);
+                *n = if *fresh { xi } else { rho * *n + keep * xi };
+                *a += s * *n;
+            }
+            *fresh = false;
+            *lp = gaussian_log_prob(a, &mean, &log_std);
+        }
+    }
+
     /// Log-probabilities (`[t][s]`) of given actions (`[t][s][ACT_DIM]`)
     /// along `S` sequences of a recurrent policy, as
     /// `forward_z_seq` takes them.

@@ -174,3 +174,55 @@ fn wrong_parameter_length_is_an_error() {
     assert!(policy.set_params(&vec![0.5; 1448]).is_ok());
     assert_eq!(policy.log_std(), &[0.5; 4]);
 }
+
+/// The correlated sampler at ρ = 0 draws what `sample` draws, bit for bit;
+/// at ρ = 0.9 one environment's standardised noise `(a − mean)/σ` over
+/// many steps has variance 1 and lag-1 autocorrelation ρ (the AR(1)'s
+/// closed forms), its log-probabilities are the one-step Gaussian's, and a
+/// fresh flag restarts the draw without the past.
+#[test]
+fn correlated_sampling_is_an_ar1_with_unit_variance() {
+    let mut rng = seed::rng(5, &[]);
+    let mut policy = Policy::<f32>::new(Head::Linear, OBS_DIM, -1.0, &mut rng);
+    let obs = obs_batch(3, 1.0, &mut rng);
+    let (mut white, mut lp_white) = (vec![0.0; 3 * ACT_DIM], vec![0.0; 3]);
+    let (mut red, mut lp_red) = (vec![0.0; 3 * ACT_DIM], vec![0.0; 3]);
+    let (mut noise, mut fresh) = (vec![0.3; 3 * ACT_DIM], vec![false; 3]);
+    let (mut r1, mut r2) = (seed::rng(6, &[]), seed::rng(6, &[]));
+    policy.sample(&obs, &mut r1, &mut white, &mut lp_white);
+    policy.sample_step_correlated(&obs, &mut [], 0.0, &mut noise, &mut fresh, &mut r2, &mut red, &mut lp_red);
+    assert_eq!((white, lp_white), (red, lp_red));
+
+    let rho = 0.9;
+    let steps = 200_000;
+    let one = &obs[..OBS_DIM];
+    let mut mean = vec![0.0; ACT_DIM];
+    policy.act_deterministic(one, &mut mean);
+    let sigma: Vec<f32> = policy.log_std().iter().map(|s| s.exp()).collect();
+    let (mut noise, mut fresh) = (vec![0.0; ACT_DIM], vec![true]);
+    let (mut action, mut lp) = (vec![0.0; ACT_DIM], vec![0.0]);
+    let mut n: Vec<Vec<f64>> = vec![Vec::with_capacity(steps); ACT_DIM];
+    for _ in 0..steps {
+        policy.sample_step_correlated(one, &mut [], rho, &mut noise, &mut fresh, &mut rng, &mut action, &mut lp);
+        assert_eq!(lp[0], gaussian_log_prob(&action, &mean, policy.log_std()));
+        for d in 0..ACT_DIM {
+            n[d].push(f64::from((action[d] - mean[d]) / sigma[d]));
+        }
+    }
+    for (d, xs) in n.iter().enumerate() {
+        let var = xs.iter().map(|x| x * x).sum::<f64>() / steps as f64;
+        let lag1 = xs.windows(2).map(|w| w[0] * w[1]).sum::<f64>() / (steps - 1) as f64;
+        // For an AR(1) at 0.9 the standard error of either estimate is
+        // about sqrt(2(1 + ρ²)/(1 − ρ²)/steps) = 0.01: 0.05 is five of them.
+        assert!((var - 1.0).abs() < 0.05, "motor {d}: variance {var}");
+        assert!((lag1 - f64::from(rho)).abs() < 0.05, "motor {d}: lag-1 covariance {lag1}");
+    }
+    // A fresh start forgets: the same generator state gives the same draw
+    // whatever the noise held before.
+    let (mut a, mut b) = (vec![5.0; ACT_DIM], vec![-5.0; ACT_DIM]);
+    let (mut ra, mut rb) = (seed::rng(7, &[]), seed::rng(7, &[]));
+    let (mut x, mut y) = (vec![0.0; ACT_DIM], vec![0.0; ACT_DIM]);
+    policy.sample_step_correlated(one, &mut [], rho, &mut a, &mut [true], &mut ra, &mut x, &mut lp);
+    policy.sample_step_correlated(one, &mut [], rho, &mut b, &mut [true], &mut rb, &mut y, &mut lp);
+    assert_eq!((x, a), (y, b));
+}
