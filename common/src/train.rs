@@ -161,7 +161,10 @@ pub struct PpoConfig {
     /// step; what changes is how far the action moves from one step to the
     /// next (by `σ·sqrt(2(1 − ρ))` on average, against `σ·√2` for white
     /// noise). 0, the default, is white noise, the draws of every earlier
-    /// run.
+    /// run. The one-step log-probability is biased under a correlated
+    /// noise (given the last draw the action is N(mean + σρn, σ²(1 − ρ²)));
+    /// on `best`'s configuration it did not learn (experiments/README.md
+    /// §4.5).
     pub exploration_correlation: f64,
 }
 
