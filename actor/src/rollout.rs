@@ -318,7 +318,7 @@ mod tests {
         let mut config = small_config();
         config.ppo.exploration_correlation = 0.999;
         let agent = Agent::new(&config);
-        let (n, dim) = (5, config.obs.dim());
+        let n = 5;
         let mut worker = RolloutWorker::new(&config, 0, n, 0, &agent.snapshot(0)).expect("worker");
         let chunks = [worker.collect().expect("collects"), worker.collect().expect("collects")];
         let mut policy = agent.policy.clone();

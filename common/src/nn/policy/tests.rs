@@ -201,7 +201,7 @@ fn correlated_sampling_is_an_ar1_with_unit_variance() {
     let sigma: Vec<f32> = policy.log_std().iter().map(|s| s.exp()).collect();
     let (mut noise, mut fresh) = (vec![0.0; ACT_DIM], vec![true]);
     let (mut action, mut lp) = (vec![0.0; ACT_DIM], vec![0.0]);
-    let mut n: Vec<Vec<f64>> = vec![Vec::with_capacity(steps); ACT_DIM];
+    let mut n: Vec<Vec<f64>> = (0..ACT_DIM).map(|_| Vec::with_capacity(steps)).collect();
     for _ in 0..steps {
         policy.sample_step_correlated(one, &mut [], rho, &mut noise, &mut fresh, &mut rng, &mut action, &mut lp);
         assert_eq!(lp[0], gaussian_log_prob(&action, &mean, policy.log_std()));
