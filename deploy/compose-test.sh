@@ -16,11 +16,13 @@
 # here, and the test image, are removed on exit, failure included; the base
 # image (eeac-base:RELEASE) is kept for the next run. Bounded in time: each
 # wait has a deadline, and the whole run stops after EEAC_TEST_TIMEOUT_S
-# (default 780) seconds.
+# (default 1200) seconds. The deadlines guard against a hang; they are not a
+# speed check: the run's pace is the engine's (about 4 k steps/s on one
+# engine, several times that on another, the same binary).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 eeac=$(realpath "${1:?usage: deploy/compose-test.sh path/to/eeac}")
-budget=${EEAC_TEST_TIMEOUT_S:-780}
+budget=${EEAC_TEST_TIMEOUT_S:-1200}
 project="eeactest$$"
 project_tls="eeactlstest$$"
 image="eeac-test:$$"
@@ -228,7 +230,7 @@ say "step 5: the engine restarted it (restart policy on-failure; restarts: $(doc
 resume_check "the crash" "$before" "$ckpt"
 
 say "step 6: waiting for the run to finish ($total_steps steps)"
-wait_until 300 "s['phase'] == 'finished'" || fail "the run did not finish"
+wait_until 600 "s['phase'] == 'finished'" || fail "the run did not finish"
 final=$(status | field "s['latest_checkpoint_step']")
 [ "$final" -ge "$total_steps" ] || fail "the final checkpoint is at step $final, short of $total_steps"
 say "step 6: finished at step $final; the learner lingers; checkpoints on the volume:"
