@@ -263,13 +263,10 @@ impl RolloutWorker {
             chunk.truncated.extend_from_slice(self.env.truncated());
             let state_dim = chunk.state_dim;
             reset_finished(&mut self.state, state_dim, self.env.terminated(), self.env.truncated());
-            for (fresh, (&term, &trunc)) in
-                self.noise_fresh.iter_mut().zip(self.env.terminated().iter().zip(self.env.truncated()))
-            {
-                *fresh |= term || trunc;
-            }
             for e in 0..n {
                 let (term, trunc) = (self.env.terminated()[e], self.env.truncated()[e]);
+                // The episode it resets into draws its exploration afresh.
+                self.noise_fresh[e] |= term || trunc;
                 if trunc {
                     let d = self.obs_dim;
                     let mut fin = vec![0.0f32; d];

@@ -473,11 +473,7 @@ impl<T: Real> Policy<T> {
     /// # Panics
     /// If the lengths do not describe the same batch.
     pub fn sample_step(&mut self, obs: &[T], state: &mut [T], rng: &mut Rng, actions: &mut [T], logprobs: &mut [T]) {
-        if self.gru.is_none() {
-            assert!(state.is_empty(), "a feed-forward policy keeps no state");
-            return self.sample(obs, rng, actions, logprobs);
-        }
-        self.act_deterministic_step(obs, state, actions);
+        self.mean_step(obs, state, actions);
         self.add_noise(rng, actions, logprobs);
     }
 
@@ -504,29 +500,26 @@ impl<T: Real> Policy<T> {
         actions: &mut [T],
         logprobs: &mut [T],
     ) {
+        self.mean_step(obs, state, actions);
+        assert_eq!(noise.len(), actions.len(), "noise buffer length");
+        assert_eq!(fresh.len() * ACT_DIM, actions.len(), "fresh flags length");
+        let keep = (T::ONE - rho * rho).sqrt();
+        self.add_noise_by(rng, actions, logprobs, |k, xi| {
+            let n = if fresh[k / ACT_DIM] { xi } else { rho * noise[k] + keep * xi };
+            noise[k] = n;
+            n
+        });
+        fresh.fill(false);
+    }
+
+    /// The mean actions of one step of any policy, stepping a recurrent
+    /// policy's states in `state` (empty for a feed-forward one).
+    fn mean_step(&mut self, obs: &[T], state: &mut [T], actions: &mut [T]) {
         if self.gru.is_none() {
             assert!(state.is_empty(), "a feed-forward policy keeps no state");
             self.act_deterministic(obs, actions);
         } else {
             self.act_deterministic_step(obs, state, actions);
-        }
-        assert_eq!(noise.len(), actions.len(), "noise buffer length");
-        assert_eq!(fresh.len() * ACT_DIM, actions.len(), "fresh flags length");
-        assert_eq!(logprobs.len() * ACT_DIM, actions.len(), "log-prob buffer length");
-        let log_std: [T; ACT_DIM] = self.log_std().try_into().expect("log_std has ACT_DIM values");
-        let std = log_std.map(|s| s.exp());
-        let keep = (T::ONE - rho * rho).sqrt();
-        let mut mean = [T::ZERO; ACT_DIM];
-        let samples = actions.chunks_exact_mut(ACT_DIM).zip(noise.chunks_exact_mut(ACT_DIM));
-        for (((a, n), lp), fresh) in samples.zip(logprobs.iter_mut()).zip(fresh.iter_mut()) {
-            mean.copy_from_slice(a);
-            for ((a, n), &s) in a.iter_mut().zip(n.iter_mut()).zip(&std) {
-                let xi = T::sample_standard_normal(rng);
-                *n = if *fresh { xi } else { rho * *n + keep * xi };
-                *a += s * *n;
-            }
-            *fresh = false;
-            *lp = gaussian_log_prob(a, &mean, &log_std);
         }
     }
 
@@ -580,14 +573,21 @@ impl<T: Real> Policy<T> {
     /// their log-probabilities, the draws taken from `rng` in sample-major
     /// order.
     fn add_noise(&self, rng: &mut Rng, actions: &mut [T], logprobs: &mut [T]) {
+        self.add_noise_by(rng, actions, logprobs, |_, xi| xi);
+    }
+
+    /// [`Policy::add_noise`] with each action value's standard-normal draw
+    /// `ξ` turned into the noise `n = draw(k, ξ)` it moves by, `k` the
+    /// value's index in `actions`.
+    fn add_noise_by(&self, rng: &mut Rng, actions: &mut [T], logprobs: &mut [T], mut draw: impl FnMut(usize, T) -> T) {
         assert_eq!(logprobs.len() * ACT_DIM, actions.len(), "log-prob buffer length");
         let log_std: [T; ACT_DIM] = self.log_std().try_into().expect("log_std has ACT_DIM values");
         let std = log_std.map(|s| s.exp());
         let mut mean = [T::ZERO; ACT_DIM];
-        for (a, lp) in actions.chunks_exact_mut(ACT_DIM).zip(logprobs.iter_mut()) {
+        for (b, (a, lp)) in actions.chunks_exact_mut(ACT_DIM).zip(logprobs.iter_mut()).enumerate() {
             mean.copy_from_slice(a);
-            for (a, &s) in a.iter_mut().zip(&std) {
-                *a += s * T::sample_standard_normal(rng);
+            for (d, (a, &s)) in a.iter_mut().zip(&std).enumerate() {
+                *a += s * draw(b * ACT_DIM + d, T::sample_standard_normal(rng));
             }
             *lp = gaussian_log_prob(a, &mean, &log_std);
         }
