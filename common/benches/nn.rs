@@ -55,10 +55,7 @@ fn ppo_step(c: &mut Criterion) {
             let mut b_actions = vec![0.0; batch * ACT_DIM];
             let mut b_logprobs = vec![0.0; batch];
             policy.sample(&b_obs, &mut rng, &mut b_actions, &mut b_logprobs);
-            let mut b_values = vec![0.0; batch];
-            value.forward(&b_obs, &mut b_values);
-            let b_advantages = normal(batch, 1.0, &mut rng);
-            let b_returns: Vec<f32> = b_values.iter().zip(&b_advantages).map(|(v, a)| v + a).collect();
+            let (b_values, b_advantages, b_returns) = critic_targets(&mut value, &b_obs, &mut rng);
             let mb = Minibatch {
                 b_obs: &b_obs,
                 b_actions: &b_actions,
@@ -73,6 +70,17 @@ fn ppo_step(c: &mut Criterion) {
         }
     }
     group.finish();
+}
+
+/// The value net's values of a minibatch's observations, advantages drawn
+/// from N(0, 1), and the returns they imply (value + advantage), as the
+/// learner's assembly would hand them to the loss.
+fn critic_targets(value: &mut Value<f32>, b_obs: &[f32], rng: &mut Rng) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let mut b_values = vec![0.0; b_obs.len() / OBS_DIM];
+    value.forward(b_obs, &mut b_values);
+    let b_advantages = normal(b_values.len(), 1.0, rng);
+    let b_returns = b_values.iter().zip(&b_advantages).map(|(v, a)| v + a).collect();
+    (b_values, b_advantages, b_returns)
 }
 
 /// Times one learner gradient step on `mb` (the PPO loss and gradient of
@@ -135,10 +143,7 @@ fn ppo_step_gru(c: &mut Criterion) {
                     &mut b_logprobs[rows],
                 );
             }
-            let mut b_values = vec![0.0; batch];
-            value.forward(&b_obs, &mut b_values);
-            let b_advantages = normal(batch, 1.0, &mut rng);
-            let b_returns: Vec<f32> = b_values.iter().zip(&b_advantages).map(|(v, a)| v + a).collect();
+            let (b_values, b_advantages, b_returns) = critic_targets(&mut value, &b_obs, &mut rng);
             let mb = Minibatch {
                 b_obs: &b_obs,
                 b_actions: &b_actions,
