@@ -16,8 +16,8 @@ use eeac_common::validate::Preset;
 use eeac_learner::store;
 use serde::Serialize;
 
-use super::follow::FollowArgs;
-use crate::options::{ClientTlsArgs, ConfigArgs, ControllerKind, SuiteArg, Switch};
+use super::follow::{FollowArgs, FollowLinkArgs};
+use crate::options::{ConfigArgs, ControllerKind, SuiteArg, Switch};
 use crate::{plot, table};
 
 /// `eeac eval` flags.
@@ -85,16 +85,9 @@ pub struct EvalArgs {
     /// downloaded checkpoints); an existing one is resumed.
     #[arg(long, value_name = "DIR", requires = "follow")]
     pub out: Option<PathBuf>,
-    /// Redraw the figures after every N evaluated checkpoints (and at the
-    /// end).
-    #[arg(long, value_name = "N", default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
-    pub plot_every: u64,
-    /// Token for the learner (`authorization: Bearer <token>`).
-    #[arg(long, env = "EEAC_AUTH_TOKEN", hide_env_values = true)]
-    pub auth_token: Option<String>,
-    /// TLS to the followed learner.
+    /// A followed evaluation's figures, token and TLS.
     #[command(flatten)]
-    pub tls: ClientTlsArgs,
+    pub link: FollowLinkArgs,
 }
 
 /// What `eeac eval --json` prints.
@@ -224,9 +217,7 @@ impl TryFrom<EvalArgs> for FollowArgs {
             episodes: args.episodes,
             seed: args.seed,
             actuator_noise: args.actuator_noise,
-            plot_every: args.plot_every,
-            auth_token: args.auth_token,
-            tls: args.tls,
+            link: args.link,
         })
     }
 }

@@ -37,6 +37,15 @@ pub struct FollowArgs {
     /// Actuator (OU) noise on or off (overrides `actuator_noise.enabled`).
     #[arg(long, value_enum)]
     pub actuator_noise: Option<Switch>,
+    /// Figures, token and TLS.
+    #[command(flatten)]
+    pub link: FollowLinkArgs,
+}
+
+/// The flags `eeac follow` and `eeac eval --follow` share beyond the
+/// evaluation's own: how often to redraw, and how to reach the learner.
+#[derive(Debug, Args)]
+pub struct FollowLinkArgs {
     /// Redraw the figures after every N evaluated checkpoints (and at the
     /// end).
     #[arg(long, value_name = "N", default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
@@ -59,8 +68,8 @@ pub fn exec(args: FollowArgs) -> Result<()> {
         episodes: args.episodes,
         seed: args.seed,
         actuator_noise: args.actuator_noise.map(Switch::is_on),
-        plot_every: args.plot_every,
-        auth_token: args.auth_token,
-        tls: args.tls.files(),
+        plot_every: args.link.plot_every,
+        auth_token: args.link.auth_token,
+        tls: args.link.tls.files(),
     })
 }
