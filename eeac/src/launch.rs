@@ -83,8 +83,10 @@ fn start_evaluator(exe: &Path, url: &str, out: &Path, quiet: bool) -> Result<Eva
 }
 
 /// Sends SIGINT to a child (std has no signal API; `kill` is everywhere).
+/// The signal goes in `-s` and the pid after `--`, the one form every
+/// kill(1) reads alike (procps-ng 4.0 misreads `-INT -<n>` forms).
 fn interrupt(child: &Child) {
-    let _ = Command::new("kill").args(["-INT", &child.id().to_string()]).status();
+    let _ = Command::new("kill").args(["-s", "INT", "--", &child.id().to_string()]).status();
 }
 
 /// Trains the run `args` defines with one learner process and

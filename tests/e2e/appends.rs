@@ -11,7 +11,7 @@ use std::path::Path;
 use std::process::Stdio;
 use std::time::{Duration, Instant};
 
-use crate::grpc::{Proc, SMALL, exits_within, interrupt, signal, spawn_learner, start_actor_over};
+use crate::grpc::{Proc, SMALL, exits_within, interrupt, signal_group, spawn_learner, start_actor_over};
 use crate::{eeac, scratch, stderr};
 
 /// Asserts that `path` holds whole rows only: it ends with a line break,
@@ -149,8 +149,7 @@ fn results_csv_keeps_whole_rows_through_kill_9_and_a_torn_row_is_cut_off() {
     for delay_ms in [700u64, 1900, 3100] {
         let child = sweep(&dir, 3);
         std::thread::sleep(Duration::from_millis(delay_ms));
-        signal(child.id(), "9");
-        let _ = std::process::Command::new("kill").args(["-9", &format!("-{}", child.id())]).status();
+        signal_group(child.id(), "KILL");
         let _ = child.wait_with_output();
         let rows = whole_rows(&results);
         eprintln!("sweep killed after {delay_ms} ms: results.csv holds {} whole rows", rows.len());

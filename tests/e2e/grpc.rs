@@ -33,9 +33,22 @@ pub fn interrupt(child: &Child) {
 /// Sends `SIG<name>` (`INT`, `TERM`, `STOP`, `CONT`, `9`, ...) to process
 /// `pid` with kill(1), and checks that kill succeeded.
 pub fn signal(pid: u32, name: &str) {
-    let ok =
-        std::process::Command::new("kill").args([&format!("-{name}"), &pid.to_string()]).status().expect("kill runs");
-    assert!(ok.success(), "kill -{name} {pid} failed");
+    kill(name, &pid.to_string());
+}
+
+/// Sends `SIG<name>` to every process of the process group `pgid`.
+pub fn signal_group(pgid: u32, name: &str) {
+    kill(name, &format!("-{pgid}"));
+}
+
+/// Runs `kill -s <name> -- <target>`. The signal goes in `-s` and the
+/// target after `--` because kill(1) of procps-ng 4.0 misreads the short
+/// form `kill -9 -<pgid>`: it takes `-<first digit>` of the group for the
+/// target, so `kill -9 -12345` is `kill(-1, SIGKILL)`, every process the
+/// caller may signal.
+fn kill(name: &str, target: &str) {
+    let ok = std::process::Command::new("kill").args(["-s", name, "--", target]).status().expect("kill runs");
+    assert!(ok.success(), "kill -s {name} -- {target} failed");
 }
 
 /// Starts `eeac learner` on a free port; returns it and its URL.
