@@ -86,6 +86,9 @@ pub struct RolloutWorker {
     /// Per environment, whether its next draw starts afresh (an episode
     /// start).
     noise_fresh: Vec<bool>,
+    /// The first policy version whose rollouts carry the rotor-change and
+    /// spin-down charges (`reward.change_charges_from_step`).
+    charges_from_version: u64,
 }
 
 /// Zeroes the state (`[e][state_dim]`) of every environment whose episode
@@ -155,6 +158,7 @@ impl RolloutWorker {
             correlation: ppo.exploration_correlation as f32,
             noise: if ppo.exploration_correlation > 0.0 { vec![0.0; num_envs * ACT_DIM] } else { Vec::new() },
             noise_fresh: vec![true; num_envs],
+            charges_from_version: config.reward.change_charges_from_version(config.steps_per_update()),
         };
         worker.set_policy(snapshot)?;
         Ok(worker)
@@ -222,6 +226,7 @@ impl RolloutWorker {
             state_dim: self.policy.state_dim(),
             initial_states: Vec::with_capacity(self.state.len() * t_max.div_ceil(self.segment_steps)),
         };
+        self.env.set_change_charges(self.policy_version >= self.charges_from_version);
         let mut norm_obs = std::mem::take(&mut self.norm_obs);
         for t in 0..t_max {
             let raw = self.env.obs();
@@ -303,6 +308,37 @@ mod tests {
         c.ppo.num_steps = 300;
         c.task.ep_episode_s = 0.25;
         c
+    }
+
+    /// `reward.change_charges_from_step` leaves the rotor-change charge out
+    /// of the rollouts of policy versions trained on fewer steps, whose
+    /// chunks equal those of a run without the charge, and puts it in from
+    /// the first version trained on enough.
+    #[test]
+    fn the_change_charges_start_with_the_policy_version_that_reaches_their_step() {
+        let mut plain = small_config();
+        plain.run.actors = 2;
+        plain.run.envs_per_actor = 3;
+        let mut charged = plain.clone();
+        charged.reward.rotor_change_weight = 40.0;
+        // 2 actors x 3 envs x 300 steps: 1 800 steps per update, so
+        // version 2 (3 600 steps) is the first at or past 3 000.
+        charged.reward.change_charges_from_step = 3000;
+        let agent = Agent::new(&plain);
+        for version in 0..4 {
+            let collect = |config: &Config| {
+                let mut worker = RolloutWorker::new(config, 1, 3, 0, &agent.snapshot(version)).expect("worker");
+                worker.collect().expect("collects")
+            };
+            let (without, with) = (collect(&plain), collect(&charged));
+            assert_eq!(without.actions, with.actions, "version {version}");
+            if version < 2 {
+                assert_eq!(without.rewards, with.rewards, "version {version} was charged");
+            } else {
+                let less = without.rewards.iter().zip(&with.rewards).filter(|(a, b)| b < a).count();
+                assert!(less > with.rewards.len() / 2, "version {version}: {less} charged steps");
+            }
+        }
     }
 
     /// With `ppo.exploration_correlation` the sampled actions' noise runs

@@ -76,6 +76,12 @@ impl Config {
         Config::from_toml_str(text)
     }
 
+    /// Environment steps of one update: `run.actors × run.envs_per_actor ×
+    /// ppo.num_steps`, the steps each policy version adds to training.
+    pub fn steps_per_update(&self) -> u64 {
+        (self.run.total_envs() * self.ppo.num_steps) as u64
+    }
+
     /// The configuration as a complete TOML document (every key written out),
     /// suitable for saving beside a run so it can be reproduced.
     pub fn to_toml_string(&self) -> String {

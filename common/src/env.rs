@@ -101,6 +101,9 @@ pub struct VecEnv {
     rotor_prev: [Vec<f64>; 4],
     /// Whether `info` is filled.
     record_info: bool,
+    /// Whether the rotor-change and spin-down charges are in the reward
+    /// ([`VecEnv::set_change_charges`]).
+    change_charges: bool,
     /// Per-environment record of the last step.
     info: Vec<StepInfo>,
     /// Observations `[env * obs_dim + k]` (after any auto-reset).
@@ -144,6 +147,7 @@ impl VecEnv {
             rotor_ref: std::array::from_fn(|_| zeros()),
             rotor_prev: std::array::from_fn(|_| zeros()),
             record_info: true,
+            change_charges: true,
             info: vec![StepInfo::default(); n],
             obs: vec![0.0; n * p.obs_dim],
             final_obs: vec![0.0; n * p.obs_dim],
@@ -187,6 +191,14 @@ impl VecEnv {
     /// only observations and rewards save the stores).
     pub fn set_record_info(&mut self, on: bool) {
         self.record_info = on;
+    }
+
+    /// Puts the rotor-change and spin-down charges (`reward.rotor_change_weight`,
+    /// `reward.spin_down_weight`) in the reward or leaves them out; they are
+    /// in from the start. Actors leave them out of the rollouts of policies
+    /// older than `reward.change_charges_from_step`.
+    pub fn set_change_charges(&mut self, on: bool) {
+        self.change_charges = on;
     }
 
     /// Current observations, `[env * obs_dim + k]`.
@@ -470,8 +482,9 @@ impl VecEnv {
         let r_gymfc = reward::gymfc(error);
         let beta = self.p.reward.power_weight;
         let power = if beta > 0.0 { beta * reward::power_fraction(&rotor_after, self.p.omega_max) } else { 0.0 };
-        let change = self.p.reward.rotor_change_weight * terms.rotor_change;
-        let d = self.p.reward.spin_down_weight;
+        let charged = if self.change_charges { 1.0 } else { 0.0 };
+        let change = charged * self.p.reward.rotor_change_weight * terms.rotor_change;
+        let d = charged * self.p.reward.spin_down_weight;
         let slowing = if d > 0.0 { d * reward::spin_down(&rotor_before, &rotor_after, self.p.omega_max) } else { 0.0 };
         self.reward[e] = (match self.p.reward.kind {
             RewardKind::Eeac => r_eeac,

@@ -37,6 +37,12 @@
 //! to half of the rotors' travel less half their net gain of speed, so the
 //! spin-up from rest is free and a rotor stopped after a manoeuvre pays for
 //! its whole spin-down (experiments/README.md §4.5).
+//!
+//! The two change charges may start part-way through training:
+//! `reward.change_charges_from_step` = S (0 by default) leaves them out of
+//! every rollout of a policy trained on fewer than S steps, so a policy
+//! first learns to track and then to spare its rotors. The actors decide
+//! by the policy version they act with ([`RewardConfig::change_charges_from_version`]).
 
 use serde::{Deserialize, Serialize};
 
@@ -81,6 +87,21 @@ pub struct RewardConfig {
     /// / ω_max`, subtracted from the reward of either kind; 0 (off) by
     /// default.
     pub spin_down_weight: f64,
+    /// The training step from which the rotor-change and spin-down charges
+    /// act: rollouts of policies trained on fewer steps go without them.
+    /// 0 (from the start) by default.
+    pub change_charges_from_step: u64,
+}
+
+impl RewardConfig {
+    /// The first policy version whose rollouts carry the rotor-change and
+    /// spin-down charges, with `steps_per_update` training steps per
+    /// version: version v has been trained on `v · steps_per_update` steps
+    /// and its rollouts make steps from there on, so it is the first v
+    /// with `v · steps_per_update ≥ change_charges_from_step`.
+    pub fn change_charges_from_version(&self, steps_per_update: u64) -> u64 {
+        self.change_charges_from_step.div_ceil(steps_per_update.max(1))
+    }
 }
 
 impl Default for RewardConfig {
@@ -91,6 +112,7 @@ impl Default for RewardConfig {
             power_weight: 0.0,
             rotor_change_weight: 0.0,
             spin_down_weight: 0.0,
+            change_charges_from_step: 0,
         }
     }
 }
@@ -160,6 +182,21 @@ pub fn gymfc(rate_error_rad_s: [f64; 3]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn change_charges_start_with_the_first_version_trained_on_enough_steps() {
+        let at = |from: u64, per_update: u64| {
+            RewardConfig { change_charges_from_step: from, ..RewardConfig::default() }
+                .change_charges_from_version(per_update)
+        };
+        // From the start: every version, the initial one too.
+        assert_eq!(at(0, 1000), 0);
+        // Version v has trained on v · 1000 steps.
+        assert_eq!(at(1, 1000), 1);
+        assert_eq!(at(2000, 1000), 2);
+        assert_eq!(at(2001, 1000), 3);
+        assert_eq!(at(70_000_000, 20_000), 3500);
+    }
 
     #[test]
     fn eeac_matches_algorithm_one_by_hand() {

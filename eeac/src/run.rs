@@ -126,7 +126,7 @@ pub fn prepare(args: &RunArgs) -> Result<(Config, PathBuf, Option<Learner>)> {
 /// step count names the final checkpoint.
 pub fn rounding_note(config: &Config, start_step: u64) -> Option<String> {
     let run = &config.run;
-    let per_update = (run.actors * run.envs_per_actor * config.ppo.num_steps) as u64;
+    let per_update = config.steps_per_update();
     if per_update == 0 || start_step >= run.total_steps {
         return None;
     }

@@ -125,6 +125,7 @@ fn bad_configuration_fails_naming_the_key() {
         ("[ppo]\nexploration_correlation = -0.5\n", "ppo.exploration_correlation"),
         ("[reward]\nrotor_change_weight = -1.0\n", "reward.rotor_change_weight"),
         ("[reward]\nspin_down_weight = nan\n", "reward.spin_down_weight"),
+        ("[reward]\nchange_charges_from_step = -1\n", "change_charges_from_step"),
         ("[obs]\nduty_residual = 1\n", "duty_residual"),
         ("[actuator_noise]\nsigma = inf\n", "actuator_noise.sigma"),
         ("pid = \"fast\"\n", "fast"),

@@ -625,6 +625,44 @@ fn spin_down_weight_charges_slowing_rotors_only() {
     assert!(rising.iter().all(|&c| c == 0.0), "rising rotors were charged: {rising:?}");
 }
 
+/// [`VecEnv::set_change_charges`] takes the rotor-change and spin-down
+/// charges out of the reward, bit for bit as if their weights were 0, puts
+/// them back as if they had never left, and changes nothing else (the
+/// power charge stays).
+#[test]
+fn change_charges_can_be_left_out_and_put_back() {
+    let mut plain = Config::default();
+    plain.reward.power_weight = 0.3;
+    plain.actuator_noise.enabled = true;
+    let mut charged = plain.clone();
+    charged.reward.rotor_change_weight = 40.0;
+    charged.reward.spin_down_weight = 20.0;
+    let seeds = [3, 4, 5];
+    let (mut a, mut b, mut c) =
+        (VecEnv::new(&plain, &seeds), VecEnv::new(&charged, &seeds), VecEnv::new(&charged, &seeds));
+    c.set_change_charges(false);
+    let n = seeds.len();
+    let mut differed = 0;
+    for k in 0..600 {
+        if k == 300 {
+            c.set_change_charges(true);
+        }
+        let actions = some_actions(n, k);
+        for env in [&mut a, &mut b, &mut c] {
+            env.step(&actions).expect("step");
+        }
+        assert_eq!(a.obs(), c.obs(), "step {k}");
+        assert_eq!(b.obs(), c.obs(), "step {k}");
+        if k < 300 {
+            assert_eq!(a.rewards(), c.rewards(), "step {k}: charged while the charges were out");
+        } else {
+            assert_eq!(b.rewards(), c.rewards(), "step {k}: the charges came back changed");
+        }
+        differed += usize::from(a.rewards() != b.rewards());
+    }
+    assert!(differed > 300, "the charges changed only {differed} of 600 steps");
+}
+
 #[test]
 fn actuator_noise_can_be_drawn_per_episode() {
     let mut config = Config::default();
