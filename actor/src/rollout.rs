@@ -23,6 +23,7 @@ use eeac_common::env::{ACT_DIM, VecEnv};
 use eeac_common::error::Result;
 use eeac_common::nn::Policy;
 use eeac_common::obs_norm::{ObsStats, apply_with};
+use eeac_common::reward::RewardConfig;
 use eeac_common::rollout::{EpisodeStat, PolicySnapshot, TrajectoryChunk};
 use eeac_common::seed;
 use eeac_common::train::Recurrent;
@@ -86,9 +87,21 @@ pub struct RolloutWorker {
     /// Per environment, whether its next draw starts afresh (an episode
     /// start).
     noise_fresh: Vec<bool>,
-    /// The first policy version whose rollouts carry the rotor-change and
-    /// spin-down charges (`reward.change_charges_from_step`).
+    /// The first policy version whose rollouts carry the change charges
+    /// (`reward.change_charges_from_step`).
     charges_from_version: u64,
+    /// The reward's weights, for the command-change charge the worker adds.
+    reward: RewardConfig,
+    /// With a command-change charge (`reward.command_change_weight` > 0):
+    /// one step's mean duties, `[e][ACT_DIM]` (empty without the charge).
+    means: Vec<f32>,
+    /// The mean duties of each environment's previous step, `[e][ACT_DIM]`.
+    prev_means: Vec<f32>,
+    /// Per environment, whether its next step is the first of an episode,
+    /// which has no previous command to charge a change from.
+    episode_start: Vec<bool>,
+    /// Scratch: one step's rewards with the worker's charge.
+    rewards: Vec<f32>,
 }
 
 /// Zeroes the state (`[e][state_dim]`) of every environment whose episode
@@ -139,6 +152,7 @@ impl RolloutWorker {
         }
         .map_err(|e| eeac_common::Error::InvalidChunk { what: "policy".into(), detail: e.to_string() })?;
         let state = vec![0.0; num_envs * policy.state_dim()];
+        let commands = config.reward.command_change_weight > 0.0;
         let mut worker = RolloutWorker {
             actor_id,
             env,
@@ -159,6 +173,11 @@ impl RolloutWorker {
             noise: if ppo.exploration_correlation > 0.0 { vec![0.0; num_envs * ACT_DIM] } else { Vec::new() },
             noise_fresh: vec![true; num_envs],
             charges_from_version: config.reward.change_charges_from_version(config.steps_per_update()),
+            reward: config.reward.clone(),
+            means: if commands { vec![0.0; num_envs * ACT_DIM] } else { Vec::new() },
+            prev_means: if commands { vec![0.0; num_envs * ACT_DIM] } else { Vec::new() },
+            episode_start: vec![true; num_envs],
+            rewards: vec![0.0; num_envs],
         };
         worker.set_policy(snapshot)?;
         Ok(worker)
@@ -226,7 +245,8 @@ impl RolloutWorker {
             state_dim: self.policy.state_dim(),
             initial_states: Vec::with_capacity(self.state.len() * t_max.div_ceil(self.segment_steps)),
         };
-        self.env.set_change_charges(self.policy_version >= self.charges_from_version);
+        let charged = self.policy_version >= self.charges_from_version;
+        self.env.set_change_charges(charged);
         let mut norm_obs = std::mem::take(&mut self.norm_obs);
         for t in 0..t_max {
             let raw = self.env.obs();
@@ -239,18 +259,13 @@ impl RolloutWorker {
             if !self.state.is_empty() && t % self.segment_steps == 0 {
                 chunk.initial_states.extend_from_slice(&self.state);
             }
+            self.policy.mean_step(&norm_obs, &mut self.state, &mut self.actions);
+            let kept = self.means.len();
+            self.means.copy_from_slice(&self.actions[..kept]);
             if self.noise.is_empty() {
-                self.policy.sample_step(
-                    &norm_obs,
-                    &mut self.state,
-                    &mut self.rng,
-                    &mut self.actions,
-                    &mut self.logprobs,
-                );
+                self.policy.add_noise(&mut self.rng, &mut self.actions, &mut self.logprobs);
             } else {
-                self.policy.sample_step_correlated(
-                    &norm_obs,
-                    &mut self.state,
+                self.policy.add_correlated_noise(
                     self.correlation,
                     &mut self.noise,
                     &mut self.noise_fresh,
@@ -263,7 +278,9 @@ impl RolloutWorker {
             chunk.actions.extend_from_slice(&self.actions);
             chunk.logprobs.extend_from_slice(&self.logprobs);
             self.env.step(&self.actions)?;
-            chunk.rewards.extend_from_slice(self.env.rewards());
+            self.rewards.copy_from_slice(self.env.rewards());
+            self.charge_command_changes(charged);
+            chunk.rewards.extend_from_slice(&self.rewards);
             chunk.terminated.extend_from_slice(self.env.terminated());
             chunk.truncated.extend_from_slice(self.env.truncated());
             let state_dim = chunk.state_dim;
@@ -279,7 +296,7 @@ impl RolloutWorker {
                     chunk.final_obs.push(((t * n + e) as u32, fin));
                 }
                 let acc = &mut self.episodes[e];
-                acc.episode_return += f64::from(self.env.rewards()[e]);
+                acc.episode_return += f64::from(self.rewards[e]);
                 acc.length += 1;
                 if term || trunc {
                     chunk.episodes.push(EpisodeStat {
@@ -296,6 +313,26 @@ impl RolloutWorker {
         self.norm_obs = norm_obs;
         Ok(chunk)
     }
+
+    /// With a command-change charge, subtracts it (when `charged`) from the
+    /// step's rewards of every environment past its episode's first step,
+    /// and keeps the step's mean duties for the next; the step after an
+    /// episode end is the first of the next episode.
+    fn charge_command_changes(&mut self, charged: bool) {
+        if self.means.is_empty() {
+            return;
+        }
+        let ends = self.env.terminated().iter().zip(self.env.truncated());
+        for (e, (&term, &trunc)) in ends.enumerate() {
+            let k = e * ACT_DIM..(e + 1) * ACT_DIM;
+            if charged && !self.episode_start[e] {
+                self.rewards[e] -=
+                    self.reward.command_change_charge(&self.prev_means[k.clone()], &self.means[k.clone()]);
+            }
+            self.prev_means[k.clone()].copy_from_slice(&self.means[k]);
+            self.episode_start[e] = term || trunc;
+        }
+    }
 }
 
 #[cfg(test)]
@@ -308,6 +345,60 @@ mod tests {
         c.ppo.num_steps = 300;
         c.task.ep_episode_s = 0.25;
         c
+    }
+
+    /// `reward.command_change_weight` takes `c·mean_i |clip(μ_i) −
+    /// clip(μ'_i)|` of the policy's mean duties of consecutive steps off each
+    /// reward, from the second step of every episode on (across chunk
+    /// boundaries too), and changes nothing else: checked against the means
+    /// recomputed from the chunk's observations in a reference loop.
+    #[test]
+    fn the_command_change_charge_is_paid_on_the_policys_mean_duties() {
+        let mut plain = small_config();
+        plain.reward.kind = eeac_common::reward::RewardKind::Gymfc;
+        let mut charged = plain.clone();
+        charged.reward.command_change_weight = 2.0;
+        // A policy whose means move from step to step: a fresh policy's
+        // output layer (gain 0.01) keeps them almost still.
+        let mut agent = Agent::new(&plain);
+        let params = agent.policy.params_mut();
+        let weights = params.len() - ACT_DIM;
+        for (k, p) in params[..weights].iter_mut().enumerate() {
+            *p += 0.5 * (k as f32 * 0.7).sin();
+        }
+        let n = 3;
+        let worker = |config: &Config| RolloutWorker::new(config, 0, n, 0, &agent.snapshot(0)).expect("worker");
+        let (mut a, mut b) = (worker(&plain), worker(&charged));
+        let mut policy = agent.policy.clone();
+        let mut prev: Vec<Option<Vec<f32>>> = vec![None; n];
+        let (mut charged_steps, mut largest) = (0, 0.0f32);
+        for _ in 0..2 {
+            let (without, with) = (a.collect().expect("collects"), b.collect().expect("collects"));
+            assert_eq!(without.actions, with.actions);
+            assert_eq!(without.obs, with.obs);
+            let mut mean = vec![0.0; with.steps() * ACT_DIM];
+            policy.act_deterministic(&with.obs, &mut mean);
+            for t in 0..with.num_steps {
+                for e in 0..n {
+                    let i = t * n + e;
+                    let m = mean[i * ACT_DIM..(i + 1) * ACT_DIM].to_vec();
+                    let want = prev[e].as_ref().map_or(0.0, |p| {
+                        2.0 * (0..ACT_DIM).map(|d| (m[d].clamp(0.0, 1.0) - p[d].clamp(0.0, 1.0)).abs()).sum::<f32>()
+                            / ACT_DIM as f32
+                    });
+                    let got = without.rewards[i] - with.rewards[i];
+                    assert!((got - want).abs() < 1e-6, "step {t} env {e}: charged {got}, expected {want}");
+                    charged_steps += usize::from(got > 0.0);
+                    largest = largest.max(got);
+                    let ended = with.terminated[i] || with.truncated[i];
+                    prev[e] = if ended { None } else { Some(m) };
+                }
+            }
+            let returns = |c: &TrajectoryChunk| c.episodes.iter().map(|s| s.episode_return).sum::<f64>();
+            assert!(returns(&with) < returns(&without), "the episode returns do not carry the charge");
+        }
+        assert!(charged_steps > 1000, "only {charged_steps} charged steps");
+        assert!(largest > 0.01, "the means hardly moved: {largest}");
     }
 
     /// `reward.change_charges_from_step` leaves the rotor-change charge out

@@ -38,11 +38,25 @@
 //! spin-up from rest is free and a rotor stopped after a manoeuvre pays for
 //! its whole spin-down (experiments/README.md §4.5).
 //!
-//! The two change charges may start part-way through training:
-//! `reward.change_charges_from_step` = S (0 by default) leaves them out of
-//! every rollout of a policy trained on fewer than S steps, so a policy
-//! first learns to track and then to spare its rotors. The actors decide
-//! by the policy version they act with ([`RewardConfig::change_charges_from_version`]).
+//! And the policy may be charged for changing its own command:
+//! `r −= c·mean_i |clip(μ_i) − clip(μ'_i)|`, with `μ` and `μ'` the policy's
+//! mean duties (its deterministic command, clipped to [0, 1]) at the step
+//! before and at this one (`reward.command_change_weight` = c, 0 by
+//! default and in every preset). The rotor charges are paid on the rotors'
+//! actual travel, most of which, during training, is the exploration's own
+//! jitter; a command clipped at a bound does not jitter, so those charges
+//! drive the commands to the bounds (experiments/README.md §4.5). This one
+//! is paid on the mean, which the noise does not move. It depends on the
+//! policy, not on the airframe: the actors add it to the rewards of their
+//! chunks from the second step of each episode on (`actor::rollout`), and
+//! `eeac eval`, which scores the airframe, leaves it out.
+//!
+//! The three change charges (rotor change, spin-down, command change) may
+//! start part-way through training: `reward.change_charges_from_step` = S
+//! (0 by default) leaves them out of every rollout of a policy trained on
+//! fewer than S steps, so a policy first learns to track and then to spare
+//! its rotors. The actors decide by the policy version they act with
+//! ([`RewardConfig::change_charges_from_version`]).
 
 use serde::{Deserialize, Serialize};
 
@@ -87,13 +101,27 @@ pub struct RewardConfig {
     /// / ω_max`, subtracted from the reward of either kind; 0 (off) by
     /// default.
     pub spin_down_weight: f64,
-    /// The training step from which the rotor-change and spin-down charges
-    /// act: rollouts of policies trained on fewer steps go without them.
-    /// 0 (from the start) by default.
+    /// Weight c of the optional command-change term `c·mean_i |clip(μ_i) −
+    /// clip(μ'_i)|` on the policy's mean duties of consecutive steps, which
+    /// the actors subtract from the training reward of either kind; 0 (off)
+    /// by default.
+    pub command_change_weight: f64,
+    /// The training step from which the rotor-change, spin-down and
+    /// command-change charges act: rollouts of policies trained on fewer
+    /// steps go without them. 0 (from the start) by default.
     pub change_charges_from_step: u64,
 }
 
 impl RewardConfig {
+    /// The command-change charge of one environment's step:
+    /// `c·mean_i |clip(μ_i) − clip(μ'_i)|` of the mean duties `before`
+    /// and `after`, each clipped to [0, 1].
+    pub fn command_change_charge(&self, before: &[f32], after: &[f32]) -> f32 {
+        let clip = |d: f32| d.clamp(0.0, 1.0);
+        let sum: f32 = before.iter().zip(after).map(|(&b, &a)| (clip(a) - clip(b)).abs()).sum();
+        self.command_change_weight as f32 * sum / before.len().max(1) as f32
+    }
+
     /// The first policy version whose rollouts carry the rotor-change and
     /// spin-down charges, with `steps_per_update` training steps per
     /// version: version v has been trained on `v · steps_per_update` steps
@@ -112,6 +140,7 @@ impl Default for RewardConfig {
             power_weight: 0.0,
             rotor_change_weight: 0.0,
             spin_down_weight: 0.0,
+            command_change_weight: 0.0,
             change_charges_from_step: 0,
         }
     }
@@ -122,7 +151,8 @@ impl Validate for RewardConfig {
         check_non_negative(&join(key, "alpha"), self.alpha)?;
         check_non_negative(&join(key, "power_weight"), self.power_weight)?;
         check_non_negative(&join(key, "rotor_change_weight"), self.rotor_change_weight)?;
-        check_non_negative(&join(key, "spin_down_weight"), self.spin_down_weight)
+        check_non_negative(&join(key, "spin_down_weight"), self.spin_down_weight)?;
+        check_non_negative(&join(key, "command_change_weight"), self.command_change_weight)
     }
 }
 
@@ -182,6 +212,18 @@ pub fn gymfc(rate_error_rad_s: [f64; 3]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_command_change_charge_is_the_mean_change_of_the_clipped_duties() {
+        let r = RewardConfig { command_change_weight: 3.0, ..RewardConfig::default() };
+        // Clipped: before [0.2, 0, 1, 0.9], after [0.6, 0.1, 0.7, 0.9];
+        // changes 0.4 + 0.1 + 0.3 + 0 = 0.8, a mean of 0.2.
+        let c = r.command_change_charge(&[0.2, -0.5, 1.3, 0.9], &[0.6, 0.1, 0.7, 0.9]);
+        assert!((c - 3.0 * 0.2).abs() < 1e-6, "{c}");
+        // Past a bound a command moves nothing.
+        assert_eq!(r.command_change_charge(&[-2.0, 1.5, 4.0, -0.1], &[-0.5, 9.0, 1.0, 0.0]), 0.0);
+        assert_eq!(RewardConfig::default().command_change_charge(&[0.0; 4], &[1.0; 4]), 0.0);
+    }
 
     #[test]
     fn change_charges_start_with_the_first_version_trained_on_enough_steps() {

@@ -126,6 +126,7 @@ fn bad_configuration_fails_naming_the_key() {
         ("[reward]\nrotor_change_weight = -1.0\n", "reward.rotor_change_weight"),
         ("[reward]\nspin_down_weight = nan\n", "reward.spin_down_weight"),
         ("[reward]\nchange_charges_from_step = -1\n", "change_charges_from_step"),
+        ("[reward]\ncommand_change_weight = -0.5\n", "reward.command_change_weight"),
         ("[obs]\nduty_residual = 1\n", "duty_residual"),
         ("[actuator_noise]\nsigma = inf\n", "actuator_noise.sigma"),
         ("pid = \"fast\"\n", "fast"),

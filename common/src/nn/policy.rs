@@ -501,6 +501,23 @@ impl<T: Real> Policy<T> {
         logprobs: &mut [T],
     ) {
         self.mean_step(obs, state, actions);
+        self.add_correlated_noise(rho, noise, fresh, rng, actions, logprobs);
+    }
+
+    /// The noise of [`Policy::sample_step_correlated`] added to the means
+    /// in `actions`, with the log-probabilities of the results.
+    ///
+    /// # Panics
+    /// If the lengths do not describe the same batch.
+    pub fn add_correlated_noise(
+        &self,
+        rho: T,
+        noise: &mut [T],
+        fresh: &mut [bool],
+        rng: &mut Rng,
+        actions: &mut [T],
+        logprobs: &mut [T],
+    ) {
         assert_eq!(noise.len(), actions.len(), "noise buffer length");
         assert_eq!(fresh.len() * ACT_DIM, actions.len(), "fresh flags length");
         let keep = (T::ONE - rho * rho).sqrt();
@@ -513,8 +530,10 @@ impl<T: Real> Policy<T> {
     }
 
     /// The mean actions of one step of any policy, stepping a recurrent
-    /// policy's states in `state` (empty for a feed-forward one).
-    fn mean_step(&mut self, obs: &[T], state: &mut [T], actions: &mut [T]) {
+    /// policy's states in `state` (empty for a feed-forward one): the first
+    /// half of [`Policy::sample_step`], whose second is
+    /// [`Policy::add_noise`].
+    pub fn mean_step(&mut self, obs: &[T], state: &mut [T], actions: &mut [T]) {
         if self.gru.is_none() {
             assert!(state.is_empty(), "a feed-forward policy keeps no state");
             self.act_deterministic(obs, actions);
@@ -572,7 +591,7 @@ impl<T: Real> Policy<T> {
     /// Turns the means in `actions` into samples `mean + σ·n` and writes
     /// their log-probabilities, the draws taken from `rng` in sample-major
     /// order.
-    fn add_noise(&self, rng: &mut Rng, actions: &mut [T], logprobs: &mut [T]) {
+    pub fn add_noise(&self, rng: &mut Rng, actions: &mut [T], logprobs: &mut [T]) {
         self.add_noise_by(rng, actions, logprobs, |_, xi| xi);
     }
 
