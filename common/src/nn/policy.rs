@@ -477,35 +477,15 @@ impl<T: Real> Policy<T> {
         self.add_noise(rng, actions, logprobs);
     }
 
-    /// [`Policy::sample_step`] with exploration noise correlated in time
-    /// (`ppo.exploration_correlation` = `rho`): `noise` holds each
-    /// sample's standard-normal draws (`B × ACT_DIM`), which become
-    /// `rho·n + sqrt(1 − rho²)·ξ`, or a fresh `ξ` where `fresh[b]` is set
-    /// (an episode start; the flags are cleared), and the actions are
-    /// `mean + σ·n` with the Gaussian log-probability of one step. The `ξ`
-    /// are taken from `rng` in sample-major order, as [`Policy::sample`]
-    /// takes them.
-    ///
-    /// # Panics
-    /// If the lengths do not describe the same batch.
-    #[allow(clippy::too_many_arguments)]
-    pub fn sample_step_correlated(
-        &mut self,
-        obs: &[T],
-        state: &mut [T],
-        rho: T,
-        noise: &mut [T],
-        fresh: &mut [bool],
-        rng: &mut Rng,
-        actions: &mut [T],
-        logprobs: &mut [T],
-    ) {
-        self.mean_step(obs, state, actions);
-        self.add_correlated_noise(rho, noise, fresh, rng, actions, logprobs);
-    }
-
-    /// The noise of [`Policy::sample_step_correlated`] added to the means
-    /// in `actions`, with the log-probabilities of the results.
+    /// Exploration noise correlated in time (`ppo.exploration_correlation`
+    /// = `rho`) added to the means of one step in `actions` (from
+    /// [`Policy::mean_step`]): `noise` holds each sample's standard-normal
+    /// draws (`B × ACT_DIM`), which become `rho·n + sqrt(1 − rho²)·ξ`, or a
+    /// fresh `ξ` where `fresh[b]` is set (an episode start; the flags are
+    /// cleared), and the actions are `mean + σ·n` with the Gaussian
+    /// log-probability of one step. The `ξ` are taken from `rng` in
+    /// sample-major order, as [`Policy::sample`] takes them, so `rho` = 0
+    /// draws what [`Policy::add_noise`] draws.
     ///
     /// # Panics
     /// If the lengths do not describe the same batch.

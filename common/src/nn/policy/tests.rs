@@ -190,7 +190,8 @@ fn correlated_sampling_is_an_ar1_with_unit_variance() {
     let (mut noise, mut fresh) = (vec![0.3; 3 * ACT_DIM], vec![false; 3]);
     let (mut r1, mut r2) = (seed::rng(6, &[]), seed::rng(6, &[]));
     policy.sample(&obs, &mut r1, &mut white, &mut lp_white);
-    policy.sample_step_correlated(&obs, &mut [], 0.0, &mut noise, &mut fresh, &mut r2, &mut red, &mut lp_red);
+    policy.mean_step(&obs, &mut [], &mut red);
+    policy.add_correlated_noise(0.0, &mut noise, &mut fresh, &mut r2, &mut red, &mut lp_red);
     assert_eq!((white, lp_white), (red, lp_red));
 
     let rho = 0.9;
@@ -203,7 +204,8 @@ fn correlated_sampling_is_an_ar1_with_unit_variance() {
     let (mut action, mut lp) = (vec![0.0; ACT_DIM], vec![0.0]);
     let mut n: Vec<Vec<f64>> = (0..ACT_DIM).map(|_| Vec::with_capacity(steps)).collect();
     for _ in 0..steps {
-        policy.sample_step_correlated(one, &mut [], rho, &mut noise, &mut fresh, &mut rng, &mut action, &mut lp);
+        action.copy_from_slice(&mean);
+        policy.add_correlated_noise(rho, &mut noise, &mut fresh, &mut rng, &mut action, &mut lp);
         assert_eq!(lp[0], gaussian_log_prob(&action, &mean, policy.log_std()));
         for d in 0..ACT_DIM {
             n[d].push(f64::from((action[d] - mean[d]) / sigma[d]));
@@ -221,8 +223,8 @@ fn correlated_sampling_is_an_ar1_with_unit_variance() {
     // whatever the noise held before.
     let (mut a, mut b) = (vec![5.0; ACT_DIM], vec![-5.0; ACT_DIM]);
     let (mut ra, mut rb) = (seed::rng(7, &[]), seed::rng(7, &[]));
-    let (mut x, mut y) = (vec![0.0; ACT_DIM], vec![0.0; ACT_DIM]);
-    policy.sample_step_correlated(one, &mut [], rho, &mut a, &mut [true], &mut ra, &mut x, &mut lp);
-    policy.sample_step_correlated(one, &mut [], rho, &mut b, &mut [true], &mut rb, &mut y, &mut lp);
+    let (mut x, mut y) = (mean.clone(), mean.clone());
+    policy.add_correlated_noise(rho, &mut a, &mut [true], &mut ra, &mut x, &mut lp);
+    policy.add_correlated_noise(rho, &mut b, &mut [true], &mut rb, &mut y, &mut lp);
     assert_eq!((x, a), (y, b));
 }
