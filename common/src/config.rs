@@ -119,13 +119,13 @@ impl Validate for Config {
                 last = *s;
             }
         }
-        if self.ppo.minibatch_size > self.ppo.num_steps * self.run.total_envs() {
+        let batch = self.steps_per_update();
+        if self.ppo.minibatch_size as u64 > batch {
             return Err(Error::ConfigInvalid {
                 key: "ppo.minibatch_size".into(),
                 reason: format!(
-                    "{} is larger than a rollout batch (ppo.num_steps x run.actors x run.envs_per_actor = {})",
+                    "{} is larger than a rollout batch (ppo.num_steps x run.actors x run.envs_per_actor = {batch})",
                     self.ppo.minibatch_size,
-                    self.ppo.num_steps * self.run.total_envs()
                 ),
             });
         }

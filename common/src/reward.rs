@@ -122,11 +122,14 @@ impl RewardConfig {
         self.command_change_weight as f32 * sum / before.len().max(1) as f32
     }
 
-    /// The first policy version whose rollouts carry the rotor-change and
-    /// spin-down charges, with `steps_per_update` training steps per
-    /// version: version v has been trained on `v · steps_per_update` steps
-    /// and its rollouts make steps from there on, so it is the first v
-    /// with `v · steps_per_update ≥ change_charges_from_step`.
+    /// The first policy version whose rollouts carry the change charges,
+    /// counting `steps_per_update` training steps per version (the
+    /// configured batch, [`crate::Config::steps_per_update`]): version v
+    /// has been trained on `v · steps_per_update` steps and its rollouts
+    /// make steps from there on, so it is the first v with
+    /// `v · steps_per_update ≥ change_charges_from_step`. Actors with
+    /// another environment count, or async updates, make the learner's
+    /// count per version differ from the configured batch.
     pub fn change_charges_from_version(&self, steps_per_update: u64) -> u64 {
         self.change_charges_from_step.div_ceil(steps_per_update.max(1))
     }
