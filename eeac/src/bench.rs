@@ -57,6 +57,10 @@
 //!   sixth of it, without and with an `eeac follow` process (20 `ep`
 //!   episodes per checkpoint) evaluating beside it; they take turns within
 //!   each round.
+//! * `status/without`, `status/with` — the same rate in the same run
+//!   without and with 64 clients, each on its own connection, polling
+//!   `GetStatus` and `ListCheckpoints` every 0.4 s (up to 320 calls a
+//!   second) at the lowest CPU priority; in turns within each round.
 //!
 //! `--figure FILE.png` draws each group measured in turns, one panel per
 //! group, every round's figure per benchmark (PNG and SVG).
@@ -210,7 +214,7 @@ impl Bench<'_> {
             })
             .collect();
         if panels.is_empty() {
-            anyhow::bail!("--figure: no benchmarks measured in turns were selected (train/ or follow/)");
+            anyhow::bail!("--figure: no benchmarks measured in turns were selected (train/, follow/ or status/)");
         }
         crate::plot::figure(png, "eeac bench: benchmarks measured in turns, per round", "round", &panels)
     }
@@ -375,6 +379,9 @@ pub fn run(args: &Options) -> Result<()> {
     bench.measure_together(&["follow/without", "follow/with"], "env steps/s", |name| {
         followed(steps, name == "follow/with")
     })?;
+    bench.measure_together(&["status/without", "status/with"], "env steps/s", |name| {
+        polled(steps, name == "status/with")
+    })?;
     if let Some(png) = &args.figure {
         bench.figure(png)?;
     }
@@ -482,6 +489,136 @@ fn followed(steps: u64, follow: bool) -> Result<f64> {
         .ok_or_else(|| anyhow::anyhow!("the benchmark run wrote no progress row"))?;
     let _ = std::fs::remove_dir_all(&dir);
     Ok(sps)
+}
+
+/// Concurrent clients of `status/with`.
+const STATUS_CLIENTS: usize = 64;
+/// Each status client's pause between two rounds (a `GetStatus` and a
+/// `ListCheckpoints`): up to 320 calls a second from 64 clients.
+const STATUS_PAUSE: std::time::Duration = std::time::Duration::from_millis(400);
+
+/// One shm `eeac train` run of `steps` with a checkpoint every sixth of
+/// them, with or without [`STATUS_CLIENTS`] clients polling `GetStatus` and
+/// `ListCheckpoints` over their own connections all through it: the
+/// learner's own training rate, from the last row of its `progress.csv`.
+/// The clients run on one thread of this process at the lowest CPU
+/// priority, so that on a small machine the figure is the learner's cost of
+/// answering rather than the clients' cost of asking (real clients run
+/// elsewhere). A failed call, or a client that never got an answer, fails
+/// the round.
+fn polled(steps: u64, load: bool) -> Result<f64> {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+    let dir = std::env::temp_dir().join(format!("eeac-bench-status-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir)?;
+    let mut config = Config::preset("eeac")?;
+    config.run.checkpoint_every_steps = (steps / 6).max(1);
+    let config_path = dir.join("bench.toml");
+    std::fs::write(&config_path, config.to_toml_string())?;
+    let run = RunArgs {
+        config: ConfigArgs { config: Some(config_path) },
+        preset: "eeac".into(),
+        steps: Some(steps),
+        seed: None,
+        actors: None,
+        envs: None,
+        out: Some(dir.join("run")),
+        resume: false,
+        resume_if_any: false,
+        quiet: true,
+    };
+    let done = Arc::new(AtomicBool::new(false));
+    let (calls, failures, answered) =
+        (Arc::new(AtomicU64::new(0)), Arc::new(AtomicU64::new(0)), Arc::new(AtomicU64::new(0)));
+    let mut generator = None;
+    let launched = crate::launch::launch_beside(run, Plane::Shm, Evaluation::Off, |url| {
+        if !load {
+            return;
+        }
+        let (url, done, calls, failures, answered) =
+            (url.to_owned(), done.clone(), calls.clone(), failures.clone(), answered.clone());
+        generator = Some(std::thread::spawn(move || -> Result<()> {
+            lowest_priority_for_this_thread();
+            let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+            rt.block_on(async move {
+                let plaintext = eeac_proto::client::ClientTls::default();
+                let mut tasks = Vec::new();
+                for _ in 0..STATUS_CLIENTS {
+                    let mut c = crate::client::client(&url, None, &plaintext).await?;
+                    let (done, calls, failures, answered) =
+                        (done.clone(), calls.clone(), failures.clone(), answered.clone());
+                    tasks.push(tokio::spawn(async move {
+                        let mut first = true;
+                        // Each client stops once the run has made nine
+                        // tenths of its steps, before the learner closes its
+                        // server: every failure before that is one.
+                        while !done.load(Ordering::SeqCst) {
+                            let status = c.get_status(eeac_proto::v1::StatusRequest {}).await;
+                            let list = c.list_checkpoints(eeac_proto::v1::ListCheckpointsRequest {}).await;
+                            calls.fetch_add(2, Ordering::Relaxed);
+                            let (Ok(status), Ok(_)) = (status, list) else {
+                                failures.fetch_add(1, Ordering::Relaxed);
+                                break;
+                            };
+                            if first {
+                                first = false;
+                                answered.fetch_add(1, Ordering::Relaxed);
+                            }
+                            if status.into_inner().env_steps * 10 >= steps * 9 {
+                                break;
+                            }
+                            tokio::time::sleep(STATUS_PAUSE).await;
+                        }
+                    }));
+                }
+                for t in tasks {
+                    t.await?;
+                }
+                Ok(())
+            })
+        }));
+    });
+    done.store(true, Ordering::SeqCst);
+    let generated = generator.map(|g| g.join().map_err(|_| anyhow::anyhow!("the status clients panicked")));
+    launched?;
+    if let Some(generated) = generated {
+        generated??;
+        let (calls, failures, answered) =
+            (calls.load(Ordering::SeqCst), failures.load(Ordering::SeqCst), answered.load(Ordering::SeqCst));
+        if failures > 0 || answered < STATUS_CLIENTS as u64 {
+            anyhow::bail!(
+                "status/with: {failures} of {calls} status calls failed, {answered} of {STATUS_CLIENTS} clients \
+                 had an answer"
+            );
+        }
+    }
+    let progress = std::fs::read_to_string(dir.join("run/progress.csv"))?;
+    let sps = progress
+        .lines()
+        .last()
+        .and_then(|row| row.split(',').nth(3))
+        .and_then(|v| v.parse::<f64>().ok())
+        .ok_or_else(|| anyhow::anyhow!("the benchmark run wrote no progress row"))?;
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(sps)
+}
+
+/// Lowers the calling thread's CPU priority to the least with `renice`
+/// (threads it starts inherit it); where that is not available the thread
+/// keeps its priority.
+fn lowest_priority_for_this_thread() {
+    let tid = std::fs::read_link("/proc/thread-self")
+        .ok()
+        .and_then(|link| link.file_name().and_then(|t| t.to_str()).map(str::to_owned));
+    if let Some(tid) = tid {
+        let _ = std::process::Command::new("renice")
+            .args(["-n", "19", "-p", &tid])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .status();
+    }
 }
 
 /// Floating-point operations of the dense layers of `mlp` for one sample

@@ -95,6 +95,13 @@ fn interrupt(child: &Child) {
 /// follow` process evaluates each checkpoint beside the run; its lines are
 /// shown above the bar and the launcher waits for it to finish.
 pub fn launch(args: RunArgs, plane: Plane, evaluation: Evaluation) -> Result<()> {
+    launch_beside(args, plane, evaluation, |_| {})
+}
+
+/// [`launch`], calling `started` once with the learner's URL when its
+/// actors (and evaluator) have been started: a benchmark puts its own load
+/// beside the run there.
+pub fn launch_beside(args: RunArgs, plane: Plane, evaluation: Evaluation, started: impl FnOnce(&str)) -> Result<()> {
     let shm = matches!(plane, Plane::Shm);
     let (config, out, _) = prepare(&args)?;
     let exe = std::env::current_exe().context("cannot find the eeac binary")?;
@@ -192,6 +199,7 @@ pub fn launch(args: RunArgs, plane: Plane, evaluation: Evaluation) -> Result<()>
         },
         None => None,
     };
+    started(&url);
     let stop = stop_flag("stopping the learner and the actors")?;
     let mut progress = Progress::new(config.run.total_steps, 0, args.quiet);
     let rt = runtime()?;

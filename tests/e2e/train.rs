@@ -385,6 +385,8 @@ fn bench_reports_every_benchmark() {
             "train/grpc",
             "follow/without",
             "follow/with",
+            "status/without",
+            "status/with",
             "train/actors1/envs10",
             "train/actors1/envs32",
             "train/actors1/envs128",

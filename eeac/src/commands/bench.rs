@@ -22,7 +22,7 @@ pub struct BenchArgs {
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
-    /// Draw the benchmarks measured in turns (`train/`, `follow/`), every
+    /// Draw the benchmarks measured in turns (`train/`, `follow/`, `status/`), every
     /// round, to this PNG (and SVG) file.
     #[arg(long, value_name = "FILE.png")]
     pub figure: Option<PathBuf>,
