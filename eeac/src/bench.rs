@@ -497,18 +497,30 @@ const STATUS_CLIENTS: usize = 64;
 /// `ListCheckpoints`): up to 320 calls a second from 64 clients.
 const STATUS_PAUSE: std::time::Duration = std::time::Duration::from_millis(400);
 
+/// What the status clients of one `status/with` round saw.
+#[derive(Default)]
+struct StatusLoad {
+    calls: std::sync::atomic::AtomicU64,
+    failures: std::sync::atomic::AtomicU64,
+    /// The smallest `env_steps` of any answer: where the load began.
+    first_step: std::sync::atomic::AtomicU64,
+}
+
 /// One shm `eeac train` run of `steps` with a checkpoint every sixth of
 /// them, with or without [`STATUS_CLIENTS`] clients polling `GetStatus` and
-/// `ListCheckpoints` over their own connections all through it: the
-/// learner's own training rate, from the last row of its `progress.csv`.
-/// The clients run on one thread of this process at the lowest CPU
-/// priority, so that on a small machine the figure is the learner's cost of
-/// answering rather than the clients' cost of asking (real clients run
-/// elsewhere). A failed call, or a client that never got an answer, fails
-/// the round.
+/// `ListCheckpoints` over their own connections: the learner's own
+/// training rate, from the last row of its `progress.csv`. The clients run
+/// on one thread of this process at the lowest CPU priority, so that on a
+/// small machine the figure is the learner's cost of answering rather than
+/// the clients' cost of asking (real clients run elsewhere). Each client
+/// stops at its first failed call or once the run has made nine tenths of
+/// its steps. A round whose calls failed, or whose load began after half
+/// the run (a short `--train-steps`), is said on standard error: its
+/// figure is then not that of a loaded run. That every call answers is
+/// checked by the e2e load test, not here.
 fn polled(steps: u64, load: bool) -> Result<f64> {
     use std::sync::Arc;
-    use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+    use std::sync::atomic::{AtomicBool, Ordering};
 
     let dir = std::env::temp_dir().join(format!("eeac-bench-status-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -530,15 +542,13 @@ fn polled(steps: u64, load: bool) -> Result<f64> {
         quiet: true,
     };
     let done = Arc::new(AtomicBool::new(false));
-    let (calls, failures, answered) =
-        (Arc::new(AtomicU64::new(0)), Arc::new(AtomicU64::new(0)), Arc::new(AtomicU64::new(0)));
+    let seen = Arc::new(StatusLoad { first_step: u64::MAX.into(), ..StatusLoad::default() });
     let mut generator = None;
     let launched = crate::launch::launch_beside(run, Plane::Shm, Evaluation::Off, |url| {
         if !load {
             return;
         }
-        let (url, done, calls, failures, answered) =
-            (url.to_owned(), done.clone(), calls.clone(), failures.clone(), answered.clone());
+        let (url, done, seen) = (url.to_owned(), done.clone(), seen.clone());
         generator = Some(std::thread::spawn(move || -> Result<()> {
             lowest_priority_for_this_thread();
             let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
@@ -546,27 +556,23 @@ fn polled(steps: u64, load: bool) -> Result<f64> {
                 let plaintext = eeac_proto::client::ClientTls::default();
                 let mut tasks = Vec::new();
                 for _ in 0..STATUS_CLIENTS {
-                    let mut c = crate::client::client(&url, None, &plaintext).await?;
-                    let (done, calls, failures, answered) =
-                        (done.clone(), calls.clone(), failures.clone(), answered.clone());
+                    let Ok(mut c) = crate::client::client(&url, None, &plaintext).await else {
+                        seen.failures.fetch_add(1, Ordering::Relaxed);
+                        break;
+                    };
+                    let (done, seen) = (done.clone(), seen.clone());
                     tasks.push(tokio::spawn(async move {
-                        let mut first = true;
-                        // Each client stops once the run has made nine
-                        // tenths of its steps, before the learner closes its
-                        // server: every failure before that is one.
                         while !done.load(Ordering::SeqCst) {
                             let status = c.get_status(eeac_proto::v1::StatusRequest {}).await;
                             let list = c.list_checkpoints(eeac_proto::v1::ListCheckpointsRequest {}).await;
-                            calls.fetch_add(2, Ordering::Relaxed);
+                            seen.calls.fetch_add(2, Ordering::Relaxed);
                             let (Ok(status), Ok(_)) = (status, list) else {
-                                failures.fetch_add(1, Ordering::Relaxed);
+                                seen.failures.fetch_add(1, Ordering::Relaxed);
                                 break;
                             };
-                            if first {
-                                first = false;
-                                answered.fetch_add(1, Ordering::Relaxed);
-                            }
-                            if status.into_inner().env_steps * 10 >= steps * 9 {
+                            let at = status.into_inner().env_steps;
+                            seen.first_step.fetch_min(at, Ordering::Relaxed);
+                            if at * 10 >= steps * 9 {
                                 break;
                             }
                             tokio::time::sleep(STATUS_PAUSE).await;
@@ -585,12 +591,16 @@ fn polled(steps: u64, load: bool) -> Result<f64> {
     launched?;
     if let Some(generated) = generated {
         generated??;
-        let (calls, failures, answered) =
-            (calls.load(Ordering::SeqCst), failures.load(Ordering::SeqCst), answered.load(Ordering::SeqCst));
-        if failures > 0 || answered < STATUS_CLIENTS as u64 {
-            anyhow::bail!(
-                "status/with: {failures} of {calls} status calls failed, {answered} of {STATUS_CLIENTS} clients \
-                 had an answer"
+        let (calls, failures, first) = (
+            seen.calls.load(Ordering::SeqCst),
+            seen.failures.load(Ordering::SeqCst),
+            seen.first_step.load(Ordering::SeqCst),
+        );
+        if failures > 0 || first > steps / 2 {
+            let began = if first == u64::MAX { "never".to_owned() } else { format!("at step {first}") };
+            eprintln!(
+                "status/with: {failures} of {calls} calls failed and the load began {began} of {steps}; \
+                 this round's figure is not that of a loaded run"
             );
         }
     }
