@@ -50,6 +50,7 @@ use crate::nn::{
 };
 use crate::obs_norm::{ObsNormalizer, ObsStats};
 use crate::observation::ObsConfig;
+use crate::pid::ResidualConfig;
 use crate::rollout::PolicySnapshot;
 use crate::seed;
 use crate::train::Recurrent;
@@ -259,6 +260,9 @@ pub struct PolicyController {
     /// A recurrent policy's state (zeros at the start of an episode);
     /// empty for a feed-forward policy.
     state: Vec<f32>,
+    /// The PID the policy's actions are added to, as it was trained
+    /// (`[residual]`), when known.
+    residual: Option<ResidualConfig>,
 }
 
 impl PolicyController {
@@ -269,14 +273,19 @@ impl PolicyController {
             norm: agent.obs_norm.enabled.then(|| agent.obs_norm.coefficients()),
             obs: None,
             state: vec![0.0; agent.policy.state_dim()],
+            residual: None,
         }
     }
 
     /// The controller of a checkpoint with the configuration it was trained
-    /// with: it then observes that run's `[obs]` layout wherever it is
-    /// evaluated.
+    /// with: it then observes that run's `[obs]` layout, and adds its
+    /// actions to that run's `[residual]` PID, wherever it is evaluated.
     pub fn trained_with(agent: &Agent, config: &Config) -> PolicyController {
-        PolicyController { obs: Some(config.obs.clone()), ..PolicyController::new(agent) }
+        PolicyController {
+            obs: Some(config.obs.clone()),
+            residual: Some(config.residual.clone()),
+            ..PolicyController::new(agent)
+        }
     }
 
     /// Deterministic actions for a batch of raw observations of a
@@ -329,6 +338,10 @@ impl Controller for PolicyController {
 
     fn obs_dim(&self) -> Option<usize> {
         Some(self.policy.obs_dim())
+    }
+
+    fn residual(&self) -> Option<ResidualConfig> {
+        self.residual.clone()
     }
 }
 

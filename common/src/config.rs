@@ -24,7 +24,7 @@ use crate::error::{Error, Result};
 use crate::metrics::MetricsConfig;
 use crate::noise::ActuatorNoiseConfig;
 use crate::observation::ObsConfig;
-use crate::pid::PidGains;
+use crate::pid::{PidGains, ResidualConfig};
 use crate::reward::RewardConfig;
 use crate::task::{Schedule, Suite, TaskConfig};
 use crate::train::{PpoConfig, RunConfig};
@@ -48,6 +48,8 @@ pub struct Config {
     /// Gains of the PID baseline.
     #[serde(deserialize_with = "preset_or_table")]
     pub pid: PidGains,
+    /// A PID the policy's action is added to (off by default).
+    pub residual: ResidualConfig,
     /// Constants of the energy measures.
     pub metrics: MetricsConfig,
     /// PPO hyperparameters.
@@ -97,6 +99,7 @@ impl Validate for Config {
         self.reward.validate("reward")?;
         self.actuator_noise.validate("actuator_noise")?;
         self.pid.validate("pid")?;
+        self.residual.validate("residual")?;
         self.metrics.validate("metrics")?;
         self.ppo.validate("ppo")?;
         self.run.validate("run")?;

@@ -9,6 +9,8 @@
 //! One step, for each environment:
 //! 1. the action `a ∈ R⁴` (the PWM duty the agent chose) is checked: a NaN
 //!    or infinite value rejects the whole batch and changes nothing;
+//!    With `[residual]` on, the duty is the PID's output for the observed
+//!    rate error plus `a` (each environment keeps its own PID);
 //! 2. Ornstein–Uhlenbeck noise is added and the sum clipped to [0, 1]
 //!    (the paper's algorithm 1, line 7); rotor references are `u·ω_max`;
 //! 3. the physics advances one `dt` (rig kernel, or the reference model in
@@ -99,6 +101,11 @@ pub struct VecEnv {
     /// Scratch: rotor speeds before the current step `[motor][env]`, rad/s
     /// (the `eeac` reward scores the change).
     rotor_prev: [Vec<f64>; 4],
+    /// The residual's PID per environment (`[residual]`); empty when off.
+    pids: Vec<crate::pid::PidController>,
+    /// Scratch: the PID's duties plus the actions of the current step,
+    /// `[env * ACT_DIM + motor]` (empty when `[residual]` is off).
+    commanded: Vec<f32>,
     /// Whether `info` is filled.
     record_info: bool,
     /// Whether the rotor-change and spin-down charges are in the reward
@@ -146,6 +153,8 @@ impl VecEnv {
             gyro_turn_on: std::array::from_fn(|_| zeros()),
             rotor_ref: std::array::from_fn(|_| zeros()),
             rotor_prev: std::array::from_fn(|_| zeros()),
+            pids: p.residual.iter().flat_map(|g| vec![crate::pid::PidController::new(g.clone(), p.dt); n]).collect(),
+            commanded: if p.residual.is_some() { vec![0.0; n * ACT_DIM] } else { Vec::new() },
             record_info: true,
             change_charges: true,
             info: vec![StepInfo::default(); n],
@@ -271,6 +280,9 @@ impl VecEnv {
         }
         self.segment[e] = 0;
         self.step_count[e] = 0;
+        if let Some(pid) = self.pids.get_mut(e) {
+            pid.reset();
+        }
         self.next_change[e] = self.p.schedule.draw_hold_steps(&mut self.rngs[e]).unwrap_or(0);
         for a in 0..3 {
             self.omega[a][e] = 0.0;
@@ -341,7 +353,14 @@ impl VecEnv {
     /// length or holds a non-finite value.
     pub fn step(&mut self, actions: &[f32]) -> Result<()> {
         self.check_actions(actions)?;
-        self.apply_actions(actions);
+        if self.pids.is_empty() {
+            self.apply_actions(actions);
+        } else {
+            let mut commanded = std::mem::take(&mut self.commanded);
+            self.add_residual_pid(actions, &mut commanded);
+            self.apply_actions(&commanded);
+            self.commanded = commanded;
+        }
         self.advance_physics();
         for e in 0..self.n {
             self.finish_step(e);
@@ -357,6 +376,25 @@ impl VecEnv {
             return Err(Error::NonFiniteAction { env: k / ACT_DIM, motor: k % ACT_DIM, value: actions[k] });
         }
         Ok(())
+    }
+
+    /// `commanded = PID duty + action` for every environment: each PID
+    /// reads the rate error of the observation the action was chosen on
+    /// and the measured rate `target − error`, as the PID baseline does
+    /// through [`crate::eval::Controller`], and its duty is rounded to
+    /// `f32` before the action is added, so a zero action commands exactly
+    /// the baseline's duty.
+    fn add_residual_pid(&mut self, actions: &[f32], commanded: &mut [f32]) {
+        let dim = self.p.obs_dim;
+        for e in 0..self.n {
+            let target = self.target_rad_s(e);
+            let error: [f64; 3] = std::array::from_fn(|a| f64::from(self.obs[e * dim + a]));
+            let measured = std::array::from_fn(|a| target[a] - error[a]);
+            let duty = self.pids[e].update(error, measured);
+            for i in 0..ACT_DIM {
+                commanded[e * ACT_DIM + i] = duty[i] as f32 + actions[e * ACT_DIM + i];
+            }
+        }
     }
 
     /// Action + OU noise, clipped, to rotor references.

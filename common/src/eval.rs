@@ -12,7 +12,7 @@ use crate::error::Error;
 use crate::error::Result;
 use crate::metrics::{EpisodeMetrics, EpisodeRecorder, Summary};
 use crate::observation::ObsConfig;
-use crate::pid::{PidController, PidGains};
+use crate::pid::{PidController, PidGains, ResidualConfig};
 use crate::reward::RewardKind;
 use crate::seed;
 use crate::task::Suite;
@@ -39,6 +39,13 @@ pub trait Controller {
     fn obs_dim(&self) -> Option<usize> {
         None
     }
+    /// The PID its duties are added to (`[residual]`), if the controller
+    /// decides that itself (a learned policy takes its run's; a classical
+    /// controller none, whatever the configuration says); `None`: whatever
+    /// the configuration gives.
+    fn residual(&self) -> Option<ResidualConfig> {
+        None
+    }
 }
 
 impl Controller for PidController {
@@ -50,6 +57,10 @@ impl Controller for PidController {
         let error = [f64::from(obs[0]), f64::from(obs[1]), f64::from(obs[2])];
         let measured = std::array::from_fn(|a| target_rad_s[a] - error[a]);
         self.update(error, measured).map(|d| d as f32)
+    }
+
+    fn residual(&self) -> Option<ResidualConfig> {
+        Some(ResidualConfig::off())
     }
 }
 
@@ -66,6 +77,10 @@ impl Controller for ConstantController {
 
     fn act(&mut self, _obs: &[f32], _target_rad_s: [f64; 3]) -> [f32; ACT_DIM] {
         [self.duty; ACT_DIM]
+    }
+
+    fn residual(&self) -> Option<ResidualConfig> {
+        Some(ResidualConfig::off())
     }
 }
 
@@ -130,7 +145,9 @@ impl TraceRow {
 /// metrics. If `trace` is given, the first episode's steps are appended.
 ///
 /// A controller that names its own observation layout
-/// ([`Controller::observation`]) gets it in place of `config.obs` (what a
+/// ([`Controller::observation`]) gets it in place of `config.obs`, and one
+/// that names its residual PID ([`Controller::residual`]) gets that in
+/// place of `config.residual` (what a
 /// policy observes draws nothing from the episode's generator, so every
 /// controller still meets the same targets and noise); one whose width
 /// differs from the environment's is refused before anything runs.
@@ -142,9 +159,15 @@ pub fn evaluate(
     mut trace: Option<&mut Vec<TraceRow>>,
 ) -> Result<Vec<EpisodeMetrics>> {
     let own;
-    let config = match controller.observation() {
-        Some(obs) if *obs != config.obs => {
-            own = Config { obs: obs.clone(), ..config.clone() };
+    let config = match (controller.observation(), controller.residual()) {
+        (obs, residual)
+            if obs.is_some_and(|o| *o != config.obs) || residual.as_ref().is_some_and(|r| *r != config.residual) =>
+        {
+            own = Config {
+                obs: obs.cloned().unwrap_or_else(|| config.obs.clone()),
+                residual: residual.unwrap_or_else(|| config.residual.clone()),
+                ..config.clone()
+            };
             &own
         }
         _ => config,
@@ -336,5 +359,43 @@ mod tests {
         // Without its layout, the width mismatch is an error, not a panic.
         let err = evaluate(&Config::default(), &mut PolicyController::new(&agent), 1, 3, None).expect_err("7 vs 14");
         assert!(err.to_string().contains("14 values, the environment writes 7"), "{err}");
+    }
+
+    #[test]
+    fn a_residual_policy_flies_on_its_own_pid_and_the_pid_never_on_one() {
+        let off = Config {
+            actuator_noise: crate::noise::ActuatorNoiseConfig { enabled: false, ..Default::default() },
+            ..Config::default()
+        };
+        let on =
+            Config { residual: ResidualConfig { enabled: true, throttle: 0.3, ..Default::default() }, ..off.clone() };
+        // The PID baseline takes no residual PID, whatever the
+        // configuration says.
+        let mut pid = PidController::new(on.pid.clone(), on.sim.dt_s);
+        let baseline = evaluate(&off, &mut pid, 2, 7, None).expect("finite");
+        assert_eq!(evaluate(&on, &mut pid, 2, 7, None).expect("finite"), baseline);
+        // A policy trained on the residual adds its actions to its PID
+        // wherever it is evaluated, so it flies the same in both...
+        let agent = Agent::new(&on);
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        let in_off =
+            evaluate(&off, &mut PolicyController::trained_with(&agent, &on), 1, 7, Some(&mut a)).expect("finite");
+        let in_on =
+            evaluate(&on, &mut PolicyController::trained_with(&agent, &on), 1, 7, Some(&mut b)).expect("finite");
+        assert_eq!(in_off, in_on);
+        assert_eq!(a, b);
+        // ... and the duty it applies is not its action: the PID's is in it
+        // (about 0.3 of duty around which the untrained policy adds its own).
+        let away = a
+            .iter()
+            .filter(|r| (0..ACT_DIM).any(|i| (r.applied_action[i] - r.action[i].clamp(0.0, 1.0)).abs() > 0.05))
+            .count();
+        assert!(away > a.len() / 2, "the PID's duty is in {away} of {} steps", a.len());
+        // A policy trained without it takes none in a residual configuration.
+        let plain = Agent::new(&off);
+        let (mut c, mut d) = (Vec::new(), Vec::new());
+        evaluate(&on, &mut PolicyController::trained_with(&plain, &off), 1, 7, Some(&mut c)).expect("finite");
+        evaluate(&off, &mut PolicyController::trained_with(&plain, &off), 1, 7, Some(&mut d)).expect("finite");
+        assert_eq!(c, d);
     }
 }

@@ -143,6 +143,52 @@ impl Validate for PidGains {
     }
 }
 
+/// A PID the policy's action is added to (`[residual]`, off by default):
+/// with it on, every step's duty is this PID's mixed output for the
+/// observed rate error plus the policy's action, clipped to [0, 1], so the
+/// policy learns a correction to a working controller rather than a
+/// controller from nothing. The PID keeps its own integrator and derivative
+/// memory per environment and starts each episode afresh, as the baseline
+/// does; its anti-windup sees only its own mixer's saturation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ResidualConfig {
+    /// Whether the duty is the PID's plus the policy's action.
+    pub enabled: bool,
+    /// The PID's gains, a preset name (`iris`, `gymfc`) or a full table.
+    #[serde(deserialize_with = "crate::validate::preset_or_table")]
+    pub gains: PidGains,
+    /// Base duty the PID mixes around, in place of its gains' own
+    /// `throttle`.
+    pub throttle: f64,
+}
+
+impl Default for ResidualConfig {
+    fn default() -> Self {
+        ResidualConfig { enabled: false, gains: PidGains::iris(), throttle: PidGains::iris().throttle }
+    }
+}
+
+impl ResidualConfig {
+    /// The configuration with the residual off, whatever else it says:
+    /// what classical controllers are evaluated with.
+    pub fn off() -> ResidualConfig {
+        ResidualConfig::default()
+    }
+
+    /// The PID's gains with [`ResidualConfig::throttle`] in place, if on.
+    pub fn pid(&self) -> Option<PidGains> {
+        self.enabled.then(|| PidGains { throttle: self.throttle, ..self.gains.clone() })
+    }
+}
+
+impl Validate for ResidualConfig {
+    fn validate(&self, key: &str) -> Result<()> {
+        self.gains.validate(&join(key, "gains"))?;
+        check_range(&join(key, "throttle"), self.throttle, 0.0, 1.0)
+    }
+}
+
 /// Mixes axis commands (duty) around `throttle` into four motor duties in
 /// [0, 1]. Returns the duties and whether the commands had to be cut or the
 /// throttle moved (saturation).

@@ -130,6 +130,9 @@ fn bad_configuration_fails_naming_the_key() {
         ("[obs]\nduty_residual = 1\n", "duty_residual"),
         ("[actuator_noise]\nsigma = inf\n", "actuator_noise.sigma"),
         ("pid = \"fast\"\n", "fast"),
+        ("[residual]\nthrottle = 1.5\n", "residual.throttle"),
+        ("[residual]\ngains = \"fast\"\n", "fast"),
+        ("[residual]\nenabled = 1\n", "enabled"),
     ] {
         let path = dir.join("bad.toml");
         std::fs::write(&path, text).expect("write config");

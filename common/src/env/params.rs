@@ -46,6 +46,8 @@ pub(super) struct Params {
     pub(super) obs_dim: usize,
     /// Step, s.
     pub(super) dt: f64,
+    /// The PID the actions are added to (`[residual]`), if on.
+    pub(super) residual: Option<crate::pid::PidGains>,
 }
 
 impl Params {
@@ -72,6 +74,7 @@ impl Params {
             obs: config.obs.clone(),
             obs_dim: config.obs.dim(),
             dt: sim.dt_s,
+            residual: config.residual.pid(),
         }
     }
 }

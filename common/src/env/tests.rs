@@ -707,3 +707,80 @@ fn extensions_start_afresh_after_an_auto_reset() {
     assert_eq!(&fresh[7..14], &[0.0; 7]);
     assert_eq!(&fresh[14..21], &fresh[..7]);
 }
+
+/// A configuration with the residual PID on, around base duty `throttle`.
+fn residual_config(throttle: f64) -> Config {
+    let mut c = quiet_config();
+    c.residual = crate::pid::ResidualConfig { enabled: true, throttle, ..Default::default() };
+    c
+}
+
+#[test]
+fn a_zero_residual_flies_exactly_the_pid_baseline() {
+    // Reference loop: the PID baseline on an environment without the
+    // residual, fed the observation and target of each step, against the
+    // residual environment stepped with zero actions. Two episodes (the
+    // PID is reset at the auto-reset between them), actuator noise on so
+    // that the clipping of noisy duties is in the comparison too.
+    for noise in [false, true] {
+        let mut on = residual_config(0.3);
+        on.actuator_noise.enabled = noise;
+        let off = Config { residual: crate::pid::ResidualConfig::off(), ..on.clone() };
+        let mut env = Env::new(&on, 17);
+        let mut reference = Env::new(&off, 17);
+        let mut pid = crate::pid::PidController::new(on.residual.pid().expect("on"), on.sim.dt_s);
+        let mut obs = reference.observation().to_vec();
+        for step in 0..2 * env.episode_steps() {
+            let target = reference.target_rad_s();
+            let error = std::array::from_fn(|a| f64::from(obs[a]));
+            let measured = std::array::from_fn(|a| target[a] - error[a]);
+            let duty = pid.update(error, measured).map(|d| d as f32);
+            let want = reference.step(duty).expect("finite");
+            let got = env.step([0.0; ACT_DIM]).expect("finite");
+            assert_eq!(got, want, "noise {noise}, step {step}");
+            obs = reference.observation().to_vec();
+            if want.truncated || want.terminated {
+                pid.reset();
+            }
+        }
+    }
+}
+
+#[test]
+fn the_residual_is_added_to_the_pid_duty_before_the_clip() {
+    // One step from reset: the PID's first duty (no derivative yet) plus
+    // the action, clipped, is the applied duty of every motor.
+    let config = residual_config(0.25);
+    let mut env = Env::new(&config, 3);
+    let obs = env.observation().to_vec();
+    let target = env.target_rad_s();
+    let mut pid = crate::pid::PidController::new(config.residual.pid().expect("on"), config.sim.dt_s);
+    let error = std::array::from_fn(|a| f64::from(obs[a]));
+    let duty = pid.update(error, std::array::from_fn(|a| target[a] - error[a]));
+    let action = [0.1, -0.4, 0.9, -0.05];
+    let step = env.step(action).expect("finite");
+    for i in 0..ACT_DIM {
+        let want = f64::from((duty[i] as f32 + action[i]).clamp(0.0, 1.0));
+        assert_eq!(step.info.applied_action[i], want, "motor {i}");
+    }
+    assert!(step.info.applied_action.iter().any(|&d| d == 0.0 || d == 1.0), "a clip was exercised");
+}
+
+#[test]
+fn a_residual_batch_equals_single_residual_environments() {
+    let config = residual_config(0.4);
+    let seeds = [5, 6, 7, 8, 9];
+    let mut batch = VecEnv::new(&config, &seeds);
+    let mut singles: Vec<Env> = seeds.iter().map(|&s| Env::new(&config, s)).collect();
+    for k in 0..1500 {
+        let actions: Vec<f32> = some_actions(seeds.len(), k).iter().map(|a| a - 0.5).collect();
+        batch.step(&actions).expect("finite");
+        for (e, single) in singles.iter_mut().enumerate() {
+            let step = single.step(actions[e * ACT_DIM..(e + 1) * ACT_DIM].try_into().expect("4")).expect("finite");
+            let at = e * OBS_DIM;
+            let got =
+                if step.truncated { &batch.final_obs()[at..at + OBS_DIM] } else { &batch.obs()[at..at + OBS_DIM] };
+            assert_eq!(got, &step.obs[..], "env {e}, step {k}");
+        }
+    }
+}
