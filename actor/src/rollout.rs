@@ -92,6 +92,9 @@ pub struct RolloutWorker {
     charges_from_version: u64,
     /// The reward's weights, for the command-change charge the worker adds.
     reward: RewardConfig,
+    /// Whether the actions are corrections to a `[residual]` PID (the
+    /// command-change charge then clips them to [−1, 1]).
+    residual: bool,
     /// With a command-change charge (`reward.command_change_weight` > 0):
     /// one step's mean duties, `[e][ACT_DIM]` (empty without the charge).
     means: Vec<f32>,
@@ -174,6 +177,7 @@ impl RolloutWorker {
             noise_fresh: vec![true; num_envs],
             charges_from_version: config.reward.change_charges_from_version(config.steps_per_update()),
             reward: config.reward.clone(),
+            residual: config.residual.enabled,
             means: if commands { vec![0.0; num_envs * ACT_DIM] } else { Vec::new() },
             prev_means: if commands { vec![0.0; num_envs * ACT_DIM] } else { Vec::new() },
             episode_start: vec![true; num_envs],
@@ -326,8 +330,11 @@ impl RolloutWorker {
         for (e, (&term, &trunc)) in ends.enumerate() {
             let k = e * ACT_DIM..(e + 1) * ACT_DIM;
             if charged && !self.episode_start[e] {
-                self.rewards[e] -=
-                    self.reward.command_change_charge(&self.prev_means[k.clone()], &self.means[k.clone()]);
+                self.rewards[e] -= self.reward.command_change_charge(
+                    &self.prev_means[k.clone()],
+                    &self.means[k.clone()],
+                    self.residual,
+                );
             }
             self.prev_means[k.clone()].copy_from_slice(&self.means[k]);
             self.episode_start[e] = term || trunc;
@@ -354,8 +361,26 @@ mod tests {
     /// recomputed from the chunk's observations in a reference loop.
     #[test]
     fn the_command_change_charge_is_paid_on_the_policys_mean_duties() {
+        command_change_charge_against_a_reference_loop(false);
+    }
+
+    /// The same for a `[residual]` policy (linear head), whose corrections
+    /// are clipped to [−1, 1].
+    #[test]
+    fn the_command_change_charge_of_a_residual_policy_is_paid_on_its_corrections() {
+        command_change_charge_against_a_reference_loop(true);
+    }
+
+    fn command_change_charge_against_a_reference_loop(residual: bool) {
         let mut plain = small_config();
         plain.reward.kind = eeac_common::reward::RewardKind::Gymfc;
+        plain.residual.enabled = residual;
+        plain.residual.throttle = 0.3;
+        if residual {
+            plain.ppo.head = eeac_common::nn::Head::Linear;
+        }
+        let lo = if residual { -1.0 } else { 0.0 };
+        let mut below_zero = 0;
         let mut charged = plain.clone();
         charged.reward.command_change_weight = 2.0;
         // A policy whose means move from step to step: a fresh policy's
@@ -382,8 +407,9 @@ mod tests {
                 for e in 0..n {
                     let i = t * n + e;
                     let m = mean[i * ACT_DIM..(i + 1) * ACT_DIM].to_vec();
+                    below_zero += m.iter().filter(|&&v| v < 0.0 && v > -1.0).count();
                     let want = prev[e].as_ref().map_or(0.0, |p| {
-                        2.0 * (0..ACT_DIM).map(|d| (m[d].clamp(0.0, 1.0) - p[d].clamp(0.0, 1.0)).abs()).sum::<f32>()
+                        2.0 * (0..ACT_DIM).map(|d| (m[d].clamp(lo, 1.0) - p[d].clamp(lo, 1.0)).abs()).sum::<f32>()
                             / ACT_DIM as f32
                     });
                     let got = without.rewards[i] - with.rewards[i];
@@ -399,6 +425,9 @@ mod tests {
         }
         assert!(charged_steps > 1000, "only {charged_steps} charged steps");
         assert!(largest > 0.01, "the means hardly moved: {largest}");
+        if residual {
+            assert!(below_zero > 100, "only {below_zero} corrections in (-1, 0): the residual clip is not exercised");
+        }
     }
 
     /// `reward.change_charges_from_step` leaves the rotor-change charge out

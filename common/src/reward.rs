@@ -102,9 +102,10 @@ pub struct RewardConfig {
     /// default.
     pub spin_down_weight: f64,
     /// Weight c of the optional command-change term `c·mean_i |clip(μ_i) −
-    /// clip(μ'_i)|` on the policy's mean duties of consecutive steps, which
-    /// the actors subtract from the training reward of either kind; 0 (off)
-    /// by default.
+    /// clip(μ'_i)|` on the policy's mean actions of consecutive steps (its
+    /// duties, or its corrections to a `[residual]` PID), which the actors
+    /// subtract from the training reward of either kind; 0 (off) by
+    /// default.
     pub command_change_weight: f64,
     /// The training step from which the rotor-change, spin-down and
     /// command-change charges act: rollouts of policies trained on fewer
@@ -114,10 +115,15 @@ pub struct RewardConfig {
 
 impl RewardConfig {
     /// The command-change charge of one environment's step:
-    /// `c·mean_i |clip(μ_i) − clip(μ'_i)|` of the mean duties `before`
-    /// and `after`, each clipped to [0, 1].
-    pub fn command_change_charge(&self, before: &[f32], after: &[f32]) -> f32 {
-        let clip = |d: f32| d.clamp(0.0, 1.0);
+    /// `c·mean_i |clip(μ_i) − clip(μ'_i)|` of the mean actions `before`
+    /// and `after`, each clipped to the range in which it moves the duty:
+    /// [0, 1] for a duty, and [−1, 1] for the correction of a residual
+    /// policy (`residual = true`, `[residual]`), which is added to a PID's
+    /// duty in [0, 1]. A residual policy pays for its own changes only, not
+    /// for the PID's.
+    pub fn command_change_charge(&self, before: &[f32], after: &[f32], residual: bool) -> f32 {
+        let lo = if residual { -1.0 } else { 0.0 };
+        let clip = |d: f32| d.clamp(lo, 1.0);
         let sum: f32 = before.iter().zip(after).map(|(&b, &a)| (clip(a) - clip(b)).abs()).sum();
         self.command_change_weight as f32 * sum / before.len().max(1) as f32
     }
@@ -221,11 +227,17 @@ mod tests {
         let r = RewardConfig { command_change_weight: 3.0, ..RewardConfig::default() };
         // Clipped: before [0.2, 0, 1, 0.9], after [0.6, 0.1, 0.7, 0.9];
         // changes 0.4 + 0.1 + 0.3 + 0 = 0.8, a mean of 0.2.
-        let c = r.command_change_charge(&[0.2, -0.5, 1.3, 0.9], &[0.6, 0.1, 0.7, 0.9]);
+        let c = r.command_change_charge(&[0.2, -0.5, 1.3, 0.9], &[0.6, 0.1, 0.7, 0.9], false);
         assert!((c - 3.0 * 0.2).abs() < 1e-6, "{c}");
         // Past a bound a command moves nothing.
-        assert_eq!(r.command_change_charge(&[-2.0, 1.5, 4.0, -0.1], &[-0.5, 9.0, 1.0, 0.0]), 0.0);
-        assert_eq!(RewardConfig::default().command_change_charge(&[0.0; 4], &[1.0; 4]), 0.0);
+        assert_eq!(r.command_change_charge(&[-2.0, 1.5, 4.0, -0.1], &[-0.5, 9.0, 1.0, 0.0], false), 0.0);
+        assert_eq!(RewardConfig::default().command_change_charge(&[0.0; 4], &[1.0; 4], false), 0.0);
+        // A residual's correction moves the duty from −1 to 1: clipped to
+        // before [0.2, −0.5, 1, 0.9], after [0.6, 0.1, 0.7, −1]; changes
+        // 0.4 + 0.6 + 0.3 + 1.9 = 3.2, a mean of 0.8.
+        let c = r.command_change_charge(&[0.2, -0.5, 1.3, 0.9], &[0.6, 0.1, 0.7, -4.0], true);
+        assert!((c - 3.0 * 0.8).abs() < 1e-6, "{c}");
+        assert_eq!(r.command_change_charge(&[-2.0, 1.5, 4.0, -1.1], &[-1.5, 9.0, 1.0, -1.0], true), 0.0);
     }
 
     #[test]
