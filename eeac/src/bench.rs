@@ -456,7 +456,21 @@ fn launched(steps: u64, plane: Plane) -> Result<f64> {
 /// them, with or without an `eeac follow` process beside it: the
 /// learner's own training rate, from the last row of its `progress.csv`.
 fn followed(steps: u64, follow: bool) -> Result<f64> {
-    let dir = std::env::temp_dir().join(format!("eeac-bench-follow-{}", std::process::id()));
+    let (dir, run) = checkpointed_run("follow", steps)?;
+    let evaluation = if follow { Evaluation::Into(dir.join("evals")) } else { Evaluation::Off };
+    launch(run, Plane::Shm, evaluation)?;
+    if follow && !dir.join("evals/run_end.json").exists() {
+        anyhow::bail!("the evaluator did not finish following the benchmark run");
+    }
+    let sps = last_training_rate(&dir);
+    let _ = std::fs::remove_dir_all(&dir);
+    sps
+}
+
+/// A fresh scratch directory `eeac-bench-NAME-PID` and the arguments of an
+/// `eeac` preset run of `steps` in it with a checkpoint every sixth of them.
+fn checkpointed_run(name: &str, steps: u64) -> Result<(std::path::PathBuf, RunArgs)> {
+    let dir = std::env::temp_dir().join(format!("eeac-bench-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir)?;
     let mut config = Config::preset("eeac")?;
@@ -475,20 +489,19 @@ fn followed(steps: u64, follow: bool) -> Result<f64> {
         resume_if_any: false,
         quiet: true,
     };
-    let evaluation = if follow { Evaluation::Into(dir.join("evals")) } else { Evaluation::Off };
-    launch(run, Plane::Shm, evaluation)?;
-    if follow && !dir.join("evals/run_end.json").exists() {
-        anyhow::bail!("the evaluator did not finish following the benchmark run");
-    }
+    Ok((dir, run))
+}
+
+/// The learner's own training rate of the run in `dir/run`: the last
+/// `charts/SPS` of its `progress.csv`.
+fn last_training_rate(dir: &Path) -> Result<f64> {
     let progress = std::fs::read_to_string(dir.join("run/progress.csv"))?;
-    let sps = progress
+    progress
         .lines()
         .last()
         .and_then(|row| row.split(',').nth(3))
         .and_then(|v| v.parse::<f64>().ok())
-        .ok_or_else(|| anyhow::anyhow!("the benchmark run wrote no progress row"))?;
-    let _ = std::fs::remove_dir_all(&dir);
-    Ok(sps)
+        .ok_or_else(|| anyhow::anyhow!("the benchmark run wrote no progress row"))
 }
 
 /// Concurrent clients of `status/with`.
@@ -522,25 +535,7 @@ fn polled(steps: u64, load: bool) -> Result<f64> {
     use std::sync::Arc;
     use std::sync::atomic::{AtomicBool, Ordering};
 
-    let dir = std::env::temp_dir().join(format!("eeac-bench-status-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir)?;
-    let mut config = Config::preset("eeac")?;
-    config.run.checkpoint_every_steps = (steps / 6).max(1);
-    let config_path = dir.join("bench.toml");
-    std::fs::write(&config_path, config.to_toml_string())?;
-    let run = RunArgs {
-        config: ConfigArgs { config: Some(config_path) },
-        preset: "eeac".into(),
-        steps: Some(steps),
-        seed: None,
-        actors: None,
-        envs: None,
-        out: Some(dir.join("run")),
-        resume: false,
-        resume_if_any: false,
-        quiet: true,
-    };
+    let (dir, run) = checkpointed_run("status", steps)?;
     let done = Arc::new(AtomicBool::new(false));
     let seen = Arc::new(StatusLoad { first_step: u64::MAX.into(), ..StatusLoad::default() });
     let mut generator = None;
@@ -604,15 +599,9 @@ fn polled(steps: u64, load: bool) -> Result<f64> {
             );
         }
     }
-    let progress = std::fs::read_to_string(dir.join("run/progress.csv"))?;
-    let sps = progress
-        .lines()
-        .last()
-        .and_then(|row| row.split(',').nth(3))
-        .and_then(|v| v.parse::<f64>().ok())
-        .ok_or_else(|| anyhow::anyhow!("the benchmark run wrote no progress row"))?;
+    let sps = last_training_rate(&dir);
     let _ = std::fs::remove_dir_all(&dir);
-    Ok(sps)
+    sps
 }
 
 /// Lowers the calling thread's CPU priority to the least with `renice`
