@@ -2,16 +2,18 @@
 """Draws every 10 M-step sweep point of experiments (3 training seeds; 5 in
 intgamma-10m) and the 100 M-step points on one MAE-energy plane, next to
 the PID and the PID moved to lower base duties, with its gains as shipped
-and as tuned. The paper's method and gymfc-ppo are drawn beside the
-points that leave it: a shaft-power charge in the reward, and the widened
-sigmoid of a diagnostic build (experiments/widehead-3m).
+and as tuned, and beside it the same points on the MAE-motor change
+plane. The paper's method and gymfc-ppo are drawn beside the points that
+leave it: a shaft-power charge in the reward, the widened sigmoid of a
+diagnostic build (experiments/widehead-3m), and the policy as a correction
+to a PID (`[residual]`).
 
     python3 experiments/frontier/plot.py            # needs matplotlib
 
 Each point is the mean over its training seeds of the final checkpoint's
 `ep` MAE and shaft energy (actuator noise off, the sweeps' 20 episodes of
 seed 1 000 003), divided by the PID's on the same episodes; the bars are one
-sample standard deviation. Writes frontier.png and
+sample standard deviation. Writes frontier.png, frontier.svg and
 frontier.csv beside this script.
 """
 import csv
@@ -33,6 +35,7 @@ POWER = "the paper's method + a shaft-power charge (reward.power_weight; not the
 GYMFC_POWER = "gymfc-ppo + integral 0.02 + a shaft-power charge"
 WIDE = "sigmoid widened to (-0.25, 1.25), OU noise, eeac reward (a diagnostic build)"
 BUDGET = "100 M steps, the learning rate annealed over all of them (best: the preset)"
+RESIDUAL = "the policy as a correction to a PID at base duty 0.5 ([residual]), best's settings"
 POINTS = [
     ("presets-10m", "paper", "paper", PAPER_METHOD, True),
     ("balanced-10m", "lr3e-4+std0.25+alpha3", "eeac", PAPER_METHOD, True),
@@ -82,10 +85,21 @@ POINTS = [
     ("best-budget-100m", "lead", "power 0.03, 100 M", BUDGET, True),
     ("best-budget-100m", "eeac-power", "eeac-power, 100 M", BUDGET, True),
     ("best-power-100m", "base", "best", BUDGET, True),
+    ("best-residual-10m", "residual-t0.5-std0.1", "residual", RESIDUAL, False),
+    ("best-residual-charge-10m", "residual-t0.5-c3", "residual, c 3", RESIDUAL, False),
+    ("best-residual-charge2-10m", "residual-t0.5-c10", "residual, c 10", RESIDUAL, True),
+    ("best-residual-100m", "residual-t0.5", "residual, 100 M", RESIDUAL, True),
+    ("best-residual-100m", "residual-t0.5-c3", "residual, c 3, 100 M", RESIDUAL, False),
 ]
+# The points named on the motor-change panel, where the rest crowd.
+MOTOR_LABELS = {"paper", "eeac", "gymfc-ppo", "best", "residual, c 10", "residual, 100 M"}
 # The PID's gains around lower base duties (configs/pid-low-throttle.toml,
 # the same episodes; README, "Where the goal sits"): base duty, MAE, energy.
 PID_BASE = [(0.5, 0.376, 1.00), (0.4, 0.379, 0.81), (0.3, 0.388, 0.72), (0.25, 0.395, 0.70)]
+# The same PIDs' mean motor change on those episodes, over the PID's at 0.5
+# (`eeac eval --controller pid --suite ep --episodes 20 --seed 1000003
+# --actuator-noise off`: 15.14 RPM/step at 0.5, 15.44 at 0.25).
+PID_BASE_MOTOR = [1.00, None, None, 15.44 / 15.14]
 # The gains of `eeac tune-pid --start iris --episodes 16 --seed 1` at the same
 # base duties (experiments/best-heldout/pid-tuned-*.toml), on the same
 # episodes: base duty, MAE, energy (both over the iris PID's at 0.5).
@@ -100,11 +114,15 @@ def point(sweep, name):
     assert len(pol) >= 3, (sweep, name, len(pol))
     mae = [float(r["mae_rad_s"]) / float(pid["mae_rad_s"]) for r in pol]
     energy = [float(r["energy_mech_j"]) / float(pid["energy_mech_j"]) for r in pol]
-    return statistics.mean(mae), statistics.stdev(mae), statistics.mean(energy), statistics.stdev(energy), len(pol)
+    motor = [float(r["mean_motor_delta_rpm"]) / float(pid["mean_motor_delta_rpm"]) for r in pol]
+    return (statistics.mean(mae), statistics.stdev(mae), statistics.mean(energy), statistics.stdev(energy),
+            statistics.mean(motor), statistics.stdev(motor), len(pol))
 
 
 def main():
-    fig, ax = plt.subplots(figsize=(9, 6.5))
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(16, 6.5), gridspec_kw={"width_ratios": [9, 7]})
+    bx.add_patch(plt.Rectangle((0.5, 0.8), 0.5, 0.2, color="tab:green", alpha=0.15, lw=0))
+    bx.text(0.53, 0.83, "the goal:\nMAE ≤ PID,\nmotor change ≤ PID", fontsize=8, color="darkgreen")
     ax.add_patch(plt.Rectangle((0.45, 0.8), 0.25, 0.2, color="tab:green", alpha=0.15, lw=0))
     ax.text(0.47, 0.83, "the goal:\nMAE ≤ PID,\nenergy ≤ 0.7 × PID", fontsize=8, color="darkgreen")
     rows = []
@@ -115,27 +133,45 @@ def main():
         (GYMFC_POWER, "tab:red", "v"),
         (WIDE, "tab:gray", "P"),
         (BUDGET, "tab:green", "*"),
+        (RESIDUAL, "tab:brown", "X"),
     ]:
         first = True
         for sweep, name, label, fam, note in POINTS:
             if fam != family:
                 continue
-            m, ms, e, es, n = point(sweep, name)
-            rows.append((label, sweep, name, n, m, ms, e, es))
+            m, ms, e, es, d, ds, n = point(sweep, name)
+            rows.append((label, sweep, name, n, m, ms, e, es, d, ds))
             ax.errorbar(e, m, xerr=es, yerr=ms, fmt=marker, color=color, ms=6, capsize=2, lw=0.8,
                         label=family if first else None)
+            bx.errorbar(d, m, xerr=ds, yerr=ms, fmt=marker, color=color, ms=6, capsize=2, lw=0.8)
             first = False
             if note:
                 # Labels to the upper right, except where the points crowd.
                 below = label in ("eeac-low-energy", "gymfc-ppo + power 0.03")
                 ax.annotate(label, (e, m), textcoords="offset points", xytext=(-4, -12) if below else (6, 5),
                             ha="right" if below else "left", fontsize=8)
+                if label in MOTOR_LABELS:
+                    bx.annotate(label, (d, m), textcoords="offset points", xytext=(6, -10 if label == "best" else 4),
+                                fontsize=8)
     pe = [p[2] for p in PID_BASE]
     pm = [p[1] / PID_BASE[0][1] for p in PID_BASE]
     ax.plot(pe, pm, "D-", color="black", ms=5, lw=1, label="PID (iris gains) at base duty 0.5, 0.4, 0.3, 0.25")
     te = [p[2] for p in PID_TUNED]
     tm = [p[1] / PID_BASE[0][1] for p in PID_TUNED]
     ax.plot(te, tm, "d--", color="dimgray", ms=5, lw=1, label="PID, tuned gains (eeac tune-pid), same base duties")
+    bx.plot([PID_BASE_MOTOR[0]], [1.0], "D", color="black", ms=5)
+    bx.plot([PID_BASE_MOTOR[3]], [PID_BASE[3][1] / PID_BASE[0][1]], "D", color="black", ms=5)
+    bx.annotate("PID 0.5", (PID_BASE_MOTOR[0], 1.0), textcoords="offset points", xytext=(6, -10), fontsize=8)
+    bx.annotate("PID 0.25", (PID_BASE_MOTOR[3], PID_BASE[3][1] / PID_BASE[0][1]), textcoords="offset points",
+                xytext=(6, 3), fontsize=8)
+    bx.axhline(1.0, color="gray", lw=0.6, ls=":")
+    bx.axvline(1.0, color="gray", lw=0.6, ls=":")
+    bx.set_xlim(0.5, 3.0)
+    bx.set_ylim(0.78, 2.1)
+    bx.set_xlabel("mean motor change per ep episode / PID's")
+    bx.set_ylabel("ep MAE / PID's (actuator noise off)")
+    bx.set_title("the same points: tracking against motor change", fontsize=9)
+    bx.grid(True, lw=0.3)
     ax.axhline(1.0, color="gray", lw=0.6, ls=":")
     ax.axvline(0.7, color="gray", lw=0.6, ls=":")
     ax.set_xscale("log")
@@ -150,11 +186,12 @@ def main():
     ax.legend(loc="upper right", fontsize=8)
     ax.grid(True, lw=0.3)
     fig.tight_layout()
-    for ext in ("png",):
+    for ext in ("png", "svg"):
         fig.savefig(os.path.join(HERE, f"frontier.{ext}"), dpi=130)
     with open(os.path.join(HERE, "frontier.csv"), "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["label", "sweep", "point", "seeds", "mae_over_pid", "mae_std", "energy_over_pid", "energy_std"])
+        w.writerow(["label", "sweep", "point", "seeds", "mae_over_pid", "mae_std", "energy_over_pid", "energy_std",
+                    "motor_change_over_pid", "motor_change_std"])
         for r in rows:
             w.writerow([r[0], r[1], r[2], r[3]] + [f"{x:.4f}" for x in r[4:]])
 
