@@ -90,6 +90,7 @@ POINTS = [
     ("best-residual-charge2-10m", "residual-t0.5-c10", "residual, c 10", RESIDUAL, True),
     ("best-residual-100m", "residual-t0.5", "residual, 100 M", RESIDUAL, True),
     ("best-residual-100m", "residual-t0.5-c3", "residual, c 3, 100 M", RESIDUAL, False),
+    ("best-residual-c10-100m", "residual-t0.5-c10", "residual, c 10, 100 M", RESIDUAL, False),
 ]
 # The points named on the motor-change panel, where the rest crowd.
 MOTOR_LABELS = {"paper", "eeac", "gymfc-ppo", "best", "residual, c 10", "residual, 100 M"}
