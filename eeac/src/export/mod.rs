@@ -46,12 +46,6 @@ pub fn run(args: ExportArgs) -> Result<()> {
     };
     let source = path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned());
     let model = PolicyModel::from_checkpoint(&checkpoint, &source)?;
-    if checkpoint_residual(&checkpoint)? {
-        bail!(
-            "a policy trained with residual.enabled cannot be exported: its duty is a PID's output plus the \
-             network's, and the ONNX and C exports hold the network alone"
-        );
-    }
     if matches!(args.format, ExportFormat::C) {
         let keys: Vec<&str> =
             [(model.obs.measured_rate, "obs.measured_rate"), (model.obs.duty_residual, "obs.duty_residual")]
@@ -121,13 +115,6 @@ fn c_paths(out: &Path) -> Result<(PathBuf, PathBuf)> {
         );
     }
     Ok((out.with_extension("h"), out.to_path_buf()))
-}
-
-/// Whether the checkpoint's policy was trained as a residual on a PID
-/// (`residual.enabled` in its stored configuration).
-fn checkpoint_residual(checkpoint: &eeac_common::checkpoint::Checkpoint) -> Result<bool> {
-    let (_, config) = eeac_common::agent::Agent::from_checkpoint(checkpoint)?;
-    Ok(config.residual.enabled)
 }
 
 #[cfg(test)]

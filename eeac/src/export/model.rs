@@ -111,6 +111,12 @@ impl PolicyModel {
     /// The model of a verified checkpoint whose file is called `source`.
     pub fn from_checkpoint(checkpoint: &Checkpoint, source: &str) -> Result<PolicyModel> {
         let (agent, config) = Agent::from_checkpoint(checkpoint)?;
+        if config.residual.enabled {
+            bail!(
+                "a policy trained with residual.enabled cannot be exported: its duty is a PID's output plus the \
+                 network's, and the ONNX and C exports hold the network alone"
+            );
+        }
         let mlp = agent.policy.mlp();
         let params = agent.policy.params();
         let mut layers: Vec<Layer> = (0..mlp.num_layers())
