@@ -379,20 +379,16 @@ impl VecEnv {
     }
 
     /// `commanded = PID duty + action` for every environment: each PID
-    /// reads the rate error of the observation the action was chosen on
-    /// and the measured rate `target − error`, as the PID baseline does
-    /// through [`crate::eval::Controller`], and its duty is rounded to
-    /// `f32` before the action is added, so a zero action commands exactly
-    /// the baseline's duty.
+    /// acts on the observation the action was chosen on, exactly as the PID
+    /// baseline does ([`crate::pid::PidController::update_from_observation`]),
+    /// so a zero action commands exactly the baseline's duty.
     fn add_residual_pid(&mut self, actions: &[f32], commanded: &mut [f32]) {
         let dim = self.p.obs_dim;
         for e in 0..self.n {
             let target = self.target_rad_s(e);
-            let error: [f64; 3] = std::array::from_fn(|a| f64::from(self.obs[e * dim + a]));
-            let measured = std::array::from_fn(|a| target[a] - error[a]);
-            let duty = self.pids[e].update(error, measured);
+            let duty = self.pids[e].update_from_observation(&self.obs[e * dim..(e + 1) * dim], target);
             for i in 0..ACT_DIM {
-                commanded[e * ACT_DIM + i] = duty[i] as f32 + actions[e * ACT_DIM + i];
+                commanded[e * ACT_DIM + i] = duty[i] + actions[e * ACT_DIM + i];
             }
         }
     }

@@ -54,9 +54,7 @@ impl Controller for PidController {
     }
 
     fn act(&mut self, obs: &[f32], target_rad_s: [f64; 3]) -> [f32; ACT_DIM] {
-        let error = [f64::from(obs[0]), f64::from(obs[1]), f64::from(obs[2])];
-        let measured = std::array::from_fn(|a| target_rad_s[a] - error[a]);
-        self.update(error, measured).map(|d| d as f32)
+        self.update_from_observation(obs, target_rad_s)
     }
 
     fn residual(&self) -> Option<ResidualConfig> {
@@ -158,19 +156,19 @@ pub fn evaluate(
     seed: u64,
     mut trace: Option<&mut Vec<TraceRow>>,
 ) -> Result<Vec<EpisodeMetrics>> {
+    // What the controller decides itself, where it differs from `config`.
+    let obs = controller.observation().filter(|o| **o != config.obs).cloned();
+    let residual = controller.residual().filter(|r| *r != config.residual);
     let own;
-    let config = match (controller.observation(), controller.residual()) {
-        (obs, residual)
-            if obs.is_some_and(|o| *o != config.obs) || residual.as_ref().is_some_and(|r| *r != config.residual) =>
-        {
-            own = Config {
-                obs: obs.cloned().unwrap_or_else(|| config.obs.clone()),
-                residual: residual.unwrap_or_else(|| config.residual.clone()),
-                ..config.clone()
-            };
-            &own
-        }
-        _ => config,
+    let config = if obs.is_some() || residual.is_some() {
+        own = Config {
+            obs: obs.unwrap_or_else(|| config.obs.clone()),
+            residual: residual.unwrap_or_else(|| config.residual.clone()),
+            ..config.clone()
+        };
+        &own
+    } else {
+        config
     };
     if let Some(dim) = controller.obs_dim().filter(|d| *d != config.obs.dim()) {
         return Err(Error::ObservationWidth { controller: dim, env: config.obs.dim() });

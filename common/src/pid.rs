@@ -307,6 +307,17 @@ impl PidController {
         }
         duty
     }
+
+    /// [`PidController::update`] on an observation whose first three
+    /// values are the rate error (rad/s), with the target in force: the
+    /// measured rate is `target − error`. The duties are rounded to `f32`,
+    /// the width of a controller's action. The PID baseline acts through
+    /// this, and so does the environment's `[residual]` PID.
+    pub fn update_from_observation(&mut self, obs: &[f32], target_rad_s: [f64; 3]) -> [f32; 4] {
+        let error = [f64::from(obs[0]), f64::from(obs[1]), f64::from(obs[2])];
+        let measured = std::array::from_fn(|a| target_rad_s[a] - error[a]);
+        self.update(error, measured).map(|d| d as f32)
+    }
 }
 
 #[cfg(test)]
