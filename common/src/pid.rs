@@ -17,7 +17,8 @@
 //! which is the paper's motor table read as a mixer. On saturation the mixer
 //! gives up throttle and yaw before roll and pitch (see [`mix`]).
 //! Anti-windup: each axis' integrator is clamped to `integral_limit` (in
-//! duty), and while the mixer saturates (on any axis) an axis' integrator
+//! duty), and while the mixer saturates (on any axis) or an axis command is
+//! cut to its `command_limit`, an axis' integrator
 //! keeps its old value whenever integrating would grow its magnitude
 //! (conditional integration); shrinking it is always allowed. The output of
 //! the saturated step itself uses the tentative integral.
@@ -56,6 +57,15 @@ pub struct PidGains {
     pub throttle: f64,
     /// Largest magnitude of an axis' integral term, in duty.
     pub integral_limit: f64,
+    /// Largest magnitude of each axis' command (roll, pitch, yaw), in duty,
+    /// before the mixer: Betaflight's `pidsum_limit`. Absent (the default,
+    /// and both presets): no limit but the mixer's. With high P gains it
+    /// turns the proportional term into a bounded slew that ends in a
+    /// linear approach, which reaches a new rate sooner for the same
+    /// largest rotor swing (experiments/README.md §4.10). A limited step
+    /// counts as saturated for the anti-windup.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub command_limit: Option<[f64; 3]>,
 }
 
 impl PidGains {
@@ -70,6 +80,7 @@ impl PidGains {
             output_scale: 1.0e-3,
             throttle: 0.5,
             integral_limit: 0.3,
+            command_limit: None,
         }
     }
 
@@ -90,6 +101,7 @@ impl PidGains {
             output_scale: 1.0e-3,
             throttle: 0.5,
             integral_limit: 0.3,
+            command_limit: None,
         }
     }
 
@@ -138,6 +150,11 @@ impl Validate for PidGains {
             }
         }
         check_positive(&join(key, "output_scale"), self.output_scale)?;
+        if let Some(limits) = self.command_limit {
+            for (axis, l) in ["roll", "pitch", "yaw"].iter().zip(limits) {
+                check_positive(&format!("{}[{axis}]", join(key, "command_limit")), l)?;
+            }
+        }
         check_range(&join(key, "throttle"), self.throttle, 0.0, 1.0)?;
         check_non_negative(&join(key, "integral_limit"), self.integral_limit)
     }
@@ -296,7 +313,17 @@ impl PidController {
             }
             axis[a] = (p * e[a] + i * candidate[a] - d * rate_of_change[a]) * scale;
         }
-        let (duty, saturated) = mix(self.gains.throttle, axis);
+        let mut limited = false;
+        if let Some(limits) = self.gains.command_limit {
+            for a in 0..3 {
+                if axis[a].abs() > limits[a] {
+                    axis[a] = axis[a].clamp(-limits[a], limits[a]);
+                    limited = true;
+                }
+            }
+        }
+        let (duty, mixer_saturated) = mix(self.gains.throttle, axis);
+        let saturated = mixer_saturated || limited;
         for a in 0..3 {
             // Conditional integration: keep the new integral unless the mixer
             // saturated and the integral grew in magnitude.
@@ -409,6 +436,57 @@ mod tests {
         // The measured roll rate rises by 1 deg/s in 1 ms: −D·1000 deg/s².
         let duty = pid.update([1.0, 0.0, 0.0], [1f64.to_radians(), 0.0, 0.0]);
         assert!((duty[0] - (0.5 - 0.01 * 1000.0 * 1e-3)).abs() < 1e-9, "{duty:?}");
+    }
+
+    #[test]
+    fn a_command_limit_bounds_each_axis_before_the_mixer_and_freezes_the_integrator() {
+        let gains = PidGains {
+            roll: [50.0, 10.0, 0.0],
+            pitch: [0.0; 3],
+            yaw: [4.0, 0.0, 0.0],
+            command_limit: Some([0.1, 1.0, 0.02]),
+            ..PidGains::gymfc()
+        };
+        let mut pid = PidController::new(gains.clone(), 0.001);
+        // 20 deg/s on roll: P alone asks 50·20 µs = 1.0 duty, cut to 0.1;
+        // 10 deg/s on yaw asks 0.04, cut to 0.02. Neither cut saturates the
+        // mixer, so the duties are the limits mixed by hand.
+        let e = [20f64.to_radians(), 0.0, 10f64.to_radians()];
+        let duty = pid.update(e, [0.0; 3]);
+        let want = [0.5 + 0.1 + 0.02, 0.5 - 0.1 - 0.02, 0.5 - 0.1 + 0.02, 0.5 + 0.1 - 0.02];
+        for (got, want) in duty.iter().zip(want) {
+            assert!((got - want).abs() < 1e-12, "{duty:?}");
+        }
+        // A cut step counts as saturated: the integrator does not grow.
+        for _ in 0..100 {
+            pid.update(e, [0.0; 3]);
+        }
+        assert_eq!(pid.integral_deg, [0.0; 3]);
+        // A limit no command reaches changes nothing, bit for bit.
+        let loose = PidGains { command_limit: Some([10.0; 3]), ..gains.clone() };
+        let free = PidGains { command_limit: None, ..gains };
+        let (mut a, mut b) = (PidController::new(loose, 0.001), PidController::new(free, 0.001));
+        for k in 0..200 {
+            let e = [(k as f64 * 0.01).sin() * 0.3, 0.1, -0.2];
+            assert_eq!(a.update(e, [0.05; 3]), b.update(e, [0.05; 3]));
+        }
+    }
+
+    #[test]
+    fn a_command_limit_is_read_from_a_table_and_a_bad_one_is_refused_naming_it() {
+        let table = "name = \"limited\"\nroll = [60.0, 2000.0, 1.0]\npitch = [100.0, 1600.0, 2.0]\n\
+                     yaw = [45.0, 0.05, 1.5]\noutput_scale = 0.001\nthrottle = 0.3\nintegral_limit = 30.0\n\
+                     command_limit = [0.25, 0.25, 0.75]\n";
+        let gains: PidGains = toml::from_str(table).expect("a table with a limit");
+        assert_eq!(gains.command_limit, Some([0.25, 0.25, 0.75]));
+        assert!(gains.validate("pid").is_ok());
+        // Absent: none, and the presets have none.
+        assert_eq!(PidGains::iris().command_limit, None);
+        for bad in [-0.1, 0.0, f64::NAN] {
+            let g = PidGains { command_limit: Some([0.25, bad, 0.75]), ..gains.clone() };
+            let err = g.validate("pid").expect_err("a limit that is not positive");
+            assert!(err.to_string().contains("pid.command_limit[pitch]"), "{err}");
+        }
     }
 
     #[test]
