@@ -110,6 +110,22 @@ pub struct PpoConfig {
     /// lag filters most of a white exploration noise away, and the little
     /// left drowns in the OU actuator noise. A floor keeps exploring.
     pub log_std_min: Option<f64>,
+    /// When set, the exploration's `log_std` is a schedule instead of a
+    /// learned parameter: every update runs at
+    /// `log_std_init + (log_std_final − log_std_init)·s/S`, with `s` the
+    /// environment steps trained before it and `S` = `run.total_steps`
+    /// (linear in the log, so the std falls by the same factor in every
+    /// equal stretch of training), and the policy loss's gradient on it is
+    /// dropped. Absent (the default): `log_std` is learned from
+    /// `log_std_init`, as in CleanRL.
+    ///
+    /// Why: the `gymfc` reward is the L1 norm of the rate error, and a
+    /// white exploration noise of std σ puts a floor under every hold's
+    /// error in training; below it the expected reward barely depends on
+    /// the mean command, so a learned σ that stays large (0.5 → 0.2 over
+    /// best's first 10 M steps) leaves the holds' last hundredths of a
+    /// rad/s untaught (experiments/README.md §4.9).
+    pub log_std_final: Option<f64>,
     /// Rewards are multiplied by this before learning.
     ///
     /// Default 0.1, not the paper's implicit 1: with the `eeac` reward an
@@ -197,6 +213,7 @@ impl Default for PpoConfig {
             target_kl: None,
             initial_mean_duty: None,
             log_std_min: None,
+            log_std_final: None,
             reward_scale: 0.1,
             caps_temporal_weight: 0.0,
             caps_spatial_weight: 0.0,
@@ -206,6 +223,16 @@ impl Default for PpoConfig {
             bptt_steps: 25,
             exploration_correlation: 0.0,
         }
+    }
+}
+
+impl PpoConfig {
+    /// The scheduled `log_std` of the update after `trained` of `total`
+    /// environment steps (`ppo.log_std_final`), or `None` when it is learned.
+    pub fn scheduled_log_std(&self, trained: u64, total: u64) -> Option<f64> {
+        let last = self.log_std_final?;
+        let frac = if total == 0 { 1.0 } else { (trained as f64 / total as f64).min(1.0) };
+        Some(self.log_std_init + (last - self.log_std_init) * frac)
     }
 }
 
@@ -227,6 +254,15 @@ impl Validate for PpoConfig {
         check_positive(&join(key, "caps_spatial_std"), self.caps_spatial_std)?;
         if let Some(kl) = self.target_kl {
             check_positive(&join(key, "target_kl"), kl)?;
+        }
+        if let Some(last) = self.log_std_final {
+            check_range(&join(key, "log_std_final"), last, -10.0, 2.0)?;
+            if self.log_std_min.is_some() {
+                return Err(Error::ConfigInvalid {
+                    key: join(key, "log_std_min"),
+                    reason: "a floor under a learned log_std; with ppo.log_std_final set it is not learned".into(),
+                });
+            }
         }
         if let Some(floor) = self.log_std_min {
             let k = join(key, "log_std_min");
@@ -404,4 +440,27 @@ fn check_count(key: &str, value: usize, max: usize) -> Result<()> {
         return Err(invalid(key, &format!("must lie in [1, {max}], got {value}")));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_scheduled_log_std_is_linear_in_the_trained_fraction_and_stops_at_its_end() {
+        let mut ppo = PpoConfig { log_std_init: -0.5, ..PpoConfig::default() };
+        assert_eq!(ppo.scheduled_log_std(10, 100), None, "learned by default");
+        ppo.log_std_final = Some(-3.0);
+        assert_eq!(ppo.scheduled_log_std(0, 100), Some(-0.5));
+        assert_eq!(ppo.scheduled_log_std(40, 100), Some(-0.5 + (-2.5) * 0.4));
+        assert_eq!(ppo.scheduled_log_std(100, 100), Some(-3.0));
+        assert_eq!(ppo.scheduled_log_std(250, 100), Some(-3.0), "a resumed run past its budget stays at the end");
+        assert_eq!(ppo.scheduled_log_std(0, 0), Some(-3.0));
+        assert!(ppo.validate("ppo").is_ok());
+        let floored = PpoConfig { log_std_min: Some(-4.0), ..ppo.clone() };
+        let err = floored.validate("ppo").expect_err("a floor under a schedule");
+        assert!(err.to_string().contains("ppo.log_std_min"), "{err}");
+        let wild = PpoConfig { log_std_final: Some(f64::NAN), ..ppo };
+        assert!(wild.validate("ppo").expect_err("NaN").to_string().contains("ppo.log_std_final"));
+    }
 }

@@ -408,6 +408,12 @@ impl Learner {
             self.agent.adam_policy.clone(),
             self.agent.adam_value.clone(),
         );
+        // A scheduled exploration std (`ppo.log_std_final`) is set here, once
+        // per update, and the update leaves it alone.
+        if let Some(log_std) = ppo.scheduled_log_std(self.global_step, self.config.run.total_steps) {
+            let range = self.agent.policy.log_std_range();
+            self.agent.policy.params_mut()[range].fill(log_std as f32);
+        }
         let outcome = self.epochs(&ppo, &coefs, lr, &mut rng, &mut b_inds, &mut stats, &mut minibatches);
         if let Err(e) = outcome {
             let (policy, value, adam_policy, adam_value) = backup;

@@ -123,6 +123,8 @@ fn bad_configuration_fails_naming_the_key() {
         ("[ppo]\ncaps_spatial_std = 0.0\n", "ppo.caps_spatial_std"),
         ("[ppo]\nexploration_correlation = 1.0\n", "ppo.exploration_correlation"),
         ("[ppo]\nexploration_correlation = -0.5\n", "ppo.exploration_correlation"),
+        ("[ppo]\nlog_std_final = nan\n", "ppo.log_std_final"),
+        ("[ppo]\nlog_std_final = -3.0\nlog_std_min = -4.0\n", "ppo.log_std_min"),
         ("[reward]\nrotor_change_weight = -1.0\n", "reward.rotor_change_weight"),
         ("[reward]\nspin_down_weight = nan\n", "reward.spin_down_weight"),
         ("[reward]\nchange_charges_from_step = -1\n", "change_charges_from_step"),

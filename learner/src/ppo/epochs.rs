@@ -60,7 +60,15 @@ impl Learner {
             loss: caps_loss,
             sums: CapsStats::default(),
         };
-        let mut policy_side = PolicySide { policy, adam: adam_policy, grad: grad_pi, loss, critic_inputs, caps };
+        let mut policy_side = PolicySide {
+            policy,
+            adam: adam_policy,
+            grad: grad_pi,
+            loss,
+            critic_inputs,
+            scheduled_log_std: ppo.log_std_final.is_some(),
+            caps,
+        };
         let mut value_side = ValueSide { value, adam: adam_value, grad: grad_v, loss: PpoLoss::new() };
         let outcome = if *threads >= 2 && *split_backoff == 0 {
             let exchange = split::Exchange::default();

@@ -37,7 +37,7 @@ use std::time::{Duration, Instant};
 use eeac_common::nn::{PpoCoefs, PpoLossStats, grad_sum_of_squares, scale_gradients};
 
 use super::batch::{Batch, MinibatchBuffers};
-use super::step::{PolicySide, StepResult, ValueSide, gather_policy, policy_adam_step, policy_loss};
+use super::step::{PolicySide, StepResult, ValueSide, gather_policy, mask_policy_grads, policy_adam_step, policy_loss};
 
 /// How long a waiting thread spins before it sleeps: a few minibatch
 /// steps (each takes tens of microseconds).
@@ -252,7 +252,7 @@ impl MainSide<'_, '_> {
         gather_policy(&mut self.mb, self.batch, self.obs_dim, indices, &mut self.pi.caps);
         let pi = &mut self.pi;
         let s: PpoLossStats = policy_loss(pi, &self.mb, coefs);
-        pi.policy.mask_input_grads(pi.grad, pi.critic_inputs.clone());
+        mask_policy_grads(pi);
         let policy_squares = grad_sum_of_squares(pi.grad);
         if !self.x.to_main.wait(self.sent, &self.x.stop, &self.x.sleeps) || self.x.stop.load(Ordering::SeqCst) {
             return Err("the value thread");

@@ -22,6 +22,8 @@ pub(super) struct PolicySide<'a> {
     pub(super) loss: &'a mut PpoLoss<f32>,
     /// Inputs the policy must not read (`obs.critic_actuator_noise`).
     pub(super) critic_inputs: std::ops::Range<usize>,
+    /// Whether `log_std` is a schedule (`ppo.log_std_final`), not learned.
+    pub(super) scheduled_log_std: bool,
     /// The CAPS regulariser of the policy loss.
     pub(super) caps: Caps<'a>,
 }
@@ -104,9 +106,7 @@ fn finish_step(
     if !s.loss.is_finite() {
         return Err("the loss");
     }
-    // Critic-only inputs stay invisible to the policy: no gradient reaches
-    // their weights (and the norm clip does not count one).
-    pi.policy.mask_input_grads(pi.grad, pi.critic_inputs.clone());
+    mask_policy_grads(pi);
     let norm = clip_grad_norm(&mut [&mut pi.grad[..], &mut v.grad[..]], ppo.max_grad_norm);
     if !norm.is_finite() {
         return Err("the gradient norm");
@@ -114,6 +114,17 @@ fn finish_step(
     policy_adam_step(pi, ppo.log_std_min, lr);
     v.adam.step(v.value.params_mut(), v.grad, lr);
     Ok((s, norm))
+}
+
+/// Drops the policy's gradient on what it does not learn, before the norm
+/// clip counts it: the weights of critic-only inputs, which stay invisible
+/// to the policy, and a scheduled `log_std`, which the update set. Adam's
+/// step on a weight whose gradient has always been zero is exactly zero.
+pub(super) fn mask_policy_grads(pi: &mut PolicySide<'_>) {
+    pi.policy.mask_input_grads(pi.grad, pi.critic_inputs.clone());
+    if pi.scheduled_log_std {
+        pi.grad[pi.policy.log_std_range()].fill(0.0);
+    }
 }
 
 /// The policy's Adam step on its (clipped) gradient, with the projections
