@@ -201,6 +201,18 @@ mod tests {
         assert!(best.ppo.anneal_lr, "the learning rate anneals over the whole budget");
     }
 
+    /// The efficient PID reference of experiments/README.md §4.10 is a valid
+    /// configuration whose PID limits every axis's command.
+    #[test]
+    fn efficient_pid_reference_is_valid_and_limits_every_axis() {
+        let text = include_str!("../../configs/pid-efficient.toml");
+        let config = Config::from_toml_str(text).expect("pid-efficient.toml is valid");
+        let limits = config.pid.command_limit.expect("a command limit");
+        assert!(limits.iter().all(|l| *l > 0.0 && *l < 1.0), "{limits:?}");
+        assert!(config.pid.throttle < 0.5);
+        assert_eq!(Config { pid: crate::pid::PidGains::iris(), ..config }, Config::default(), "only [pid] is set");
+    }
+
     /// The low-throttle PID reference of experiments/README.md §3.7 is the `iris`
     /// PID with only its base duty moved.
     #[test]
