@@ -36,6 +36,7 @@ GYMFC_POWER = "gymfc-ppo + integral 0.02 + a shaft-power charge"
 WIDE = "sigmoid widened to (-0.25, 1.25), OU noise, eeac reward (a diagnostic build)"
 BUDGET = "100 M steps, the learning rate annealed over all of them (best: the preset)"
 RESIDUAL = "the policy as a correction to a PID at base duty 0.5 ([residual]), best's settings"
+EFFICIENT = "the policy as a correction to the efficient PID (configs/pid-efficient.toml), best's settings"
 POINTS = [
     ("presets-10m", "paper", "paper", PAPER_METHOD, True),
     ("balanced-10m", "lr3e-4+std0.25+alpha3", "eeac", PAPER_METHOD, True),
@@ -91,9 +92,16 @@ POINTS = [
     ("best-residual-100m", "residual-t0.5", "residual, 100 M", RESIDUAL, True),
     ("best-residual-100m", "residual-t0.5-c3", "residual, c 3, 100 M", RESIDUAL, False),
     ("best-residual-c10-100m", "residual-t0.5-c10", "residual, c 10, 100 M", RESIDUAL, False),
+    ("best-std-100m", "std0.5-to-0.05", "best, std 0.5 to 0.05", BUDGET, False),
+    ("best-efficient-10m", "efficient-power0.01", "on efficient, power 0.01", EFFICIENT, False),
+    ("best-efficient-10m", "efficient-power0.02-c3", "on efficient, power 0.02, c 3", EFFICIENT, False),
+    ("best-efficient-charge-10m", "efficient-power0.01-c1", "on efficient, power 0.01, c 1", EFFICIENT, False),
+    ("best-efficient-power-10m", "efficient-power0.03-c1", "on efficient, power 0.03, c 1", EFFICIENT, True),
+    ("best-efficient-power-10m", "efficient-power0.03-c0.5", "on efficient, power 0.03, c 0.5", EFFICIENT, False),
 ]
 # The points named on the motor-change panel, where the rest crowd.
-MOTOR_LABELS = {"paper", "eeac", "gymfc-ppo", "best", "residual, c 10", "residual, 100 M"}
+MOTOR_LABELS = {"paper", "eeac", "gymfc-ppo", "best", "residual, c 10", "residual, 100 M",
+                "on efficient, power 0.03, c 1"}
 # The PID's gains around lower base duties (configs/pid-low-throttle.toml,
 # the same episodes; README, "Where the goal sits"): base duty, MAE, energy.
 PID_BASE = [(0.5, 0.376, 1.00), (0.4, 0.379, 0.81), (0.3, 0.388, 0.72), (0.25, 0.395, 0.70)]
@@ -105,6 +113,9 @@ PID_BASE_MOTOR = [1.00, None, None, 15.44 / 15.14]
 # base duties (experiments/best-heldout/pid-tuned-*.toml), on the same
 # episodes: base duty, MAE, energy (both over the iris PID's at 0.5).
 PID_TUNED = [(0.5, 0.3632, 1.025), (0.4, 0.3643, 0.846), (0.3, 0.3685, 0.754), (0.25, 0.3703, 0.732)]
+# The efficient PID (configs/pid-efficient.toml, experiments/pid-search) on
+# the same episodes: MAE, energy, motor change over the iris PID's at 0.5.
+PID_EFFICIENT = (0.967, 0.685, 0.916)
 
 
 def point(sweep, name):
@@ -135,6 +146,7 @@ def main():
         (WIDE, "tab:gray", "P"),
         (BUDGET, "tab:green", "*"),
         (RESIDUAL, "tab:brown", "X"),
+        (EFFICIENT, "tab:cyan", "X"),
     ]:
         first = True
         for sweep, name, label, fam, note in POINTS:
@@ -165,6 +177,10 @@ def main():
     bx.annotate("PID 0.5", (PID_BASE_MOTOR[0], 1.0), textcoords="offset points", xytext=(6, -10), fontsize=8)
     bx.annotate("PID 0.25", (PID_BASE_MOTOR[3], PID_BASE[3][1] / PID_BASE[0][1]), textcoords="offset points",
                 xytext=(6, 3), fontsize=8)
+    em, ee, ed = PID_EFFICIENT
+    ax.plot([ee], [em], "*", color="black", ms=11, label="the efficient PID (command-limited, searched)")
+    bx.plot([ed], [em], "*", color="black", ms=11)
+    bx.annotate("efficient PID", (ed, em), textcoords="offset points", xytext=(-8, -12), ha="right", fontsize=8)
     bx.axhline(1.0, color="gray", lw=0.6, ls=":")
     bx.axvline(1.0, color="gray", lw=0.6, ls=":")
     bx.set_xlim(0.5, 3.0)
