@@ -17,8 +17,8 @@
 //! which is the paper's motor table read as a mixer. On saturation the mixer
 //! gives up throttle and yaw before roll and pitch (see [`mix`]).
 //! Anti-windup: each axis' integrator is clamped to `integral_limit` (in
-//! duty), and while the mixer saturates (on any axis) or an axis command is
-//! cut to its `command_limit`, an axis' integrator
+//! duty), and while the mixer saturates (on any axis) or any axis command is
+//! cut to its `command_limit`, every axis' integrator
 //! keeps its old value whenever integrating would grow its magnitude
 //! (conditional integration); shrinking it is always allowed. The output of
 //! the saturated step itself uses the tentative integral.
@@ -62,8 +62,10 @@ pub struct PidGains {
     /// and both presets): no limit but the mixer's. With high P gains it
     /// turns the proportional term into a bounded slew that ends in a
     /// linear approach, which reaches a new rate sooner for the same
-    /// largest rotor swing (experiments/README.md §4.10). A limited step
-    /// counts as saturated for the anti-windup.
+    /// largest rotor swing (experiments/README.md §4.10). A step with any
+    /// axis cut counts as saturated for the anti-windup, which then holds
+    /// every axis' integrator from growing, as mixer saturation does
+    /// (Betaflight's limit leaves its I-term alone).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub command_limit: Option<[f64; 3]>,
 }
@@ -166,7 +168,8 @@ impl Validate for PidGains {
 /// policy learns a correction to a working controller rather than a
 /// controller from nothing. The PID keeps its own integrator and derivative
 /// memory per environment and starts each episode afresh, as the baseline
-/// does; its anti-windup sees only its own mixer's saturation.
+/// does; its anti-windup sees only its own mixer's saturation and its own
+/// command limits.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ResidualConfig {
@@ -326,7 +329,8 @@ impl PidController {
         let saturated = mixer_saturated || limited;
         for a in 0..3 {
             // Conditional integration: keep the new integral unless the mixer
-            // saturated and the integral grew in magnitude.
+            // saturated or a command was cut, and the integral grew in
+            // magnitude.
             let grew = candidate[a].abs() > self.integral_deg[a].abs();
             if !(saturated && grew) {
                 self.integral_deg[a] = candidate[a];

@@ -111,13 +111,16 @@ pub struct PpoConfig {
     /// left drowns in the OU actuator noise. A floor keeps exploring.
     pub log_std_min: Option<f64>,
     /// When set, the exploration's `log_std` is a schedule instead of a
-    /// learned parameter: every update runs at
+    /// learned parameter: after each update it is set to
     /// `log_std_init + (log_std_final − log_std_init)·s/S`, with `s` the
-    /// environment steps trained before it and `S` = `run.total_steps`
+    /// environment steps trained so far and `S` = `run.total_steps`
     /// (linear in the log, so the std falls by the same factor in every
-    /// equal stretch of training), and the policy loss's gradient on it is
-    /// dropped. Absent (the default): `log_std` is learned from
-    /// `log_std_init`, as in CleanRL.
+    /// equal stretch of training), so each rollout and the update on it
+    /// share one std; the policy loss's gradient on it is dropped, and so
+    /// is an entropy bonus (`ent_coef` must be 0). Absent (the default):
+    /// `log_std` is learned from `log_std_init`, as in CleanRL. Like the
+    /// learning rate's annealing, the schedule follows `S`: a run resumed
+    /// with more `--steps` continues from the point of the longer schedule.
     ///
     /// Why: the `gymfc` reward is the L1 norm of the rate error, and a
     /// white exploration noise of std σ puts a floor under every hold's
@@ -261,6 +264,13 @@ impl Validate for PpoConfig {
                 return Err(Error::ConfigInvalid {
                     key: join(key, "log_std_min"),
                     reason: "a floor under a learned log_std; with ppo.log_std_final set it is not learned".into(),
+                });
+            }
+            if self.ent_coef > 0.0 {
+                return Err(Error::ConfigInvalid {
+                    key: join(key, "ent_coef"),
+                    reason: "the entropy bonus acts on log_std alone; with ppo.log_std_final set it is not learned"
+                        .into(),
                 });
             }
         }
@@ -460,6 +470,8 @@ mod tests {
         let floored = PpoConfig { log_std_min: Some(-4.0), ..ppo.clone() };
         let err = floored.validate("ppo").expect_err("a floor under a schedule");
         assert!(err.to_string().contains("ppo.log_std_min"), "{err}");
+        let bonus = PpoConfig { ent_coef: 0.01, ..ppo.clone() };
+        assert!(bonus.validate("ppo").expect_err("an entropy bonus").to_string().contains("ppo.ent_coef"));
         let wild = PpoConfig { log_std_final: Some(f64::NAN), ..ppo };
         assert!(wild.validate("ppo").expect_err("NaN").to_string().contains("ppo.log_std_final"));
     }

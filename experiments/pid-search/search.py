@@ -20,11 +20,13 @@ TRIALS trials from its own generator seeded SEED: each perturbs one to
 three parameters (gains, integral limit and command limits by a factor
 exp(N(0, STEP²)), the base duty by N(0, 0.05²)) and is kept when it
 lowers the objective. The stage `limit` adds a command limit of 1 on
-every axis (roll and pitch share one), which changes nothing until a
-later stage lowers it. The same stages give the same search. Progress
-goes to stderr; the result is written as a `[pid]` table.
+every axis (roll and pitch share one), which changes little until a later
+stage lowers it (a command beyond 1 is one the mixer scales down anyway,
+though cutting roll and pitch both can change their ratio), so the
+objective is evaluated again there. The same stages give the same search.
+Progress goes to stderr; the result is written as a `[pid]` table.
 """
-import argparse, json, math, os, random, subprocess, sys, tempfile
+import argparse, atexit, json, math, os, random, shutil, subprocess, sys, tempfile
 
 ap = argparse.ArgumentParser()
 ap.add_argument("--out", required=True)
@@ -38,6 +40,7 @@ SUITES = [("ep", 16), ("step", 6), ("hold", 4)]
 IRIS = dict(rp=15.1875, ri=384.433594, rd=0.648732, pp=15.0, pi=384.433594, pd=0.648732,
             yp=45.5625, yi=50.0, yd=0.34599, thr=0.5, il=0.3)
 work = tempfile.mkdtemp()
+atexit.register(shutil.rmtree, work, ignore_errors=True)
 
 
 def table(p, name="searched"):
@@ -51,10 +54,12 @@ def metrics(p, suite, n):
     path = os.path.join(work, "pid.toml")
     with open(path, "w") as f:
         f.write(table(p))
-    out = subprocess.run([EEAC, "eval", "--controller", "pid", "--config", path, "--suite", suite,
-                          "--episodes", str(n), "--seed", str(EPISODES_SEED), "--actuator-noise", "off", "--json"],
-                         capture_output=True, text=True, check=True).stdout
-    m = json.loads(out)["summary"]
+    done = subprocess.run([EEAC, "eval", "--controller", "pid", "--config", path, "--suite", suite,
+                           "--episodes", str(n), "--seed", str(EPISODES_SEED), "--actuator-noise", "off", "--json"],
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        sys.exit(f"eeac eval failed on\n{table(p)}\n{done.stderr}")
+    m = json.loads(done.stdout)["summary"]
     return m["mae_rad_s"], m["energy_mech_j"], m["mean_motor_delta_rpm"]
 
 

@@ -408,12 +408,6 @@ impl Learner {
             self.agent.adam_policy.clone(),
             self.agent.adam_value.clone(),
         );
-        // A scheduled exploration std (`ppo.log_std_final`) is set here, once
-        // per update, and the update leaves it alone.
-        if let Some(log_std) = ppo.scheduled_log_std(self.global_step, self.config.run.total_steps) {
-            let range = self.agent.policy.log_std_range();
-            self.agent.policy.params_mut()[range].fill(log_std as f32);
-        }
         let outcome = self.epochs(&ppo, &coefs, lr, &mut rng, &mut b_inds, &mut stats, &mut minibatches);
         if let Err(e) = outcome {
             let (policy, value, adam_policy, adam_value) = backup;
@@ -444,6 +438,13 @@ impl Learner {
         self.version += 1;
         self.updates += 1;
         self.global_step += batch_size as u64;
+        // A scheduled exploration std (`ppo.log_std_final`) moves here, after
+        // the update, so the next rollout explores with it and the next
+        // update trains at the std its data was drawn with.
+        if let Some(log_std) = ppo.scheduled_log_std(self.global_step, self.config.run.total_steps) {
+            let range = self.agent.policy.log_std_range();
+            self.agent.policy.params_mut()[range].fill(log_std as f32);
+        }
         stats.policy_version = self.version;
         stats.global_step = self.global_step;
         stats.mean_std = self.agent.policy.log_std().iter().map(|s| f64::from(s.exp())).sum::<f64>() / ACT_DIM as f64;

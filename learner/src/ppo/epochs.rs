@@ -52,6 +52,7 @@ impl Learner {
             ..
         } = self;
         let Agent { policy, value, adam_policy, adam_value, .. } = agent;
+        let scheduled = ppo.log_std_final.map(|_| policy.log_std()[0]);
         let mut mb = std::mem::take(&mut batch.mb);
         let caps = Caps {
             coefs: CapsCoefs { temporal_weight: ppo.caps_temporal_weight, spatial_weight: ppo.caps_spatial_weight },
@@ -66,7 +67,7 @@ impl Learner {
             grad: grad_pi,
             loss,
             critic_inputs,
-            scheduled_log_std: ppo.log_std_final.is_some(),
+            scheduled_log_std: scheduled,
             caps,
         };
         let mut value_side = ValueSide { value, adam: adam_value, grad: grad_v, loss: PpoLoss::new() };

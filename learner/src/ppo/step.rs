@@ -22,8 +22,9 @@ pub(super) struct PolicySide<'a> {
     pub(super) loss: &'a mut PpoLoss<f32>,
     /// Inputs the policy must not read (`obs.critic_actuator_noise`).
     pub(super) critic_inputs: std::ops::Range<usize>,
-    /// Whether `log_std` is a schedule (`ppo.log_std_final`), not learned.
-    pub(super) scheduled_log_std: bool,
+    /// The update's `log_std` when it is a schedule (`ppo.log_std_final`),
+    /// not learned.
+    pub(super) scheduled_log_std: Option<f32>,
     /// The CAPS regulariser of the policy loss.
     pub(super) caps: Caps<'a>,
 }
@@ -118,11 +119,11 @@ fn finish_step(
 
 /// Drops the policy's gradient on what it does not learn, before the norm
 /// clip counts it: the weights of critic-only inputs, which stay invisible
-/// to the policy, and a scheduled `log_std`, which the update set. Adam's
-/// step on a weight whose gradient has always been zero is exactly zero.
+/// to the policy, and a scheduled `log_std`, which the learner sets between
+/// updates.
 pub(super) fn mask_policy_grads(pi: &mut PolicySide<'_>) {
     pi.policy.mask_input_grads(pi.grad, pi.critic_inputs.clone());
-    if pi.scheduled_log_std {
+    if pi.scheduled_log_std.is_some() {
         pi.grad[pi.policy.log_std_range()].fill(0.0);
     }
 }
@@ -139,7 +140,11 @@ pub(super) fn policy_adam_step(pi: &mut PolicySide<'_>, log_std_min: Option<f64>
             *s = s.max(floor);
         }
     }
-    // Projection: Adam's update of a zero-gradient weight is zero, but the
-    // invariant should not rest on that.
+    // Projections: Adam's update of a weight whose gradient is zero is zero
+    // only while its moments are, and the invariants should not rest on that.
     pi.policy.blind_inputs(pi.critic_inputs.clone());
+    if let Some(log_std) = pi.scheduled_log_std {
+        let range = pi.policy.log_std_range();
+        pi.policy.params_mut()[range].fill(log_std);
+    }
 }

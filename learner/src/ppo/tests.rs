@@ -227,17 +227,17 @@ fn the_log_std_floor_holds_through_updates() {
     assert!(floored.contains(&init), "a clamped log_std sits on the floor: {floored:?}");
 }
 
-/// `ppo.log_std_final`: every update runs at the closed-form schedule,
-/// exactly, on one thread and on two, while the rest of the policy learns
-/// and a learned `log_std` (the control) moves away from it.
+/// `ppo.log_std_final`: after every update `log_std` sits exactly on the
+/// closed-form schedule, on one thread and on two, for the MLP and the
+/// GRU, while the rest of the policy learns and a learned `log_std` (the
+/// control) moves away from it.
 #[test]
 fn a_scheduled_log_std_follows_its_closed_form_through_updates() {
-    let run = |last: Option<f64>, threads: usize| {
-        let mut config = config();
+    let run = |mut config: Config, last: Option<f64>, threads: usize| {
         config.ppo.learning_rate = 3e-3;
         config.ppo.log_std_final = last;
         // 4 updates of 2 chunks x 4 envs x 64 steps over 4 096 steps:
-        // fractions 0, 1/8, 2/8, 3/8.
+        // fractions 1/8, 2/8, 3/8, 4/8 after them.
         config.run.total_steps = 4_096;
         let mut learner = Learner::new(&config);
         learner.set_threads(threads);
@@ -249,24 +249,31 @@ fn a_scheduled_log_std_follows_its_closed_form_through_updates() {
             let stats = learner.update(&chunks).expect("update");
             seen.push((learner.agent().policy.log_std().to_vec(), stats.mean_std));
         }
+        if threads == 2 {
+            assert_eq!(learner.split_updates(), 4, "every update ran on two threads");
+        }
         let range = learner.agent().policy.log_std_range();
         let after = learner.agent().policy.params();
         assert!(after[..range.start].iter().zip(&before).any(|(a, b)| a != b), "the mean's weights learned");
         (seen, after.to_vec())
     };
-    let init = config().ppo.log_std_init;
-    let last = init - 2.0;
-    for threads in [1, 2] {
-        let (seen, _) = run(Some(last), threads);
-        for (k, (log_std, mean_std)) in seen.iter().enumerate() {
-            let want = (init + (last - init) * (k as f64 * 512.0 / 4_096.0)) as f32;
-            assert_eq!(log_std, &vec![want; 4], "update {k} on {threads} thread(s)");
-            assert!((mean_std - f64::from(want.exp())).abs() < 1e-6, "update {k}: {mean_std}");
+    for base in [config(), recurrent_config()] {
+        let init = base.ppo.log_std_init;
+        let last = init - 2.0;
+        let mut ends = Vec::new();
+        for threads in [1, 2] {
+            let (seen, params) = run(base.clone(), Some(last), threads);
+            for (k, (log_std, mean_std)) in seen.iter().enumerate() {
+                let want = (init + (last - init) * ((k + 1) as f64 * 512.0 / 4_096.0)) as f32;
+                assert_eq!(log_std, &vec![want; 4], "update {k} on {threads} thread(s)");
+                assert!((mean_std - f64::from(want.exp())).abs() < 1e-6, "update {k}: {mean_std}");
+            }
+            ends.push(params);
         }
+        assert_eq!(ends[0], ends[1], "one thread and two give the same bits");
+        let (learned, _) = run(base.clone(), None, 1);
+        assert!(learned[3].0.iter().any(|s| *s != init as f32), "the control's log_std moves: {:?}", learned[3].0);
     }
-    assert_eq!(run(Some(last), 1).1, run(Some(last), 2).1, "one thread and two give the same bits");
-    let (learned, _) = run(None, 1);
-    assert!(learned[3].0.iter().any(|s| *s != init as f32), "the control's log_std moves: {:?}", learned[3].0);
 }
 
 #[test]
