@@ -195,7 +195,11 @@ mod tests {
         let mut want = Config::preset("gymfc-ppo").expect("gymfc-ppo preset");
         want.obs.error_integral = true;
         want.obs.integral_limit_rad = 0.02;
-        want.reward.power_weight = 0.05;
+        want.ppo.log_std_init = -2.302585092994046;
+        want.reward.power_weight = 0.03;
+        want.reward.command_change_weight = 0.5;
+        let efficient = Config::from_toml_str(include_str!("../../configs/pid-efficient.toml")).expect("valid").pid;
+        want.residual = ResidualConfig { enabled: true, throttle: efficient.throttle, gains: efficient };
         want.run.total_steps = 100_000_000;
         assert_eq!(best, want);
         assert!(best.ppo.anneal_lr, "the learning rate anneals over the whole budget");

@@ -4,14 +4,16 @@ change of every tenth checkpoint, as a ratio to the `iris` PID's on the
 same episodes, mean over 3 training seeds with the range of the seeds
 shaded.
 
-    python3 experiments/best-budget-100m/curves.py CHECKPOINTS_CSV PID_MAE PID_ENERGY PID_DMOTOR   # needs matplotlib
+    python3 experiments/best-budget-100m/curves.py CHECKPOINTS_CSV PID_MAE PID_ENERGY PID_DMOTOR \
+        [--out DIR] [--label RUN=TEXT ...]   # needs matplotlib
 
 CHECKPOINTS_CSV is the `checkpoints.csv` of `eeac report --run named/best-s1
 ... --every 10 --episodes 20 --seed 1000003 --actuator-noise off`, whose run
 names end in `-s<seed>`; PID_* are the PID's values on those episodes.
-Writes curves.png beside this script.
+Writes curves.png (and curves.svg) beside this script, or in DIR; a
+--label names a run's curve in the legend.
 """
-import csv, os, sys
+import argparse, csv, os
 from collections import defaultdict
 
 import matplotlib
@@ -20,7 +22,13 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-path, pid = sys.argv[1], [float(x) for x in sys.argv[2:5]]
+ap = argparse.ArgumentParser()
+ap.add_argument("csv")
+ap.add_argument("pid", nargs=3, type=float)
+ap.add_argument("--out", default=HERE)
+ap.add_argument("--label", action="append", default=[])
+args = ap.parse_args()
+path, pid = args.csv, args.pid
 series = defaultdict(lambda: defaultdict(dict))
 for r in csv.DictReader(open(path)):
     name, seed = r["run"].rsplit("-s", 1)
@@ -28,6 +36,7 @@ for r in csv.DictReader(open(path)):
                                           float(r["mean_motor_delta_rpm"])]
 labels = {"best": "best (power 0.05, 100 M)", "power0.03-100M": "power 0.03, 100 M",
           "gymfc-ppo": "gymfc-ppo (10 M)", "eeac": "eeac (10 M)", "paper": "paper (10 M)"}
+labels.update(spec.split("=", 1) for spec in args.label)
 fig, axes = plt.subplots(3, 1, figsize=(8, 9), sharex=True)
 for name, steps in series.items():
     xs = sorted(s for s in steps if len(steps[s]) == 3)
@@ -47,5 +56,5 @@ axes[2].set_xlabel("environment steps (millions)")
 axes[0].set_title("every 10th checkpoint, 20 ep episodes of seed 1 000 003, noise off; mean and range of 3 seeds",
                   fontsize=9)
 fig.tight_layout()
-for ext in ("png",):
-    fig.savefig(os.path.join(HERE, f"curves.{ext}"), dpi=90)
+for ext in ("png", "svg"):
+    fig.savefig(os.path.join(args.out, f"curves.{ext}"), dpi=90)
