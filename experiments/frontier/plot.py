@@ -14,7 +14,8 @@ Each point is the mean over its training seeds of the final checkpoint's
 `ep` MAE and shaft energy (actuator noise off, the sweeps' 20 episodes of
 seed 1 000 003), divided by the PID's on the same episodes; the bars are one
 sample standard deviation. Writes frontier.png, frontier.svg and
-frontier.csv beside this script.
+frontier.csv beside this script, and corner.png and corner.svg: the goal's
+corner of the motor-change panel, zoomed.
 """
 import csv
 import os
@@ -34,7 +35,7 @@ GYMFC = "linear head, no OU noise, gymfc reward (gymfc-ppo)"
 POWER = "the paper's method + a shaft-power charge (reward.power_weight; not the paper's reward)"
 GYMFC_POWER = "gymfc-ppo + integral 0.02 + a shaft-power charge"
 WIDE = "sigmoid widened to (-0.25, 1.25), OU noise, eeac reward (a diagnostic build)"
-BUDGET = "100 M steps, the learning rate annealed over all of them (best: the preset)"
+BUDGET = "100 M steps, the learning rate annealed over all of them (the previous best among them)"
 RESIDUAL = "the policy as a correction to a PID at base duty 0.5 ([residual]), best's settings"
 EFFICIENT = "the policy as a correction to the efficient PID (configs/pid-efficient.toml), best's settings"
 POINTS = [
@@ -85,7 +86,7 @@ POINTS = [
     ("widehead-power-10m", "widened+power0.03", "widened head, eeac-integral settings, power 0.03", WIDE, False),
     ("best-budget-100m", "lead", "power 0.03, 100 M", BUDGET, True),
     ("best-budget-100m", "eeac-power", "eeac-power, 100 M", BUDGET, True),
-    ("best-power-100m", "base", "best", BUDGET, True),
+    ("best-power-100m", "base", "previous best", BUDGET, True),
     ("best-residual-10m", "residual-t0.5-std0.1", "residual", RESIDUAL, False),
     ("best-residual-charge-10m", "residual-t0.5-c3", "residual, c 3", RESIDUAL, False),
     ("best-residual-charge2-10m", "residual-t0.5-c10", "residual, c 10", RESIDUAL, True),
@@ -98,10 +99,12 @@ POINTS = [
     ("best-efficient-charge-10m", "efficient-power0.01-c1", "on efficient, power 0.01, c 1", EFFICIENT, False),
     ("best-efficient-power-10m", "efficient-power0.03-c1", "on efficient, power 0.03, c 1", EFFICIENT, True),
     ("best-efficient-power-10m", "efficient-power0.03-c0.5", "on efficient, power 0.03, c 0.5", EFFICIENT, False),
+    ("best-efficient-100m", "efficient-power0.03-c1", "on efficient, c 1, 100 M", EFFICIENT, False),
+    ("best-efficient-100m", "efficient-power0.03-c0.5", "best (on efficient, c 0.5, 100 M)", EFFICIENT, True),
 ]
 # The points named on the motor-change panel, where the rest crowd.
-MOTOR_LABELS = {"paper", "eeac", "gymfc-ppo", "best", "residual, c 10", "residual, 100 M",
-                "on efficient, power 0.03, c 1"}
+MOTOR_LABELS = {"paper", "eeac", "gymfc-ppo", "previous best", "residual, c 10", "residual, 100 M",
+                "best (on efficient, c 0.5, 100 M)"}
 # The PID's gains around lower base duties (configs/pid-low-throttle.toml,
 # the same episodes; README, "Where the goal sits"): base duty, MAE, energy.
 PID_BASE = [(0.5, 0.376, 1.00), (0.4, 0.379, 0.81), (0.3, 0.388, 0.72), (0.25, 0.395, 0.70)]
@@ -164,7 +167,7 @@ def main():
                 ax.annotate(label, (e, m), textcoords="offset points", xytext=(-4, -12) if below else (6, 5),
                             ha="right" if below else "left", fontsize=8)
                 if label in MOTOR_LABELS:
-                    bx.annotate(label, (d, m), textcoords="offset points", xytext=(6, -10 if label == "best" else 4),
+                    bx.annotate(label, (d, m), textcoords="offset points", xytext=(6, -10 if label == "previous best" else 4),
                                 fontsize=8)
     pe = [p[2] for p in PID_BASE]
     pm = [p[1] / PID_BASE[0][1] for p in PID_BASE]
@@ -205,12 +208,60 @@ def main():
     fig.tight_layout()
     for ext in ("png", "svg"):
         fig.savefig(os.path.join(HERE, f"frontier.{ext}"), dpi=130)
+    corner(rows)
     with open(os.path.join(HERE, "frontier.csv"), "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["label", "sweep", "point", "seeds", "mae_over_pid", "mae_std", "energy_over_pid", "energy_std",
                     "motor_change_over_pid", "motor_change_std"])
         for r in rows:
             w.writerow([r[0], r[1], r[2], r[3]] + [f"{x:.4f}" for x in r[4:]])
+
+
+def corner(rows):
+    """The goal's corner of the motor-change panel, zoomed: filled markers
+    spend at most 0.7x the PID's energy, hollow ones more. Writes corner.png
+    and corner.svg."""
+    fig, ax = plt.subplots(figsize=(13, 6.5))
+    ax.add_patch(plt.Rectangle((0.8, 0.9), 0.2, 0.1, color="tab:green", alpha=0.15, lw=0))
+    ax.text(0.81, 0.905, "the goal: MAE ≤ PID, motor change ≤ PID\n(and energy ≤ 0.7 × PID: filled markers)",
+            fontsize=8, color="darkgreen")
+    families = {fam: (c, m) for fam, c, m in [(GYMFC, "tab:orange", "s"), (GYMFC_POWER, "tab:red", "v"),
+                                             (BUDGET, "tab:green", "*"), (RESIDUAL, "tab:brown", "X"),
+                                             (EFFICIENT, "tab:cyan", "X")]}
+    family_of = {(sweep, name): fam for sweep, name, _, fam, _ in POINTS}
+    named = {"previous best", "residual, 100 M", "best, std 0.5 to 0.05", "on efficient, power 0.03, c 1",
+             "on efficient, power 0.01, c 1", "on efficient, power 0.02, c 3", "on efficient, c 1, 100 M",
+             "best (on efficient, c 0.5, 100 M)"}
+    shown = set()
+    for label, sweep, name, n, m, ms, e, es, d, ds in rows:
+        fam = family_of[(sweep, name)]
+        if fam not in families or not (0.8 <= d <= 1.9 and 0.9 <= m <= 1.15):
+            continue
+        color, marker = families[fam]
+        ax.errorbar(d, m, xerr=ds, yerr=ms, fmt=marker, ms=8, capsize=2, lw=0.8, color=color,
+                    mfc=color if e <= 0.7 else "white", label=fam if fam not in shown else None)
+        shown.add(fam)
+        if label in named:
+            ax.annotate(f"{label} ({e:.2f}× energy)", (d, m), textcoords="offset points", xytext=(7, 3), fontsize=7)
+    em, ee, ed = PID_EFFICIENT
+    ax.plot([ed], [em], "*", color="black", ms=12, label="the efficient PID (command-limited, searched)")
+    ax.annotate(f"efficient PID ({ee:.2f}× energy)", (ed, em), textcoords="offset points", xytext=(7, -10), fontsize=7)
+    ax.plot([PID_BASE_MOTOR[0]], [1.0], "D", color="black", ms=6, label="the iris PID at base duty 0.5 and 0.25")
+    ax.plot([PID_BASE_MOTOR[3]], [PID_BASE[3][1] / PID_BASE[0][1]], "D", color="black", ms=6)
+    ax.annotate("PID 0.25 (0.70× energy)", (PID_BASE_MOTOR[3], PID_BASE[3][1] / PID_BASE[0][1]),
+                textcoords="offset points", xytext=(7, 3), fontsize=7)
+    ax.axhline(1.0, color="gray", lw=0.6, ls=":")
+    ax.axvline(1.0, color="gray", lw=0.6, ls=":")
+    ax.set_xlim(0.8, 1.9)
+    ax.set_ylim(0.9, 1.15)
+    ax.set_xlabel("mean motor change per ep episode / PID's")
+    ax.set_ylabel("ep MAE / PID's (actuator noise off)")
+    ax.set_title("the goal's corner: sweep episodes of seed 1 000 003, 3 training seeds per point", fontsize=9)
+    ax.legend(loc="upper left", fontsize=7, bbox_to_anchor=(1.01, 1.0))
+    ax.grid(True, lw=0.3)
+    fig.tight_layout()
+    for ext in ("png", "svg"):
+        fig.savefig(os.path.join(HERE, f"corner.{ext}"), dpi=130)
 
 
 if __name__ == "__main__":
