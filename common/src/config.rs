@@ -195,7 +195,8 @@ mod tests {
         let mut want = Config::preset("gymfc-ppo").expect("gymfc-ppo preset");
         want.obs.error_integral = true;
         want.obs.integral_limit_rad = 0.02;
-        want.ppo.log_std_init = -2.302585092994046;
+        // ln 0.1 as the sweep that chose it wrote it (configs/best.toml).
+        want.ppo.log_std_init = -std::f64::consts::LN_10;
         want.reward.power_weight = 0.03;
         want.reward.command_change_weight = 0.5;
         let efficient = Config::from_toml_str(include_str!("../../configs/pid-efficient.toml")).expect("valid").pid;
