@@ -442,8 +442,7 @@ impl Learner {
         // the update, so the next rollout explores with it and the next
         // update trains at the std its data was drawn with.
         if let Some(log_std) = ppo.scheduled_log_std(self.global_step, self.config.run.total_steps) {
-            let range = self.agent.policy.log_std_range();
-            self.agent.policy.params_mut()[range].fill(log_std as f32);
+            self.agent.policy.set_log_std(log_std as f32);
         }
         stats.policy_version = self.version;
         stats.global_step = self.global_step;

@@ -376,6 +376,12 @@ impl<T: Real> Policy<T> {
         &self.params[self.log_std_range()]
     }
 
+    /// Sets every motor's `log_std` to `value` (a scheduled exploration std).
+    pub fn set_log_std(&mut self, value: T) {
+        let range = self.log_std_range();
+        self.params[range].fill(value);
+    }
+
     /// Runs the MLP on `obs` (`B × obs_dim`) and returns its output `z`
     /// (`B × ACT_DIM`, before the head), keeping the activations.
     ///

@@ -144,7 +144,6 @@ pub(super) fn policy_adam_step(pi: &mut PolicySide<'_>, log_std_min: Option<f64>
     // only while its moments are, and the invariants should not rest on that.
     pi.policy.blind_inputs(pi.critic_inputs.clone());
     if let Some(log_std) = pi.scheduled_log_std {
-        let range = pi.policy.log_std_range();
-        pi.policy.params_mut()[range].fill(log_std);
+        pi.policy.set_log_std(log_std);
     }
 }
