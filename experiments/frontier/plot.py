@@ -102,6 +102,17 @@ POINTS = [
     ("best-efficient-100m", "efficient-power0.03-c1", "on efficient, c 1, 100 M", EFFICIENT, False),
     ("best-efficient-100m", "efficient-power0.03-c0.5", "best (on efficient, c 0.5, 100 M)", EFFICIENT, True),
 ]
+# Each family's colour and marker, in the legend's order.
+FAMILIES = [
+    (PAPER_METHOD, "tab:blue", "o"),
+    (GYMFC, "tab:orange", "s"),
+    (POWER, "tab:purple", "^"),
+    (GYMFC_POWER, "tab:red", "v"),
+    (WIDE, "tab:gray", "P"),
+    (BUDGET, "tab:green", "*"),
+    (RESIDUAL, "tab:brown", "X"),
+    (EFFICIENT, "tab:cyan", "X"),
+]
 # The points named on the motor-change panel, where the rest crowd.
 MOTOR_LABELS = {"paper", "eeac", "gymfc-ppo", "previous best", "residual, c 10", "residual, 100 M",
                 "best (on efficient, c 0.5, 100 M)"}
@@ -141,16 +152,7 @@ def main():
     ax.add_patch(plt.Rectangle((0.45, 0.8), 0.25, 0.2, color="tab:green", alpha=0.15, lw=0))
     ax.text(0.47, 0.83, "the goal:\nMAE ≤ PID,\nenergy ≤ 0.7 × PID", fontsize=8, color="darkgreen")
     rows = []
-    for family, color, marker in [
-        (PAPER_METHOD, "tab:blue", "o"),
-        (GYMFC, "tab:orange", "s"),
-        (POWER, "tab:purple", "^"),
-        (GYMFC_POWER, "tab:red", "v"),
-        (WIDE, "tab:gray", "P"),
-        (BUDGET, "tab:green", "*"),
-        (RESIDUAL, "tab:brown", "X"),
-        (EFFICIENT, "tab:cyan", "X"),
-    ]:
+    for family, color, marker in FAMILIES:
         first = True
         for sweep, name, label, fam, note in POINTS:
             if fam != family:
@@ -184,14 +186,7 @@ def main():
     ax.plot([ee], [em], "*", color="black", ms=11, label="the efficient PID (command-limited, searched)")
     bx.plot([ed], [em], "*", color="black", ms=11)
     bx.annotate("efficient PID", (ed, em), textcoords="offset points", xytext=(-8, -12), ha="right", fontsize=8)
-    bx.axhline(1.0, color="gray", lw=0.6, ls=":")
-    bx.axvline(1.0, color="gray", lw=0.6, ls=":")
-    bx.set_xlim(0.5, 3.0)
-    bx.set_ylim(0.78, 2.1)
-    bx.set_xlabel("mean motor change per ep episode / PID's")
-    bx.set_ylabel("ep MAE / PID's (actuator noise off)")
-    bx.set_title("the same points: tracking against motor change", fontsize=9)
-    bx.grid(True, lw=0.3)
+    motor_axes(bx, (0.5, 3.0), (0.78, 2.1), "the same points: tracking against motor change")
     ax.axhline(1.0, color="gray", lw=0.6, ls=":")
     ax.axvline(0.7, color="gray", lw=0.6, ls=":")
     ax.set_xscale("log")
@@ -217,6 +212,18 @@ def main():
             w.writerow([r[0], r[1], r[2], r[3]] + [f"{x:.4f}" for x in r[4:]])
 
 
+def motor_axes(ax, xlim, ylim, title):
+    """Limits, labels, the PID's lines and the grid of an MAE-motor change plane."""
+    ax.axhline(1.0, color="gray", lw=0.6, ls=":")
+    ax.axvline(1.0, color="gray", lw=0.6, ls=":")
+    ax.set_xlim(*xlim)
+    ax.set_ylim(*ylim)
+    ax.set_xlabel("mean motor change per ep episode / PID's")
+    ax.set_ylabel("ep MAE / PID's (actuator noise off)")
+    ax.set_title(title, fontsize=9)
+    ax.grid(True, lw=0.3)
+
+
 def corner(rows):
     """The goal's corner of the motor-change panel, zoomed: filled markers
     spend at most 0.7x the PID's energy, hollow ones more. Writes corner.png
@@ -225,9 +232,7 @@ def corner(rows):
     ax.add_patch(plt.Rectangle((0.8, 0.9), 0.2, 0.1, color="tab:green", alpha=0.15, lw=0))
     ax.text(0.81, 0.905, "the goal: MAE ≤ PID, motor change ≤ PID\n(and energy ≤ 0.7 × PID: filled markers)",
             fontsize=8, color="darkgreen")
-    families = {fam: (c, m) for fam, c, m in [(GYMFC, "tab:orange", "s"), (GYMFC_POWER, "tab:red", "v"),
-                                             (BUDGET, "tab:green", "*"), (RESIDUAL, "tab:brown", "X"),
-                                             (EFFICIENT, "tab:cyan", "X")]}
+    families = {fam: (c, m) for fam, c, m in FAMILIES if fam in (GYMFC, GYMFC_POWER, BUDGET, RESIDUAL, EFFICIENT)}
     family_of = {(sweep, name): fam for sweep, name, _, fam, _ in POINTS}
     named = {"previous best", "residual, 100 M", "best, std 0.5 to 0.05", "on efficient, power 0.03, c 1",
              "on efficient, power 0.01, c 1", "on efficient, power 0.02, c 3", "on efficient, c 1, 100 M",
@@ -250,15 +255,9 @@ def corner(rows):
     ax.plot([PID_BASE_MOTOR[3]], [PID_BASE[3][1] / PID_BASE[0][1]], "D", color="black", ms=6)
     ax.annotate("PID 0.25 (0.70× energy)", (PID_BASE_MOTOR[3], PID_BASE[3][1] / PID_BASE[0][1]),
                 textcoords="offset points", xytext=(7, 3), fontsize=7)
-    ax.axhline(1.0, color="gray", lw=0.6, ls=":")
-    ax.axvline(1.0, color="gray", lw=0.6, ls=":")
-    ax.set_xlim(0.8, 1.9)
-    ax.set_ylim(0.9, 1.15)
-    ax.set_xlabel("mean motor change per ep episode / PID's")
-    ax.set_ylabel("ep MAE / PID's (actuator noise off)")
-    ax.set_title("the goal's corner: sweep episodes of seed 1 000 003, 3 training seeds per point", fontsize=9)
+    motor_axes(ax, (0.8, 1.9), (0.9, 1.15),
+               "the goal's corner: sweep episodes of seed 1 000 003, 3 training seeds per point")
     ax.legend(loc="upper left", fontsize=7, bbox_to_anchor=(1.01, 1.0))
-    ax.grid(True, lw=0.3)
     fig.tight_layout()
     for ext in ("png", "svg"):
         fig.savefig(os.path.join(HERE, f"corner.{ext}"), dpi=130)
