@@ -7,7 +7,8 @@ energy and motor change.
     EEAC=target/release/eeac experiments/pid-search/search.py --out efficient.toml
 
 Objective, on the episodes of seed 11 (16 `ep`, 6 `step`, 4 `hold`,
-actuator noise off; none of the sweeps' 1 000 003, the checkpoint
+actuator noise off; `--seed` and `--episodes` change them, and `--start`
+starts from a PID file's `[pid]` table instead of the `iris` gains; none of the sweeps' 1 000 003, the checkpoint
 selection's 2 000 003 or the held-out 5 000 011): the largest of the three
 suites' MAE ratios to the `iris` PID at base duty 0.5 on the same
 episodes, plus 5 x every excess of a suite's energy ratio over --energy-cap
@@ -23,20 +24,24 @@ lowers the objective. The stage `limit` adds a command limit of 1 on
 every axis (roll and pitch share one), which changes little until a later
 stage lowers it (a command beyond 1 is one the mixer scales down anyway,
 though cutting roll and pitch both can change their ratio), so the
-objective is evaluated again there. The same stages give the same search.
+objective is evaluated again there; a point that has a limit already skips
+it. The same stages give the same search.
 Progress goes to stderr; the result is written as a `[pid]` table.
 """
-import argparse, atexit, json, math, os, random, shutil, subprocess, sys, tempfile
+import argparse, atexit, json, math, os, random, shutil, subprocess, sys, tempfile, tomllib
 
 ap = argparse.ArgumentParser()
 ap.add_argument("--out", required=True)
 ap.add_argument("--stages", default="500:0.3:1,1500:0.4:4,limit,1500:0.25:6,3000:0.35:8")
 ap.add_argument("--energy-cap", type=float, default=0.68)
 ap.add_argument("--motor-cap", type=float, default=0.97)
+ap.add_argument("--seed", type=int, default=11, help="the episodes' seed")
+ap.add_argument("--episodes", default="ep=16,step=6,hold=4", help="episodes per suite")
+ap.add_argument("--start", help="a TOML file whose [pid] table is the first point (default: the iris gains at base duty 0.25)")
 args = ap.parse_args()
 EEAC = os.environ.get("EEAC", "eeac")
-EPISODES_SEED = 11
-SUITES = [("ep", 16), ("step", 6), ("hold", 4)]
+EPISODES_SEED = args.seed
+SUITES = [(s, int(n)) for s, n in (item.split("=") for item in args.episodes.split(","))]
 IRIS = dict(rp=15.1875, ri=384.433594, rd=0.648732, pp=15.0, pi=384.433594, pd=0.648732,
             yp=45.5625, yi=50.0, yd=0.34599, thr=0.5, il=0.3)
 work = tempfile.mkdtemp()
@@ -75,10 +80,24 @@ def objective(p):
     return max(r[0] for r in ratios.values()) + 5.0 * excess, ratios
 
 
-point = dict(IRIS, thr=0.25)
+def start(path):
+    with open(path, "rb") as f:
+        pid = tomllib.load(f)["pid"]
+    p = dict(rp=pid["roll"][0], ri=pid["roll"][1], rd=pid["roll"][2], pp=pid["pitch"][0], pi=pid["pitch"][1],
+             pd=pid["pitch"][2], yp=pid["yaw"][0], yi=pid["yaw"][1], yd=pid["yaw"][2], thr=pid["throttle"],
+             il=pid["integral_limit"])
+    if "command_limit" in pid:
+        p.update(lr=pid["command_limit"][0], ly=pid["command_limit"][2])
+    return p
+
+
+point = start(args.start) if args.start else dict(IRIS, thr=0.25)
 value, ratios = objective(point)
+print(f"start: objective {value:.4f}", file=sys.stderr, flush=True)
 for stage in args.stages.split(","):
     if stage == "limit":
+        if "lr" in point:
+            continue
         point = dict(point, lr=1.0, ly=1.0)
         value, ratios = objective(point)
         continue
@@ -101,9 +120,10 @@ for stage in args.stages.split(","):
             print(f"stage {stage} trial {t}: objective {v:.4f} (MAE/energy/motor change: {shown})",
                   file=sys.stderr, flush=True)
 with open(args.out, "w") as f:
-    f.write(f"# experiments/pid-search/search.py --stages {args.stages} "
-            f"--energy-cap {args.energy_cap} --motor-cap {args.motor_cap}\n")
-    f.write("# On its search episodes (seed 11), MAE / energy / motor change against the `iris` PID:\n")
+    f.write(f"# experiments/pid-search/search.py --stages {args.stages} --energy-cap {args.energy_cap} "
+            f"--motor-cap {args.motor_cap} --seed {args.seed} --episodes {args.episodes}"
+            + (f" --start {args.start}" if args.start else "") + "\n")
+    f.write(f"# On its search episodes (seed {args.seed}), MAE / energy / motor change against the `iris` PID:\n")
     for s, (a, b, c) in ratios.items():
         f.write(f"#   {s}: {a:.3f} / {b:.3f} / {c:.3f}\n")
     f.write(table(point, "efficient"))
