@@ -262,6 +262,20 @@ pub fn mix(throttle: f64, axis: [f64; 3]) -> ([f64; 4], bool) {
     (delta.map(|d| (throttle + shift + d).clamp(0.0, 1.0)), saturated)
 }
 
+/// What one [`PidController::update`] did besides giving its duties: the
+/// events its anti-windup reacts to, and what it did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct PidStep {
+    /// Whether a command limit cut at least one axis' command.
+    pub limited: bool,
+    /// Whether the step counted as saturated: the mixer saturated or a
+    /// command was cut.
+    pub saturated: bool,
+    /// Per axis, whether the integrator kept its old value (saturated, and
+    /// integrating would have grown its magnitude).
+    pub held: [bool; 3],
+}
+
 /// A running PID controller.
 #[derive(Clone, Debug)]
 pub struct PidController {
@@ -274,12 +288,14 @@ pub struct PidController {
     /// Measured rate of the previous step, deg/s (`None` right after reset,
     /// when no derivative exists yet).
     prev_measured_deg_s: Option<[f64; 3]>,
+    /// What the last update did (all false after reset).
+    last_step: PidStep,
 }
 
 impl PidController {
     /// A controller with `gains` running every `dt_s` seconds.
     pub fn new(gains: PidGains, dt_s: f64) -> PidController {
-        PidController { gains, dt_s, integral_deg: [0.0; 3], prev_measured_deg_s: None }
+        PidController { gains, dt_s, integral_deg: [0.0; 3], prev_measured_deg_s: None, last_step: PidStep::default() }
     }
 
     /// The gains in use.
@@ -291,6 +307,14 @@ impl PidController {
     pub fn reset(&mut self) {
         self.integral_deg = [0.0; 3];
         self.prev_measured_deg_s = None;
+        self.last_step = PidStep::default();
+    }
+
+    /// What the last [`PidController::update`] did: whether a command was
+    /// cut, whether the step counted as saturated, and which integrators
+    /// were held.
+    pub fn last_step(&self) -> PidStep {
+        self.last_step
     }
 
     /// Motor duties for a rate error `target − measured` and the measured
@@ -327,15 +351,18 @@ impl PidController {
         }
         let (duty, mixer_saturated) = mix(self.gains.throttle, axis);
         let saturated = mixer_saturated || limited;
+        let mut held = [false; 3];
         for a in 0..3 {
             // Conditional integration: keep the new integral unless the mixer
             // saturated or a command was cut, and the integral grew in
             // magnitude.
             let grew = candidate[a].abs() > self.integral_deg[a].abs();
-            if !(saturated && grew) {
+            held[a] = saturated && grew;
+            if !held[a] {
                 self.integral_deg[a] = candidate[a];
             }
         }
+        self.last_step = PidStep { limited, saturated, held };
         duty
     }
 
@@ -466,6 +493,9 @@ mod tests {
             pid.update(e, [0.0; 3]);
         }
         assert_eq!(pid.integral_deg, [0.0; 3]);
+        // The step says so: cut, saturated, roll's integrator held (yaw has
+        // no I, so its integral grows, but it is held with every axis).
+        assert_eq!(pid.last_step(), PidStep { limited: true, saturated: true, held: [true, false, true] });
         // A limit no command reaches changes nothing, bit for bit.
         let loose = PidGains { command_limit: Some([10.0; 3]), ..gains.clone() };
         let free = PidGains { command_limit: None, ..gains };
@@ -502,5 +532,8 @@ mod tests {
             pid.update([10.0, 0.0, 0.0], [0.0; 3]);
         }
         assert_eq!(pid.integral_deg, [0.0; 3]);
+        assert_eq!(pid.last_step(), PidStep { limited: false, saturated: true, held: [true, false, false] });
+        pid.reset();
+        assert_eq!(pid.last_step(), PidStep::default());
     }
 }
