@@ -371,19 +371,6 @@ fn export_refuses_what_it_cannot_export_and_writes_nothing() {
     let said = stderr(&out);
     assert!(said.contains("obs.measured_rate and obs.duty_residual") && said.contains("ONNX"), "{said}");
     assert!(!dir.join("rate-c").exists(), "nothing is written on failure");
-    // A residual policy's duty holds a PID that the exports do not: both
-    // formats are refused, naming the key, and nothing is written. (Its
-    // run trained and `eeac eval` flew its checkpoint with a trace above.)
-    let (residual_dir, _) = trained_with_trace(&dir, "residual", "[residual]\nenabled = true\nthrottle = 0.3\n");
-    for (format, out, made) in [
-        ("onnx", dir.join("residual.onnx"), dir.join("residual.onnx")),
-        ("c", dir.join("residual-c/policy.c"), dir.join("residual-c")),
-    ] {
-        let result = try_export(&residual_dir, format, &out);
-        assert!(!result.status.success(), "a residual policy was exported as {format}");
-        assert!(stderr(&result).contains("residual.enabled"), "{format}: {}", stderr(&result));
-        assert!(!made.exists(), "nothing is written on failure ({format})");
-    }
     // A corrupt checkpoint is refused by its digest.
     let ckpt = run_dir.join("checkpoints/step-000002000.safetensors");
     let mut bytes = std::fs::read(&ckpt).expect("checkpoint");

@@ -34,13 +34,29 @@
 //! projections started at their biases, the gates `1 / (1 + expf(−a))`
 //! (the C library's `expf`, which eeac calls too), the candidate with
 //! `tanhf` (where eeac has its rational tanh), and `(1 − z)·n + z·h`.
+//!
+//! A residual policy (`residual.enabled`) carries its PID: `eeac_policy`
+//! then also takes the target rate in force (`const double target[3]`,
+//! rad/s) and the PID's state (`const double pid_in[EEAC_POLICY_PID_DIM]`)
+//! and gives the next state (`double pid_out[]`, which may be `pid_in`), in
+//! the layout of [`super::model::PID_STATE_DIM`]; `eeac_policy_state`
+//! holds it as `pid`, and `eeac_policy_step` takes the target too. The PID
+//! is the static function `residual_pid`, `common/src/pid.rs`'s step
+//! written out in `double`, operation for operation: the rate error and the
+//! measured rate `target − error` in deg/s, the derivative on the measured
+//! rate, the clamped integral, the command limit, the mixer with its yaw
+//! bisection (40 rounds) and its throttle shift, and the conditional
+//! integration; its duty is rounded to `float` and the network's output
+//! added to it in `float` before the clip to [0, 1], as the simulator adds
+//! them. Compiled without contraction, the PID's duty and state are eeac's
+//! bit for bit.
 
 use std::fmt::Write as _;
 
 use eeac_common::nn::Head;
 use eeac_common::observation::BASE_OBS_DIM;
 
-use super::model::PolicyModel;
+use super::model::{PID_STATE_DIM, PolicyModel, ResidualPid};
 
 /// The two generated files.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -56,6 +72,21 @@ fn literal(v: f32) -> String {
     // `{:e}` prints the shortest digits that round-trip, with an exponent,
     // which C reads as a decimal floating constant.
     format!("{v:e}f")
+}
+
+/// `v` as a C `double` literal that reads back to exactly `v`; an
+/// infinity as `HUGE_VAL` (`math.h`).
+fn literal_f64(v: f64) -> String {
+    match v {
+        f64::INFINITY => "HUGE_VAL".to_owned(),
+        f64::NEG_INFINITY => "-HUGE_VAL".to_owned(),
+        v => format!("{v:e}"),
+    }
+}
+
+/// A `static const double NAME[3]` definition of a per-axis constant.
+fn axes_f64(name: &str, values: [f64; 3]) -> String {
+    format!("static const double {name}[3] = {{{}}};", values.map(literal_f64).join(", "))
 }
 
 /// A C array initialiser of `values`, `per_line` to a line, indented.
@@ -132,6 +163,9 @@ fn preamble(model: &PolicyModel) -> String {
             " * eeac_policy_step keeps it in an eeac_policy_state, which eeac_policy_reset zeroes at each episode start."
         );
     }
+    if let Some(pid) = &model.residual {
+        s.push_str(&residual_preamble(model, pid));
+    }
     let _ = writeln!(s, " *");
     let _ = writeln!(
         s,
@@ -183,10 +217,83 @@ fn preamble(model: &PolicyModel) -> String {
     let _ = writeln!(s, " * Cost per call: {flops} floating-point operations (a multiply and an add per weight) and");
     let _ = writeln!(s, " *   {calls}. No allocation; nothing from libm but {activation}.");
     let _ = writeln!(s, " *");
+    if model.residual.is_some() {
+        let (base, round) = PID_OPERATIONS;
+        let _ = writeln!(
+            s,
+            " * The residual PID adds {} bytes of double constants and {} bytes of stack (residual_pid's locals and",
+            8 * pid_constants(model),
+            8 * PID_LOCALS + 4 * 4
+        );
+        let _ = writeln!(
+            s,
+            " *   its duty), and costs {base} double-precision operations per call, {} more on a step whose yaw the",
+            40 * round + 12
+        );
+        let _ = writeln!(
+            s,
+            " *   mixer cuts (40 bisection rounds); the caller keeps its state ({} bytes).",
+            8 * PID_STATE_DIM
+        );
+    }
     let _ =
         writeln!(s, " * Differences from eeac: eeac's own tanh is a rational approximation within 5.5e-8 of the exact");
     let _ = writeln!(s, " * value; this file calls tanhf. Build without -ffast-math so the sums keep their order.");
+    if model.residual.is_some() {
+        let _ = writeln!(
+            s,
+            " * The residual PID is eeac's arithmetic in double, operation for operation: its duty is eeac's exactly"
+        );
+        let _ = writeln!(s, " * when the compiler does not contract multiplies and adds (-std=c99 on gcc does not).");
+    }
     let _ = writeln!(s, " */");
+    s
+}
+
+/// Operations of `residual_pid` (additions, subtractions, multiplications
+/// and divisions in `double`; comparisons not counted): those of every
+/// step (13 per axis, 20 for the mixer's sums, one for the spread, 3 for
+/// the throttle shift and 8 for the duties), and those of one bisection
+/// round (2 for the yaw scale, 3 per motor, one for the spread), of which a
+/// step whose yaw the mixer cuts runs 40 and then 12 for its duties.
+const PID_OPERATIONS: (usize, usize) = (3 * 13 + 20 + 1 + 3 + 8, 2 + 4 * 3 + 1);
+
+/// `double` locals of `residual_pid`: the error, the measured rate, the
+/// integral and the command per axis, the roll-and-pitch part, the mixed
+/// change and a bisection trial per motor, and ten scalars.
+const PID_LOCALS: usize = 4 * 3 + 3 * 4 + 10;
+
+/// `double` constants of the residual PID: P, I, D and the integral bound
+/// per axis, the command limit per axis if any, the mixer's 12 signs, and
+/// the output scale, the base duty and degrees per radian.
+fn pid_constants(model: &PolicyModel) -> usize {
+    let limit = model.residual.as_ref().and_then(|p| p.gains.command_limit).map_or(0, |_| 3);
+    4 * 3 + limit + 12 + 3
+}
+
+/// The comment lines that say what a residual policy's PID is and what its
+/// inputs and state are.
+fn residual_preamble(model: &PolicyModel, pid: &ResidualPid) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        " * A residual policy: the duty is clip(u + a, 0, 1) per motor, u the duty of the PID below (computed in"
+    );
+    let _ = writeln!(
+        s,
+        " * double, rounded to float) and a the network's output, so eeac_policy also takes the target rate in force"
+    );
+    let _ = writeln!(
+        s,
+        " * and the PID's state pid_in (EEAC_POLICY_PID_DIM = {PID_STATE_DIM} doubles) and gives its next state pid_out."
+    );
+    if let Some(target) = model.target_layout() {
+        let _ = writeln!(s, " * Target:\n *   {target}.");
+    }
+    if let Some(layout) = model.pid_state_layout() {
+        let _ = writeln!(s, " * PID state layout:\n *   {layout}.");
+    }
+    let _ = writeln!(s, " * Residual PID:\n *   {}.", pid.describe());
     s
 }
 
@@ -203,6 +310,38 @@ struct Stateful {
 }
 
 fn stateful(model: &PolicyModel) -> Stateful {
+    if model.residual.is_none() {
+        return network_state(model);
+    }
+    // The network's own state, if any, then the PID's beside it.
+    let x = if model.has_obs_extensions() { "obs" } else { "base_obs" };
+    let mut st = if model.has_obs_extensions() || model.gru.is_some() {
+        network_state(model)
+    } else {
+        Stateful { fields: String::new(), reset: String::new(), step: format!("    eeac_policy({x}, duty);\n") }
+    };
+    let (call, residual_call) = match model.gru {
+        None => (
+            format!("    eeac_policy({x}, duty);\n"),
+            format!("    eeac_policy({x}, target, state->pid, duty, state->pid);\n"),
+        ),
+        Some(_) => (
+            format!("    eeac_policy({x}, state->h, duty, state->h);\n"),
+            format!("    eeac_policy({x}, state->h, target, state->pid, duty, state->h, state->pid);\n"),
+        ),
+    };
+    debug_assert!(st.step.contains(&call), "{}", st.step);
+    st.step = st.step.replace(&call, &residual_call);
+    st.fields.push_str(
+        "    /* The residual PID's state (layout above): 0 after eeac_policy_reset, then what the last step left. */\n    double pid[EEAC_POLICY_PID_DIM];\n",
+    );
+    st.reset.push_str("    for (k = 0; k < EEAC_POLICY_PID_DIM; ++k) {\n        state->pid[k] = 0.0;\n    }\n");
+    st
+}
+
+/// [`Stateful`] for the network's state: the observation's extensions,
+/// the recurrent state, or both.
+fn network_state(model: &PolicyModel) -> Stateful {
     let Some(g) = &model.gru else { return extensions(model) };
     let h = g.hidden;
     let field = format!(
@@ -335,6 +474,12 @@ pub fn generate(model: &PolicyModel, header_name: &str) -> CFiles {
             g.hidden
         );
     }
+    if model.residual.is_some() {
+        let _ = write!(
+            h,
+            "/* Values of the residual PID's state eeac_policy takes (pid_in) and gives (pid_out). */\n#define EEAC_POLICY_PID_DIM {PID_STATE_DIM}\n"
+        );
+    }
     if st.is_some() {
         let _ = write!(
             h,
@@ -343,7 +488,9 @@ pub fn generate(model: &PolicyModel, header_name: &str) -> CFiles {
             model.dt_s
         );
     }
-    if model.gru.is_none() {
+    if model.residual.is_some() {
+        let _ = write!(h, "\n{};\n", residual_signature(model, true));
+    } else if model.gru.is_none() {
         let _ = write!(
             h,
             "\n/* The deterministic duty of the four motors, each in [0, 1], for the raw observation obs\n   (layout above). Stateless, reentrant, no allocation. */\nvoid eeac_policy(const float obs[EEAC_POLICY_OBS_DIM], float duty[EEAC_POLICY_ACT_DIM]);\n"
@@ -359,7 +506,35 @@ pub fn generate(model: &PolicyModel, header_name: &str) -> CFiles {
              float duty[EEAC_POLICY_ACT_DIM], float h_out[EEAC_POLICY_H_DIM]);\n"
         );
     }
-    if let Some(st) = &st {
+    if let Some(st) = st.as_ref().filter(|_| model.residual.is_some()) {
+        let _ = write!(
+            h,
+            "\n/* What the policy remembers between control periods, kept exactly as eeac keeps it:\n   \
+             {}.\n   \
+             One per controlled vehicle; the caller owns it. */\n\
+             typedef struct {{\n{}}} eeac_policy_state;\n\n\
+             /* Starts an episode (arming, or a new target sequence): call before the first step. */\n\
+             void eeac_policy_reset(eeac_policy_state *state);\n\n\
+             /* One control period: base_obs is obs[0:7] (rate error in rad/s, rotor speeds / omega_max) and target\n   \
+             the target rate in force (rad/s; obs[0:3] is target - gyro).\n   \
+             {} come from state, which is then advanced. */\n\
+             void eeac_policy_step(eeac_policy_state *state, const float base_obs[EEAC_POLICY_BASE_OBS_DIM],\n                      \
+             const double target[3], float duty[EEAC_POLICY_ACT_DIM]);\n",
+            match (model.gru.is_some(), model.has_obs_extensions()) {
+                (false, false) => "its residual PID's state",
+                (false, true) => "its residual PID's state and what its observation remembers",
+                (true, false) => "its residual PID's state and its GRU's state",
+                (true, true) => "its residual PID's state, its GRU's state and what its observation remembers",
+            },
+            st.fields,
+            match (model.gru.is_some(), model.has_obs_extensions()) {
+                (false, false) => "The PID's state",
+                (false, true) => "The rest of the observation and the PID's state",
+                (true, false) => "The recurrent state and the PID's state",
+                (true, true) => "The rest of the observation, the recurrent state and the PID's state",
+            }
+        );
+    } else if let Some(st) = &st {
         let (what, rest) = match (model.gru.is_some(), model.has_obs_extensions()) {
             (false, _) => (
                 "What the observation remembers between control periods, kept exactly as the simulator\n   \
@@ -424,6 +599,10 @@ pub fn generate(model: &PolicyModel, header_name: &str) -> CFiles {
         );
     }
 
+    if let Some(pid) = &model.residual {
+        c.push_str(&residual_pid(pid));
+    }
+
     // The forward pass, layer by layer.
     let mut body = String::new();
     let mut buffers = vec![if model.gru.is_some() { "gru_h" } else { "x" }.to_owned()];
@@ -439,7 +618,16 @@ pub fn generate(model: &PolicyModel, header_name: &str) -> CFiles {
             g3 = 3 * g.hidden
         );
     }
+    if model.residual.is_some() {
+        let _ = writeln!(body, "    float pid_duty[EEAC_POLICY_ACT_DIM];");
+    }
     let _ = write!(body, "    float x[{dim}];\n    int i;\n    int j;\n\n");
+    if model.residual.is_some() {
+        body.push_str(
+            "    /* The residual PID's duty and next state; pid_in is read in full before pid_out is written. */\n    \
+             residual_pid(obs, target, pid_in, pid_duty, pid_out);\n",
+        );
+    }
     match &model.norm {
         Some(norm) => {
             let clip = literal(norm.clip);
@@ -470,7 +658,10 @@ pub fn generate(model: &PolicyModel, header_name: &str) -> CFiles {
                 }
                 None => String::new(),
             };
-            format!("{head}duty[j] = acc < 0.0f ? 0.0f : (acc > 1.0f ? 1.0f : acc);")
+            // A residual policy's output is a correction to the PID's duty,
+            // added in float as the simulator adds it.
+            let add = if model.residual.is_some() { "acc = pid_duty[j] + acc;\n        " } else { "" };
+            format!("{head}{add}duty[j] = acc < 0.0f ? 0.0f : (acc > 1.0f ? 1.0f : acc);")
         };
         let _ = write!(
             body,
@@ -478,17 +669,21 @@ pub fn generate(model: &PolicyModel, header_name: &str) -> CFiles {
             layer.n_out, layer.n_in
         );
     }
-    let signature = if model.gru.is_some() {
-        "void eeac_policy(const float obs[EEAC_POLICY_OBS_DIM], const float h_in[EEAC_POLICY_H_DIM],\n                 float duty[EEAC_POLICY_ACT_DIM], float h_out[EEAC_POLICY_H_DIM])"
+    let signature = if model.residual.is_some() {
+        residual_signature(model, false)
+    } else if model.gru.is_some() {
+        "void eeac_policy(const float obs[EEAC_POLICY_OBS_DIM], const float h_in[EEAC_POLICY_H_DIM],\n                 float duty[EEAC_POLICY_ACT_DIM], float h_out[EEAC_POLICY_H_DIM])".to_owned()
     } else {
-        "void eeac_policy(const float obs[EEAC_POLICY_OBS_DIM], float duty[EEAC_POLICY_ACT_DIM])"
+        "void eeac_policy(const float obs[EEAC_POLICY_OBS_DIM], float duty[EEAC_POLICY_ACT_DIM])".to_owned()
     };
     let _ = write!(c, "{signature}\n{{\n{body}}}\n");
     if let Some(st) = &st {
-        let counter = model.obs.error_integral || model.obs.previous_action || model.gru.is_some();
+        let counter =
+            model.obs.error_integral || model.obs.previous_action || model.gru.is_some() || model.residual.is_some();
+        let target = if model.residual.is_some() { "const double target[3], " } else { "" };
         let _ = write!(
             c,
-            "\nvoid eeac_policy_reset(eeac_policy_state *state)\n{{\n{}{}}}\n\nvoid eeac_policy_step(eeac_policy_state *state, const float base_obs[EEAC_POLICY_BASE_OBS_DIM],\n                      float duty[EEAC_POLICY_ACT_DIM])\n{{\n{}}}\n",
+            "\nvoid eeac_policy_reset(eeac_policy_state *state)\n{{\n{}{}}}\n\nvoid eeac_policy_step(eeac_policy_state *state, const float base_obs[EEAC_POLICY_BASE_OBS_DIM],\n                      {target}float duty[EEAC_POLICY_ACT_DIM])\n{{\n{}}}\n",
             if counter { "    int k;\n" } else { "" },
             st.reset,
             st.step
@@ -496,6 +691,216 @@ pub fn generate(model: &PolicyModel, header_name: &str) -> CFiles {
     }
     CFiles { header: h, source: c }
 }
+
+/// `eeac_policy`'s signature for a residual policy, with its comment when
+/// `declaration` (the header's), without a semicolon.
+fn residual_signature(model: &PolicyModel, declaration: bool) -> String {
+    let recurrent = model.gru.is_some();
+    let signature = if recurrent {
+        "void eeac_policy(const float obs[EEAC_POLICY_OBS_DIM], const float h_in[EEAC_POLICY_H_DIM],\n                 \
+         const double target[3], const double pid_in[EEAC_POLICY_PID_DIM], float duty[EEAC_POLICY_ACT_DIM],\n                 \
+         float h_out[EEAC_POLICY_H_DIM], double pid_out[EEAC_POLICY_PID_DIM])"
+    } else {
+        "void eeac_policy(const float obs[EEAC_POLICY_OBS_DIM], const double target[3],\n                 \
+         const double pid_in[EEAC_POLICY_PID_DIM], float duty[EEAC_POLICY_ACT_DIM],\n                 \
+         double pid_out[EEAC_POLICY_PID_DIM])"
+    };
+    if !declaration {
+        return signature.to_owned();
+    }
+    let state = if recurrent {
+        "and the states h_in and\n   \
+         pid_in, and the states h_out and pid_out the next period passes as its h_in and pid_in. h_in and\n   \
+         pid_in are all zeros at the first period of an episode; h_out may be h_in and pid_out pid_in (the\n   \
+         states are then advanced in place). Reentrant, no allocation."
+    } else {
+        "and the PID's state pid_in,\n   \
+         and the state pid_out the next period passes as its pid_in. pid_in is all zeros at the first period\n   \
+         of an episode; pid_out may be pid_in (the state is then advanced in place). Reentrant, no allocation."
+    };
+    format!(
+        "/* One control period of the residual policy: the deterministic duty of the four motors, each in [0, 1],\n   \
+         the PID's duty plus the network's output, for the raw observation obs (layout above), the target rate\n   \
+         in force target (rad/s, roll, pitch, yaw; obs[0:3] is target - gyro) {state} */\n{signature}"
+    )
+}
+
+/// The residual PID's constants and the static functions `pid_extent` and
+/// `residual_pid`, [`PidController::update`](eeac_common::pid::PidController::update)
+/// in C: every operation of `common/src/pid.rs` in `double`, in its order.
+fn residual_pid(pid: &ResidualPid) -> String {
+    let g = &pid.gains;
+    let mixer: Vec<String> =
+        eeac_common::pid::MIXER.iter().map(|row| format!("    {{{}}}", row.map(literal_f64).join(", "))).collect();
+    let mut c = String::new();
+    let _ = write!(
+        c,
+        "/* The residual PID (common/src/pid.rs), in double as eeac steps it: P, I and D per axis (roll, pitch, yaw)\n   \
+         on rates in deg/s. */\n{}\n{}\n{}\n\
+         /* Bound of each axis' integral of the error, deg: integral_limit / (I * output_scale); HUGE_VAL (no clamp)\n   \
+         on an axis with no I. */\n{}\n",
+        axes_f64("PID_KP", pid.gain(0)),
+        axes_f64("PID_KI", pid.gain(1)),
+        axes_f64("PID_KD", pid.gain(2)),
+        axes_f64("PID_INTEGRAL_BOUND_DEG", pid.integral_bound_deg()),
+    );
+    if let Some(limit) = g.command_limit {
+        let _ = write!(
+            c,
+            "/* Each axis' command limit before the mixer, duty (Betaflight's pidsum_limit). */\n{}\n",
+            axes_f64("PID_COMMAND_LIMIT", limit)
+        );
+    }
+    let _ = write!(
+        c,
+        "/* The mixer: duty change of each motor (1 front-left, 2 front-right, 3 rear-right, 4 rear-left) per unit\n   \
+         command on roll, pitch and yaw. */\nstatic const double PID_MIXER[4][3] = {{\n{}\n}};\n\
+         /* Duty per unit of PID output, the base duty the mixer works around, and degrees per radian (180 / pi in\n   \
+         double, as eeac converts). */\nstatic const double PID_OUTPUT_SCALE = {};\nstatic const double PID_THROTTLE = {};\n\
+         static const double PID_DEG_PER_RAD = {};\n\n",
+        mixer.join(",\n"),
+        literal_f64(g.output_scale),
+        literal_f64(g.throttle),
+        literal_f64(ResidualPid::DEG_PER_RAD),
+    );
+    c.push_str(PID_EXTENT);
+    let limit = if g.command_limit.is_some() { PID_LIMIT } else { "" };
+    let _ = write!(c, "{PID_HEAD}{limit}{PID_MIX}");
+    c
+}
+
+/// `pid_extent`: the smallest and the largest of four values, as `pid::mix`
+/// folds them.
+const PID_EXTENT: &str = "/* The smallest and the largest of four motors' values. */
+static void pid_extent(const double v[4], double *lo, double *hi)
+{
+    int i;
+    *lo = v[0];
+    *hi = v[0];
+    for (i = 1; i < 4; ++i) {
+        if (v[i] < *lo) {
+            *lo = v[i];
+        }
+        if (v[i] > *hi) {
+            *hi = v[i];
+        }
+    }
+}
+
+";
+
+/// `residual_pid` up to the axis commands.
+const PID_HEAD: &str =
+    "/* One step of the residual PID (PidController::update in common/src/pid.rs): its duty of the four motors,
+   rounded to float, for the rate error error_rad_s (obs[0:3]) and the target rate in force, and its next state
+   (layout above); pid_in is read in full before pid_out is written, so they may be the same array. */
+static void residual_pid(const float error_rad_s[3], const double target[3], const double pid_in[EEAC_POLICY_PID_DIM],
+                         float duty[EEAC_POLICY_ACT_DIM], double pid_out[EEAC_POLICY_PID_DIM])
+{
+    double e[3], measured[3], integral[3], axis[3];
+    double rp[4], delta[4], trial[4];
+    double error, rate_of_change, lo, hi, shift, spread, ok, too_much, k, d;
+    int saturated = 0;
+    int a, i, r;
+
+    /* Per axis: the error and the measured rate target - error in deg/s, the measured rate's derivative (none at
+       an episode's first step), the integral clamped to its bound, and the command. */
+    for (a = 0; a < 3; ++a) {
+        error = (double)error_rad_s[a];
+        e[a] = error * PID_DEG_PER_RAD;
+        measured[a] = (target[a] - error) * PID_DEG_PER_RAD;
+        rate_of_change = pid_in[6] != 0.0 ? (measured[a] - pid_in[3 + a]) / EEAC_POLICY_DT_S : 0.0;
+        integral[a] = pid_in[a] + e[a] * EEAC_POLICY_DT_S;
+        if (integral[a] < -PID_INTEGRAL_BOUND_DEG[a]) {
+            integral[a] = -PID_INTEGRAL_BOUND_DEG[a];
+        }
+        if (integral[a] > PID_INTEGRAL_BOUND_DEG[a]) {
+            integral[a] = PID_INTEGRAL_BOUND_DEG[a];
+        }
+        axis[a] = (PID_KP[a] * e[a] + PID_KI[a] * integral[a] - PID_KD[a] * rate_of_change) * PID_OUTPUT_SCALE;
+    }
+";
+
+/// `residual_pid`'s command limit.
+const PID_LIMIT: &str = "    /* The command limit: a step with an axis cut to it counts as saturated. */
+    for (a = 0; a < 3; ++a) {
+        if (axis[a] > PID_COMMAND_LIMIT[a]) {
+            axis[a] = PID_COMMAND_LIMIT[a];
+            saturated = 1;
+        } else if (axis[a] < -PID_COMMAND_LIMIT[a]) {
+            axis[a] = -PID_COMMAND_LIMIT[a];
+            saturated = 1;
+        }
+    }
+";
+
+/// `residual_pid` from the mixer on.
+const PID_MIX: &str = "    /* The mixer (pid::mix): roll and pitch, then yaw. */
+    for (i = 0; i < 4; ++i) {
+        rp[i] = PID_MIXER[i][0] * axis[0] + PID_MIXER[i][1] * axis[1];
+        delta[i] = rp[i] + PID_MIXER[i][2] * axis[2];
+    }
+    pid_extent(delta, &lo, &hi);
+    if (hi - lo > 1.0) {
+        /* More than the duty range: roll and pitch scaled down together if they alone span it, and yaw dropped;
+           otherwise yaw scaled down, by bisection, until the spread fits. */
+        saturated = 1;
+        pid_extent(rp, &lo, &hi);
+        spread = hi - lo;
+        if (spread >= 1.0) {
+            k = 1.0 / spread;
+            for (i = 0; i < 4; ++i) {
+                delta[i] = k * rp[i];
+            }
+        } else {
+            ok = 0.0;
+            too_much = 1.0;
+            for (r = 0; r < 40; ++r) {
+                k = 0.5 * (ok + too_much);
+                for (i = 0; i < 4; ++i) {
+                    trial[i] = rp[i] + k * PID_MIXER[i][2] * axis[2];
+                }
+                pid_extent(trial, &lo, &hi);
+                if (hi - lo <= 1.0) {
+                    ok = k;
+                } else {
+                    too_much = k;
+                }
+            }
+            for (i = 0; i < 4; ++i) {
+                delta[i] = rp[i] + ok * PID_MIXER[i][2] * axis[2];
+            }
+        }
+        pid_extent(delta, &lo, &hi);
+    }
+    /* The whole set shifted into [0, 1], moving the throttle as little as possible. */
+    if (PID_THROTTLE + lo < 0.0) {
+        shift = -(PID_THROTTLE + lo);
+    } else if (PID_THROTTLE + hi > 1.0) {
+        shift = 1.0 - (PID_THROTTLE + hi);
+    } else {
+        shift = 0.0;
+    }
+    if (shift != 0.0) {
+        saturated = 1;
+    }
+    for (i = 0; i < 4; ++i) {
+        d = PID_THROTTLE + shift + delta[i];
+        duty[i] = (float)(d < 0.0 ? 0.0 : (d > 1.0 ? 1.0 : d));
+    }
+    /* Conditional integration: on a saturated step an integrator keeps its value where the new one would be
+       larger in magnitude. Then the measured rate, for the next step's derivative. */
+    for (a = 0; a < 3; ++a) {
+        d = integral[a] < 0.0 ? -integral[a] : integral[a];
+        pid_out[a] = saturated && d > (pid_in[a] < 0.0 ? -pid_in[a] : pid_in[a]) ? pid_in[a] : integral[a];
+    }
+    for (a = 0; a < 3; ++a) {
+        pid_out[3 + a] = measured[a];
+    }
+    pid_out[6] = 1.0;
+}
+
+";
 
 /// A `static const float NAME[rows][cols]` definition of the row-major
 /// `values`.
@@ -539,7 +944,7 @@ mod tests {
     use sha2::{Digest, Sha256};
 
     use super::super::model::Norm;
-    use super::super::model::tests::{gru_model, model};
+    use super::super::model::tests::{best_pid, gru_model, model, residual_model};
     use super::*;
 
     /// `m` observing every extension the C step function builds (the
@@ -655,5 +1060,87 @@ mod tests {
         assert!(files.source.contains("eeac_policy(obs, state->h, duty, state->h);"));
         assert!(!files.source.contains("eeac_policy(obs, duty);"));
         assert!(files.source.contains("static const float GRU_W_IH[24][28]"));
+    }
+
+    #[test]
+    fn a_residual_policy_carries_its_pid_and_its_state() {
+        let pid = best_pid();
+        let m = residual_model(pid.clone());
+        let files = generate(&m, "eeac_policy.h");
+        let (h, c) = (&files.header, &files.source);
+        assert!(h.contains("#define EEAC_POLICY_PID_DIM 7") && h.contains("#define EEAC_POLICY_DT_S 0.001"), "{h}");
+        assert!(
+            h.contains(
+                "void eeac_policy(const float obs[EEAC_POLICY_OBS_DIM], const double target[3],\n                 \
+                 const double pid_in[EEAC_POLICY_PID_DIM], float duty[EEAC_POLICY_ACT_DIM],\n                 \
+                 double pid_out[EEAC_POLICY_PID_DIM]);"
+            ),
+            "{h}"
+        );
+        assert!(h.contains("pid_in is all zeros at the first period\n   of an episode"), "{h}");
+        // Without extensions or a GRU, the state is the PID's alone.
+        assert!(
+            h.contains("    double pid[EEAC_POLICY_PID_DIM];\n} eeac_policy_state;") && !h.contains("int started;")
+        );
+        assert!(h.contains("const double target[3], float duty[EEAC_POLICY_ACT_DIM]);"), "{h}");
+        assert!(c.contains("eeac_policy(base_obs, target, state->pid, duty, state->pid);"), "{c}");
+        assert!(c.contains("state->pid[k] = 0.0;"));
+        // The PID's constants, each reading back to the gains exactly.
+        let g = &pid.gains;
+        for (name, values) in [
+            ("PID_KP", pid.gain(0)),
+            ("PID_KI", pid.gain(1)),
+            ("PID_KD", pid.gain(2)),
+            ("PID_INTEGRAL_BOUND_DEG", pid.integral_bound_deg()),
+            ("PID_COMMAND_LIMIT", g.command_limit.expect("best's PID is limited")),
+        ] {
+            let line = c.lines().find(|l| l.starts_with(&format!("static const double {name}[3] = {{"))).expect(name);
+            let inner = line.split_once('{').and_then(|(_, r)| r.split_once('}')).expect("an initialiser").0;
+            let back: Vec<f64> = inner.split(", ").map(|v| v.parse().expect("a number")).collect();
+            assert_eq!(back, values, "{line}");
+        }
+        for (name, v) in [
+            ("PID_OUTPUT_SCALE", g.output_scale),
+            ("PID_THROTTLE", 0.300969),
+            ("PID_DEG_PER_RAD", 180.0 / std::f64::consts::PI),
+        ] {
+            assert!(c.contains(&format!("static const double {name} = {};", literal_f64(v))), "{name}");
+        }
+        // The PID first, then the network's correction added in float and clipped.
+        assert!(c.contains("    residual_pid(obs, target, pid_in, pid_duty, pid_out);\n"), "{c}");
+        assert!(
+            c.contains("acc = pid_duty[j] + acc;\n        duty[j] = acc < 0.0f ? 0.0f : (acc > 1.0f ? 1.0f : acc);")
+        );
+        assert!(c.contains("for (r = 0; r < 40; ++r) {") && c.contains("if (axis[a] > PID_COMMAND_LIMIT[a]) {"));
+        // The preamble says what the PID is and costs.
+        assert!(c.contains(" * Residual PID:\n *   PID 'efficient' on rates in deg/s"), "{}", &c[..4000]);
+        assert!(c.contains("adds 240 bytes of double constants and 288 bytes of stack"), "{}", &c[..4000]);
+        assert!(c.contains("costs 71 double-precision operations per call, 612 more"), "{}", &c[..4000]);
+        assert!(c.contains("the caller keeps its state (56 bytes)"));
+
+        // Without a command limit, no limit's code; an axis without I has
+        // no clamp (HUGE_VAL).
+        let mut free = pid.clone();
+        free.gains.command_limit = None;
+        free.gains.yaw[1] = 0.0;
+        let files = generate(&residual_model(free), "eeac_policy.h");
+        assert!(!files.source.contains("PID_COMMAND_LIMIT") && files.source.contains(", HUGE_VAL};"));
+        assert!(files.source.contains("adds 216 bytes of double constants"));
+
+        // Recurrent, with every extension the step function builds: all
+        // three states, and eeac_policy takes and gives both of its own.
+        let mut gru = extended(gru_model(8, true));
+        gru.residual = Some(pid);
+        let files = generate(&gru, "eeac_policy.h");
+        let (h, c) = (&files.header, &files.source);
+        assert!(h.contains(
+            "void eeac_policy(const float obs[EEAC_POLICY_OBS_DIM], const float h_in[EEAC_POLICY_H_DIM],\n                 \
+             const double target[3], const double pid_in[EEAC_POLICY_PID_DIM], float duty[EEAC_POLICY_ACT_DIM],\n                 \
+             float h_out[EEAC_POLICY_H_DIM], double pid_out[EEAC_POLICY_PID_DIM]);"
+        ));
+        assert!(h.contains("int started;") && h.contains("float h[EEAC_POLICY_H_DIM];") && h.contains("double pid["));
+        assert!(h.contains("its residual PID's state, its GRU's state and what its observation remembers"), "{h}");
+        assert!(c.contains("eeac_policy(obs, state->h, target, state->pid, duty, state->h, state->pid);"), "{c}");
+        assert!(c.contains("state->previous_duty[k] = duty[k];"));
     }
 }

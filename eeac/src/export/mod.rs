@@ -16,6 +16,13 @@
 //! `eeac_policy_state` in C), which the caller zeroes at the start of each
 //! episode and otherwise feeds back, as `eeac eval` does
 //! ([`PolicyModel::state_layout`]).
+//!
+//! So does a residual policy (`residual.enabled`): its duty is its PID's
+//! plus the network's output, and both exports hold the PID. They then also
+//! take the target rate in force (`target`) and the PID's state (`pid_in`,
+//! returned as `pid_out`; `eeac_policy_state`'s `pid` in C), which the
+//! caller zeroes at the start of each episode and otherwise feeds back
+//! ([`PolicyModel::pid_state_layout`]).
 
 use std::path::{Path, PathBuf};
 
@@ -96,6 +103,14 @@ pub fn run(args: ExportArgs) -> Result<()> {
     }
     if let Some(layout) = model.state_layout() {
         println!("the policy is recurrent: the caller keeps its state between calls:\n{layout}");
+    }
+    if let (Some(pid), Some(target), Some(layout)) = (&model.residual, model.target_layout(), model.pid_state_layout())
+    {
+        println!(
+            "the policy is a correction to a PID, which the export holds: the caller passes the target rate and \
+             keeps the PID's state between calls:\n{target}\n{layout}\nthe {}",
+            pid.describe()
+        );
     }
     Ok(())
 }

@@ -10,6 +10,17 @@
 //! a zero state and carries the state from step to step; an exported model
 //! therefore takes the state as an input and returns the next one, and its
 //! caller zeroes it at the start of each episode.
+//!
+//! A residual policy (`residual.enabled`) is the same model with a
+//! [`ResidualPid`] beside the network: the duty the simulator applies is
+//! that PID's mixed duty plus the network's output, clipped to [0, 1]
+//! (`add_residual_pid` in `common/src/env.rs`). The PID steps exactly as
+//! `common/src/pid.rs` steps it: in `f64`, on the observed rate error
+//! `obs[0:3]` and the measured rate `target − obs[0:3]`, with the target
+//! in force, and its duty rounded to `f32` before the network's `f32`
+//! output is added. Its state (the integrators, the previous measured
+//! rate and whether there is one) is an input and an output of an
+//! exported model, as a GRU's is, in the layout of [`PID_STATE_DIM`].
 
 use anyhow::{Result, bail};
 use eeac_common::agent::Agent;
@@ -17,6 +28,7 @@ use eeac_common::checkpoint::Checkpoint;
 use eeac_common::nn::{Head, SIGMOID_PREACT_LIMIT};
 use eeac_common::obs_norm;
 use eeac_common::observation::{BASE_OBS_DIM, ObsConfig};
+use eeac_common::pid::PidGains;
 
 /// One affine layer of the policy MLP.
 #[derive(Clone, Debug, PartialEq)]
@@ -75,6 +87,63 @@ pub struct Norm {
     pub clip: f32,
 }
 
+/// Values of a residual PID's state (`pid_in`, `pid_out`), all `f64`:
+/// `[0:3]` the integral of the rate error per axis, deg (the controller's
+/// integrator); `[3:6]` the measured rate of the previous step per axis,
+/// deg/s (the derivative's memory); `[6]` 1 once a step has been taken, 0
+/// at the start of an episode (no derivative at the first step). All zeros
+/// is the state of a reset controller.
+pub const PID_STATE_DIM: usize = 7;
+
+/// The PID a residual policy's action is added to (`[residual]`), with the
+/// run's `residual.throttle` as its base duty.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ResidualPid {
+    /// Gains, output scale, base duty, integral limit and command limit.
+    pub gains: PidGains,
+}
+
+impl ResidualPid {
+    /// Degrees per radian as `f64::to_degrees` multiplies by (180/π rounded
+    /// to `f64`), which turns the rates into the gains' deg/s.
+    pub const DEG_PER_RAD: f64 = 180.0 / std::f64::consts::PI;
+
+    /// Term `term` (0 P, 1 I, 2 D) of each axis, roll, pitch, yaw.
+    pub fn gain(&self, term: usize) -> [f64; 3] {
+        std::array::from_fn(|a| self.gains.axis(a)[term])
+    }
+
+    /// Per axis, the bound of the integral of the error, deg:
+    /// `integral_limit / (I · output_scale)`, so that the integral term
+    /// stays within `integral_limit` of duty; infinite on an axis with no I,
+    /// whose integral the controller does not clamp.
+    pub fn integral_bound_deg(&self) -> [f64; 3] {
+        let (limit, scale) = (self.gains.integral_limit, self.gains.output_scale);
+        self.gain(1).map(|i| if i > 0.0 { limit / (i * scale) } else { f64::INFINITY })
+    }
+
+    /// What the PID is and does, one paragraph.
+    pub fn describe(&self) -> String {
+        let g = &self.gains;
+        let limit = match g.command_limit {
+            None => "no command limit but the mixer's".to_owned(),
+            Some(l) => format!(
+                "each axis command cut to +-{l:?} duty (roll, pitch, yaw) before the mixer, a cut step counting as \
+                 saturated"
+            ),
+        };
+        format!(
+            "PID '{}' on rates in deg/s, P, I, D roll {:?}, pitch {:?}, yaw {:?}, output scale {:?} duty per unit, \
+             base duty {:?}, each integral term within +-{:?} duty; the derivative on the measured rate target - \
+             obs[0:3] (none at an episode's first step); {limit}; mixed around the base duty as the simulator \
+             mixes it (roll and pitch kept before yaw, then the throttle shifted into [0, 1]); while the mixer \
+             saturates or a command is cut, every integrator keeps its value where integrating would grow it; \
+             computed in float64 and its duty rounded to float32",
+            g.name, g.roll, g.pitch, g.yaw, g.output_scale, g.throttle, g.integral_limit
+        )
+    }
+}
+
 /// Everything an exported model is made of.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PolicyModel {
@@ -93,6 +162,9 @@ pub struct PolicyModel {
     pub gru: Option<GruLayer>,
     /// The MLP, input first; every layer but the last is followed by tanh.
     pub layers: Vec<Layer>,
+    /// The PID whose duty the network's output is added to, if the policy
+    /// is a residual one.
+    pub residual: Option<ResidualPid>,
     /// The normalisation, if the run normalised observations.
     pub norm: Option<Norm>,
     /// Environment steps the checkpoint had trained.
@@ -111,12 +183,6 @@ impl PolicyModel {
     /// The model of a verified checkpoint whose file is called `source`.
     pub fn from_checkpoint(checkpoint: &Checkpoint, source: &str) -> Result<PolicyModel> {
         let (agent, config) = Agent::from_checkpoint(checkpoint)?;
-        if config.residual.enabled {
-            bail!(
-                "a policy trained with residual.enabled cannot be exported: its duty is a PID's output plus the \
-                 network's, and the ONNX and C exports hold the network alone"
-            );
-        }
         let mlp = agent.policy.mlp();
         let params = agent.policy.params();
         let mut layers: Vec<Layer> = (0..mlp.num_layers())
@@ -181,6 +247,7 @@ impl PolicyModel {
             ],
             gru,
             layers,
+            residual: config.residual.pid().map(|gains| ResidualPid { gains }),
             norm,
             step: checkpoint.meta.step,
             policy_version: checkpoint.meta.policy_version,
@@ -207,12 +274,18 @@ impl PolicyModel {
         self.obs_dim() > BASE_OBS_DIM
     }
 
+    /// Values of the residual PID's state the model takes and returns
+    /// (`pid_in`, `pid_out`): [`PID_STATE_DIM`], 0 for a policy without one.
+    pub fn pid_state_dim(&self) -> usize {
+        if self.residual.is_some() { PID_STATE_DIM } else { 0 }
+    }
+
     /// Whether the caller keeps state between calls: the observation's
-    /// extensions, or a recurrent policy's state, which is an input and an
-    /// output of every call and which the caller zeroes at the start of
-    /// each episode.
+    /// extensions, or a recurrent policy's state or a residual PID's, which
+    /// are inputs and outputs of every call and which the caller zeroes at
+    /// the start of each episode.
     pub fn has_state(&self) -> bool {
-        self.has_obs_extensions() || self.gru.is_some()
+        self.has_obs_extensions() || self.gru.is_some() || self.residual.is_some()
     }
 
     /// The sigmoid head's pre-activation clamp, if the head is the sigmoid.
@@ -257,6 +330,31 @@ impl PolicyModel {
             "h_in[0:{h}], h_out[0:{h}]: the GRU's state, {h} values (input and output of every call): h_in is 0 at \
              the first step of an episode, which the caller zeroes at every episode start, then the h_out this \
              model returned at the previous step"
+        ))
+    }
+
+    /// What a residual model's target input is, one line; `None` for a
+    /// policy without a residual PID.
+    pub fn target_layout(&self) -> Option<String> {
+        self.residual.as_ref()?;
+        Some(
+            "target[0:3]: the target body rate in force, roll, pitch, yaw (rad/s, body frame FRD, float64), of which \
+             obs[0:3] is the error target - gyro; the PID's derivative acts on the measured rate target - obs[0:3]"
+                .to_owned(),
+        )
+    }
+
+    /// What a residual model's PID state is and what the caller does with
+    /// it, one line; `None` for a policy without a residual PID.
+    pub fn pid_state_layout(&self) -> Option<String> {
+        self.residual.as_ref()?;
+        let n = PID_STATE_DIM;
+        Some(format!(
+            "pid_in[0:{n}], pid_out[0:{n}]: the residual PID's state, {n} values, float64 (input and output of every \
+             call): [0:3] the integral of the rate error, deg, per axis, [3:6] the measured rate of the previous \
+             step, deg/s, per axis, [6] 1 once a step has been taken; pid_in is 0 at the first step of an episode, \
+             which the caller zeroes at every episode start, then the pid_out this model returned at the previous \
+             step"
         ))
     }
 
@@ -345,7 +443,7 @@ impl PolicyModel {
             if self.norm.is_some() { "baked in" } else { "off in this run" },
             self.dt_s
         );
-        match &self.gru {
+        let text = match &self.gru {
             None => format!(
                 "{provenance}: raw observation [N, {}] to the deterministic PWM duty [N, 4] in [0, 1]; {rest}",
                 self.obs_dim()
@@ -357,6 +455,18 @@ impl PolicyModel {
                  before the MLP, {rest}",
                 self.obs_dim(),
                 h = g.hidden
+            ),
+        };
+        match &self.residual {
+            None => text,
+            Some(pid) => format!(
+                "{text} A residual policy: it also takes the target rate target [N, 3] and the PID's state pid_in \
+                 [N, {n}] (both float64) and also gives the next state pid_out [N, {n}]; the caller zeroes pid_in at \
+                 the start of each episode and passes back pid_out at every later step. The duty is clip(u + a, 0, \
+                 1) per motor, u the PID's duty and a the network's output (its head's, not clipped), added in \
+                 float32 as the simulator adds them. The {}.",
+                pid.describe(),
+                n = PID_STATE_DIM
             ),
         }
     }
@@ -385,6 +495,14 @@ impl PolicyModel {
             meta.push(("eeac.recurrent", "gru".to_owned()));
             meta.push(("eeac.state_dim", self.state_dim().to_string()));
             meta.push(("eeac.state_layout", layout));
+        }
+        if let (Some(pid), Some(target), Some(layout)) = (&self.residual, self.target_layout(), self.pid_state_layout())
+        {
+            meta.push(("eeac.residual", "pid".to_owned()));
+            meta.push(("eeac.residual_pid", pid.describe()));
+            meta.push(("eeac.target_layout", target));
+            meta.push(("eeac.pid_state_dim", self.pid_state_dim().to_string()));
+            meta.push(("eeac.pid_state_layout", layout));
         }
         meta
     }
@@ -415,6 +533,7 @@ pub(crate) mod tests {
             motor_time_constants_s: [0.0125, 0.025],
             gru: None,
             layers,
+            residual: None,
             norm: norm.then(|| Norm { mean: vec![0.1; 7], inv_std: vec![2.0; 7], clip: 10.0 }),
             step: 1234,
             policy_version: 5,
@@ -600,6 +719,208 @@ pub(crate) mod tests {
         // f32 against f64 arithmetic: a few ulps, carried through the steps.
         assert!(worst < 1e-5, "the model and eeac's controller differ by {worst}");
         assert!(h.iter().any(|v| v.abs() > 0.1), "the state stayed near zero: {h:?}");
+    }
+
+    /// The PID of the `best` preset (`configs/best.toml`): command-limited
+    /// per axis, at base duty 0.30.
+    pub(crate) fn best_pid() -> ResidualPid {
+        let best = eeac_common::config::Config::preset("best").expect("the best preset loads");
+        ResidualPid { gains: best.residual.pid().expect("best is a residual policy") }
+    }
+
+    /// [`model`] as a residual policy on `pid`, with a linear head (a
+    /// correction may be negative).
+    pub(crate) fn residual_model(pid: ResidualPid) -> PolicyModel {
+        PolicyModel { residual: Some(pid), ..model(true, false) }
+    }
+
+    /// Which parts of the PID one step used, to show that a loop used them
+    /// all.
+    #[derive(Default)]
+    struct Used {
+        /// Steps where a command limit cut an axis.
+        limited: usize,
+        /// Steps where an integrator was held.
+        held: usize,
+        /// Steps where roll and pitch alone spanned the duty range.
+        scaled: usize,
+        /// Steps where the mixer bisected yaw.
+        bisected: usize,
+        /// Steps where the throttle was shifted.
+        shifted: usize,
+    }
+
+    /// One step of `pid` from `state` (layout [`PID_STATE_DIM`]) as the
+    /// writers compute it: the clamps as a `max` then a `min`, the
+    /// derivative and every branch of the mixer computed and one chosen;
+    /// the duty, with what was used counted in `used`.
+    fn pid_step(
+        pid: &ResidualPid,
+        dt_s: f64,
+        obs: &[f32],
+        target: [f64; 3],
+        state: &mut [f64; PID_STATE_DIM],
+        used: &mut Used,
+    ) -> [f32; 4] {
+        let g = &pid.gains;
+        let deg = ResidualPid::DEG_PER_RAD;
+        let (kp, ki, kd, bound) = (pid.gain(0), pid.gain(1), pid.gain(2), pid.integral_bound_deg());
+        let (mut e, mut measured, mut candidate, mut axis) = ([0.0; 3], [0.0; 3], [0.0; 3], [0.0f64; 3]);
+        for a in 0..3 {
+            let error = f64::from(obs[a]);
+            e[a] = error * deg;
+            measured[a] = (target[a] - error) * deg;
+            let slope = (measured[a] - state[3 + a]) / dt_s;
+            let rate_of_change = if state[6] != 0.0 { slope } else { 0.0 };
+            candidate[a] = (state[a] + e[a] * dt_s).max(-bound[a]).min(bound[a]);
+            axis[a] = (e[a] * kp[a] + candidate[a] * ki[a] - rate_of_change * kd[a]) * g.output_scale;
+        }
+        let mut limited = false;
+        if let Some(limit) = g.command_limit {
+            limited = (0..3).any(|a| axis[a].abs() > limit[a]);
+            axis = std::array::from_fn(|a| axis[a].max(-limit[a]).min(limit[a]));
+        }
+        let m = eeac_common::pid::MIXER;
+        let roll_pitch: [f64; 4] = std::array::from_fn(|i| axis[0] * m[i][0] + axis[1] * m[i][1]);
+        let with_yaw = |k: f64| -> [f64; 4] { std::array::from_fn(|i| roll_pitch[i] + k * m[i][2] * axis[2]) };
+        let hi = |d: &[f64; 4]| d.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let lo = |d: &[f64; 4]| d.iter().copied().fold(f64::INFINITY, f64::min);
+        let whole: [f64; 4] = std::array::from_fn(|i| roll_pitch[i] + axis[2] * m[i][2]);
+        let too_wide = hi(&whole) - lo(&whole) > 1.0;
+        let rp_spread = hi(&roll_pitch) - lo(&roll_pitch);
+        let scaled = roll_pitch.map(|v| (1.0 / rp_spread) * v);
+        let (mut ok, mut too_much) = (0.0, 1.0);
+        for _ in 0..40 {
+            let k = 0.5 * (ok + too_much);
+            let trial = with_yaw(k);
+            if hi(&trial) - lo(&trial) <= 1.0 { ok = k } else { too_much = k }
+        }
+        let delta = match (too_wide, rp_spread >= 1.0) {
+            (false, _) => whole,
+            (true, true) => scaled,
+            (true, false) => with_yaw(ok),
+        };
+        let throttle = g.throttle;
+        let (lowest, highest) = (throttle + lo(&delta), throttle + hi(&delta));
+        let shift = if lowest < 0.0 {
+            -lowest
+        } else if highest > 1.0 {
+            1.0 - highest
+        } else {
+            0.0
+        };
+        let saturated = too_wide || shift != 0.0 || limited;
+        let mut held = false;
+        for a in 0..3 {
+            let hold = saturated && candidate[a].abs() > state[a].abs();
+            held |= hold;
+            if !hold {
+                state[a] = candidate[a];
+            }
+            state[3 + a] = measured[a];
+        }
+        state[6] = 1.0;
+        used.limited += usize::from(limited);
+        used.held += usize::from(held);
+        used.scaled += usize::from(too_wide && rp_spread >= 1.0);
+        used.bisected += usize::from(too_wide && rp_spread < 1.0);
+        used.shifted += usize::from(shift != 0.0);
+        delta.map(|d| ((throttle + shift) + d).clamp(0.0, 1.0) as f32)
+    }
+
+    #[test]
+    fn the_model_pid_steps_as_common_s_pid_bit_for_bit() {
+        use eeac_common::config::Config;
+        use eeac_common::pid::{PidController, PidGains, ResidualConfig};
+        // The reference loop: the environment flown by its own residual PID
+        // (a zero correction) on the step suite, two episodes each, for the
+        // best preset's command-limited PID and for the `iris` PID at base
+        // duty 0.3 without a limit (whose roll and pitch alone can span
+        // the duty range).
+        let mut best = Config::preset("best").expect("best");
+        let iris = ResidualConfig { enabled: true, gains: PidGains::iris(), throttle: 0.3 };
+        let mut plain = Config { residual: iris, ..best.clone() };
+        let mut used = Used::default();
+        for config in [&mut best, &mut plain] {
+            config.task.suite = eeac_common::task::Suite::Step;
+            let pid = ResidualPid { gains: config.residual.pid().expect("residual") };
+            let dt = config.sim.dt_s;
+            let mut common = PidController::new(pid.gains.clone(), dt);
+            for episode in 0..2 {
+                let mut env = eeac_common::env::Env::new(config, 40 + episode);
+                let mut obs = env.observation().to_vec();
+                // A new episode: eeac resets its PID, the caller zeroes the state.
+                common.reset();
+                let mut state = [0.0; PID_STATE_DIM];
+                for _ in 0..env.episode_steps() {
+                    let target = env.target_rad_s();
+                    let want = common.update_from_observation(&obs, target);
+                    let got = pid_step(&pid, dt, &obs, target, &mut state, &mut used);
+                    assert_eq!(got.map(f32::to_bits), want.map(f32::to_bits), "{got:?} against {want:?}");
+                    let step = env.step([0.0; 4]).expect("finite");
+                    // The environment's PID is the same: a zero correction flies its duty.
+                    for (applied, duty) in step.info.applied_action.iter().zip(want) {
+                        assert!((applied - f64::from(duty)).abs() < 1e-12, "{applied} against {duty}");
+                    }
+                    obs = step.obs;
+                }
+            }
+        }
+        // Every part of the PID was used: command cuts, held integrators,
+        // both cuts of the mixer and its throttle shift.
+        for (part, n) in [
+            ("command cut", used.limited),
+            ("held integrator", used.held),
+            ("roll and pitch scaled", used.scaled),
+            ("yaw bisected", used.bisected),
+            ("throttle shifted", used.shifted),
+        ] {
+            assert!(n > 10, "{part}: {n} steps");
+        }
+    }
+
+    #[test]
+    fn a_residual_checkpoint_becomes_a_model_with_its_pid_and_says_what_the_caller_keeps() {
+        use eeac_common::checkpoint::CheckpointMeta;
+        let mut config = eeac_common::config::Config::preset("best").expect("best");
+        config.run.total_steps = 1000;
+        let agent = Agent::new(&config);
+        let meta = CheckpointMeta {
+            step: 9,
+            policy_version: 3,
+            updates: 3,
+            run_id: "r".into(),
+            config_toml: config.to_toml_string(),
+        };
+        let m = PolicyModel::from_checkpoint(&agent.to_checkpoint(meta), "step-000000009.safetensors")
+            .expect("a residual policy exports");
+        let pid = m.residual.as_ref().expect("the model holds the PID");
+        assert_eq!(Some(&pid.gains), config.residual.pid().as_ref());
+        assert_eq!(pid.gains.throttle, 0.300969, "the residual's base duty");
+        assert_eq!((m.pid_state_dim(), m.state_dim(), m.obs_dim()), (PID_STATE_DIM, 0, 10));
+        assert!(m.has_state());
+        let b = pid.integral_bound_deg();
+        let want = [1472.263374, 2466.117294, 0.107336].map(|i| 13.547204 / (i * 0.001));
+        assert_eq!(b, want);
+        let layout = m.pid_state_layout().expect("a PID state");
+        assert!(layout.starts_with("pid_in[0:7], pid_out[0:7]: the residual PID's state, 7 values"), "{layout}");
+        assert!(layout.contains("0 at the first step of an episode"), "{layout}");
+        let text = m.describe();
+        assert!(text.contains("target [N, 3]") && text.contains("pid_out [N, 7]"), "{text}");
+        assert!(
+            text.contains("command cut to +-[0.24564691178542408, 0.24564691178542408, 0.7036406390118092]"),
+            "{text}"
+        );
+        let meta = m.metadata();
+        for key in ["eeac.residual", "eeac.residual_pid", "eeac.target_layout", "eeac.pid_state_layout"] {
+            assert!(meta.iter().any(|(k, _)| *k == key), "{key}: {meta:?}");
+        }
+        assert!(meta.iter().any(|(k, v)| *k == "eeac.pid_state_dim" && v == "7"));
+        // A policy without one says nothing of a PID.
+        let plain = model(true, true);
+        assert_eq!((plain.pid_state_dim(), plain.target_layout(), plain.pid_state_layout()), (0, None, None));
+        assert!(plain.metadata().iter().all(|(k, _)| !k.contains("pid")) && !plain.describe().contains("PID"));
+        assert_eq!(ResidualPid::DEG_PER_RAD, 1f64.to_degrees());
     }
 
     #[test]

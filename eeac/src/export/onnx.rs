@@ -51,12 +51,49 @@
 //! rounding, as the hidden layers' `Tanh` does; the end-to-end test
 //! measures the duty over a whole episode with the state fed back.
 //!
+//! # A residual policy
+//!
+//! A policy trained with `residual.enabled` adds its output to a PID's
+//! duty, and the graph holds that PID: it also takes `target`
+//! (`double[N, 3]`, the target rate in force, rad/s, which the observed
+//! rate error is taken from) and `pid_in` (`double[N, 7]`, the PID's state
+//! entering the step, in the layout of [`super::model::PID_STATE_DIM`]),
+//! and also gives `pid_out` (`double[N, 7]`, the state leaving it):
+//!
+//! ```text
+//! obs ─ Slice(0:3) ─ Cast(double) ─┐
+//! target ──────────────────────────┼─ PID ─ mixer ─ Clip(0, 1) ─ Cast(float) ─┐
+//! pid_in ──────────────────────────┘   └─ anti-windup ─ Concat ─ pid_out       │
+//! obs ─ … network … ─ [Clip ─ Sigmoid] ─────────────────────────────────────── Add ─ Clip(0, 1) ─ duty
+//! ```
+//!
+//! The network's output is the head's, not clipped (a correction may be
+//! negative), and is added in `float` to the PID's duty rounded to `float`,
+//! as the simulator adds them. The PID is `common/src/pid.rs`'s step in
+//! `double` node for node, in the same order of operations: the rate error
+//! and the measured rate `target − error` in deg/s (`Mul` by 180/π as
+//! `f64::to_degrees`), the derivative of the measured rate (`Where` the
+//! state says there is a previous step), the integral clamped per axis
+//! (`Max` and `Min`: `Clip` takes scalar bounds only), the command limit
+//! (`Abs`, `Greater` and a `ReduceMax` over the axes say whether it cut),
+//! the mixer, and the conditional integration (`Where`). The mixer's
+//! branches are all computed and one is chosen by `Where`: the commands
+//! mixed whole, roll and pitch scaled down together with yaw dropped, and
+//! yaw scaled down by bisection, which is unrolled into its 40 rounds
+//! (each a `Where` on the spread of the motors, `ReduceMax` − `ReduceMin`);
+//! then the throttle shift. Elementwise `double` arithmetic has one correct
+//! result, so the PID's duty and state are eeac's bit for bit; the
+//! end-to-end test measures it.
+//!
 //! # Format
 //!
 //! Only opset 13 operators of the default domain are used (`Sub`, `Mul`,
-//! `Clip`, `Gemm`, `Tanh`, `Sigmoid`, and for a recurrent policy `GRU`,
-//! `Unsqueeze`, `Squeeze`), in IR version 7, which every ONNX runtime since
-//! 2020 reads. The model's `metadata_props` carry the source
+//! `Clip`, `Gemm`, `Tanh`, `Sigmoid`; for a recurrent policy `GRU`,
+//! `Unsqueeze`, `Squeeze`; for a residual policy's PID `Slice`, `Cast`,
+//! `Add`, `Div`, `Neg`, `Abs`, `Max`, `Min`, `ReduceMax`, `ReduceMin`,
+//! `Equal`, `Greater`, `GreaterOrEqual`, `Less`, `LessOrEqual`, `Not`,
+//! `And`, `Or`, `Where`, `Shape`, `Expand` and `Concat`), in IR version 7,
+//! which every ONNX runtime since 2020 reads. The model's `metadata_props` carry the source
 //! checkpoint's step, policy version, run id and tensor digest, the head,
 //! and the observation layout.
 //!
@@ -68,7 +105,7 @@
 
 use prost::Message;
 
-use super::model::{GruLayer, PolicyModel, gate_block};
+use super::model::{GruLayer, PID_STATE_DIM, PolicyModel, ResidualPid, gate_block};
 
 /// `onnx.proto`'s `ModelProto`.
 #[derive(Clone, PartialEq, Message)]
@@ -167,7 +204,8 @@ struct NodeProto {
     attribute: Vec<AttributeProto>,
 }
 
-/// `onnx.proto`'s `AttributeProto`, integer attributes only.
+/// `onnx.proto`'s `AttributeProto`, integer and integer-list attributes
+/// only.
 #[derive(Clone, PartialEq, Message)]
 struct AttributeProto {
     /// Attribute name.
@@ -176,6 +214,9 @@ struct AttributeProto {
     /// Integer value.
     #[prost(int64, tag = "3")]
     i: i64,
+    /// Integer-list value.
+    #[prost(int64, repeated, tag = "8")]
+    ints: Vec<i64>,
     /// Which value field is set (`AttributeType`).
     #[prost(int32, tag = "20")]
     r#type: i32,
@@ -183,6 +224,9 @@ struct AttributeProto {
 
 /// `AttributeProto.AttributeType.INT`.
 const ATTRIBUTE_INT: i32 = 2;
+
+/// `AttributeProto.AttributeType.INTS`.
+const ATTRIBUTE_INTS: i32 = 7;
 
 /// `onnx.proto`'s `TensorProto`, with the data as raw little-endian bytes.
 #[derive(Clone, PartialEq, Message)]
@@ -206,6 +250,9 @@ const FLOAT: i32 = 1;
 
 /// `TensorProto.DataType.INT64`.
 const INT64: i32 = 7;
+
+/// `TensorProto.DataType.DOUBLE`.
+const DOUBLE: i32 = 11;
 
 /// `onnx.proto`'s `ValueInfoProto`.
 #[derive(Clone, PartialEq, Message)]
@@ -279,6 +326,15 @@ pub const STATE_INPUT: &str = "h_in";
 /// Name of a recurrent model's second output, the state leaving the step.
 pub const STATE_OUTPUT: &str = "h_out";
 
+/// Name of a residual model's input of the target rate in force.
+pub const TARGET_INPUT: &str = "target";
+
+/// Name of a residual model's input of the PID's state entering the step.
+pub const PID_INPUT: &str = "pid_in";
+
+/// Name of a residual model's output of the PID's state leaving the step.
+pub const PID_OUTPUT: &str = "pid_out";
+
 /// A `float` tensor initializer.
 fn tensor(name: &str, dims: &[usize], data: &[f32]) -> TensorProto {
     TensorProto {
@@ -291,6 +347,12 @@ fn tensor(name: &str, dims: &[usize], data: &[f32]) -> TensorProto {
 
 /// A `float[N, width]` value with a free batch dimension `N`.
 fn batch_value(name: &str, width: usize, doc: &str) -> ValueInfoProto {
+    typed_batch_value(name, FLOAT, width, doc)
+}
+
+/// A `[N, width]` value of element type `elem_type` with a free batch
+/// dimension `N`.
+fn typed_batch_value(name: &str, elem_type: i32, width: usize, doc: &str) -> ValueInfoProto {
     let dims = vec![
         Dimension { dim_value: None, dim_param: Some("N".into()) },
         Dimension { dim_value: Some(width as i64), dim_param: None },
@@ -298,7 +360,7 @@ fn batch_value(name: &str, width: usize, doc: &str) -> ValueInfoProto {
     ValueInfoProto {
         name: name.to_owned(),
         r#type: Some(TypeProto {
-            tensor_type: Some(TensorTypeProto { elem_type: FLOAT, shape: Some(TensorShapeProto { dim: dims }) }),
+            tensor_type: Some(TensorTypeProto { elem_type, shape: Some(TensorShapeProto { dim: dims }) }),
         }),
         doc_string: doc.to_owned(),
     }
@@ -331,16 +393,62 @@ impl Builder {
         outputs: &[&str],
         attributes: &[(&str, i64)],
     ) {
+        let attribute = attributes
+            .iter()
+            .map(|&(n, i)| AttributeProto { name: n.to_owned(), i, ints: Vec::new(), r#type: ATTRIBUTE_INT })
+            .collect();
+        self.push(name, op, inputs, outputs, attribute);
+    }
+
+    /// Adds node `name` applying `op` to `inputs`, writing `outputs`, with
+    /// `attribute`.
+    fn push(&mut self, name: &str, op: &str, inputs: &[&str], outputs: &[&str], attribute: Vec<AttributeProto>) {
         self.nodes.push(NodeProto {
             input: inputs.iter().map(|s| (*s).to_owned()).collect(),
             output: outputs.iter().map(|s| (*s).to_owned()).collect(),
             name: name.to_owned(),
             op_type: op.to_owned(),
-            attribute: attributes
-                .iter()
-                .map(|&(n, i)| AttributeProto { name: n.to_owned(), i, r#type: ATTRIBUTE_INT })
-                .collect(),
+            attribute,
         });
+    }
+
+    /// Adds a `double` constant and returns its name.
+    fn constant_f64(&mut self, name: &str, dims: &[usize], data: &[f64]) -> String {
+        self.initializers.push(TensorProto {
+            dims: dims.iter().map(|&d| d as i64).collect(),
+            data_type: DOUBLE,
+            name: name.to_owned(),
+            raw_data: data.iter().flat_map(|v| v.to_le_bytes()).collect(),
+        });
+        name.to_owned()
+    }
+
+    /// `x[:, start..end]`, with its bounds as constants named after the
+    /// node.
+    fn columns(&mut self, name: &str, x: &str, start: i64, end: i64) -> String {
+        let starts = self.constant_i64(&format!("{name}.starts"), &[1], &[start]);
+        let ends = self.constant_i64(&format!("{name}.ends"), &[1], &[end]);
+        let axes = self.constant_i64(&format!("{name}.axes"), &[1], &[1]);
+        self.node(name, "Slice", &[x, &starts, &ends, &axes], &[])
+    }
+
+    /// `op` (`ReduceMax`, `ReduceMin`) of `x` over its second axis, kept as
+    /// an axis of one: `[N, k]` to `[N, 1]`.
+    fn reduce_columns(&mut self, name: &str, op: &str, x: &str) -> String {
+        let attribute = vec![
+            AttributeProto { name: "axes".into(), i: 0, ints: vec![1], r#type: ATTRIBUTE_INTS },
+            AttributeProto { name: "keepdims".into(), i: 1, ints: Vec::new(), r#type: ATTRIBUTE_INT },
+        ];
+        self.push(name, op, &[x], &[name], attribute);
+        name.to_owned()
+    }
+
+    /// The largest minus the smallest of each row of `x` (`[N, 4]`, the
+    /// motors), `[N, 1]`, as `pid::mix` takes the spread.
+    fn spread(&mut self, name: &str, x: &str) -> String {
+        let hi = self.reduce_columns(&format!("{name}.max"), "ReduceMax", x);
+        let lo = self.reduce_columns(&format!("{name}.min"), "ReduceMin", x);
+        self.node(name, "Sub", &[&hi, &lo], &[])
     }
 
     /// Adds a constant and returns its name.
@@ -402,6 +510,166 @@ fn gru_step(b: &mut Builder, g: &GruLayer, x: &str) -> String {
     STATE_OUTPUT.to_owned()
 }
 
+/// Adds the residual PID's step on its rate error (`obs[:, 0:3]`), the graph
+/// inputs [`TARGET_INPUT`] and [`PID_INPUT`]: writes the graph output
+/// [`PID_OUTPUT`] and returns the name of its duty, `float[N, 4]`. Node for
+/// node `PidController::update` of `common/src/pid.rs` in `double`, every
+/// operation in its order; where it branches, both sides are computed and
+/// `Where` chooses.
+fn residual_pid(b: &mut Builder, pid: &ResidualPid, dt_s: f64) -> String {
+    let g = &pid.gains;
+    let zero = b.constant_f64("pid.zero", &[], &[0.0]);
+    let one = b.constant_f64("pid.one", &[], &[1.0]);
+    let half = b.constant_f64("pid.half", &[], &[0.5]);
+    let deg = b.constant_f64("pid.deg_per_rad", &[], &[ResidualPid::DEG_PER_RAD]);
+    let dt = b.constant_f64("pid.dt_s", &[], &[dt_s]);
+
+    // The error and the measured rate target − error, in deg/s.
+    let error = b.columns("pid.error_f32", INPUT, 0, 3);
+    b.push("pid.error_rad_s", "Cast", &[&error], &["pid.error_rad_s"], vec![int_attribute("to", DOUBLE.into())]);
+    let e = b.node("pid.error_deg_s", "Mul", &["pid.error_rad_s", &deg], &[]);
+    let measured = b.node("pid.measured_rad_s", "Sub", &[TARGET_INPUT, "pid.error_rad_s"], &[]);
+    let measured = b.node("pid.measured_deg_s", "Mul", &[&measured, &deg], &[]);
+
+    // The state: the integral, the previous measured rate, and whether
+    // there is one (no derivative at an episode's first step).
+    let integral_in = b.columns("pid.integral_in", PID_INPUT, 0, 3);
+    let measured_in = b.columns("pid.measured_in", PID_INPUT, 3, 6);
+    let started = b.columns("pid.started_in", PID_INPUT, 6, PID_STATE_DIM as i64);
+    let fresh = b.node("pid.fresh", "Equal", &[&started, &zero], &[]);
+    let has_previous = b.node("pid.has_previous", "Not", &[&fresh], &[]);
+    let change = b.node("pid.measured_change", "Sub", &[&measured, &measured_in], &[]);
+    let slope = b.node("pid.measured_slope", "Div", &[&change, &dt], &[]);
+    let rate_of_change = b.node("pid.rate_of_change", "Where", &[&has_previous, &slope, &zero], &[]);
+
+    // The integral, clamped per axis to its bound.
+    let step = b.node("pid.error_dt", "Mul", &[&e, &dt], &[]);
+    let candidate = b.node("pid.integral_sum", "Add", &[&integral_in, &step], &[]);
+    let bound = pid.integral_bound_deg();
+    let low = b.constant_f64("pid.integral_bound_low", &[3], &bound.map(|v| -v));
+    let high = b.constant_f64("pid.integral_bound_high", &[3], &bound);
+    let candidate = b.node("pid.integral_above_low", "Max", &[&candidate, &low], &[]);
+    let candidate = b.node("pid.integral", "Min", &[&candidate, &high], &[]);
+
+    // The command (P·e + I·∫e − D·dΩ/dt) · output_scale.
+    let kp = b.constant_f64("pid.kp", &[3], &pid.gain(0));
+    let ki = b.constant_f64("pid.ki", &[3], &pid.gain(1));
+    let kd = b.constant_f64("pid.kd", &[3], &pid.gain(2));
+    let scale = b.constant_f64("pid.output_scale", &[], &[g.output_scale]);
+    let p = b.node("pid.p", "Mul", &[&e, &kp], &[]);
+    let i = b.node("pid.i", "Mul", &[&candidate, &ki], &[]);
+    let pi = b.node("pid.pi", "Add", &[&p, &i], &[]);
+    let d = b.node("pid.d", "Mul", &[&rate_of_change, &kd], &[]);
+    let sum = b.node("pid.sum", "Sub", &[&pi, &d], &[]);
+    let mut axis = b.node("pid.command", "Mul", &[&sum, &scale], &[]);
+
+    // The command limit, and whether it cut an axis.
+    let mut limited = None;
+    if let Some(limit) = g.command_limit {
+        let low = b.constant_f64("pid.command_limit_low", &[3], &limit.map(|v| -v));
+        let high = b.constant_f64("pid.command_limit_high", &[3], &limit);
+        let size = b.node("pid.command_size", "Abs", &[&axis], &[]);
+        let cut = b.node("pid.command_cut", "Greater", &[&size, &high], &[]);
+        b.push(
+            "pid.command_cut_count",
+            "Cast",
+            &[&cut],
+            &["pid.command_cut_count"],
+            vec![int_attribute("to", DOUBLE.into())],
+        );
+        let any = b.reduce_columns("pid.command_cut_any", "ReduceMax", "pid.command_cut_count");
+        limited = Some(b.node("pid.limited", "Greater", &[&any, &zero], &[]));
+        let above = b.node("pid.command_above_low", "Max", &[&axis, &low], &[]);
+        axis = b.node("pid.command_limited", "Min", &[&above, &high], &[]);
+    }
+
+    // The mixer (`pid::mix`): roll and pitch, then yaw.
+    let column = |c: usize| -> [f64; 4] { std::array::from_fn(|m| eeac_common::pid::MIXER[m][c]) };
+    let mix_roll = b.constant_f64("pid.mixer.roll", &[4], &column(0));
+    let mix_pitch = b.constant_f64("pid.mixer.pitch", &[4], &column(1));
+    let mix_yaw = b.constant_f64("pid.mixer.yaw", &[4], &column(2));
+    let roll = b.columns("pid.roll", &axis, 0, 1);
+    let pitch = b.columns("pid.pitch", &axis, 1, 2);
+    let yaw = b.columns("pid.yaw", &axis, 2, 3);
+    let roll = b.node("pid.mix.roll", "Mul", &[&roll, &mix_roll], &[]);
+    let pitch = b.node("pid.mix.pitch", "Mul", &[&pitch, &mix_pitch], &[]);
+    let roll_pitch = b.node("pid.mix.roll_pitch", "Add", &[&roll, &pitch], &[]);
+    let yaw_part = b.node("pid.mix.yaw", "Mul", &[&yaw, &mix_yaw], &[]);
+    let whole = b.node("pid.mix.whole", "Add", &[&roll_pitch, &yaw_part], &[]);
+    let whole_spread = b.spread("pid.mix.whole_spread", &whole);
+    let too_wide = b.node("pid.mix.too_wide", "Greater", &[&whole_spread, &one], &[]);
+    // Roll and pitch alone span the duty range: scaled down together,
+    // yaw dropped.
+    let rp_spread = b.spread("pid.mix.roll_pitch_spread", &roll_pitch);
+    let rp_too_wide = b.node("pid.mix.roll_pitch_too_wide", "GreaterOrEqual", &[&rp_spread, &one], &[]);
+    let rp_scale = b.node("pid.mix.roll_pitch_scale", "Div", &[&one, &rp_spread], &[]);
+    let scaled = b.node("pid.mix.scaled", "Mul", &[&rp_scale, &roll_pitch], &[]);
+    // Otherwise yaw scaled by the largest k in [0, 1] whose spread fits,
+    // found by 40 rounds of bisection: k = 0.5 · (ok + too_much).
+    let with_yaw = |b: &mut Builder, name: &str, k: &str| -> String {
+        let k_yaw = b.node(&format!("{name}.k_mixer"), "Mul", &[k, &mix_yaw], &[]);
+        let part = b.node(&format!("{name}.yaw"), "Mul", &[&k_yaw, &yaw], &[]);
+        b.node(name, "Add", &[&roll_pitch, &part], &[])
+    };
+    let (mut ok, mut too_much) = (zero.clone(), one.clone());
+    for r in 0..40 {
+        let name = format!("pid.mix.bisect{r}");
+        let sum = b.node(&format!("{name}.sum"), "Add", &[&ok, &too_much], &[]);
+        let k = b.node(&format!("{name}.k"), "Mul", &[&half, &sum], &[]);
+        let trial = with_yaw(b, &format!("{name}.trial"), &k);
+        let spread = b.spread(&format!("{name}.spread"), &trial);
+        let fits = b.node(&format!("{name}.fits"), "LessOrEqual", &[&spread, &one], &[]);
+        let next_ok = b.node(&format!("{name}.ok"), "Where", &[&fits, &k, &ok], &[]);
+        too_much = b.node(&format!("{name}.too_much"), "Where", &[&fits, &too_much, &k], &[]);
+        ok = next_ok;
+    }
+    let bisected = with_yaw(b, "pid.mix.bisected", &ok);
+    let cut = b.node("pid.mix.cut", "Where", &[&rp_too_wide, &scaled, &bisected], &[]);
+    let delta = b.node("pid.mix.delta", "Where", &[&too_wide, &cut, &whole], &[]);
+    // The whole set shifted into [0, 1], moving the throttle as little as
+    // possible.
+    let throttle = b.constant_f64("pid.throttle", &[], &[g.throttle]);
+    let lo = b.reduce_columns("pid.mix.lowest", "ReduceMin", &delta);
+    let hi = b.reduce_columns("pid.mix.highest", "ReduceMax", &delta);
+    let lowest = b.node("pid.mix.lowest_duty", "Add", &[&throttle, &lo], &[]);
+    let highest = b.node("pid.mix.highest_duty", "Add", &[&throttle, &hi], &[]);
+    let below = b.node("pid.mix.below", "Less", &[&lowest, &zero], &[]);
+    let above = b.node("pid.mix.above", "Greater", &[&highest, &one], &[]);
+    let up = b.node("pid.mix.shift_up", "Neg", &[&lowest], &[]);
+    let down = b.node("pid.mix.shift_down", "Sub", &[&one, &highest], &[]);
+    let down = b.node("pid.mix.shift_down_or_none", "Where", &[&above, &down, &zero], &[]);
+    let shift = b.node("pid.mix.shift", "Where", &[&below, &up, &down], &[]);
+    let unshifted = b.node("pid.mix.unshifted", "Equal", &[&shift, &zero], &[]);
+    let shifted = b.node("pid.mix.shifted", "Not", &[&unshifted], &[]);
+    let base = b.node("pid.mix.base", "Add", &[&throttle, &shift], &[]);
+    let duty = b.node("pid.mix.duty", "Add", &[&base, &delta], &[]);
+    let duty = b.node("pid.mix.clip", "Clip", &[&duty, &zero, &one], &[]);
+    b.push("pid.duty", "Cast", &[&duty], &["pid.duty"], vec![int_attribute("to", FLOAT.into())]);
+
+    // Conditional integration: on a saturated step (the mixer saturated or
+    // a command was cut) an integrator keeps its value where the new one
+    // is larger in magnitude.
+    let mut saturated = b.node("pid.mixer_saturated", "Or", &[&too_wide, &shifted], &[]);
+    if let Some(limited) = limited {
+        saturated = b.node("pid.saturated", "Or", &[&saturated, &limited], &[]);
+    }
+    let new_size = b.node("pid.integral_size", "Abs", &[&candidate], &[]);
+    let old_size = b.node("pid.integral_in_size", "Abs", &[&integral_in], &[]);
+    let grew = b.node("pid.integral_grew", "Greater", &[&new_size, &old_size], &[]);
+    let hold = b.node("pid.integral_hold", "And", &[&saturated, &grew], &[]);
+    let integral = b.node("pid.integral_out", "Where", &[&hold, &integral_in, &candidate], &[]);
+    // The next state: the integral, this step's measured rate, and 1.
+    let shape = b.node("pid.started_shape", "Shape", &[&started], &[]);
+    let ones = b.node("pid.started_out", "Expand", &[&one, &shape], &[]);
+    b.push("pid.state_out", "Concat", &[&integral, &measured, &ones], &[PID_OUTPUT], vec![int_attribute("axis", 1)]);
+    "pid.duty".to_owned()
+}
+
+/// An integer attribute.
+fn int_attribute(name: &str, i: i64) -> AttributeProto {
+    AttributeProto { name: name.to_owned(), i, ints: Vec::new(), r#type: ATTRIBUTE_INT }
+}
+
 /// The ONNX model of `model`, serialised.
 pub fn encode(model: &PolicyModel) -> Vec<u8> {
     let mut b = Builder { nodes: Vec::new(), initializers: Vec::new() };
@@ -432,6 +700,12 @@ pub fn encode(model: &PolicyModel) -> Vec<u8> {
         x = b.clip("head.clamped", &x, -limit, limit);
         x = b.node("head.sigmoid", "Sigmoid", &[&x], &[]);
     }
+    if let Some(pid) = &model.residual {
+        // The network's output is a correction to the PID's duty, added in
+        // float as the simulator adds them, then clipped.
+        let pid_duty = residual_pid(&mut b, pid, model.dt_s);
+        x = b.node("residual.duty", "Add", &[&pid_duty, &x], &[]);
+    }
     let out = b.clip("duty.clip", &x, 0.0, 1.0);
     // The last node writes the graph output under its public name.
     b.nodes.last_mut().expect("the graph has nodes").output = vec![OUTPUT.to_owned()];
@@ -446,6 +720,11 @@ pub fn encode(model: &PolicyModel) -> Vec<u8> {
     if let Some(layout) = model.state_layout() {
         input.push(batch_value(STATE_INPUT, model.state_dim(), &layout));
         output.push(batch_value(STATE_OUTPUT, model.state_dim(), &layout));
+    }
+    if let (Some(target), Some(layout)) = (model.target_layout(), model.pid_state_layout()) {
+        input.push(typed_batch_value(TARGET_INPUT, DOUBLE, 3, &target));
+        input.push(typed_batch_value(PID_INPUT, DOUBLE, model.pid_state_dim(), &layout));
+        output.push(typed_batch_value(PID_OUTPUT, DOUBLE, model.pid_state_dim(), &layout));
     }
     let graph = GraphProto {
         node: b.nodes,
@@ -478,7 +757,7 @@ pub fn encode(model: &PolicyModel) -> Vec<u8> {
 mod tests {
     use sha2::{Digest, Sha256};
 
-    use super::super::model::tests::{gru_model, model};
+    use super::super::model::tests::{best_pid, gru_model, model, residual_model};
     use super::*;
 
     fn floats(t: &TensorProto) -> Vec<f32> {
@@ -595,6 +874,74 @@ mod tests {
             assert!(meta.contains(&("eeac.step", "1234")), "{meta:?}");
             assert!(meta.iter().any(|(k, v)| *k == "eeac.tensors_sha256" && v.len() == 64), "{meta:?}");
         }
+    }
+
+    fn doubles(t: &TensorProto) -> Vec<f64> {
+        assert_eq!(t.data_type, DOUBLE, "{}", t.name);
+        t.raw_data.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes"))).collect()
+    }
+
+    #[test]
+    fn a_residual_model_takes_the_target_and_the_pid_state_and_adds_the_pid_duty() {
+        let pid = best_pid();
+        let back = ModelProto::decode(encode(&residual_model(pid.clone())).as_slice()).expect("decodes");
+        let g = back.graph.expect("graph");
+        let names = |v: &[ValueInfoProto]| v.iter().map(|v| v.name.clone()).collect::<Vec<_>>();
+        assert_eq!(names(&g.input), [INPUT, TARGET_INPUT, PID_INPUT]);
+        assert_eq!(names(&g.output), [OUTPUT, PID_OUTPUT]);
+        let typed = |v: &ValueInfoProto| {
+            let t = v.r#type.as_ref().and_then(|t| t.tensor_type.as_ref()).expect("a tensor type");
+            (t.elem_type, t.shape.as_ref().expect("shape").dim[1].dim_value)
+        };
+        assert_eq!(
+            [&g.input[1], &g.input[2], &g.output[1]].map(typed),
+            [(DOUBLE, Some(3)), (DOUBLE, Some(7)), (DOUBLE, Some(7))]
+        );
+        assert_eq!(typed(&g.output[0]), (FLOAT, Some(4)));
+        // The network's linear output plus the PID's duty, then the clip.
+        let n = g.node.len();
+        let (add, clip) = (&g.node[n - 2], &g.node[n - 1]);
+        assert_eq!(
+            (add.op_type.as_str(), add.input.as_slice()),
+            ("Add", &["pid.duty".to_owned(), "policy.fc2".to_owned()][..])
+        );
+        assert_eq!((clip.op_type.as_str(), clip.output.as_slice()), ("Clip", &[OUTPUT.to_owned()][..]));
+        // The 40 bisection rounds, each choosing ok and too_much.
+        let wheres = g.node.iter().filter(|n| n.name.starts_with("pid.mix.bisect") && n.op_type == "Where").count();
+        assert_eq!(wheres, 80);
+        let concat = g.node.iter().find(|n| n.op_type == "Concat").expect("the next state");
+        assert_eq!(concat.output, [PID_OUTPUT]);
+        let reduce = g.node.iter().find(|n| n.name == "pid.command_cut_any").expect("the cut's reduction");
+        assert_eq!(reduce.attribute[0].ints, [1]);
+        // The constants are the gains, in double.
+        let g_ = &pid.gains;
+        for (name, want) in [
+            ("pid.kp", pid.gain(0).to_vec()),
+            ("pid.ki", pid.gain(1).to_vec()),
+            ("pid.kd", pid.gain(2).to_vec()),
+            ("pid.integral_bound_high", pid.integral_bound_deg().to_vec()),
+            ("pid.command_limit_high", g_.command_limit.expect("limited").to_vec()),
+            ("pid.throttle", vec![0.300969]),
+            ("pid.output_scale", vec![g_.output_scale]),
+            ("pid.deg_per_rad", vec![1f64.to_degrees()]),
+            ("pid.dt_s", vec![0.001]),
+            ("pid.mixer.yaw", vec![1.0, -1.0, 1.0, -1.0]),
+        ] {
+            assert_eq!(doubles(initializer(&g, name)), want, "{name}");
+        }
+        let meta: Vec<(&str, &str)> = back.metadata_props.iter().map(|e| (e.key.as_str(), e.value.as_str())).collect();
+        assert!(meta.contains(&("eeac.residual", "pid")) && meta.contains(&("eeac.pid_state_dim", "7")), "{meta:?}");
+        // Without a command limit there are no limit nodes.
+        let mut free = pid.clone();
+        free.gains.command_limit = None;
+        let back = ModelProto::decode(encode(&residual_model(free)).as_slice()).expect("decodes");
+        assert!(back.graph.expect("graph").node.iter().all(|n| !n.name.starts_with("pid.command_")));
+        // A recurrent residual policy takes both states.
+        let mut gru = gru_model(8, true);
+        gru.residual = Some(pid);
+        let g = ModelProto::decode(encode(&gru).as_slice()).expect("decodes").graph.expect("graph");
+        assert_eq!(names(&g.input), [INPUT, STATE_INPUT, TARGET_INPUT, PID_INPUT]);
+        assert_eq!(names(&g.output), [OUTPUT, STATE_OUTPUT, PID_OUTPUT]);
     }
 
     impl GraphProto {
