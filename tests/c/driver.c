@@ -11,8 +11,12 @@
  * the first line). A recurrent policy's `eeac_policy` is given the state it
  * returned on the line before (zeros before the first line: the lines are
  * one episode); with `fresh` it is given zeros on every line instead, as if
- * each line began an episode. Each output line holds the 4 duties with 9
- * significant digits, which read back to the same floats.
+ * each line began an episode. A residual policy's lines hold the 3 target
+ * rates (doubles, rad/s) after the observation, and its PID's state is
+ * carried from line to line as the recurrent state is (zeros before the
+ * first line; `fresh` zeroes only a recurrent state). Each output line holds
+ * the 4 duties with 9 significant digits, which read back to the same
+ * floats.
  */
 #include <stdio.h>
 #include <string.h>
@@ -35,6 +39,13 @@ int main(int argc, char **argv)
         return 2;
     }
 #endif
+#ifdef EEAC_POLICY_PID_DIM
+    double target[3];
+    double pid[EEAC_POLICY_PID_DIM];
+    for (k = 0; k < EEAC_POLICY_PID_DIM; ++k) {
+        pid[k] = 0.0;
+    }
+#endif
 #ifdef EEAC_POLICY_BASE_OBS_DIM
     eeac_policy_state state;
     eeac_policy_reset(&state);
@@ -54,7 +65,30 @@ int main(int argc, char **argv)
                 return 1;
             }
         }
-#if defined(EEAC_POLICY_H_DIM)
+#ifdef EEAC_POLICY_PID_DIM
+        for (k = 0; k < 3; ++k) {
+            if (scanf("%lf", &target[k]) != 1) {
+                fprintf(stderr, "bad input at target %d of a line\n", k);
+                return 1;
+            }
+        }
+#endif
+#if defined(EEAC_POLICY_PID_DIM) && defined(EEAC_POLICY_H_DIM)
+        if (stepping) {
+            eeac_policy_step(&state, obs, target, duty);
+        } else {
+            if (fresh) {
+                memset(h, 0, sizeof h);
+            }
+            eeac_policy(obs, h, target, pid, duty, h, pid);
+        }
+#elif defined(EEAC_POLICY_PID_DIM)
+        if (stepping) {
+            eeac_policy_step(&state, obs, target, duty);
+        } else {
+            eeac_policy(obs, target, pid, duty, pid);
+        }
+#elif defined(EEAC_POLICY_H_DIM)
         if (stepping) {
             eeac_policy_step(&state, obs, duty);
         } else {

@@ -2,10 +2,16 @@
 //! (run by onnxruntime, checked by onnx.checker) and to C (compiled with
 //! `cc -std=c99 -Wall -Werror` and a driver), each compared with the actions
 //! of a real `eeac eval --trace`; a recurrent policy's over the trace's
-//! whole episode, its state fed back from step to step.
+//! whole episode, its state fed back from step to step, and a residual
+//! policy's (its PID in the export) against the duty the trace applied, its
+//! PID's duty alone bit for bit.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
+
+use eeac_common::Config;
+use eeac_common::checkpoint::Checkpoint;
+use eeac_common::pid::PidController;
 
 use crate::train::tiny_toml;
 use crate::{run, scratch, stderr, stdout};
@@ -15,7 +21,8 @@ const TOLERANCE: f64 = 1e-5;
 
 /// Trains a tiny run (2000 steps) into `dir/name` with `obs_toml` appended
 /// to the tiny configuration (or, for [`LINEAR`], the linear head set; for
-/// [`GRU`] and [`GRU_EXTENDED`], a recurrent policy),
+/// [`GRU`] and [`GRU_EXTENDED`], a recurrent policy; for [`RESIDUAL`] and
+/// [`RESIDUAL_GRU`], a residual policy on the `best` preset's PID),
 /// writes a 5 s `step`-suite trace of its
 /// checkpoint, and returns (run directory, trace path).
 fn trained_with_trace(dir: &Path, name: &str, obs_toml: &str) -> (PathBuf, PathBuf) {
@@ -25,6 +32,8 @@ fn trained_with_trace(dir: &Path, name: &str, obs_toml: &str) -> (PathBuf, PathB
         LINEAR => tiny.replacen("[ppo]\n", "[ppo]\nhead = \"linear\"\n", 1),
         GRU => tiny.replacen("[ppo]\n", GRU_PPO, 1),
         GRU_EXTENDED => tiny.replacen("[ppo]\n", GRU_PPO, 1) + EXTENDED,
+        RESIDUAL => on_best_pid(&tiny),
+        RESIDUAL_GRU => on_best_pid(&(tiny.replacen("[ppo]\n", GRU_PPO, 1) + "[obs]\nprevious_action = true\n")),
         obs => tiny + obs,
     };
     std::fs::write(&config, text).expect("write config");
@@ -83,6 +92,28 @@ const GRU_EXTENDED: &str = "gru with extensions";
 /// The `[ppo]` keys of [`GRU`]: 8 units trained on 25-step segments, two
 /// per minibatch (`bptt_steps` divides `num_steps` and `minibatch_size`).
 const GRU_PPO: &str = "[ppo]\nrecurrent = \"gru\"\ngru_hidden = 8\nbptt_steps = 25\nminibatch_size = 50\n";
+/// A residual policy on the `best` preset's command-limited PID, with
+/// that preset's error integral (0.02 rad), linear head and exploration
+/// std ([`on_best_pid`]): 10 inputs.
+const RESIDUAL: &str = "residual";
+/// [`RESIDUAL`] with a GRU of 8 units ([`GRU_PPO`]) and the previous duty
+/// observed too, which the C step function keeps as the total duty: 14
+/// inputs.
+const RESIDUAL_GRU: &str = "residual gru";
+
+/// The configuration `toml` with the `best` preset's residual PID, its
+/// error integral (kept with any other `[obs]` key `toml` sets), its head
+/// and its exploration std.
+fn on_best_pid(toml: &str) -> String {
+    let best = Config::preset("best").expect("the best preset loads");
+    let mut config = Config::from_toml_str(toml).expect("the tiny configuration loads");
+    config.residual = best.residual.clone();
+    config.obs.error_integral = best.obs.error_integral;
+    config.obs.integral_limit_rad = best.obs.integral_limit_rad;
+    config.ppo.head = best.ppo.head;
+    config.ppo.log_std_init = best.ppo.log_std_init;
+    config.to_toml_string()
+}
 
 /// Exports the newest checkpoint of `run_dir` in `format` to `out`.
 fn export(run_dir: &Path, format: &str, out: &Path) {
@@ -233,16 +264,36 @@ enum Mode {
     Fresh,
 }
 
+impl Mode {
+    /// How the mode calls the export, for the test's log.
+    fn name(self) -> &'static str {
+        match self {
+            Mode::Whole => "eeac_policy",
+            Mode::Step => "eeac_policy_step",
+            Mode::Fresh => "eeac_policy from a zero state",
+        }
+    }
+}
+
 /// Runs the driver on `obs` (whole observations, one per line, written to
 /// `dir`) in `mode`, and returns the duties.
 fn drive(dir: &Path, binary: &Path, obs: &[Vec<f32>], mode: Mode) -> Vec<[f64; 4]> {
-    let mut input = String::new();
-    for o in obs {
-        // `{:e}` of an f32 is its shortest exact decimal: scanf reads the
-        // same float back.
-        input.push_str(&o.iter().map(|v| format!("{v:e}")).collect::<Vec<_>>().join(" "));
-        input.push('\n');
-    }
+    drive_lines(dir, binary, &obs.iter().map(|o| driver_line(o, None)).collect::<Vec<_>>(), mode)
+}
+
+/// One input line of a driver: the observation, then the target rates if
+/// given. `{:e}` of an f32 or an f64 is its shortest exact decimal: scanf
+/// reads the same value back.
+fn driver_line(obs: &[f32], target: Option<[f64; 3]>) -> String {
+    let mut values: Vec<String> = obs.iter().map(|v| format!("{v:e}")).collect();
+    values.extend(target.iter().flatten().map(|v| format!("{v:e}")));
+    values.join(" ")
+}
+
+/// Runs the driver on `lines` (written to `dir`) in `mode`, and returns
+/// the duties.
+fn drive_lines(dir: &Path, binary: &Path, lines: &[String], mode: Mode) -> Vec<[f64; 4]> {
+    let input: String = lines.iter().map(|l| format!("{l}\n")).collect();
     let path = dir.join("driver-input.txt");
     std::fs::write(&path, input).expect("write observations");
     let out = Command::new(binary)
@@ -382,4 +433,159 @@ fn export_refuses_what_it_cannot_export_and_writes_nothing() {
     assert!(!out.status.success());
     assert!(!stderr(&out).is_empty());
     assert!(!target.exists(), "nothing is written on failure");
+}
+
+/// A residual trace: per step the observation, the target rate in force and
+/// the duty the environment applied (without actuator noise, the commanded
+/// duty clipped to [0, 1]), and the network's action.
+struct ResidualTrace {
+    obs: Vec<Vec<f32>>,
+    targets: Vec<[f64; 3]>,
+    applied: Vec<[f64; 4]>,
+    actions: Vec<[f32; 4]>,
+}
+
+fn read_residual_trace(path: &Path) -> ResidualTrace {
+    let text = std::fs::read_to_string(path).expect("trace written");
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let at = |name: &str| header.iter().position(|h| *h == name).unwrap_or_else(|| panic!("no column {name}"));
+    let (obs_at, target_at, applied_at, action_at) =
+        (at("obs0"), at("target_roll_rad_s"), at("applied1"), at("action1"));
+    let mut trace = ResidualTrace { obs: Vec::new(), targets: Vec::new(), applied: Vec::new(), actions: Vec::new() };
+    for line in lines {
+        let fields: Vec<&str> = line.split(',').collect();
+        let f64_at = |k: usize| -> f64 { fields[k].parse().expect("number") };
+        // The shortest decimal forms eeac wrote read back exactly.
+        trace.obs.push(fields[obs_at..].iter().map(|v| v.parse::<f32>().expect("number")).collect());
+        trace.targets.push(std::array::from_fn(|a| f64_at(target_at + a)));
+        trace.applied.push(std::array::from_fn(|k| f64_at(applied_at + k)));
+        trace.actions.push(std::array::from_fn(|k| fields[action_at + k].parse::<f32>().expect("number")));
+    }
+    trace
+}
+
+/// Compiles `tests/c/pid_driver.c`, which includes the exported source to
+/// run its PID alone; returns the binary.
+fn compile_pid_driver(dir: &Path, source: &Path) -> PathBuf {
+    let driver = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/c/pid_driver.c");
+    let binary = dir.join("pid-driver");
+    let out = Command::new("cc")
+        .args(["-std=c99", "-Wall", "-Wextra", "-pedantic", "-Werror", "-O2", "-I"])
+        .arg(source.parent().expect("a directory"))
+        .arg("-o")
+        .arg(&binary)
+        .arg(&driver)
+        .arg("-lm")
+        .output()
+        .expect("a C compiler (cc) is installed");
+    assert!(out.status.success(), "cc refuses the PID driver: {}", stderr(&out));
+    binary
+}
+
+/// A residual policy on the `best` preset's command-limited PID exports to
+/// C and to ONNX with its PID: over the trace's whole episode, the PID's
+/// state fed back from step to step, both give the duty the environment
+/// applied, the PID's alone bit for bit, on an episode where the command
+/// limit cuts and the integrators are held. So does one with a GRU and the
+/// previous duty observed.
+#[test]
+fn a_residual_policy_exports_with_its_pid_and_matches_the_trace() {
+    let python = python();
+    let dir = scratch("export-residual");
+    for (name, kind, width) in [("residual", RESIDUAL, 10), ("residual-gru", RESIDUAL_GRU, 14)] {
+        let (run_dir, trace_path) = trained_with_trace(&dir, name, kind);
+        let trace = read_residual_trace(&trace_path);
+        assert!(trace.obs.len() >= 300 && trace.obs.iter().all(|o| o.len() == width));
+        // The run's PID, as eeac steps it, on the trace: its duty each step,
+        // and what its anti-windup saw.
+        let ckpt = run_dir.join("checkpoints/step-000002000.safetensors");
+        let checkpoint = Checkpoint::from_bytes(&std::fs::read(&ckpt).expect("checkpoint")).expect("verifies");
+        let config = Config::from_toml_str(&checkpoint.meta.config_toml).expect("its configuration");
+        assert!(!config.actuator_noise.enabled, "the trace's applied duty is the commanded one");
+        let mut pid = PidController::new(config.residual.pid().expect("a residual run"), config.sim.dt_s);
+        let (mut cut, mut held) = (0, 0);
+        let pid_duty: Vec<[f32; 4]> = trace
+            .obs
+            .iter()
+            .zip(&trace.targets)
+            .map(|(o, t)| {
+                let duty = pid.update_from_observation(o, *t);
+                cut += usize::from(pid.last_step().limited);
+                held += usize::from(pid.last_step().held.iter().any(|h| *h));
+                duty
+            })
+            .collect();
+        eprintln!(
+            "{name}: the command limit cuts on {cut} of {} steps, an integrator is held on {held}",
+            trace.obs.len()
+        );
+        assert!(cut >= 20 && held >= 20, "cut on {cut} steps, held on {held}");
+        // What the trace applied is the PID's duty plus the action, clipped:
+        // the duty the exports are held to.
+        for ((applied, duty), action) in trace.applied.iter().zip(&pid_duty).zip(&trace.actions) {
+            for k in 0..4 {
+                let commanded = f64::from(duty[k] + action[k]).clamp(0.0, 1.0);
+                assert!((applied[k] - commanded).abs() < 1e-12, "{applied:?}: {duty:?} + {action:?}");
+            }
+        }
+        let lines: Vec<String> = trace.obs.iter().zip(&trace.targets).map(|(o, t)| driver_line(o, Some(*t))).collect();
+        let pid_lines: Vec<String> =
+            pid_duty.iter().map(|d| d.iter().map(|v| format!("{v:e}")).collect::<Vec<_>>().join(" ")).collect();
+
+        // C: the whole observation through eeac_policy, the base observation
+        // through eeac_policy_step, and the PID alone.
+        let source = dir.join(format!("{name}/eeac_policy.c"));
+        export(&run_dir, "c", &source);
+        let header = std::fs::read_to_string(source.with_extension("h")).expect("header written");
+        assert!(
+            header.contains("#define EEAC_POLICY_PID_DIM 7") && header.contains("double pid[EEAC_POLICY_PID_DIM];")
+        );
+        assert!(header.contains("const double target[3], float duty[EEAC_POLICY_ACT_DIM]);"), "{header}");
+        let binary = compile(&dir, &source);
+        for mode in [Mode::Whole, Mode::Step] {
+            let err = max_error(&drive_lines(&dir, &binary, &lines, mode), &trace.applied);
+            eprintln!("{name}: {} over {} steps: max |C - eeac| = {err:.2e}", mode.name(), lines.len());
+            assert!(err <= TOLERANCE, "{name}: C differs from eeac by {err} ({})", mode.name());
+        }
+        let pid_binary = compile_pid_driver(&dir, &source);
+        let c_pid = drive_lines(&dir, &pid_binary, &lines, Mode::Whole);
+        let differ = c_pid.iter().zip(&pid_duty).filter(|(c, w)| (0..4).any(|k| c[k] as f32 != w[k])).count();
+        eprintln!("{name}: the C PID's duty differs from eeac's, bit for bit, on {differ} steps");
+        assert_eq!(differ, 0, "the C PID is not eeac's");
+        if name == "residual-gru" {
+            let err = max_error(&drive_lines(&dir, &binary, &lines, Mode::Fresh), &trace.applied);
+            assert!(err > 1e-3, "the recurrent state made no difference ({err})");
+        }
+
+        // ONNX, through onnxruntime, with the PID's state fed back.
+        let Some(python) = &python else { continue };
+        let model = dir.join(format!("{name}.onnx"));
+        let out = try_export(&run_dir, "onnx", &model);
+        assert!(out.status.success(), "{}", stderr(&out));
+        assert!(stdout(&out).contains("the policy is a correction to a PID") && stdout(&out).contains("pid_in[0:7]"));
+        let path = |p: &Path| p.to_str().expect("utf-8").to_owned();
+        let state = if name == "residual-gru" { "8" } else { "0" };
+        let out = check_onnx(python, &["check", &path(&model), &width.to_string(), state, "7"]);
+        assert!(out.status.success(), "onnx.checker refuses it: {}{}", stdout(&out), stderr(&out));
+        let out = check_onnx(python, &["run", &path(&model), &path(&trace_path), &TOLERANCE.to_string()]);
+        assert!(out.status.success(), "onnxruntime disagrees: {}{}", stdout(&out), stderr(&out));
+        eprintln!("{name}: {}", stdout(&out).trim());
+        let expected = dir.join(format!("{name}-pid-duty.txt"));
+        std::fs::write(&expected, pid_lines.join("\n") + "\n").expect("write");
+        let out = check_onnx(python, &["pid", &path(&model), &path(&trace_path), &path(&expected)]);
+        assert!(out.status.success(), "onnxruntime's PID is not eeac's: {}{}", stdout(&out), stderr(&out));
+        eprintln!("{name}: {}", stdout(&out).trim());
+        // The comparison can fail: one applied duty 1e-4 off is caught.
+        let text = std::fs::read_to_string(&trace_path).expect("trace");
+        let mut rows: Vec<String> = text.lines().map(str::to_owned).collect();
+        let mut fields: Vec<String> = rows[100].split(',').map(str::to_owned).collect();
+        let applied1: f64 = fields[15].parse().expect("applied1");
+        fields[15] = (applied1 - 1e-4).to_string();
+        rows[100] = fields.join(",");
+        let off = dir.join(format!("{name}-off.csv"));
+        std::fs::write(&off, rows.join("\n") + "\n").expect("write");
+        let out = check_onnx(python, &["run", &path(&model), &path(&off), &TOLERANCE.to_string()]);
+        assert!(!out.status.success(), "a 1e-4 error went unnoticed: {}", stdout(&out));
+    }
 }
