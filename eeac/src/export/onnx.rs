@@ -72,18 +72,20 @@
 //! as the simulator adds them. The PID is `common/src/pid.rs`'s step in
 //! `double` node for node, in the same order of operations: the rate error
 //! and the measured rate `target − error` in deg/s (`Mul` by 180/π as
-//! `f64::to_degrees`), the derivative of the measured rate (`Where` the
-//! state says there is a previous step), the integral clamped per axis
-//! (`Max` and `Min`: `Clip` takes scalar bounds only), the command limit
-//! (`Abs`, `Greater` and a `ReduceMax` over the axes say whether it cut),
-//! the mixer, and the conditional integration (`Where`). The mixer's
+//! `f64::to_degrees`), the derivative of the measured rate (chosen by
+//! `Where` when the state says there is a previous step), the integral
+//! clamped per axis (`Max` and `Min`: `Clip` takes scalar bounds only),
+//! the command limit (`Abs`, `Greater` and a `ReduceMax` over the axes say
+//! whether it cut), the mixer, and the conditional integration (`Where`).
+//! The mixer's
 //! branches are all computed and one is chosen by `Where`: the commands
 //! mixed whole, roll and pitch scaled down together with yaw dropped, and
 //! yaw scaled down by bisection, which is unrolled into its 40 rounds
 //! (each a `Where` on the spread of the motors, `ReduceMax` − `ReduceMin`);
-//! then the throttle shift. Elementwise `double` arithmetic has one correct
-//! result, so the PID's duty and state are eeac's bit for bit; the
-//! end-to-end test measures it.
+//! then the throttle shift. Each elementwise `double` operation is
+//! correctly rounded, as Rust's are, so the PID's duty and state are
+//! eeac's bit for bit; the end-to-end test checks the duty on every step of
+//! an episode.
 //!
 //! # Format
 //!
@@ -93,9 +95,10 @@
 //! `Add`, `Div`, `Neg`, `Abs`, `Max`, `Min`, `ReduceMax`, `ReduceMin`,
 //! `Equal`, `Greater`, `GreaterOrEqual`, `Less`, `LessOrEqual`, `Not`,
 //! `And`, `Or`, `Where`, `Shape`, `Expand` and `Concat`), in IR version 7,
-//! which every ONNX runtime since 2020 reads. The model's `metadata_props` carry the source
-//! checkpoint's step, policy version, run id and tensor digest, the head,
-//! and the observation layout.
+//! which every ONNX runtime since 2020 reads. The model's `metadata_props`
+//! carry the source checkpoint's step, policy version, run id and tensor
+//! digest, the head, and the observation layout (and a residual policy's
+//! PID and the layouts of its target and state).
 //!
 //! The protobuf messages below are the subset of `onnx.proto` (ONNX 1.8+,
 //! `onnx/onnx.proto` in the ONNX repository) that such a model needs, with
