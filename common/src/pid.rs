@@ -17,9 +17,8 @@
 //! which is the paper's motor table read as a mixer. On saturation the mixer
 //! gives up throttle and yaw before roll and pitch (see [`mix`]).
 //! Anti-windup: each axis' integrator is clamped to `integral_limit` (in
-//! duty), and while the mixer saturates (on any axis; with
-//! `integrate_through_shift`, only when it scales the commands down) or any
-//! axis command is cut to its `command_limit`, every axis' integrator
+//! duty), and while the mixer saturates (on any axis) or any axis command is
+//! cut to its `command_limit`, every axis' integrator
 //! keeps its old value whenever integrating would grow its magnitude
 //! (conditional integration); shrinking it is always allowed. The output of
 //! the saturated step itself uses the tentative integral.
@@ -69,17 +68,6 @@ pub struct PidGains {
     /// (Betaflight's limit leaves its I-term alone).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub command_limit: Option<[f64; 3]>,
-    /// Whether the integrators keep integrating while the mixer only
-    /// shifts the duties into [0, 1], moving the common duty and
-    /// delivering every axis command exactly. `false` (the default, and
-    /// both presets): every step the mixer touches holds them, the shift
-    /// included. `true`: only a step whose commands the mixer scales down,
-    /// or one with an axis cut to `command_limit`, holds them; a PID at a
-    /// low base duty then closes the steady error of a hold that drives a
-    /// rotor to zero duty, by raising the others (experiments/README.md
-    /// §4.11).
-    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
-    pub integrate_through_shift: bool,
 }
 
 impl PidGains {
@@ -95,7 +83,6 @@ impl PidGains {
             throttle: 0.5,
             integral_limit: 0.3,
             command_limit: None,
-            integrate_through_shift: false,
         }
     }
 
@@ -117,7 +104,6 @@ impl PidGains {
             throttle: 0.5,
             integral_limit: 0.3,
             command_limit: None,
-            integrate_through_shift: false,
         }
     }
 
@@ -235,14 +221,6 @@ impl Validate for ResidualConfig {
 /// bisection: the spread is convex in the yaw scale); finally the whole set
 /// is shifted into [0, 1], moving the throttle as little as possible.
 pub fn mix(throttle: f64, axis: [f64; 3]) -> ([f64; 4], bool) {
-    let (duty, scaled, shifted) = mix_parts(throttle, axis);
-    (duty, scaled || shifted)
-}
-
-/// [`mix`], with its two interventions apart: the duties, whether the
-/// commands were scaled down to fit the duty range, and whether the set
-/// was shifted into [0, 1].
-pub fn mix_parts(throttle: f64, axis: [f64; 3]) -> ([f64; 4], bool, bool) {
     let part = |roll_pitch_scale: f64, yaw_scale: f64| -> [f64; 4] {
         std::array::from_fn(|i| {
             roll_pitch_scale * (MIXER[i][0] * axis[0] + MIXER[i][1] * axis[1]) + yaw_scale * MIXER[i][2] * axis[2]
@@ -253,10 +231,10 @@ pub fn mix_parts(throttle: f64, axis: [f64; 3]) -> ([f64; 4], bool, bool) {
         let lo = d.iter().copied().fold(f64::INFINITY, f64::min);
         (lo, hi, hi - lo)
     };
-    let mut scaled = false;
+    let mut saturated = false;
     let mut delta = part(1.0, 1.0);
     if spread(&delta).2 > 1.0 {
-        scaled = true;
+        saturated = true;
         let roll_pitch = part(1.0, 0.0);
         let rp_spread = spread(&roll_pitch).2;
         if rp_spread >= 1.0 {
@@ -278,7 +256,10 @@ pub fn mix_parts(throttle: f64, axis: [f64; 3]) -> ([f64; 4], bool, bool) {
     } else {
         0.0
     };
-    (delta.map(|d| (throttle + shift + d).clamp(0.0, 1.0)), scaled, shift != 0.0)
+    if shift != 0.0 {
+        saturated = true;
+    }
+    (delta.map(|d| (throttle + shift + d).clamp(0.0, 1.0)), saturated)
 }
 
 /// What one [`PidController::update`] did besides giving its duties: the
@@ -368,8 +349,8 @@ impl PidController {
                 }
             }
         }
-        let (duty, scaled, shifted) = mix_parts(self.gains.throttle, axis);
-        let saturated = scaled || limited || (shifted && !self.gains.integrate_through_shift);
+        let (duty, mixer_saturated) = mix(self.gains.throttle, axis);
+        let saturated = mixer_saturated || limited;
         let mut held = [false; 3];
         for a in 0..3 {
             // Conditional integration: keep the new integral unless the mixer
@@ -554,59 +535,5 @@ mod tests {
         assert_eq!(pid.last_step(), PidStep { limited: false, saturated: true, held: [true, false, false] });
         pid.reset();
         assert_eq!(pid.last_step(), PidStep::default());
-        // Scaled-down commands hold it with integrate_through_shift too.
-        let through = PidGains { integrate_through_shift: true, ..PidGains::gymfc() };
-        let mut pid = PidController::new(PidGains { roll: [10.0, 10.0, 0.0], pitch: [0.0; 3], yaw: [0.0; 3], ..through }, 0.001);
-        for _ in 0..100 {
-            pid.update([10.0, 0.0, 0.0], [0.0; 3]);
-        }
-        assert_eq!(pid.integral_deg, [0.0; 3]);
-    }
-
-    /// At base duty 0.01 a small roll command drives two motors below zero
-    /// duty: the mixer shifts every duty up and delivers the command
-    /// exactly. By default that step holds the integrator; with
-    /// `integrate_through_shift` it integrates `e·dt` every step.
-    #[test]
-    fn a_shift_holds_the_integrator_unless_integrate_through_shift() {
-        let (e_rad_s, dt, steps) = (0.05, 0.001, 50);
-        let e_deg = rad_s_to_deg_s(e_rad_s);
-        let base = PidGains { roll: [10.0, 10.0, 0.0], pitch: [0.0; 3], yaw: [0.0; 3], throttle: 0.01, ..PidGains::gymfc() };
-        for through in [false, true] {
-            let gains = PidGains { integrate_through_shift: through, ..base.clone() };
-            let mut pid = PidController::new(gains.clone(), dt);
-            let mut integral = 0.0;
-            for k in 1..=steps {
-                let duty = pid.update([e_rad_s, 0.0, 0.0], [0.0; 3]);
-                // The step's own output uses the tentative integral.
-                let command = (10.0 * e_deg + 10.0 * (integral + e_deg * dt)) * gains.output_scale;
-                let (_, scaled, shifted) = mix_parts(gains.throttle, [command, 0.0, 0.0]);
-                assert!(shifted && !scaled, "step {k}: the command only shifts");
-                assert!((duty[0] - duty[1] - 2.0 * command).abs() < 1e-12, "step {k}: roll delivered: {duty:?}");
-                assert!(duty.iter().copied().fold(f64::INFINITY, f64::min).abs() < 1e-12, "step {k}: {duty:?}");
-                if through {
-                    integral += e_deg * dt;
-                }
-                assert_eq!(pid.integral_deg[0], integral, "step {k}, integrate_through_shift = {through}");
-            }
-            assert_eq!(pid.integral_deg[0] > 0.0, through);
-        }
-    }
-
-    /// The key is optional in TOML, false when absent, and written only
-    /// when true, so configurations without it serialise as before.
-    #[test]
-    fn integrate_through_shift_parses_and_is_written_only_when_set() {
-        let with: PidGains = toml::from_str(
-            "name = \"x\"\nroll = [1.0, 2.0, 3.0]\npitch = [1.0, 2.0, 3.0]\nyaw = [1.0, 2.0, 3.0]\n\
-             output_scale = 0.001\nthrottle = 0.3\nintegral_limit = 0.3\nintegrate_through_shift = true\n",
-        )
-        .expect("parses");
-        assert!(with.integrate_through_shift);
-        let iris = toml::to_string(&PidGains::iris()).expect("serialises");
-        assert!(!iris.contains("integrate_through_shift"), "{iris}");
-        assert!(toml::to_string(&with).expect("serialises").contains("integrate_through_shift = true"));
-        let back: PidGains = toml::from_str(&iris).expect("parses");
-        assert_eq!(back, PidGains::iris());
     }
 }
