@@ -12,10 +12,13 @@ pub use crate::options::ControllerKind;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum ExportFormat {
     /// An ONNX model (opset 13): input `obs` [N, obs_dim], output `duty`
-    /// [N, 4] (and a recurrent policy's state `h_in`, `h_out` [N, H]).
+    /// [N, 4] (and a recurrent policy's state `h_in`, `h_out` [N, H]; a
+    /// residual policy's target rate `target` [N, 3] and its PID's state
+    /// `pid_in`, `pid_out` [N, 7]).
     Onnx,
     /// A C99 header and source: `eeac_policy(obs, duty)` (a recurrent
-    /// policy's `eeac_policy(obs, h_in, duty, h_out)`), weights as constants.
+    /// policy's `eeac_policy(obs, h_in, duty, h_out)`; a residual policy's
+    /// also takes `target`, `pid_in` and `pid_out`), weights as constants.
     C,
 }
 
