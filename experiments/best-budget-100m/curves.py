@@ -5,13 +5,14 @@ same episodes, mean over 3 training seeds with the range of the seeds
 shaded.
 
     python3 experiments/best-budget-100m/curves.py CHECKPOINTS_CSV PID_MAE PID_ENERGY PID_DMOTOR \
-        [--out DIR] [--label RUN=TEXT ...]   # needs matplotlib
+        [--out DIR] [--label RUN=TEXT ...] [--every N]   # needs matplotlib
 
 CHECKPOINTS_CSV is the `checkpoints.csv` of `eeac report --run named/best-s1
 ... --every 10 --episodes 20 --seed 1000003 --actuator-noise off`, whose run
 names end in `-s<seed>`; PID_* are the PID's values on those episodes.
 Writes curves.png (and curves.svg) beside this script, or in DIR; a
---label names a run's curve in the legend.
+--label names a run's curve in the legend (RUN without its `-s<seed>`),
+and --every is the report's, for the title.
 """
 import argparse, csv, os
 from collections import defaultdict
@@ -27,6 +28,7 @@ ap.add_argument("csv")
 ap.add_argument("pid", nargs=3, type=float)
 ap.add_argument("--out", default=HERE)
 ap.add_argument("--label", action="append", default=[])
+ap.add_argument("--every", type=int, default=10, help="the report's --every, for the title")
 args = ap.parse_args()
 path, pid = args.csv, args.pid
 series = defaultdict(lambda: defaultdict(dict))
@@ -53,7 +55,8 @@ axes[1].axhline(0.7, color="black", lw=0.8, ls="--", label="0.7 × PID")
 axes[0].legend(fontsize=8, loc="upper right")
 axes[1].legend(fontsize=8, loc="upper right")
 axes[2].set_xlabel("environment steps (millions)")
-axes[0].set_title("every 10th checkpoint, 20 ep episodes of seed 1 000 003, noise off; mean and range of 3 seeds",
+nth = {1: "every", 2: "every 2nd", 3: "every 3rd"}.get(args.every, f"every {args.every}th")
+axes[0].set_title(f"{nth} checkpoint, 20 ep episodes of seed 1 000 003, noise off; mean and range of 3 seeds",
                   fontsize=9)
 fig.tight_layout()
 for ext in ("png", "svg"):
