@@ -35,9 +35,10 @@ GYMFC = "linear head, no OU noise, gymfc reward (gymfc-ppo)"
 POWER = "the paper's method + a shaft-power charge (reward.power_weight; not the paper's reward)"
 GYMFC_POWER = "gymfc-ppo + integral 0.02 + a shaft-power charge"
 WIDE = "sigmoid widened to (-0.25, 1.25), OU noise, eeac reward (a diagnostic build)"
-BUDGET = "100 M steps, the learning rate annealed over all of them (the previous best among them)"
+BUDGET = "100 M steps, the learning rate annealed over all of them (the first best among them)"
 RESIDUAL = "the policy as a correction to a PID at base duty 0.5 ([residual]), best's settings"
 EFFICIENT = "the policy as a correction to the efficient PID (configs/pid-efficient.toml), best's settings"
+NOISE = "the same with the OU noise in every training episode"
 POINTS = [
     ("presets-10m", "paper", "paper", PAPER_METHOD, True),
     ("balanced-10m", "lr3e-4+std0.25+alpha3", "eeac", PAPER_METHOD, True),
@@ -86,7 +87,7 @@ POINTS = [
     ("widehead-power-10m", "widened+power0.03", "widened head, eeac-integral settings, power 0.03", WIDE, False),
     ("best-budget-100m", "lead", "power 0.03, 100 M", BUDGET, True),
     ("best-budget-100m", "eeac-power", "eeac-power, 100 M", BUDGET, True),
-    ("best-power-100m", "base", "previous best", BUDGET, True),
+    ("best-power-100m", "base", "first best (power 0.05, 100 M)", BUDGET, True),
     ("best-residual-10m", "residual-t0.5-std0.1", "residual", RESIDUAL, False),
     ("best-residual-charge-10m", "residual-t0.5-c3", "residual, c 3", RESIDUAL, False),
     ("best-residual-charge2-10m", "residual-t0.5-c10", "residual, c 10", RESIDUAL, True),
@@ -100,7 +101,13 @@ POINTS = [
     ("best-efficient-power-10m", "efficient-power0.03-c1", "on efficient, power 0.03, c 1", EFFICIENT, True),
     ("best-efficient-power-10m", "efficient-power0.03-c0.5", "on efficient, power 0.03, c 0.5", EFFICIENT, False),
     ("best-efficient-100m", "efficient-power0.03-c1", "on efficient, c 1, 100 M", EFFICIENT, False),
-    ("best-efficient-100m", "efficient-power0.03-c0.5", "best (on efficient, c 0.5, 100 M)", EFFICIENT, True),
+    ("best-efficient-100m", "efficient-power0.03-c0.5", "previous best (on efficient, c 0.5, 100 M)", EFFICIENT, True),
+    ("best-noise-charge-10m", "noise1-c2", "noise, c 2", NOISE, False),
+    ("best-noise-levers-10m", "noise1-c4", "noise, c 4", NOISE, False),
+    ("best-noise-levers-10m", "noise1-c2-rotor2", "noise, c 2, rotor change 2", NOISE, False),
+    ("best-noise-levers-10m", "noise1-c2-power0.02", "noise, c 2, power 0.02", NOISE, False),
+    ("best-noise-power-100m", "noise1-c2-power0.01", "noise, c 2, power 0.01, 100 M", NOISE, False),
+    ("best-noise-mix-10m", "noise1-c2-power0.01", "best (noise, c 2, power 0.01)", NOISE, True),
 ]
 # Each family's colour and marker, in the legend's order.
 FAMILIES = [
@@ -112,10 +119,11 @@ FAMILIES = [
     (BUDGET, "tab:green", "*"),
     (RESIDUAL, "tab:brown", "X"),
     (EFFICIENT, "tab:cyan", "X"),
+    (NOISE, "tab:olive", "D"),
 ]
 # The points named on the motor-change panel, where the rest crowd.
-MOTOR_LABELS = {"paper", "eeac", "gymfc-ppo", "previous best", "residual, c 10", "residual, 100 M",
-                "best (on efficient, c 0.5, 100 M)"}
+MOTOR_LABELS = {"paper", "eeac", "gymfc-ppo", "first best (power 0.05, 100 M)", "residual, c 10", "residual, 100 M",
+                "previous best (on efficient, c 0.5, 100 M)", "best (noise, c 2, power 0.01)"}
 # The PID's gains around lower base duties (configs/pid-low-throttle.toml,
 # the same episodes; README, "Where the goal sits"): base duty, MAE, energy.
 PID_BASE = [(0.5, 0.376, 1.00), (0.4, 0.379, 0.81), (0.3, 0.388, 0.72), (0.25, 0.395, 0.70)]
@@ -169,7 +177,7 @@ def main():
                 ax.annotate(label, (e, m), textcoords="offset points", xytext=(-4, -12) if below else (6, 5),
                             ha="right" if below else "left", fontsize=8)
                 if label in MOTOR_LABELS:
-                    bx.annotate(label, (d, m), textcoords="offset points", xytext=(6, -10 if label == "previous best" else 4),
+                    bx.annotate(label, (d, m), textcoords="offset points", xytext=(6, -10 if label == "first best (power 0.05, 100 M)" else 4),
                                 fontsize=8)
     pe = [p[2] for p in PID_BASE]
     pm = [p[1] / PID_BASE[0][1] for p in PID_BASE]
@@ -232,11 +240,12 @@ def corner(rows):
     ax.add_patch(plt.Rectangle((0.8, 0.9), 0.2, 0.1, color="tab:green", alpha=0.15, lw=0))
     ax.text(0.81, 0.905, "the goal: MAE ≤ PID, motor change ≤ PID\n(and energy ≤ 0.7 × PID: filled markers)",
             fontsize=8, color="darkgreen")
-    families = {fam: (c, m) for fam, c, m in FAMILIES if fam in (GYMFC, GYMFC_POWER, BUDGET, RESIDUAL, EFFICIENT)}
+    families = {fam: (c, m) for fam, c, m in FAMILIES if fam in (GYMFC, GYMFC_POWER, BUDGET, RESIDUAL, EFFICIENT, NOISE)}
     family_of = {(sweep, name): fam for sweep, name, _, fam, _ in POINTS}
-    named = {"previous best", "residual, 100 M", "best, std 0.5 to 0.05", "on efficient, power 0.03, c 1",
-             "on efficient, power 0.01, c 1", "on efficient, power 0.02, c 3", "on efficient, c 1, 100 M",
-             "best (on efficient, c 0.5, 100 M)"}
+    named = {"first best (power 0.05, 100 M)", "residual, 100 M", "best, std 0.5 to 0.05",
+             "on efficient, power 0.03, c 1", "on efficient, power 0.01, c 1", "on efficient, power 0.02, c 3",
+             "on efficient, c 1, 100 M", "previous best (on efficient, c 0.5, 100 M)", "noise, c 4",
+             "best (noise, c 2, power 0.01)"}
     shown = set()
     for label, sweep, name, n, m, ms, e, es, d, ds in rows:
         fam = family_of[(sweep, name)]
