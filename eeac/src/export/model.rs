@@ -838,6 +838,9 @@ pub(crate) mod tests {
         // duty 0.3 without a limit (whose roll and pitch alone can span
         // the duty range).
         let mut best = Config::preset("best").expect("best");
+        // Without the training's actuator noise, so the applied duty is the
+        // commanded one.
+        best.actuator_noise.enabled = false;
         let iris = ResidualConfig { enabled: true, gains: PidGains::iris(), throttle: 0.3 };
         let mut plain = Config { residual: iris, ..best.clone() };
         let mut used = Used::default();
