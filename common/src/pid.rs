@@ -107,6 +107,17 @@ impl PidGains {
         }
     }
 
+    /// Per axis, the bound of the integral of the error, deg:
+    /// `integral_limit / (I · output_scale)`, so that the integral term
+    /// stays within `integral_limit` of duty; infinite on an axis with no I,
+    /// whose integral is not clamped.
+    pub fn integral_bound_deg(&self) -> [f64; 3] {
+        std::array::from_fn(|a| {
+            let i = self.axis(a)[1];
+            if i > 0.0 { self.integral_limit / (i * self.output_scale) } else { f64::INFINITY }
+        })
+    }
+
     /// Gains of axis `a` (0 roll, 1 pitch, 2 yaw).
     pub fn axis(&self, a: usize) -> [f64; 3] {
         [self.roll, self.pitch, self.yaw][a]
@@ -328,16 +339,13 @@ impl PidController {
         };
         self.prev_measured_deg_s = Some(m);
         let scale = self.gains.output_scale;
-        let limit = self.gains.integral_limit;
+        let bound = self.gains.integral_bound_deg();
         let mut candidate = self.integral_deg;
         let mut axis = [0.0; 3];
         for a in 0..3 {
             let [p, i, d] = self.gains.axis(a);
-            candidate[a] += e[a] * self.dt_s;
-            if i > 0.0 {
-                let bound = limit / (i * scale);
-                candidate[a] = candidate[a].clamp(-bound, bound);
-            }
+            // An axis with no I has an infinite bound: no clamp.
+            candidate[a] = (candidate[a] + e[a] * self.dt_s).clamp(-bound[a], bound[a]);
             axis[a] = (p * e[a] + i * candidate[a] - d * rate_of_change[a]) * scale;
         }
         let mut limited = false;

@@ -113,13 +113,10 @@ impl ResidualPid {
         std::array::from_fn(|a| self.gains.axis(a)[term])
     }
 
-    /// Per axis, the bound of the integral of the error, deg:
-    /// `integral_limit / (I · output_scale)`, so that the integral term
-    /// stays within `integral_limit` of duty; infinite on an axis with no I,
-    /// whose integral the controller does not clamp.
+    /// Per axis, the bound of the integral of the error, deg, as the
+    /// controller clamps it ([`PidGains::integral_bound_deg`]).
     pub fn integral_bound_deg(&self) -> [f64; 3] {
-        let (limit, scale) = (self.gains.integral_limit, self.gains.output_scale);
-        self.gain(1).map(|i| if i > 0.0 { limit / (i * scale) } else { f64::INFINITY })
+        self.gains.integral_bound_deg()
     }
 
     /// What the PID is and does, one paragraph.
