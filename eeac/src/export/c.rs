@@ -310,33 +310,29 @@ struct Stateful {
 }
 
 fn stateful(model: &PolicyModel) -> Stateful {
-    if model.residual.is_none() {
-        return network_state(model);
-    }
-    // The network's own state, if any, then the PID's beside it.
-    let x = if model.has_obs_extensions() { "obs" } else { "base_obs" };
+    // The network's own state, if any, then a residual PID's beside it.
     let mut st = if model.has_obs_extensions() || model.gru.is_some() {
         network_state(model)
     } else {
-        Stateful { fields: String::new(), reset: String::new(), step: format!("    eeac_policy({x}, duty);\n") }
+        Stateful { fields: String::new(), reset: String::new(), step: policy_call(model, "base_obs") }
     };
-    let (call, residual_call) = match model.gru {
-        None => (
-            format!("    eeac_policy({x}, duty);\n"),
-            format!("    eeac_policy({x}, target, state->pid, duty, state->pid);\n"),
-        ),
-        Some(_) => (
-            format!("    eeac_policy({x}, state->h, duty, state->h);\n"),
-            format!("    eeac_policy({x}, state->h, target, state->pid, duty, state->h, state->pid);\n"),
-        ),
-    };
-    debug_assert!(st.step.contains(&call), "{}", st.step);
-    st.step = st.step.replace(&call, &residual_call);
-    st.fields.push_str(
-        "    /* The residual PID's state (layout above): 0 after eeac_policy_reset, then what the last step left. */\n    double pid[EEAC_POLICY_PID_DIM];\n",
-    );
-    st.reset.push_str("    for (k = 0; k < EEAC_POLICY_PID_DIM; ++k) {\n        state->pid[k] = 0.0;\n    }\n");
+    if model.residual.is_some() {
+        st.fields.push_str(
+            "    /* The residual PID's state (layout above): 0 after eeac_policy_reset, then what the last step left. */\n    double pid[EEAC_POLICY_PID_DIM];\n",
+        );
+        st.reset.push_str("    for (k = 0; k < EEAC_POLICY_PID_DIM; ++k) {\n        state->pid[k] = 0.0;\n    }\n");
+    }
     st
+}
+
+/// The line of `eeac_policy_step` that calls `eeac_policy` on the
+/// observation `x`, with the state in `state` the model takes and gives:
+/// the GRU's `h`, and a residual PID's target and `pid`.
+fn policy_call(model: &PolicyModel, x: &str) -> String {
+    let h = if model.gru.is_some() { "state->h, " } else { "" };
+    let (pid_in, pid_out) = if model.residual.is_some() { ("target, state->pid, ", ", state->pid") } else { ("", "") };
+    let h_out = if model.gru.is_some() { ", state->h" } else { "" };
+    format!("    eeac_policy({x}, {h}{pid_in}duty{h_out}{pid_out});\n")
 }
 
 /// [`Stateful`] for the network's state: the observation's extensions,
@@ -349,16 +345,11 @@ fn network_state(model: &PolicyModel) -> Stateful {
     );
     let zero = "    for (k = 0; k < EEAC_POLICY_H_DIM; ++k) {\n        state->h[k] = 0.0f;\n    }\n";
     if !model.has_obs_extensions() {
-        return Stateful {
-            fields: field,
-            reset: zero.to_owned(),
-            step: "    eeac_policy(base_obs, state->h, duty, state->h);\n".to_owned(),
-        };
+        return Stateful { fields: field, reset: zero.to_owned(), step: policy_call(model, "base_obs") };
     }
     let mut st = extensions(model);
     st.fields.push_str(&field);
     st.reset.push_str(zero);
-    st.step = st.step.replace("    eeac_policy(obs, duty);\n", "    eeac_policy(obs, state->h, duty, state->h);\n");
     st
 }
 
@@ -445,7 +436,7 @@ fn extensions(model: &PolicyModel) -> Stateful {
         "    if (!state->started) {{\n{first}        state->started = 1;\n    }} else {{\n{later}    }}\n"
     );
     step.push_str(&assemble);
-    step.push_str("    eeac_policy(obs, duty);\n");
+    step.push_str(&policy_call(model, "obs"));
     if o.previous_action {
         step.push_str("    for (k = 0; k < 4; ++k) {\n        state->previous_duty[k] = duty[k];\n    }\n");
     }
