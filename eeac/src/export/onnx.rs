@@ -417,11 +417,17 @@ impl Builder {
 
     /// Adds a `double` constant and returns its name.
     fn constant_f64(&mut self, name: &str, dims: &[usize], data: &[f64]) -> String {
+        self.constant_raw(name, dims, DOUBLE, data.iter().flat_map(|v| v.to_le_bytes()).collect())
+    }
+
+    /// Adds a constant of `data_type` whose little-endian bytes are
+    /// `raw_data` and returns its name.
+    fn constant_raw(&mut self, name: &str, dims: &[usize], data_type: i32, raw_data: Vec<u8>) -> String {
         self.initializers.push(TensorProto {
             dims: dims.iter().map(|&d| d as i64).collect(),
-            data_type: DOUBLE,
+            data_type,
             name: name.to_owned(),
-            raw_data: data.iter().flat_map(|v| v.to_le_bytes()).collect(),
+            raw_data,
         });
         name.to_owned()
     }
@@ -462,13 +468,7 @@ impl Builder {
 
     /// Adds an `int64` constant and returns its name.
     fn constant_i64(&mut self, name: &str, dims: &[usize], data: &[i64]) -> String {
-        self.initializers.push(TensorProto {
-            dims: dims.iter().map(|&d| d as i64).collect(),
-            data_type: INT64,
-            name: name.to_owned(),
-            raw_data: data.iter().flat_map(|v| v.to_le_bytes()).collect(),
-        });
-        name.to_owned()
+        self.constant_raw(name, dims, INT64, data.iter().flat_map(|v| v.to_le_bytes()).collect())
     }
 
     /// `Clip(x, lo, hi)` with scalar bounds named after the node.
