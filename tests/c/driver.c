@@ -22,13 +22,13 @@
 #include <string.h>
 
 #include "eeac_policy.h"
+#include "input.h"
 
 int main(int argc, char **argv)
 {
     float obs[EEAC_POLICY_OBS_DIM];
     float duty[EEAC_POLICY_ACT_DIM];
     int stepping = argc > 1 && strcmp(argv[1], "step") == 0;
-    int k;
 #ifdef EEAC_POLICY_H_DIM
     int fresh = argc > 1 && strcmp(argv[1], "fresh") == 0;
     float h[EEAC_POLICY_H_DIM];
@@ -42,6 +42,7 @@ int main(int argc, char **argv)
 #ifdef EEAC_POLICY_PID_DIM
     double target[3];
     double pid[EEAC_POLICY_PID_DIM];
+    int k;
     for (k = 0; k < EEAC_POLICY_PID_DIM; ++k) {
         pid[k] = 0.0;
     }
@@ -56,23 +57,14 @@ int main(int argc, char **argv)
     }
 #endif
     for (;;) {
-        for (k = 0; k < EEAC_POLICY_OBS_DIM; ++k) {
-            if (scanf("%f", &obs[k]) != 1) {
-                if (k == 0 && feof(stdin)) {
-                    return 0;
-                }
-                fprintf(stderr, "bad input at value %d of a line\n", k);
-                return 1;
-            }
-        }
 #ifdef EEAC_POLICY_PID_DIM
-        for (k = 0; k < 3; ++k) {
-            if (scanf("%lf", &target[k]) != 1) {
-                fprintf(stderr, "bad input at target %d of a line\n", k);
-                return 1;
-            }
-        }
+        int line = read_input(obs, EEAC_POLICY_OBS_DIM, target);
+#else
+        int line = read_input(obs, EEAC_POLICY_OBS_DIM, NULL);
 #endif
+        if (line <= 0) {
+            return line < 0;
+        }
 #if defined(EEAC_POLICY_PID_DIM) && defined(EEAC_POLICY_H_DIM)
         if (stepping) {
             eeac_policy_step(&state, obs, target, duty);

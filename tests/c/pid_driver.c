@@ -16,6 +16,7 @@
 #include <stdio.h>
 
 #include "eeac_policy.c"
+#include "input.h"
 
 int main(void)
 {
@@ -28,20 +29,9 @@ int main(void)
         pid[k] = 0.0;
     }
     for (;;) {
-        for (k = 0; k < EEAC_POLICY_OBS_DIM; ++k) {
-            if (scanf("%f", &obs[k]) != 1) {
-                if (k == 0 && feof(stdin)) {
-                    return 0;
-                }
-                fprintf(stderr, "bad input at value %d of a line\n", k);
-                return 1;
-            }
-        }
-        for (k = 0; k < 3; ++k) {
-            if (scanf("%lf", &target[k]) != 1) {
-                fprintf(stderr, "bad input at target %d of a line\n", k);
-                return 1;
-            }
+        int line = read_input(obs, EEAC_POLICY_OBS_DIM, target);
+        if (line <= 0) {
+            return line < 0;
         }
         residual_pid(obs, target, pid, duty, pid);
         printf("%.9g %.9g %.9g %.9g\n", duty[0], duty[1], duty[2], duty[3]);

@@ -199,14 +199,8 @@ fn onnx_export_matches_the_trace_in_onnxruntime() {
         let (obs_rows, _) = read_trace(&trace);
         assert!(obs_rows.len() >= 300 && obs_rows.iter().all(|o| o.len() == width));
         // The comparison can fail: one action 1e-4 off in the trace is caught.
-        let text = std::fs::read_to_string(&trace).expect("trace");
-        let mut lines: Vec<String> = text.lines().map(str::to_owned).collect();
-        let mut fields: Vec<String> = lines[100].split(',').map(str::to_owned).collect();
-        let a1: f64 = fields[11].parse().expect("action1");
-        fields[11] = (a1 - 1e-4).to_string();
-        lines[100] = fields.join(",");
         let off = dir.join(format!("{name}-off.csv"));
-        std::fs::write(&off, lines.join("\n") + "\n").expect("write");
+        write_one_value_off(&trace, 11, &off);
         let out = check_onnx(&python, &["run", &path(&model), &path(&off), &TOLERANCE.to_string()]);
         assert!(!out.status.success(), "a 1e-4 error went unnoticed: {}", stdout(&out));
     }
@@ -233,22 +227,39 @@ fn onnx_export_passes_the_onnx_checker() {
     }
 }
 
+/// Writes to `off` the trace at `trace` with the value in `column` of its
+/// row 100 lowered by 1e-4, for a comparison to show that it can fail.
+fn write_one_value_off(trace: &Path, column: usize, off: &Path) {
+    let text = std::fs::read_to_string(trace).expect("trace");
+    let mut rows: Vec<String> = text.lines().map(str::to_owned).collect();
+    let mut fields: Vec<String> = rows[100].split(',').map(str::to_owned).collect();
+    let value: f64 = fields[column].parse().expect("a number");
+    fields[column] = (value - 1e-4).to_string();
+    rows[100] = fields.join(",");
+    std::fs::write(off, rows.join("\n") + "\n").expect("write");
+}
+
 /// Compiles the exported source with the test driver; returns the binary.
 fn compile(dir: &Path, source: &Path) -> PathBuf {
-    let driver = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/c/driver.c");
-    let binary = dir.join("driver");
-    let include = source.parent().expect("a directory");
-    let out = Command::new("cc")
-        .args(["-std=c99", "-Wall", "-Wextra", "-pedantic", "-Werror", "-O2", "-I"])
-        .arg(include)
+    cc_driver(dir, "driver", source, true)
+}
+
+/// Compiles `tests/c/{name}.c` against the exported `source`, found on the
+/// include path and, with `link`, compiled beside it; returns the binary.
+fn cc_driver(dir: &Path, name: &str, source: &Path, link: bool) -> PathBuf {
+    let driver = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../tests/c/{name}.c"));
+    let binary = dir.join(name);
+    let mut cc = Command::new("cc");
+    cc.args(["-std=c99", "-Wall", "-Wextra", "-pedantic", "-Werror", "-O2", "-I"])
+        .arg(source.parent().expect("a directory"))
         .arg("-o")
         .arg(&binary)
-        .arg(&driver)
-        .arg(source)
-        .arg("-lm")
-        .output()
-        .expect("a C compiler (cc) is installed");
-    assert!(out.status.success(), "cc refuses the export: {}", stderr(&out));
+        .arg(&driver);
+    if link {
+        cc.arg(source);
+    }
+    let out = cc.arg("-lm").output().expect("a C compiler (cc) is installed");
+    assert!(out.status.success(), "cc refuses {name} with the export: {}", stderr(&out));
     binary
 }
 
@@ -468,19 +479,7 @@ fn read_residual_trace(path: &Path) -> ResidualTrace {
 /// Compiles `tests/c/pid_driver.c`, which includes the exported source to
 /// run its PID alone; returns the binary.
 fn compile_pid_driver(dir: &Path, source: &Path) -> PathBuf {
-    let driver = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/c/pid_driver.c");
-    let binary = dir.join("pid-driver");
-    let out = Command::new("cc")
-        .args(["-std=c99", "-Wall", "-Wextra", "-pedantic", "-Werror", "-O2", "-I"])
-        .arg(source.parent().expect("a directory"))
-        .arg("-o")
-        .arg(&binary)
-        .arg(&driver)
-        .arg("-lm")
-        .output()
-        .expect("a C compiler (cc) is installed");
-    assert!(out.status.success(), "cc refuses the PID driver: {}", stderr(&out));
-    binary
+    cc_driver(dir, "pid_driver", source, false)
 }
 
 /// A residual policy on the `best` preset's command-limited PID exports to
@@ -577,14 +576,8 @@ fn a_residual_policy_exports_with_its_pid_and_matches_the_trace() {
         assert!(out.status.success(), "onnxruntime's PID is not eeac's: {}{}", stdout(&out), stderr(&out));
         eprintln!("{name}: {}", stdout(&out).trim());
         // The comparison can fail: one applied duty 1e-4 off is caught.
-        let text = std::fs::read_to_string(&trace_path).expect("trace");
-        let mut rows: Vec<String> = text.lines().map(str::to_owned).collect();
-        let mut fields: Vec<String> = rows[100].split(',').map(str::to_owned).collect();
-        let applied1: f64 = fields[15].parse().expect("applied1");
-        fields[15] = (applied1 - 1e-4).to_string();
-        rows[100] = fields.join(",");
         let off = dir.join(format!("{name}-off.csv"));
-        std::fs::write(&off, rows.join("\n") + "\n").expect("write");
+        write_one_value_off(&trace_path, 15, &off);
         let out = check_onnx(python, &["run", &path(&model), &path(&off), &TOLERANCE.to_string()]);
         assert!(!out.status.success(), "a 1e-4 error went unnoticed: {}", stdout(&out));
     }
