@@ -16,13 +16,21 @@
  * carried from line to line as the recurrent state is (zeros before the
  * first line; `fresh` zeroes only a recurrent state). Each output line holds
  * the 4 duties with 9 significant digits, which read back to the same
- * floats.
+ * floats. A policy that reads the gyro's rate is given, in `step`, the
+ * values of the line at EEAC_POLICY_RATE_AT as its rate.
  */
 #include <stdio.h>
 #include <string.h>
 
 #include "eeac_policy.h"
 #include "input.h"
+
+/* eeac_policy_step's rate argument, with its comma, for a policy that reads it. */
+#ifdef EEAC_POLICY_RATE_AT
+#define RATE_ARG obs + EEAC_POLICY_RATE_AT,
+#else
+#define RATE_ARG
+#endif
 
 int main(int argc, char **argv)
 {
@@ -67,7 +75,7 @@ int main(int argc, char **argv)
         }
 #if defined(EEAC_POLICY_PID_DIM) && defined(EEAC_POLICY_H_DIM)
         if (stepping) {
-            eeac_policy_step(&state, obs, target, duty);
+            eeac_policy_step(&state, obs, RATE_ARG target, duty);
         } else {
             if (fresh) {
                 memset(h, 0, sizeof h);
@@ -76,13 +84,13 @@ int main(int argc, char **argv)
         }
 #elif defined(EEAC_POLICY_PID_DIM)
         if (stepping) {
-            eeac_policy_step(&state, obs, target, duty);
+            eeac_policy_step(&state, obs, RATE_ARG target, duty);
         } else {
             eeac_policy(obs, target, pid, duty, pid);
         }
 #elif defined(EEAC_POLICY_H_DIM)
         if (stepping) {
-            eeac_policy_step(&state, obs, duty);
+            eeac_policy_step(&state, obs, RATE_ARG duty);
         } else {
             if (fresh) {
                 memset(h, 0, sizeof h);
@@ -91,7 +99,7 @@ int main(int argc, char **argv)
         }
 #elif defined(EEAC_POLICY_BASE_OBS_DIM)
         if (stepping) {
-            eeac_policy_step(&state, obs, duty);
+            eeac_policy_step(&state, obs, RATE_ARG duty);
         } else {
             eeac_policy(obs, duty);
         }

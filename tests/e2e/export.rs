@@ -21,8 +21,9 @@ const TOLERANCE: f64 = 1e-5;
 
 /// Trains a tiny run (2000 steps) into `dir/name` with `obs_toml` appended
 /// to the tiny configuration (or, for [`LINEAR`], the linear head set; for
-/// [`GRU`] and [`GRU_EXTENDED`], a recurrent policy; for [`RESIDUAL`] and
-/// [`RESIDUAL_GRU`], a residual policy on the `best` preset's PID),
+/// [`GRU`] and [`GRU_EXTENDED`], a recurrent policy; for [`RESIDUAL`],
+/// [`RESIDUAL_GRU`] and [`RESIDUAL_GYRO`], a residual policy on the `best`
+/// preset's PID),
 /// writes a 5 s `step`-suite trace of its
 /// checkpoint, and returns (run directory, trace path).
 fn trained_with_trace(dir: &Path, name: &str, obs_toml: &str) -> (PathBuf, PathBuf) {
@@ -34,6 +35,7 @@ fn trained_with_trace(dir: &Path, name: &str, obs_toml: &str) -> (PathBuf, PathB
         GRU_EXTENDED => tiny.replacen("[ppo]\n", GRU_PPO, 1) + EXTENDED,
         RESIDUAL => on_best_pid(&tiny),
         RESIDUAL_GRU => on_best_pid(&(tiny.replacen("[ppo]\n", GRU_PPO, 1) + "[obs]\nprevious_action = true\n")),
+        RESIDUAL_GYRO => on_best_pid(&(tiny + GYRO)),
         obs => tiny + obs,
     };
     std::fs::write(&config, text).expect("write config");
@@ -74,6 +76,9 @@ const EXTENDED: &str = "[obs]\nerror_integral = true\nprevious_action = true\nhi
 /// The integral, the gyro's rate and the duty residual (17 values): ONNX
 /// only.
 const RATE: &str = "[obs]\nerror_integral = true\nmeasured_rate = true\nduty_residual = true\n";
+/// The integral and the gyro's rate (13 values), which `eeac_policy_step`
+/// takes beside the base observation.
+const GYRO: &str = "[obs]\nerror_integral = true\nmeasured_rate = true\n";
 /// The integral with conditional integration: it integrates an axis only
 /// while its error is within 1 rad/s (10 values).
 const BANDED: &str = "[obs]\nerror_integral = true\nintegral_limit_rad = 0.2\nintegral_band_rad_s = 1.0\n";
@@ -100,6 +105,9 @@ const RESIDUAL: &str = "residual";
 /// observed too, which the C step function keeps as the total duty: 14
 /// inputs.
 const RESIDUAL_GRU: &str = "residual gru";
+/// [`RESIDUAL`] with the gyro's rate observed too, which `eeac_policy_step`
+/// takes beside the base observation and the target: 13 inputs.
+const RESIDUAL_GYRO: &str = "residual gyro";
 
 /// The configuration `toml` with the `best` preset's residual PID, its
 /// error integral (kept with any other `[obs]` key `toml` sets), its head
@@ -342,6 +350,7 @@ fn c_export_compiles_and_matches_the_trace() {
         ("linear", LINEAR),
         ("gru", GRU),
         ("gru-extended", GRU_EXTENDED),
+        ("gyro", GYRO),
     ] {
         let (run_dir, trace) = trained_with_trace(&dir, name, obs);
         let source = dir.join(format!("{name}/eeac_policy.c"));
@@ -373,11 +382,13 @@ fn c_export_compiles_and_matches_the_trace() {
         let err = max_error(&drive(&dir, &binary, &obs_rows, Mode::Whole), &want);
         eprintln!("{name}: eeac_policy on {} trace observations: max |C - eeac| = {err:.2e}", obs_rows.len());
         assert!(err <= TOLERANCE, "{name}: C differs from eeac by {err}");
-        let extended = matches!(name, "extended" | "banded" | "gru-extended");
+        let extended = matches!(name, "extended" | "banded" | "gru-extended" | "gyro");
+        assert_eq!(header.contains("#define EEAC_POLICY_RATE_AT 10"), name == "gyro", "{name}");
         if extended || recurrent {
-            // eeac_policy_step sees only the 7 base values and rebuilds the
-            // integral (with its band, if any), the previous duty and the
-            // history itself, and keeps a recurrent policy's state.
+            // eeac_policy_step sees only the 7 base values (and the gyro's
+            // rate, if the policy reads it) and rebuilds the integral (with
+            // its band, if any), the previous duty and the history itself,
+            // and keeps a recurrent policy's state.
             assert!(header.contains("eeac_policy_state") && header.contains("#define EEAC_POLICY_DT_S 0.001"));
             let err = max_error(&drive(&dir, &binary, &obs_rows, Mode::Step), &want);
             eprintln!("{name}: eeac_policy_step from the base observation: max |C - eeac| = {err:.2e}");
@@ -424,14 +435,14 @@ fn export_refuses_what_it_cannot_export_and_writes_nothing() {
         assert!(!out.status.success(), "{args:?} succeeded");
         assert!(stderr(&out).contains(needle), "{args:?}: {}", stderr(&out));
     }
-    // The C step function cannot supply the gyro's rate or the duty
-    // residual: refused, and nothing is written (not even the output's
+    // The C step function cannot supply the duty residual, which needs the
+    // motor model: refused, and nothing is written (not even the output's
     // directory).
     let (rate_dir, _) = trained_with_trace(&dir, "rate", RATE);
     let out = try_export(&rate_dir, "c", &dir.join("rate-c/policy.c"));
     assert!(!out.status.success());
     let said = stderr(&out);
-    assert!(said.contains("obs.measured_rate and obs.duty_residual") && said.contains("ONNX"), "{said}");
+    assert!(said.contains("obs.duty_residual") && said.contains("ONNX"), "{said}");
     assert!(!dir.join("rate-c").exists(), "nothing is written on failure");
     // A corrupt checkpoint is refused by its digest.
     let ckpt = run_dir.join("checkpoints/step-000002000.safetensors");
@@ -486,13 +497,15 @@ fn compile_pid_driver(dir: &Path, source: &Path) -> PathBuf {
 /// C and to ONNX with its PID: over the trace's whole episode, the PID's
 /// state fed back from step to step, both give the duty the environment
 /// applied, the PID's alone bit for bit, on an episode where the command
-/// limit cuts and the integrators are held. So does one with a GRU and the
-/// previous duty observed.
+/// limit cuts and the integrators are held. So do one with a GRU and the
+/// previous duty observed, and one that reads the gyro's rate.
 #[test]
 fn a_residual_policy_exports_with_its_pid_and_matches_the_trace() {
     let python = python();
     let dir = scratch("export-residual");
-    for (name, kind, width) in [("residual", RESIDUAL, 10), ("residual-gru", RESIDUAL_GRU, 14)] {
+    for (name, kind, width) in
+        [("residual", RESIDUAL, 10), ("residual-gru", RESIDUAL_GRU, 14), ("residual-gyro", RESIDUAL_GYRO, 13)]
+    {
         let (run_dir, trace_path) = trained_with_trace(&dir, name, kind);
         let trace = read_residual_trace(&trace_path);
         assert!(trace.obs.len() >= 300 && trace.obs.iter().all(|o| o.len() == width));

@@ -18,10 +18,16 @@
 //! the same `float`, so the arrays hold the checkpoint's values exactly.
 //!
 //! When the run observes more than the paper's 7 values (the error integral,
-//! the previous duty, past frames), the files also declare
+//! the previous duty, past frames, the gyro's rate), the files also declare
 //! `eeac_policy_state` with `eeac_policy_reset` and `eeac_policy_step`,
 //! which keep exactly the state the simulator keeps: the caller passes the
-//! 7 base values each control period and the function builds the rest.
+//! 7 base values each control period and the function builds the rest. A
+//! policy that reads the gyro's rate (`obs.measured_rate`) has it passed
+//! beside them (`const float rate[3]`, the reading the rate error is taken
+//! from), and the header says where it sits in the observation
+//! (`EEAC_POLICY_RATE_AT`). The duty residual (`obs.duty_residual`) needs
+//! the motor model, which these files do not carry: such a policy exports
+//! as ONNX only.
 //!
 //! A recurrent policy (`ppo.recurrent = "gru"`) has a state of its own, the
 //! GRU's `h` (`EEAC_POLICY_H_DIM` floats): `eeac_policy` then takes it and
@@ -399,6 +405,9 @@ fn extensions(model: &PolicyModel) -> Stateful {
             "    for (k = 0; k < 4; ++k) {{\n        obs[{at} + k] = state->previous_duty[k];\n    }}\n"
         );
     }
+    if let Some(at) = o.measured_rate_at() {
+        let _ = write!(assemble, "    for (k = 0; k < 3; ++k) {{\n        obs[{at} + k] = rate[k];\n    }}\n");
+    }
     let h = o.history;
     if h > 0 {
         let at = o.history_at();
@@ -479,6 +488,13 @@ pub fn generate(model: &PolicyModel, header_name: &str) -> CFiles {
             model.dt_s
         );
     }
+    if let Some(at) = model.obs.measured_rate_at() {
+        let _ = write!(
+            h,
+            "/* Where the gyro's rate, which eeac_policy_step takes as rate[3], sits in obs: obs[{at}:{}]. */\n#define EEAC_POLICY_RATE_AT {at}\n",
+            at + 3
+        );
+    }
     if model.residual.is_some() {
         let _ = write!(h, "\n{};\n", residual_signature(model, true));
     } else if model.gru.is_none() {
@@ -506,11 +522,11 @@ pub fn generate(model: &PolicyModel, header_name: &str) -> CFiles {
              typedef struct {{\n{}}} eeac_policy_state;\n\n\
              /* Starts an episode (arming, or a new target sequence): call before the first step. */\n\
              void eeac_policy_reset(eeac_policy_state *state);\n\n\
-             /* One control period: base_obs is obs[0:7] (rate error in rad/s, rotor speeds / omega_max) and target\n   \
-             the target rate in force (rad/s; obs[0:3] is target - gyro).\n   \
+             /* One control period: base_obs is obs[0:7] (rate error in rad/s, rotor speeds / omega_max){}\n   \
+             and target the target rate in force (rad/s; obs[0:3] is target - gyro).\n   \
              {} come from state, which is then advanced. */\n\
              void eeac_policy_step(eeac_policy_state *state, const float base_obs[EEAC_POLICY_BASE_OBS_DIM],\n                      \
-             const double target[3], float duty[EEAC_POLICY_ACT_DIM]);\n",
+             {}float duty[EEAC_POLICY_ACT_DIM]);\n",
             match (model.gru.is_some(), model.has_obs_extensions()) {
                 (false, false) => "its residual PID's state",
                 (false, true) => "its residual PID's state and what its observation remembers",
@@ -518,12 +534,14 @@ pub fn generate(model: &PolicyModel, header_name: &str) -> CFiles {
                 (true, true) => "its residual PID's state, its GRU's state and what its observation remembers",
             },
             st.fields,
+            rate_comment(model),
             match (model.gru.is_some(), model.has_obs_extensions()) {
                 (false, false) => "The PID's state",
                 (false, true) => "The rest of the observation and the PID's state",
                 (true, false) => "The recurrent state and the PID's state",
                 (true, true) => "The rest of the observation, the recurrent state and the PID's state",
-            }
+            },
+            step_inputs(model)
         );
     } else if let Some(st) = &st {
         let (what, rest) = match (model.gru.is_some(), model.has_obs_extensions()) {
@@ -549,10 +567,12 @@ pub fn generate(model: &PolicyModel, header_name: &str) -> CFiles {
              typedef struct {{\n{}}} eeac_policy_state;\n\n\
              /* Starts an episode (arming, or a new target sequence): call before the first step. */\n\
              void eeac_policy_reset(eeac_policy_state *state);\n\n\
-             /* One control period: base_obs is obs[0:7] (rate error in rad/s, rotor speeds / omega_max);\n   \
+             /* One control period: base_obs is obs[0:7] (rate error in rad/s, rotor speeds / omega_max){};\n   \
              {rest} */\n\
-             void eeac_policy_step(eeac_policy_state *state, const float base_obs[EEAC_POLICY_BASE_OBS_DIM],\n                      float duty[EEAC_POLICY_ACT_DIM]);\n",
-            st.fields
+             void eeac_policy_step(eeac_policy_state *state, const float base_obs[EEAC_POLICY_BASE_OBS_DIM],\n                      {}float duty[EEAC_POLICY_ACT_DIM]);\n",
+            st.fields,
+            rate_comment(model),
+            step_inputs(model)
         );
     }
     let _ = write!(h, "\n#ifdef __cplusplus\n}}\n#endif\n\n#endif\n");
@@ -671,16 +691,34 @@ pub fn generate(model: &PolicyModel, header_name: &str) -> CFiles {
     if let Some(st) = &st {
         let counter =
             model.obs.error_integral || model.obs.previous_action || model.gru.is_some() || model.residual.is_some();
-        let target = if model.residual.is_some() { "const double target[3], " } else { "" };
         let _ = write!(
             c,
-            "\nvoid eeac_policy_reset(eeac_policy_state *state)\n{{\n{}{}}}\n\nvoid eeac_policy_step(eeac_policy_state *state, const float base_obs[EEAC_POLICY_BASE_OBS_DIM],\n                      {target}float duty[EEAC_POLICY_ACT_DIM])\n{{\n{}}}\n",
+            "\nvoid eeac_policy_reset(eeac_policy_state *state)\n{{\n{}{}}}\n\nvoid eeac_policy_step(eeac_policy_state *state, const float base_obs[EEAC_POLICY_BASE_OBS_DIM],\n                      {}float duty[EEAC_POLICY_ACT_DIM])\n{{\n{}}}\n",
             if counter { "    int k;\n" } else { "" },
             st.reset,
+            step_inputs(model),
             st.step
         );
     }
     CFiles { header: h, source: c }
+}
+
+/// The inputs `eeac_policy_step` takes between `base_obs` and `duty`,
+/// each with its comma: the gyro's rate for a policy that reads it, and a
+/// residual PID's target rate.
+fn step_inputs(model: &PolicyModel) -> String {
+    let rate = if model.obs.measured_rate { "const float rate[3], " } else { "" };
+    let target = if model.residual.is_some() { "const double target[3], " } else { "" };
+    format!("{rate}{target}")
+}
+
+/// The header comment's words on `rate`, for a policy that reads it.
+fn rate_comment(model: &PolicyModel) -> &'static str {
+    if model.obs.measured_rate {
+        ",\n   rate the gyro's body rate the error is taken from (rad/s, roll, pitch, yaw)"
+    } else {
+        ""
+    }
 }
 
 /// `eeac_policy`'s signature for a residual policy, with its comment when

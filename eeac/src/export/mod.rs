@@ -53,19 +53,11 @@ pub fn run(args: ExportArgs) -> Result<()> {
     };
     let source = path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned());
     let model = PolicyModel::from_checkpoint(&checkpoint, &source)?;
-    if matches!(args.format, ExportFormat::C) {
-        let keys: Vec<&str> =
-            [(model.obs.measured_rate, "obs.measured_rate"), (model.obs.duty_residual, "obs.duty_residual")]
-                .into_iter()
-                .filter_map(|(on, key)| on.then_some(key))
-                .collect();
-        if !keys.is_empty() {
-            bail!(
-                "a policy trained with {} cannot be exported as C: eeac_policy_step builds the observation from \
-                 the rate error and the rotor speeds alone; export it as ONNX, which takes the whole observation",
-                keys.join(" and ")
-            );
-        }
+    if matches!(args.format, ExportFormat::C) && model.obs.duty_residual {
+        bail!(
+            "a policy trained with obs.duty_residual cannot be exported as C: the duty residual needs the motor \
+             model, which the C files do not carry; export it as ONNX, which takes the whole observation"
+        );
     }
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
