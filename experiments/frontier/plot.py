@@ -1,6 +1,7 @@
 #!/usr/bin/env python3
 """Draws every 10 M-step sweep point of experiments (3 training seeds; 5 in
-intgamma-10m) and the 100 M-step points on one MAE-energy plane, next to
+intgamma-10m), the 100 M-step points and the shorter budgets of
+best-gyro-budget and best-gyro-budget-power on one MAE-energy plane, next to
 the PID and the PID moved to lower base duties, with its gains as shipped
 and as tuned, and beside it the same points on the MAE-motor change
 plane. The paper's method and gymfc-ppo are drawn beside the points that
@@ -39,6 +40,7 @@ BUDGET = "100 M steps, the learning rate annealed over all of them (the first be
 RESIDUAL = "the policy as a correction to a PID at base duty 0.5 ([residual]), best's settings"
 EFFICIENT = "the policy as a correction to the efficient PID (configs/pid-efficient.toml), best's settings"
 NOISE = "the same with the OU noise in every training episode"
+GYRO = "the same with the gyro's rate observed, lr 1e-4, std 0.05, c 3, on 10 M steps and fewer"
 POINTS = [
     ("presets-10m", "paper", "paper", PAPER_METHOD, True),
     ("balanced-10m", "lr3e-4+std0.25+alpha3", "eeac", PAPER_METHOD, True),
@@ -101,13 +103,18 @@ POINTS = [
     ("best-efficient-power-10m", "efficient-power0.03-c1", "on efficient, power 0.03, c 1", EFFICIENT, True),
     ("best-efficient-power-10m", "efficient-power0.03-c0.5", "on efficient, power 0.03, c 0.5", EFFICIENT, False),
     ("best-efficient-100m", "efficient-power0.03-c1", "on efficient, c 1, 100 M", EFFICIENT, False),
-    ("best-efficient-100m", "efficient-power0.03-c0.5", "previous best (on efficient, c 0.5, 100 M)", EFFICIENT, True),
+    ("best-efficient-100m", "efficient-power0.03-c0.5", "earlier best (on efficient, c 0.5, 100 M)", EFFICIENT, True),
     ("best-noise-charge-10m", "noise1-c2", "noise, c 2", NOISE, False),
     ("best-noise-levers-10m", "noise1-c4", "noise, c 4", NOISE, False),
     ("best-noise-levers-10m", "noise1-c2-rotor2", "noise, c 2, rotor change 2", NOISE, False),
     ("best-noise-levers-10m", "noise1-c2-power0.02", "noise, c 2, power 0.02", NOISE, False),
     ("best-noise-power-100m", "noise1-c2-power0.01", "noise, c 2, power 0.01, 100 M", NOISE, False),
-    ("best-noise-mix-10m", "noise1-c2-power0.01", "best (noise, c 2, power 0.01)", NOISE, True),
+    ("best-noise-mix-10m", "noise1-c2-power0.01", "previous best (noise, c 2, power 0.01)", NOISE, True),
+    ("best-noise-rate-10m", "mr-lr1e-4-std0.05-c3", "gyro, 10 M", GYRO, False),
+    ("best-gyro-budget", "4m", "gyro, 4 M", GYRO, False),
+    ("best-gyro-budget", "5m", "gyro, 5 M", GYRO, False),
+    ("best-gyro-budget-power", "4m-power0.03", "gyro, 4 M, power 0.03", GYRO, False),
+    ("best-gyro-budget-power", "5m-power0.03", "best (gyro, 5 M, power 0.03)", GYRO, True),
 ]
 # Each family's colour and marker, in the legend's order.
 FAMILIES = [
@@ -120,10 +127,12 @@ FAMILIES = [
     (RESIDUAL, "tab:brown", "X"),
     (EFFICIENT, "tab:cyan", "X"),
     (NOISE, "tab:olive", "D"),
+    (GYRO, "tab:pink", "D"),
 ]
 # The points named on the motor-change panel, where the rest crowd.
 MOTOR_LABELS = {"paper", "eeac", "gymfc-ppo", "first best (power 0.05, 100 M)", "residual, c 10", "residual, 100 M",
-                "previous best (on efficient, c 0.5, 100 M)", "best (noise, c 2, power 0.01)"}
+                "earlier best (on efficient, c 0.5, 100 M)", "previous best (noise, c 2, power 0.01)",
+                "best (gyro, 5 M, power 0.03)"}
 # The PID's gains around lower base duties (configs/pid-low-throttle.toml,
 # the same episodes; README, "Where the goal sits"): base duty, MAE, energy.
 PID_BASE = [(0.5, 0.376, 1.00), (0.4, 0.379, 0.81), (0.3, 0.388, 0.72), (0.25, 0.395, 0.70)]
@@ -240,12 +249,13 @@ def corner(rows):
     ax.add_patch(plt.Rectangle((0.8, 0.9), 0.2, 0.1, color="tab:green", alpha=0.15, lw=0))
     ax.text(0.81, 0.905, "the goal: MAE ≤ PID, motor change ≤ PID\n(and energy ≤ 0.7 × PID: filled markers)",
             fontsize=8, color="darkgreen")
-    families = {fam: (c, m) for fam, c, m in FAMILIES if fam in (GYMFC, GYMFC_POWER, BUDGET, RESIDUAL, EFFICIENT, NOISE)}
+    families = {fam: (c, m) for fam, c, m in FAMILIES if fam in (GYMFC, GYMFC_POWER, BUDGET, RESIDUAL, EFFICIENT, NOISE, GYRO)}
     family_of = {(sweep, name): fam for sweep, name, _, fam, _ in POINTS}
     named = {"first best (power 0.05, 100 M)", "residual, 100 M", "best, std 0.5 to 0.05",
              "on efficient, power 0.03, c 1", "on efficient, power 0.01, c 1", "on efficient, power 0.02, c 3",
-             "on efficient, c 1, 100 M", "previous best (on efficient, c 0.5, 100 M)", "noise, c 4",
-             "best (noise, c 2, power 0.01)"}
+             "on efficient, c 1, 100 M", "earlier best (on efficient, c 0.5, 100 M)", "noise, c 4",
+             "previous best (noise, c 2, power 0.01)",
+             "best (gyro, 5 M, power 0.03)"}
     shown = set()
     for label, sweep, name, n, m, ms, e, es, d, ds in rows:
         fam = family_of[(sweep, name)]
