@@ -195,17 +195,20 @@ mod tests {
         let mut want = Config::preset("gymfc-ppo").expect("gymfc-ppo preset");
         want.obs.error_integral = true;
         want.obs.integral_limit_rad = 0.02;
-        // ln 0.1 as the sweep that chose it wrote it (configs/best.toml).
-        want.ppo.log_std_init = -std::f64::consts::LN_10;
-        want.reward.power_weight = 0.01;
-        want.reward.command_change_weight = 2.0;
+        want.obs.measured_rate = true;
+        want.ppo.learning_rate = 1e-4;
+        // ln 0.05 as the sweep that chose it wrote it (configs/best.toml).
+        want.ppo.log_std_init = -2.995732273553991;
+        want.reward.power_weight = 0.03;
+        want.reward.command_change_weight = 3.0;
+        want.run.total_steps = 5_000_000;
         want.actuator_noise.enabled = true;
         let efficient = Config::from_toml_str(include_str!("../../configs/pid-efficient.toml")).expect("valid").pid;
         want.residual = ResidualConfig { enabled: true, throttle: efficient.throttle, gains: efficient };
         assert_eq!(best, want);
         // The paper's OU noise, in every training episode.
         assert_eq!(best.actuator_noise, Config::preset("paper").expect("paper preset").actuator_noise);
-        assert_eq!(best.run.total_steps, 10_000_000);
+        assert_eq!(best.run.total_steps, 5_000_000);
         assert!(best.ppo.anneal_lr, "the learning rate anneals over the whole budget");
     }
 
