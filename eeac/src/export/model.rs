@@ -897,7 +897,8 @@ pub(crate) mod tests {
         let pid = m.residual.as_ref().expect("the model holds the PID");
         assert_eq!(Some(&pid.gains), config.residual.pid().as_ref());
         assert_eq!(pid.gains.throttle, 0.300969, "the residual's base duty");
-        assert_eq!((m.pid_state_dim(), m.state_dim(), m.obs_dim()), (PID_STATE_DIM, 0, 10));
+        // best observes the 7 base values, the error integral and the gyro's rate.
+        assert_eq!((m.pid_state_dim(), m.state_dim(), m.obs_dim()), (PID_STATE_DIM, 0, 13));
         assert!(m.has_state());
         let b = pid.integral_bound_deg();
         let want = [1472.263374, 2466.117294, 0.107336].map(|i| 13.547204 / (i * 0.001));
