@@ -666,9 +666,21 @@ pub(crate) mod tests {
         c
     }
 
+    /// The model of `agent` (trained in `config`) as a checkpoint of step 9
+    /// makes it, the way `eeac export` reads one.
+    fn exported(agent: &Agent, config: &eeac_common::config::Config) -> Result<PolicyModel> {
+        let meta = eeac_common::checkpoint::CheckpointMeta {
+            step: 9,
+            policy_version: 3,
+            updates: 3,
+            run_id: "r".into(),
+            config_toml: config.to_toml_string(),
+        };
+        PolicyModel::from_checkpoint(&agent.to_checkpoint(meta), "step-000000009.safetensors")
+    }
+
     #[test]
     fn a_recurrent_checkpoint_becomes_a_model_that_steps_as_eeac_does() {
-        use eeac_common::checkpoint::CheckpointMeta;
         use eeac_common::eval::Controller;
         // With a critic-only input: the model drops its columns of W_ih.
         let config = recurrent_config(ObsConfig { critic_actuator_noise: true, ..Default::default() });
@@ -684,15 +696,7 @@ pub(crate) mod tests {
             let o: Vec<f32> = (0..11).map(|k| ((i * 11 + k) as f32 * 0.37).sin()).collect();
             agent.obs_norm.stats.push(&o);
         }
-        let meta = CheckpointMeta {
-            step: 9,
-            policy_version: 3,
-            updates: 3,
-            run_id: "gru".into(),
-            config_toml: config.to_toml_string(),
-        };
-        let m = PolicyModel::from_checkpoint(&agent.to_checkpoint(meta), "step-000000009.safetensors")
-            .expect("a recurrent policy exports");
+        let m = exported(&agent, &config).expect("a recurrent policy exports");
         let g = m.gru.as_ref().expect("the model keeps the GRU");
         assert_eq!((g.n_in, g.hidden, g.w_ih.len(), g.w_hh.len(), g.b_ih.len()), (7, 6, 18 * 7, 18 * 6, 18));
         assert_eq!((m.obs_dim(), m.state_dim(), m.layers.len(), m.layers[0].n_in), (7, 6, 2, 6));
@@ -881,19 +885,10 @@ pub(crate) mod tests {
 
     #[test]
     fn a_residual_checkpoint_becomes_a_model_with_its_pid_and_says_what_the_caller_keeps() {
-        use eeac_common::checkpoint::CheckpointMeta;
         let mut config = eeac_common::config::Config::preset("best").expect("best");
         config.run.total_steps = 1000;
         let agent = Agent::new(&config);
-        let meta = CheckpointMeta {
-            step: 9,
-            policy_version: 3,
-            updates: 3,
-            run_id: "r".into(),
-            config_toml: config.to_toml_string(),
-        };
-        let m = PolicyModel::from_checkpoint(&agent.to_checkpoint(meta), "step-000000009.safetensors")
-            .expect("a residual policy exports");
+        let m = exported(&agent, &config).expect("a residual policy exports");
         let pid = m.residual.as_ref().expect("the model holds the PID");
         assert_eq!(Some(&pid.gains), config.residual.pid().as_ref());
         assert_eq!(pid.gains.throttle, 0.300969, "the residual's base duty");
